@@ -1,0 +1,283 @@
+"""World-space edit shapes of map revisions: validation, JSON form and rasterization.
+
+A shape is a brush stroke (a polyline with a radius; a line is a two-point stroke) or an
+axis-aligned rectangle, in the world frame, in metres. Shapes are rasterized onto any grid
+(``rasterize``), so they stay put in the world when the grid grows and its origin moves.
+Everything here is pure: no I/O, no clock.
+"""
+
+from __future__ import annotations
+
+import enum
+import itertools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+Int8Grid = npt.NDArray[np.int8]
+#: World-space bounds (x0_m, y0_m, x1_m, y1_m) with x0 <= x1 and y0 <= y1.
+Bounds = tuple[float, float, float, float]
+
+# Limits: shapes come from a browser, so everything they carry is bounded.
+MAX_POINTS_PER_STROKE = 4096
+MAX_RADIUS_M = 5.0
+MAX_EXTENT_M = 200.0  # the largest side of any shape's bounding box
+MAX_ABS_COORD_M = 10_000.0
+
+
+class RevisionError(ValueError):
+    """A revision request that breaks a rule; the message says which one."""
+
+
+class CellValue(enum.IntEnum):
+    """What an edit sets a cell to, in the grid's int8 occupancy encoding."""
+
+    UNKNOWN = -1
+    FREE = 0
+    OCCUPIED = 100
+
+
+VALUE_NAMES: dict[str, CellValue] = {
+    "unknown": CellValue.UNKNOWN,
+    "free": CellValue.FREE,
+    "occupied": CellValue.OCCUPIED,
+}
+
+
+@dataclass(frozen=True, slots=True)
+class Stroke:
+    """A brush stroke or a line: every cell whose centre lies within ``radius_m`` of the
+    polyline through ``points_m`` (world frame, metres), and always the cell under each
+    point, so a brush narrower than a cell still paints. A line is a two-point stroke."""
+
+    points_m: tuple[tuple[float, float], ...]
+    radius_m: float
+    value: CellValue
+
+    def bounds(self) -> Bounds:
+        xs = [p[0] for p in self.points_m]
+        ys = [p[1] for p in self.points_m]
+        r = self.radius_m
+        return (min(xs) - r, min(ys) - r, max(xs) + r, max(ys) + r)
+
+
+@dataclass(frozen=True, slots=True)
+class Rect:
+    """An axis-aligned rectangle in the world frame: every cell that overlaps it."""
+
+    x0_m: float
+    y0_m: float
+    x1_m: float
+    y1_m: float
+    value: CellValue
+
+    def bounds(self) -> Bounds:
+        return (self.x0_m, self.y0_m, self.x1_m, self.y1_m)
+
+
+Shape = Stroke | Rect
+
+
+def union_bounds(bounds: Sequence[Bounds]) -> Bounds:
+    """The smallest box holding every box in ``bounds`` (which must not be empty)."""
+    return (
+        min(b[0] for b in bounds),
+        min(b[1] for b in bounds),
+        max(b[2] for b in bounds),
+        max(b[3] for b in bounds),
+    )
+
+
+# --- validation and JSON form -------------------------------------------------------------
+
+
+def _coord(value: Any, what: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise RevisionError(f"{what} must be a number")
+    f = float(value)
+    if not math.isfinite(f) or abs(f) > MAX_ABS_COORD_M:
+        raise RevisionError(f"{what} must be finite and within ±{MAX_ABS_COORD_M:g} m")
+    return f
+
+
+def _check_extent(b: Bounds, what: str) -> None:
+    if b[2] - b[0] > MAX_EXTENT_M or b[3] - b[1] > MAX_EXTENT_M:
+        raise RevisionError(f"{what} is larger than {MAX_EXTENT_M:g} m across")
+
+
+def make_stroke(points_m: Sequence[Sequence[float]], radius_m: float, value: CellValue) -> Stroke:
+    """Validate and build a stroke (raises ``RevisionError`` naming the broken rule)."""
+    if not 1 <= len(points_m) <= MAX_POINTS_PER_STROKE:
+        raise RevisionError(f"a stroke needs 1..{MAX_POINTS_PER_STROKE} points")
+    pts: list[tuple[float, float]] = []
+    for i, p in enumerate(points_m):
+        if len(p) != 2:
+            raise RevisionError(f"point {i} must be [x_m, y_m]")
+        pts.append((_coord(p[0], f"point {i} x"), _coord(p[1], f"point {i} y")))
+    r = _coord(radius_m, "radius_m")
+    if not 0.0 <= r <= MAX_RADIUS_M:
+        raise RevisionError(f"radius_m must be within 0..{MAX_RADIUS_M:g}")
+    stroke = Stroke(tuple(pts), r, CellValue(value))
+    _check_extent(stroke.bounds(), "the stroke")
+    return stroke
+
+
+def make_rect(x0_m: float, y0_m: float, x1_m: float, y1_m: float, value: CellValue) -> Rect:
+    """Validate and build a rectangle; the corners may come in any order."""
+    xa, xb = sorted((_coord(x0_m, "x0_m"), _coord(x1_m, "x1_m")))
+    ya, yb = sorted((_coord(y0_m, "y0_m"), _coord(y1_m, "y1_m")))
+    rect = Rect(xa, ya, xb, yb, CellValue(value))
+    _check_extent(rect.bounds(), "the rectangle")
+    return rect
+
+
+def shape_from_json(d: Any) -> Shape:
+    """Parse one shape from its JSON form (see docs/revisions-api.md)."""
+    if not isinstance(d, dict):
+        raise RevisionError("a shape must be an object")
+    value_name = d.get("value")
+    if value_name not in VALUE_NAMES:
+        raise RevisionError("shape value must be one of free, occupied, unknown")
+    value = VALUE_NAMES[value_name]
+    kind = d.get("kind")
+    if kind == "brush":
+        points = d.get("points_m")
+        if not isinstance(points, list) or not all(isinstance(p, list | tuple) for p in points):
+            raise RevisionError("brush points_m must be a list of [x_m, y_m]")
+        return make_stroke(points, d.get("radius_m"), value)  # type: ignore[arg-type]
+    if kind == "line":
+        p0, p1 = d.get("p0_m"), d.get("p1_m")
+        if not isinstance(p0, list | tuple) or not isinstance(p1, list | tuple):
+            raise RevisionError("line needs p0_m and p1_m as [x_m, y_m]")
+        width = d.get("width_m", 0.0)
+        if not _is_num(width):
+            raise RevisionError("line width_m must be a number")
+        return make_stroke([p0, p1], float(width) / 2.0, value)
+    if kind == "rect":
+        return make_rect(d.get("x0_m"), d.get("y0_m"), d.get("x1_m"), d.get("y1_m"), value)  # type: ignore[arg-type]
+    raise RevisionError("shape kind must be one of brush, line, rect")
+
+
+def _is_num(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _value_name(v: CellValue) -> str:
+    return {CellValue.UNKNOWN: "unknown", CellValue.FREE: "free", CellValue.OCCUPIED: "occupied"}[v]
+
+
+def shape_to_json(s: Shape) -> dict[str, Any]:
+    """The JSON form of a shape (strokes are stored as brush strokes)."""
+    if isinstance(s, Rect):
+        return {
+            "kind": "rect",
+            "x0_m": s.x0_m,
+            "y0_m": s.y0_m,
+            "x1_m": s.x1_m,
+            "y1_m": s.y1_m,
+            "value": _value_name(s.value),
+        }
+    return {
+        "kind": "brush",
+        "points_m": [list(p) for p in s.points_m],
+        "radius_m": s.radius_m,
+        "value": _value_name(s.value),
+    }
+
+
+class PaintLayer(Protocol):
+    """What ``rasterize`` paints: anything with an ``active`` flag and ``shapes``."""
+
+    @property
+    def active(self) -> bool: ...
+
+    @property
+    def shapes(self) -> tuple[Shape, ...]: ...
+
+
+# --- rasterization ------------------------------------------------------------------------
+
+
+def _cell_window(
+    b: Bounds, origin_x_m: float, origin_y_m: float, res: float, w: int, h: int
+) -> tuple[int, int, int, int] | None:
+    """Cells (c0, r0, c1, r1), half-open, of a w x h grid that box ``b`` may touch."""
+    c0 = max(0, math.floor((b[0] - origin_x_m) / res))
+    r0 = max(0, math.floor((b[1] - origin_y_m) / res))
+    c1 = min(w, math.floor((b[2] - origin_x_m) / res) + 1)
+    r1 = min(h, math.floor((b[3] - origin_y_m) / res) + 1)
+    if c0 >= c1 or r0 >= r1:
+        return None
+    return c0, r0, c1, r1
+
+
+def _paint_stroke(out: Int8Grid, s: Stroke, ox: float, oy: float, res: float) -> None:
+    h, w = out.shape
+    win = _cell_window(s.bounds(), ox, oy, res, w, h)
+    if win is None:
+        return
+    c0, r0, c1, r1 = win
+    xs = ox + (np.arange(c0, c1, dtype=np.float64) + 0.5) * res
+    ys = oy + (np.arange(r0, r1, dtype=np.float64) + 0.5) * res
+    cx, cy = np.meshgrid(xs, ys)  # [rows, cols]
+    mask = np.zeros(cx.shape, dtype=np.bool_)
+    r2 = s.radius_m * s.radius_m
+    pts = s.points_m
+    segments = list(itertools.pairwise(pts)) if len(pts) > 1 else [(pts[0], pts[0])]
+    for (ax, ay), (bx, by) in segments:
+        dx, dy = bx - ax, by - ay
+        len2 = dx * dx + dy * dy
+        if len2 > 0.0:
+            t = np.clip(((cx - ax) * dx + (cy - ay) * dy) / len2, 0.0, 1.0)
+            px, py = ax + t * dx, ay + t * dy
+        else:
+            px, py = np.full_like(cx, ax), np.full_like(cy, ay)
+        mask |= (cx - px) ** 2 + (cy - py) ** 2 <= r2
+    for x, y in pts:  # the cell under each point, whatever the radius
+        col, row = math.floor((x - ox) / res), math.floor((y - oy) / res)
+        if c0 <= col < c1 and r0 <= row < r1:
+            mask[row - r0, col - c0] = True
+    region = out[r0:r1, c0:c1]
+    region[mask] = np.int8(s.value)
+
+
+def _paint_rect(out: Int8Grid, s: Rect, ox: float, oy: float, res: float) -> None:
+    h, w = out.shape
+    # Cells overlapping the rectangle; a zero-size rectangle still takes its cell. Clip
+    # after deciding the cell span, so a tile never sees a neighbour tile's cells.
+    fc0 = math.floor((s.x0_m - ox) / res)
+    fr0 = math.floor((s.y0_m - oy) / res)
+    fc1 = max(math.ceil((s.x1_m - ox) / res), fc0 + 1)
+    fr1 = max(math.ceil((s.y1_m - oy) / res), fr0 + 1)
+    c0, r0, c1, r1 = max(0, fc0), max(0, fr0), min(w, fc1), min(h, fr1)
+    if c0 < c1 and r0 < r1:
+        out[r0:r1, c0:c1] = np.int8(s.value)
+
+
+def rasterize(
+    out: Int8Grid, revisions: Sequence[PaintLayer], origin_x_m: float, origin_y_m: float, resolution_m: float
+) -> None:
+    """Paint the active revisions onto ``out`` in place, in order.
+
+    ``out`` is row-major with row 0 the lowest y; its cell (0, 0)'s lower-left corner is at
+    (``origin_x_m``, ``origin_y_m``) in the world frame.
+    """
+    if resolution_m <= 0.0 or not math.isfinite(resolution_m):
+        raise ValueError("resolution_m must be positive")
+    h, w = out.shape
+    extent = (origin_x_m, origin_y_m, origin_x_m + w * resolution_m, origin_y_m + h * resolution_m)
+    for rev in revisions:
+        if not rev.active:
+            continue
+        for s in rev.shapes:
+            b = s.bounds()
+            if b[2] < extent[0] or b[0] > extent[2] or b[3] < extent[1] or b[1] > extent[3]:
+                continue
+            if isinstance(s, Rect):
+                _paint_rect(out, s, origin_x_m, origin_y_m, resolution_m)
+            else:
+                _paint_stroke(out, s, origin_x_m, origin_y_m, resolution_m)
