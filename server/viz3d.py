@@ -58,8 +58,8 @@ def occupancy_to_texture(
     grey = np.full(occ.shape, _UNKNOWN, dtype=np.uint8)
     grey[(occ >= 0) & (occ <= 20)] = _FREE
     grey[occ >= 65] = _OCCUPIED
-    grey = np.flipud(grey)
-    height, width = int(grey.shape[0]), int(grey.shape[1])
+    grey = np.ascontiguousarray(grey[::-1])
+    height, width = int(occ.shape[0]), int(occ.shape[1])
     factor = max(1, min(8, max_px // max(1, width), max_px // max(1, height)))
     if factor > 1:
         grey = np.repeat(np.repeat(grey, factor, axis=0), factor, axis=1)
