@@ -1,0 +1,263 @@
+"""The server's settings: one typed, frozen object built from a TOML file.
+
+Only the CLI decides where the file is (and may read the environment); everything else gets
+a :class:`Settings` passed down. Unknown keys and values of the wrong type are errors that
+name the dotted key (``SettingsError("auth.allowed_origins: expected an array ...")``).
+
+TOML layout (every key optional; see ``docs/http-api.md`` for an example)::
+
+    [server]       host, port, state_dir, sim (bool), pose_source, record (MCAP path)
+    [devices.laser]   url, mode ("GD"|"MD"), first_step, last_step, cluster
+    [devices.compass] url, format ("nmea"|"hmr3000"|"xsens-mtdata"|"xsens-mtdata2")
+    [devices.plc]     url, poll_hz, [devices.plc.registers] (the register map table)
+    [safety]       the fields of server.safety.SafetyConfig
+    [auth]         allowed_origins, trusted_hosts, tls_cert, tls_key, session_max_age_s,
+                   login_attempts_per_minute
+    [persistence]  autosave_period_s
+    [sim]          seed, world (passed to sim.embedded.SimConfig)
+    [robot]        the mapping.config robot table (kinematics, laser_mount, grid, ...)
+
+Without any device URL the server runs the simulated robot.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from server.safety import SafetyConfig
+
+PoseSourceName = Literal["odometry", "fused", "scanmatch"]
+CompassFormat = Literal["nmea", "hmr3000", "xsens-mtdata", "xsens-mtdata2"]
+
+
+class SettingsError(ValueError):
+    """A settings value is of the wrong type, out of range or unknown; names the key."""
+
+
+@dataclass(frozen=True)
+class LaserSettings:
+    """The Hokuyo URG-04LX: ``url`` a device path (``/dev/ttyACM0``), pty or ``socket://``."""
+
+    url: str | None = None
+    mode: Literal["GD", "MD"] = "MD"
+    first_step: int = 44
+    last_step: int = 725
+    cluster: int = 1
+
+
+@dataclass(frozen=True)
+class CompassSettings:
+    """The compass/AHRS link and its output format."""
+
+    url: str | None = None
+    format: CompassFormat = "hmr3000"
+
+
+@dataclass(frozen=True)
+class PlcSettings:
+    """The PLC bus (Modbus RTU via PLC1); ``registers`` overrides the default register map."""
+
+    url: str | None = None
+    poll_hz: float = 20.0
+    registers: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class DeviceSettings:
+    laser: LaserSettings = field(default_factory=LaserSettings)
+    compass: CompassSettings = field(default_factory=CompassSettings)
+    plc: PlcSettings = field(default_factory=PlcSettings)
+
+
+@dataclass(frozen=True)
+class AuthSettings:
+    """Browser-facing security.
+
+    ``allowed_origins`` empty: the server's own origins (``http(s)://<host>:<port>`` for the
+    bind host, ``localhost`` and ``127.0.0.1``). ``trusted_hosts`` empty: the bind host,
+    ``localhost`` and ``127.0.0.1``. TLS is used when both ``tls_cert`` and ``tls_key`` are set.
+    """
+
+    allowed_origins: tuple[str, ...] = ()
+    trusted_hosts: tuple[str, ...] = ()
+    tls_cert: str | None = None
+    tls_key: str | None = None
+    session_max_age_s: float = 12 * 3600.0
+    login_attempts_per_minute: int = 5
+
+
+@dataclass(frozen=True)
+class PersistenceSettings:
+    """Map autosave period (s): a kill -9 loses at most this much mapping."""
+
+    autosave_period_s: float = 10.0
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """The simulated robot used by ``serve --sim`` (or when no device URL is configured)."""
+
+    seed: int = 1
+    world: str | None = None
+
+
+@dataclass(frozen=True)
+class ServerSettings:
+    host: str = "127.0.0.1"
+    port: int = 8000
+    state_dir: str = "state"
+    sim: bool = False
+    pose_source: PoseSourceName | None = None
+    record: str | None = None
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Everything ``create_app`` needs. Build with :func:`load_settings` or directly."""
+
+    server: ServerSettings = field(default_factory=ServerSettings)
+    devices: DeviceSettings = field(default_factory=DeviceSettings)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    auth: AuthSettings = field(default_factory=AuthSettings)
+    persistence: PersistenceSettings = field(default_factory=PersistenceSettings)
+    sim: SimSettings = field(default_factory=SimSettings)
+    robot: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def state_dir(self) -> Path:
+        return Path(self.server.state_dir)
+
+    @property
+    def use_sim(self) -> bool:
+        """True when the simulated robot drives the emulators (no hardware URL given)."""
+        d = self.devices
+        return self.server.sim or (d.laser.url is None and d.compass.url is None and d.plc.url is None)
+
+    @property
+    def tls(self) -> bool:
+        return self.auth.tls_cert is not None and self.auth.tls_key is not None
+
+    def origins(self) -> frozenset[str]:
+        """The Origin allow-list in force."""
+        if self.auth.allowed_origins:
+            return frozenset(o.rstrip("/") for o in self.auth.allowed_origins)
+        scheme = "https" if self.tls else "http"
+        port = self.server.port
+        hosts = {self.server.host, "localhost", "127.0.0.1"} - {"0.0.0.0", "::", ""}
+        default_port = (scheme == "http" and port == 80) or (scheme == "https" and port == 443)
+        out = set()
+        for h in hosts:
+            shown = f"[{h}]" if ":" in h else h
+            out.add(f"{scheme}://{shown}" if default_port else f"{scheme}://{shown}:{port}")
+        return frozenset(out)
+
+    def hosts(self) -> tuple[str, ...]:
+        """The trusted Host names in force."""
+        if self.auth.trusted_hosts:
+            return self.auth.trusted_hosts
+        hosts = {self.server.host, "localhost", "127.0.0.1"} - {"0.0.0.0", "::", ""}
+        return tuple(sorted(hosts))
+
+
+def _coerce(tp: Any, value: Any, key: str) -> Any:
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp) and isinstance(tp, type):
+        if not isinstance(value, dict):
+            raise SettingsError(f"{key}: expected a table, got {value!r}")
+        return _build(tp, value, key)
+    if origin is Literal:
+        if value not in typing.get_args(tp):
+            raise SettingsError(f"{key}: expected one of {list(typing.get_args(tp))}, got {value!r}")
+        return value
+    if origin in (typing.Union, types.UnionType):
+        opts = [a for a in typing.get_args(tp) if a is not type(None)]
+        last: SettingsError | None = None
+        for opt in opts:
+            try:
+                return _coerce(opt, value, key)
+            except SettingsError as exc:
+                last = exc
+        assert last is not None
+        raise last
+    if origin is tuple:
+        if not isinstance(value, list):
+            raise SettingsError(f"{key}: expected an array, got {value!r}")
+        (inner, _) = typing.get_args(tp)
+        return tuple(_coerce(inner, v, f"{key}[{i}]") for i, v in enumerate(value))
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise SettingsError(f"{key}: expected a table, got {value!r}")
+        return dict(value)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise SettingsError(f"{key}: expected true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise SettingsError(f"{key}: expected an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            raise SettingsError(f"{key}: expected a number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise SettingsError(f"{key}: expected a string, got {value!r}")
+        return value
+    raise SettingsError(f"{key}: unsupported setting type")  # pragma: no cover
+
+
+def _build(cls: type[Any], table: dict[str, Any], prefix: str) -> Any:
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(table) - names)
+    if unknown:
+        where = f"{prefix}." if prefix else ""
+        raise SettingsError(f"{where}{unknown[0]}: unknown key")
+    kwargs = {k: _coerce(hints[k], v, f"{prefix}.{k}" if prefix else k) for k, v in table.items()}
+    try:
+        return cls(**kwargs)
+    except (TypeError, ValueError) as exc:
+        raise SettingsError(f"{prefix}: {exc}") from exc
+
+
+def settings_from_dict(table: dict[str, Any]) -> Settings:
+    """Build and check settings from a parsed TOML document."""
+    s: Settings = _build(Settings, table, "")
+    try:
+        s.safety.check()
+    except ValueError as exc:
+        raise SettingsError(str(exc)) from exc
+    if not 1 <= s.server.port <= 65535:
+        raise SettingsError(f"server.port: expected 1..65535, got {s.server.port}")
+    if s.persistence.autosave_period_s <= 0:
+        raise SettingsError("persistence.autosave_period_s: expected a positive number")
+    if s.auth.login_attempts_per_minute < 1:
+        raise SettingsError("auth.login_attempts_per_minute: expected >= 1")
+    if (s.auth.tls_cert is None) != (s.auth.tls_key is None):
+        raise SettingsError("auth.tls_cert/auth.tls_key: give both or neither")
+    if s.devices.plc.poll_hz <= 0:
+        raise SettingsError("devices.plc.poll_hz: expected a positive number")
+    return s
+
+
+def load_settings(path: Path) -> Settings:
+    """Read a TOML settings file.
+
+    Raises:
+        SettingsError: unreadable file, bad TOML, or a bad value (the message names the key).
+    """
+    try:
+        table = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise SettingsError(f"cannot read settings file {path}: {exc.strerror}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise SettingsError(f"{path}: not valid TOML: {exc}") from exc
+    return settings_from_dict(table)
