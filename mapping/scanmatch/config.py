@@ -1,0 +1,89 @@
+"""Scan matcher settings: one frozen dataclass, built from the config's ``scanmatch`` dict."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+
+class ScanMatchConfigError(ValueError):
+    """A ``scanmatch`` setting is unknown or out of range; the message names the key."""
+
+
+@dataclass(frozen=True, slots=True)
+class ScanMatchConfig:
+    """Tuning of the scan matcher. Defaults were chosen on Intel/FR079 (see bench.py).
+
+    Field and search:
+        resolution_m: likelihood-field cell size.
+        sigma_m: hit profile standard deviation in the field.
+        search_xy_m: half-width of the translational search window around the prior.
+        search_theta_rad: half-width of the heading window.
+        coarse_step_cells / coarse_theta_step_rad: the coarse pass strides.
+        fine_theta_step_rad: the fine pass heading step.
+        gn_iterations: Gauss-Newton refinement iterations.
+    Points:
+        min_range_m / max_range_m: hits outside are not used for matching.
+        min_points: fewer usable hits than this: no match, the prior is returned.
+    Noise model:
+        point_sigma: residual scale of one point in field units (1 - M).
+        effective_points: the scan counts as at most this many independent points
+            (neighbouring beams are correlated; without this the match is overconfident).
+        odom_xy_per_m, odom_xy_min_m: prior translation sigma = min + per_m * distance.
+        odom_theta_per_rad, odom_theta_per_m, odom_theta_min_rad: prior heading sigma.
+    Map:
+        insert_min_fraction: insert a scan into the field only if at least this fraction
+            of its points landed on the map after matching (a bad match must not
+            corrupt the map); the first scans always go in.
+    """
+
+    resolution_m: float = 0.05
+    sigma_m: float = 0.05
+    search_xy_m: float = 0.3
+    search_theta_rad: float = math.radians(10.0)
+    coarse_step_cells: int = 2
+    coarse_theta_step_rad: float = math.radians(1.0)
+    fine_theta_step_rad: float = math.radians(0.25)
+    gn_iterations: int = 10
+    min_range_m: float = 0.1
+    max_range_m: float = 30.0
+    min_points: int = 20
+    point_sigma: float = 0.3
+    effective_points: float = 60.0
+    odom_xy_per_m: float = 0.1
+    odom_xy_min_m: float = 0.02
+    odom_theta_per_rad: float = 0.1
+    odom_theta_per_m: float = 0.05
+    odom_theta_min_rad: float = math.radians(1.0)
+    insert_min_fraction: float = 0.3
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not isinstance(value, int | float) or isinstance(value, bool) or not math.isfinite(value):
+                raise ScanMatchConfigError(f"scanmatch.{f.name}: expected a finite number, got {value!r}")
+            if value < 0:
+                raise ScanMatchConfigError(f"scanmatch.{f.name}: must not be negative, got {value!r}")
+        for name in ("resolution_m", "sigma_m", "point_sigma", "effective_points"):
+            if getattr(self, name) <= 0:
+                raise ScanMatchConfigError(f"scanmatch.{name}: must be positive")
+        if self.coarse_step_cells < 1 or self.coarse_theta_step_rad <= 0 or self.fine_theta_step_rad <= 0:
+            raise ScanMatchConfigError("scanmatch: search steps must be positive")
+        if self.max_range_m <= self.min_range_m:
+            raise ScanMatchConfigError("scanmatch.max_range_m: must exceed min_range_m")
+        if self.insert_min_fraction > 1.0:
+            raise ScanMatchConfigError("scanmatch.insert_min_fraction: must be at most 1")
+
+
+def scanmatch_config_from_dict(d: dict[str, Any] | None) -> ScanMatchConfig:
+    """Build a ``ScanMatchConfig``; unknown keys are an error naming the key."""
+    if not d:
+        return ScanMatchConfig()
+    known = {f.name: f for f in fields(ScanMatchConfig)}
+    kwargs: dict[str, Any] = {}
+    for key, value in d.items():
+        if key not in known:
+            raise ScanMatchConfigError(f"scanmatch.{key}: unknown setting")
+        kwargs[key] = int(value) if known[key].type == "int" and isinstance(value, int | float) else value
+    return ScanMatchConfig(**kwargs)

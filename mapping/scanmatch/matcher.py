@@ -1,0 +1,104 @@
+"""Scan-to-map matcher: correlative search, then Gauss-Newton, fused with the prior.
+
+Call order: ``match(points, prior, prior_cov)`` against the map built so far, then
+``insert(pose, points)`` with the pose you accept. ``points`` are hits in the robot frame
+(metres, shape (N, 2)).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from mapping.scanmatch.config import ScanMatchConfig
+from mapping.scanmatch.correlative import search_window
+from mapping.scanmatch.field import LikelihoodField
+from mapping.scanmatch.gauss_newton import refine
+from mapping.types import FloatArray, Pose2D
+
+
+@dataclass(frozen=True, slots=True)
+class MatchResult:
+    """Outcome of one match.
+
+    ``pose`` is T_world_robot; ``covariance`` is 3x3 over (x_m, y_m, theta_rad) and
+    includes the prior (so it never exceeds the prior's). ``matched`` is False when the
+    scan had too few usable points or the map was empty: then ``pose`` is the prior.
+    ``overlap`` is the fraction of points that landed on mapped cells.
+    """
+
+    pose: Pose2D
+    covariance: FloatArray
+    matched: bool
+    overlap: float
+
+
+def _pose_array(p: Pose2D) -> FloatArray:
+    return np.array([p.x_m, p.y_m, p.theta_rad], dtype=np.float64)
+
+
+class ScanMatcher:
+    """Matches scans against its own likelihood field of every inserted scan."""
+
+    def __init__(self, config: ScanMatchConfig) -> None:
+        self.config = config
+        self.field: LikelihoodField | None = None
+        self.scans_inserted = 0
+
+    def _field_for(self, near: Pose2D) -> LikelihoodField:
+        if self.field is None:
+            self.field = LikelihoodField(
+                self.config.resolution_m, self.config.sigma_m, centre=(near.x_m, near.y_m)
+            )
+        return self.field
+
+    def point_weight(self, n_points: int) -> float:
+        """Weight of one point's squared residual: 1/sigma^2, shared by the effective count."""
+        cfg = self.config
+        share = min(1.0, cfg.effective_points / max(n_points, 1))
+        return share / (cfg.point_sigma * cfg.point_sigma)
+
+    def match(self, points: FloatArray, prior: Pose2D, prior_cov: FloatArray) -> MatchResult:
+        """Match robot-frame ``points`` near ``prior`` (with covariance ``prior_cov``)."""
+        cfg = self.config
+        prior_cov = np.asarray(prior_cov, dtype=np.float64)
+        if self.field is None or self.scans_inserted == 0 or points.shape[0] < cfg.min_points:
+            return MatchResult(prior, prior_cov, False, 0.0)
+        field = self.field
+        px = np.ascontiguousarray(points[:, 0], dtype=np.float64)
+        py = np.ascontiguousarray(points[:, 1], dtype=np.float64)
+        info: FloatArray = np.asarray(np.linalg.inv(prior_cov), dtype=np.float64)
+        wpt = self.point_weight(px.size)
+        args = (field.values, field.origin_x_m, field.origin_y_m, field.resolution_m, px, py)
+
+        half = max(1, round(cfg.search_xy_m / cfg.resolution_m))
+        n_coarse = max(0, int(cfg.search_theta_rad / cfg.coarse_theta_step_rad))
+        dth = np.arange(-n_coarse, n_coarse + 1, dtype=np.float64) * cfg.coarse_theta_step_rad
+        pr = (prior.x_m, prior.y_m, prior.theta_rad)
+        bx, by, bth, _ = search_window(*args, *pr, *pr, info, wpt, half, cfg.coarse_step_cells, dth)
+        # Fine pass around the coarse winner: one coarse stride each way at single-cell
+        # steps, fine headings across one coarse heading step each way.
+        n_fine = max(1, math.ceil(cfg.coarse_theta_step_rad / cfg.fine_theta_step_rad))
+        dth_f = np.arange(-n_fine, n_fine + 1, dtype=np.float64) * cfg.fine_theta_step_rad
+        fx, fy, fth, _ = search_window(*args, bx, by, bth, *pr, info, wpt, cfg.coarse_step_cells, 1, dth_f)
+        start = np.array([fx, fy, fth])
+        pose, hess, used = refine(*args, start, _pose_array(prior), info, wpt, iterations=cfg.gn_iterations)
+        try:
+            cov = np.linalg.inv(hess)
+        except np.linalg.LinAlgError:
+            cov = prior_cov
+        cov = 0.5 * (cov + cov.T)
+        return MatchResult(Pose2D(float(pose[0]), float(pose[1]), float(pose[2])), cov, True, used / px.size)
+
+    def insert(self, pose: Pose2D, points: FloatArray) -> None:
+        """Add robot-frame ``points`` seen from ``pose`` to the field."""
+        if points.shape[0] == 0:
+            return
+        field = self._field_for(pose)
+        c, s = math.cos(pose.theta_rad), math.sin(pose.theta_rad)
+        xs = pose.x_m + c * points[:, 0] - s * points[:, 1]
+        ys = pose.y_m + s * points[:, 0] + c * points[:, 1]
+        field.add_points(xs, ys)
+        self.scans_inserted += 1
