@@ -1,0 +1,309 @@
+// The map canvas: the occupancy grid in an offscreen canvas (one pixel per cell, palette
+// 0/205/254 as in the downloaded PGM), drawn scaled without smoothing; tile deltas are
+// written into the cell array and only their rectangle is repainted with putImageData.
+// Overlays: robot pose, trail, live scan, scale bar, edit preview. World frame: x right,
+// y up on screen (REP-103 seen from above).
+
+const TRAIL_MAX = 2000;
+const MIN_SCALE = 2; // pixels per metre
+const MAX_SCALE = 2000;
+
+/** The PGM palette: occupied (>= 65) black, free (<= 19) white, anything else grey. */
+export function cellShade(v) {
+  if (v < 0 || v > 100) return 205;
+  if (v >= 65) return 0;
+  if (v <= 19) return 254;
+  return 205;
+}
+
+export class MapView {
+  constructor(canvas, { onCursor } = {}) {
+    this.canvas = canvas;
+    this.ctx = canvas.getContext("2d");
+    this.onCursor = onCursor ?? (() => {});
+    this.grid = null; // {width, height, origin_x_m, origin_y_m, resolution_m, version, cells}
+    this.off = document.createElement("canvas");
+    this.offCtx = this.off.getContext("2d");
+    this.image = null;
+    this.scale = 40;
+    this.centre = { x: 0, y: 0 };
+    this.follow = true;
+    this.pose = null;
+    this.trail = [];
+    this.scan = null;
+    this.preview = null; // set by the revision editor: function(ctx, view)
+    this.dirty = true;
+    this.repaintedCells = 0; // cells written by the last grid update (for tests/diagnostics)
+    this.drag = null;
+    this.panEnabled = true;
+    this.installInput();
+    const loop = () => {
+      if (this.dirty) this.draw();
+      requestAnimationFrame(loop);
+    };
+    requestAnimationFrame(loop);
+  }
+
+  // ---- grid
+
+  setSnapshot(msg) {
+    this.grid = {
+      width: msg.width,
+      height: msg.height,
+      origin_x_m: msg.origin_x_m,
+      origin_y_m: msg.origin_y_m,
+      resolution_m: msg.resolution_m,
+      version: msg.map_version,
+      cells: msg.cells,
+    };
+    this.off.width = Math.max(1, msg.width);
+    this.off.height = Math.max(1, msg.height);
+    this.image = this.offCtx.createImageData(this.off.width, this.off.height);
+    this.paintRegion(0, 0, msg.width, msg.height);
+    this.offCtx.putImageData(this.image, 0, 0);
+    this.repaintedCells = msg.width * msg.height;
+    if (!this.pose) this.centre = { x: msg.origin_x_m + (msg.width * msg.resolution_m) / 2, y: msg.origin_y_m + (msg.height * msg.resolution_m) / 2 };
+    this.dirty = true;
+  }
+
+  /** Apply a MapTiles frame; returns false when its geometry does not match our snapshot. */
+  applyTiles(msg) {
+    const g = this.grid;
+    if (!g || g.width !== msg.width || g.height !== msg.height || g.origin_x_m !== msg.origin_x_m ||
+        g.origin_y_m !== msg.origin_y_m || g.resolution_m !== msg.resolution_m) {
+      return false;
+    }
+    let written = 0;
+    for (const t of msg.tiles) {
+      if (t.col0 + t.w > g.width || t.row0 + t.h > g.height) continue;
+      for (let r = 0; r < t.h; r++) {
+        g.cells.set(t.cells.subarray(r * t.w, (r + 1) * t.w), (t.row0 + r) * g.width + t.col0);
+      }
+      this.paintRegion(t.col0, t.row0, t.w, t.h);
+      // Canvas rows are flipped: grid row r is canvas row height-1-r.
+      const y = g.height - (t.row0 + t.h);
+      this.offCtx.putImageData(this.image, 0, 0, t.col0, y, t.w, t.h);
+      written += t.w * t.h;
+    }
+    g.version = msg.map_version;
+    this.repaintedCells = written;
+    this.dirty = true;
+    return true;
+  }
+
+  paintRegion(col0, row0, w, h) {
+    const g = this.grid;
+    const px = this.image.data;
+    for (let r = row0; r < row0 + h; r++) {
+      const y = g.height - 1 - r;
+      let src = r * g.width + col0;
+      let dst = (y * g.width + col0) * 4;
+      for (let c = 0; c < w; c++, src++, dst += 4) {
+        const s = cellShade(g.cells[src]);
+        px[dst] = s;
+        px[dst + 1] = s;
+        px[dst + 2] = s;
+        px[dst + 3] = 255;
+      }
+    }
+  }
+
+  /** The cell value at a world point, or null outside the map. */
+  cellAt(x_m, y_m) {
+    const g = this.grid;
+    if (!g) return null;
+    const c = Math.floor((x_m - g.origin_x_m) / g.resolution_m);
+    const r = Math.floor((y_m - g.origin_y_m) / g.resolution_m);
+    if (c < 0 || r < 0 || c >= g.width || r >= g.height) return null;
+    return g.cells[r * g.width + c];
+  }
+
+  // ---- robot overlays
+
+  setPose(p) {
+    this.pose = p;
+    const last = this.trail[this.trail.length - 1];
+    if (!last || Math.hypot(p.x_m - last.x, p.y_m - last.y) > 0.02) {
+      this.trail.push({ x: p.x_m, y: p.y_m });
+      if (this.trail.length > TRAIL_MAX) this.trail.splice(0, this.trail.length - TRAIL_MAX);
+    }
+    if (this.follow) this.centre = { x: p.x_m, y: p.y_m };
+    this.dirty = true;
+  }
+
+  setScan(msg) {
+    this.scan = msg;
+    this.dirty = true;
+  }
+
+  // ---- view transform
+
+  toScreen(x, y) {
+    return [(x - this.centre.x) * this.scale + this.canvas.width / 2, this.canvas.height / 2 - (y - this.centre.y) * this.scale];
+  }
+
+  toWorld(sx, sy) {
+    return [(sx - this.canvas.width / 2) / this.scale + this.centre.x, (this.canvas.height / 2 - sy) / this.scale + this.centre.y];
+  }
+
+  eventWorld(ev) {
+    const rect = this.canvas.getBoundingClientRect();
+    const k = this.canvas.width / rect.width;
+    return this.toWorld((ev.clientX - rect.left) * k, (ev.clientY - rect.top) * k);
+  }
+
+  zoomAt(factor, sx, sy) {
+    const [wx, wy] = this.toWorld(sx, sy);
+    this.scale = Math.min(MAX_SCALE, Math.max(MIN_SCALE, this.scale * factor));
+    const [nx, ny] = this.toWorld(sx, sy);
+    this.centre = { x: this.centre.x + wx - nx, y: this.centre.y + wy - ny };
+    this.dirty = true;
+  }
+
+  setFollow(on) {
+    this.follow = on;
+    if (on && this.pose) this.centre = { x: this.pose.x_m, y: this.pose.y_m };
+    this.dirty = true;
+  }
+
+  installInput() {
+    const c = this.canvas;
+    new ResizeObserver(() => this.resize()).observe(c);
+    c.addEventListener("wheel", (ev) => {
+      ev.preventDefault();
+      const rect = c.getBoundingClientRect();
+      const k = c.width / rect.width;
+      this.zoomAt(ev.deltaY < 0 ? 1.2 : 1 / 1.2, (ev.clientX - rect.left) * k, (ev.clientY - rect.top) * k);
+    }, { passive: false });
+    c.addEventListener("pointerdown", (ev) => {
+      if (!this.panEnabled || ev.button !== 0) return;
+      this.drag = { x: ev.clientX, y: ev.clientY, centre: { ...this.centre } };
+      c.setPointerCapture(ev.pointerId);
+    });
+    c.addEventListener("pointermove", (ev) => {
+      const [x, y] = this.eventWorld(ev);
+      this.onCursor(x, y, this.cellAt(x, y));
+      if (!this.drag) return;
+      const rect = c.getBoundingClientRect();
+      const k = c.width / rect.width / this.scale;
+      this.centre = { x: this.drag.centre.x - (ev.clientX - this.drag.x) * k, y: this.drag.centre.y + (ev.clientY - this.drag.y) * k };
+      if (this.follow) this.setFollowExternally(false);
+      this.dirty = true;
+    });
+    const end = () => { this.drag = null; };
+    c.addEventListener("pointerup", end);
+    c.addEventListener("pointercancel", end);
+  }
+
+  /** Called when a pan stops follow mode; main.js replaces it to update the checkbox. */
+  setFollowExternally(on) {
+    this.follow = on;
+  }
+
+  resize() {
+    const rect = this.canvas.getBoundingClientRect();
+    const w = Math.max(1, Math.round(rect.width * devicePixelRatio));
+    const h = Math.max(1, Math.round(rect.height * devicePixelRatio));
+    if (w !== this.canvas.width || h !== this.canvas.height) {
+      this.canvas.width = w;
+      this.canvas.height = h;
+      this.dirty = true;
+    }
+  }
+
+  // ---- drawing
+
+  draw() {
+    this.dirty = false;
+    const ctx = this.ctx;
+    const W = this.canvas.width;
+    const H = this.canvas.height;
+    ctx.setTransform(1, 0, 0, 1, 0, 0);
+    ctx.fillStyle = "#8a8f98";
+    ctx.fillRect(0, 0, W, H);
+    const g = this.grid;
+    if (g) {
+      ctx.imageSmoothingEnabled = false; // crisp cells
+      const [x0, y0] = this.toScreen(g.origin_x_m, g.origin_y_m + g.height * g.resolution_m);
+      const size = g.resolution_m * this.scale;
+      ctx.drawImage(this.off, x0, y0, g.width * size, g.height * size);
+    }
+    this.drawTrail(ctx);
+    this.drawScan(ctx);
+    this.drawRobot(ctx);
+    if (this.preview) this.preview(ctx, this);
+    this.drawScaleBar(ctx, W, H);
+  }
+
+  drawTrail(ctx) {
+    if (this.trail.length < 2) return;
+    ctx.strokeStyle = "rgba(30, 110, 230, 0.8)";
+    ctx.lineWidth = 2 * devicePixelRatio;
+    ctx.beginPath();
+    this.trail.forEach((p, i) => {
+      const [sx, sy] = this.toScreen(p.x, p.y);
+      if (i === 0) ctx.moveTo(sx, sy); else ctx.lineTo(sx, sy);
+    });
+    ctx.stroke();
+  }
+
+  drawScan(ctx) {
+    const s = this.scan;
+    if (!s) return;
+    const c = Math.cos(s.pose_theta_rad);
+    const n = Math.sin(s.pose_theta_rad);
+    ctx.fillStyle = "rgba(230, 40, 40, 0.9)";
+    const d = Math.max(2, 2 * devicePixelRatio);
+    for (let i = 0; i < s.count; i++) {
+      const px = s.points[2 * i];
+      const py = s.points[2 * i + 1];
+      const [sx, sy] = this.toScreen(s.pose_x_m + c * px - n * py, s.pose_y_m + n * px + c * py);
+      ctx.fillRect(sx - d / 2, sy - d / 2, d, d);
+    }
+  }
+
+  drawRobot(ctx) {
+    const p = this.pose;
+    if (!p) return;
+    const [sx, sy] = this.toScreen(p.x_m, p.y_m);
+    const len = Math.max(0.35 * this.scale, 10 * devicePixelRatio);
+    ctx.save();
+    ctx.translate(sx, sy);
+    ctx.rotate(-p.theta_rad); // screen y points down
+    ctx.fillStyle = "rgba(20, 160, 60, 0.9)";
+    ctx.strokeStyle = "#063";
+    ctx.lineWidth = 1.5 * devicePixelRatio;
+    ctx.beginPath();
+    ctx.moveTo(len, 0);
+    ctx.lineTo(-len * 0.6, len * 0.55);
+    ctx.lineTo(-len * 0.6, -len * 0.55);
+    ctx.closePath();
+    ctx.fill();
+    ctx.stroke();
+    ctx.restore();
+  }
+
+  drawScaleBar(ctx, W, H) {
+    // The longest 1/2/5 x 10^k metres that fits in 120 CSS pixels.
+    const maxM = (120 * devicePixelRatio) / this.scale;
+    const k = Math.pow(10, Math.floor(Math.log10(maxM)));
+    const m = [5, 2, 1].map((f) => f * k).find((v) => v <= maxM) ?? k;
+    const px = m * this.scale;
+    const x = 12 * devicePixelRatio;
+    const y = H - 14 * devicePixelRatio;
+    ctx.fillStyle = "rgba(255,255,255,0.8)";
+    ctx.fillRect(x - 4, y - 18 * devicePixelRatio, px + 8 + 60 * devicePixelRatio, 26 * devicePixelRatio);
+    ctx.strokeStyle = "#000";
+    ctx.lineWidth = 2 * devicePixelRatio;
+    ctx.beginPath();
+    ctx.moveTo(x, y - 6);
+    ctx.lineTo(x, y);
+    ctx.lineTo(x + px, y);
+    ctx.lineTo(x + px, y - 6);
+    ctx.stroke();
+    ctx.fillStyle = "#000";
+    ctx.font = `${12 * devicePixelRatio}px sans-serif`;
+    ctx.fillText(m >= 1 ? `${m} m` : `${Math.round(m * 100)} cm`, x + px + 6, y);
+    this.scaleBarMetres = m;
+  }
+}
