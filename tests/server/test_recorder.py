@@ -90,7 +90,9 @@ def test_raw_topics_round_trip_exactly_in_call_order(tmp_path: Path) -> None:
     assert kinds == [EncoderEvent, CompassEvent, ScanEvent] * 5
     for i in range(5):
         enc, comp, scan = events[3 * i : 3 * i + 3]
-        assert isinstance(enc, EncoderEvent) and isinstance(comp, CompassEvent) and isinstance(scan, ScanEvent)
+        assert isinstance(enc, EncoderEvent)
+        assert isinstance(comp, CompassEvent)
+        assert isinstance(scan, ScanEvent)
         assert (enc.sample.stamp_ns, enc.sample.left_count, enc.sample.right_count) == (
             10 * i,
             1000 * i - 5,
@@ -143,7 +145,8 @@ def test_file_carries_foxglove_schemas_and_json_side_channels(tmp_path: Path) ->
         "ir_counts": [3],
         "gps": [39.9, 116.3],
     }
-    assert bodies["/operator/commands"] == {"stamp_ns": 8, "type": "DriveCommand", "left_mps": 0.25, "right_mps": 0.2}
+    command = {"stamp_ns": 8, "type": "DriveCommand", "left_mps": 0.25, "right_mps": 0.2}
+    assert bodies["/operator/commands"] == command
 
 
 def test_start_refuses_to_overwrite_or_write_into_a_missing_folder(tmp_path: Path) -> None:
