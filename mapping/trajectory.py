@@ -1,0 +1,70 @@
+"""TUM trajectory files: ``t x y z qx qy qz qw``, one pose per line (loadable by evo).
+
+Timestamps are written as exact decimal seconds from the integer ns stamps (no float
+rounding), positions with full float precision, planar headings as a quaternion about z.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from pathlib import Path
+from typing import TextIO
+
+from mapping.logs.events import LogFormatError, ns_to_seconds_text, seconds_text_to_ns
+from mapping.types import Pose2D
+
+MAX_LINE_CHARS = 4096
+
+
+def tum_line(stamp_ns: int, pose: Pose2D) -> str:
+    """One TUM line (without the newline) for a planar pose."""
+    half = 0.5 * pose.theta_rad
+    return (
+        f"{ns_to_seconds_text(stamp_ns)} {pose.x_m!r} {pose.y_m!r} 0.0 "
+        f"0.0 0.0 {math.sin(half)!r} {math.cos(half)!r}"
+    )
+
+
+def write_tum(out: TextIO, trajectory: Iterable[tuple[int, Pose2D]]) -> int:
+    """Write ``(stamp_ns, T_world_robot)`` pairs to an open text file; return the line count."""
+    count = 0
+    for stamp_ns, pose in trajectory:
+        out.write(tum_line(stamp_ns, pose))
+        out.write("\n")
+        count += 1
+    return count
+
+
+def read_tum(path: str | Path) -> list[tuple[int, Pose2D]]:
+    """Read a TUM file (``#`` comments allowed) into ``(stamp_ns, Pose2D)`` pairs.
+
+    The heading is the rotation about z of the quaternion (3-D poses are projected).
+
+    Raises:
+        LogFormatError: a malformed line (names the file and the line).
+    """
+    path = Path(path)
+    poses: list[tuple[int, Pose2D]] = []
+    with path.open("r", encoding="utf-8", errors="replace") as f:
+        for lineno, line in enumerate(f, start=1):
+            where = f"{path}:{lineno}"
+            if len(line) > MAX_LINE_CHARS:
+                raise LogFormatError(f"{where}: line longer than {MAX_LINE_CHARS} characters")
+            tokens = line.split()
+            if not tokens or tokens[0].startswith("#"):
+                continue
+            if len(tokens) != 8:
+                raise LogFormatError(f"{where}: expected 8 fields (t x y z qx qy qz qw), got {len(tokens)}")
+            try:
+                stamp_ns = seconds_text_to_ns(tokens[0])
+                x, y, _, qx, qy, qz, qw = (float(t) for t in tokens[1:])
+            except ValueError as exc:
+                raise LogFormatError(f"{where}: not a number ({exc})") from exc
+            if not all(math.isfinite(v) for v in (x, y, qx, qy, qz, qw)):
+                raise LogFormatError(f"{where}: non-finite value")
+            if qx == qy == qz == qw == 0.0:
+                raise LogFormatError(f"{where}: zero quaternion")
+            yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+            poses.append((stamp_ns, Pose2D(x, y, yaw)))
+    return poses
