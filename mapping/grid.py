@@ -251,7 +251,7 @@ class OccupancyGrid:
             self.tiles_x,
         )
         tiles = frozenset(map(tuple, self._changed[:n_changed].tolist()))
-        if n_changed or grew:
+        if n_changed and not grew:  # a growth has bumped the version already
             self.version += 1
         self.dropped_points += dropped
         return ChangeSet(self.version, tiles, dropped, grew)  # type: ignore[arg-type]
@@ -274,10 +274,12 @@ class OccupancyGrid:
         xs = sx + ranges * np.cos(th + angles)
         ys = sy + ranges * np.sin(th + angles)
         res = self.resolution_m
-        gx_lo = (min(float(xs.min()), sx) - self.origin_x_m) / res
-        gx_hi = (max(float(xs.max()), sx) - self.origin_x_m) / res
-        gy_lo = (min(float(ys.min()), sy) - self.origin_y_m) / res
-        gy_hi = (max(float(ys.max()), sy) - self.origin_y_m) / res
+        # A small margin: numpy's and the kernel's cos/sin may differ in the last bit.
+        eps = 1e-6
+        gx_lo = (min(float(xs.min()), sx) - self.origin_x_m) / res - eps
+        gx_hi = (max(float(xs.max()), sx) - self.origin_x_m) / res + eps
+        gy_lo = (min(float(ys.min()), sy) - self.origin_y_m) / res - eps
+        gy_hi = (max(float(ys.max()), sy) - self.origin_y_m) / res + eps
         ts = self.tile_size
         left = math.ceil(-gx_lo / ts) if gx_lo < 0 else 0
         bottom = math.ceil(-gy_lo / ts) if gy_lo < 0 else 0
