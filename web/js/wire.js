@@ -75,12 +75,13 @@ export async function decodeBinary(buffer) {
       o += nbytes;
       tiles.push(t);
     }
+    if (o !== view.byteLength) throw new FrameError("trailing bytes after the last tile");
     return { type, ...g, tiles };
   }
   need(view, 4, 36);
   const count = view.getUint32(36, true);
   if (count > MAX_SCAN_POINTS) throw new FrameError("scan has too many points");
-  need(view, 40, count * 8);
+  if (view.byteLength !== 40 + count * 8) throw new FrameError("scan length does not match its point count");
   return {
     type,
     stamp_ns: Number(view.getBigInt64(4, true)),

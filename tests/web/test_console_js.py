@@ -1,0 +1,279 @@
+"""The console's JS modules in real headless Chromium against golden bytes and stubs.
+
+These run against a static copy of ``web/`` (no robot): the binary frame decoder against
+frames from ``server.protocol_binary.encode``, the map canvas' palette and in-place tile
+updates, and the teleop rules (deadman, fixed rate, stop on release/blur, no resume,
+gamepad). The end-to-end console tests against ``serve --sim`` are in test_console_e2e.py.
+"""
+
+from __future__ import annotations
+
+import base64
+import re
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+
+from server import protocol
+from server.protocol_binary import MapSnapshot, MapTiles, Tile, encode, scan_from_points
+from tests.util import REPO_ROOT
+
+pytestmark = pytest.mark.browser
+
+
+@pytest.fixture
+def page(browser: Any, static_site: str) -> Iterator[Any]:
+    ctx = browser.new_context()
+    pg = ctx.new_page()
+    pg.goto(f"{static_site}/__blank")
+    try:
+        yield pg
+    finally:
+        ctx.close()
+
+
+DECODE = """async (b64) => {
+  const { decodeBinary } = await import('/js/wire.js');
+  const bin = Uint8Array.from(atob(b64), (c) => c.charCodeAt(0));
+  try {
+    const m = await decodeBinary(bin.buffer);
+    const plain = (v) => (ArrayBuffer.isView(v) ? Array.from(v) : v);
+    const out = {};
+    for (const [k, v] of Object.entries(m)) {
+      out[k] = Array.isArray(v) ? v.map((t) => Object.fromEntries(Object.entries(t).map(([a, b]) => [a, plain(b)]))) : plain(v);
+    }
+    return out;
+  } catch (err) {
+    return { error: err.constructor.name + ': ' + err.message };
+  }
+}"""
+
+
+def decode_in_browser(page: Any, frame: bytes) -> dict[str, Any]:
+    result: dict[str, Any] = page.evaluate(DECODE, base64.b64encode(frame).decode())
+    return result
+
+
+def test_snapshot_golden_frame_decodes_to_the_same_cells(page: Any) -> None:
+    cells = np.array([[0, 100, -1, 0], [100, 0, 0, -1], [55, 5, 65, 19]], dtype=np.int8)
+    frame = encode(MapSnapshot(41, -1.25, 2.5, 0.05, 4, 3, cells.tobytes()))
+    m = decode_in_browser(page, frame)
+    assert m["type"] == "MapSnapshot" and m["map_version"] == 41
+    assert (m["origin_x_m"], m["origin_y_m"], m["resolution_m"]) == (-1.25, 2.5, 0.05)
+    assert (m["width"], m["height"]) == (4, 3)
+    assert m["cells"] == cells.ravel().tolist()
+
+
+def test_tiles_and_scan_golden_frames(page: Any) -> None:
+    t1 = Tile(0, 0, 0, 0, 2, 2, bytes([0, 100, 0xFF, 50]))
+    t2 = Tile(1, 0, 64, 0, 3, 1, bytes([1, 2, 3]))
+    m = decode_in_browser(page, encode(MapTiles(7, 0.0, 0.0, 0.1, 67, 2, (t1, t2))))
+    assert m["type"] == "MapTiles" and m["map_version"] == 7 and m["width"] == 67
+    assert [(t["tile_col"], t["col0"], t["w"], t["h"]) for t in m["tiles"]] == [(0, 0, 2, 2), (1, 64, 3, 1)]
+    assert m["tiles"][0]["cells"] == [0, 100, -1, 50] and m["tiles"][1]["cells"] == [1, 2, 3]
+    pts = np.array([[1.0, -0.5], [2.25, 3.0]], dtype=np.float32)
+    s = decode_in_browser(page, encode(scan_from_points(123456789012345, (1.5, -2.0, 0.75), pts)))
+    assert s["type"] == "Scan" and s["stamp_ns"] == 123456789012345 and s["count"] == 2
+    assert (s["pose_x_m"], s["pose_y_m"], s["pose_theta_rad"]) == (1.5, -2.0, 0.75)
+    assert s["points"] == pts.ravel().tolist()
+
+
+@pytest.mark.parametrize(
+    ("mutate", "error"),
+    [
+        (lambda f: f[:20], "truncated"),
+        (lambda f: bytes([9]) + f[1:], "unknown binary frame kind 9"),
+        (lambda f: f[:1] + bytes([2]) + f[2:], "unknown binary format 2"),
+        (lambda f: f[:44] + b"\x00garbage", ""),
+        (lambda f: f + b"\x00", ""),
+    ],
+)
+def test_bad_frames_are_refused(page: Any, mutate: Any, error: str) -> None:
+    frame = encode(MapSnapshot(1, 0.0, 0.0, 0.05, 3, 2, bytes(6)))
+    m = decode_in_browser(page, mutate(frame))
+    assert "error" in m and error in m["error"]
+    bad_tiles = encode(MapTiles(1, 0.0, 0.0, 0.1, 4, 4, (Tile(0, 0, 0, 0, 2, 2, bytes(4)),))) + b"x"
+    assert "trailing bytes" in decode_in_browser(page, bad_tiles)["error"]
+
+
+MAPVIEW = """async ([snap, tiles]) => {
+  const { MapView } = await import('/js/mapview.js');
+  const { decodeBinary } = await import('/js/wire.js');
+  const bin = (b64) => Uint8Array.from(atob(b64), (c) => c.charCodeAt(0)).buffer;
+  const canvas = document.createElement('canvas');
+  canvas.style.width = '200px'; canvas.style.height = '100px';
+  document.body.append(canvas);
+  const view = new MapView(canvas);
+  view.setSnapshot(await decodeBinary(bin(snap)));
+  const grey = () => Array.from(view.offCtx.getImageData(0, 0, view.off.width, view.off.height).data).filter((_, i) => i % 4 === 0);
+  const before = grey();
+  const ok = view.applyTiles(await decodeBinary(bin(tiles)));
+  return { before, after: grey(), ok, repainted: view.repaintedCells, smoothing: view.ctx.imageSmoothingEnabled,
+           cell: view.cellAt(0.25, 0.05) };
+}"""
+
+
+def test_map_canvas_palette_row_flip_and_in_place_tiles(page: Any) -> None:
+    cells = np.array([[0, 100, -1, 0], [100, 0, 0, -1]], dtype=np.int8)  # row 0 = lowest y
+    snap = encode(MapSnapshot(1, 0.0, 0.0, 0.1, 4, 2, cells.tobytes()))
+    tiles = encode(MapTiles(2, 0.0, 0.0, 0.1, 4, 2, (Tile(0, 0, 2, 0, 2, 1, bytes([100, 100])),)))
+    r = page.evaluate(MAPVIEW, [base64.b64encode(snap).decode(), base64.b64encode(tiles).decode()])
+    # Canvas row 0 is the map's top row (row 1); the PGM palette 0/205/254.
+    assert r["before"] == [0, 254, 254, 205, 254, 0, 205, 254]
+    assert r["after"] == [0, 254, 254, 205, 254, 0, 0, 0]
+    assert r["ok"] and r["repainted"] == 2 and r["cell"] == 100
+    mismatch = encode(MapTiles(3, 0.0, 0.0, 0.1, 8, 2, (Tile(0, 0, 0, 0, 1, 1, bytes([0])),)))
+    r2 = page.evaluate(MAPVIEW, [base64.b64encode(snap).decode(), base64.b64encode(mismatch).decode()])
+    assert not r2["ok"] and r2["after"] == r2["before"]
+
+
+def test_palette_thresholds_match_the_pgm_convention(page: Any) -> None:
+    shades = page.evaluate(
+        "async (vs) => { const { cellShade } = await import('/js/mapview.js'); return vs.map(cellShade); }",
+        [-1, 0, 19, 20, 50, 64, 65, 100, 101],
+    )
+    assert shades == [205, 254, 254, 205, 205, 205, 0, 0, 205]
+
+
+# --- teleop rules -------------------------------------------------------------------------
+
+TELEOP_SETUP = """async () => {
+  const { Teleop, SEND_HZ } = await import('/js/teleop.js');
+  window.sent = [];
+  window.canDrive = true;
+  window.estops = 0;
+  window.tp = new Teleop({
+    send: (m) => { window.sent.push({ ...m, t: performance.now() }); return true; },
+    canDrive: () => window.canDrive,
+    limits: () => ({ linear: 0.4, angular: 1.0 }),
+    onEStop: () => { window.estops++; },
+  });
+  return SEND_HZ;
+}"""
+
+
+def drives(page: Any) -> list[dict[str, Any]]:
+    return [m for m in page.evaluate("window.sent") if m["type"] == "Drive"]
+
+
+def wait_sent(page: Any, n: int) -> None:
+    page.wait_for_function(f"window.sent.length >= {n}", timeout=3000)
+
+
+def test_keyboard_drives_only_with_the_deadman_at_a_fixed_rate(page: Any) -> None:
+    hz = page.evaluate(TELEOP_SETUP)
+    assert 10 <= hz <= 20
+    page.keyboard.down("KeyW")
+    page.wait_for_timeout(300)
+    assert drives(page) == []  # W without the deadman: nothing
+    page.keyboard.down("Space")
+    wait_sent(page, 8)
+    sent = drives(page)
+    assert all(m["deadman"] and m["linear_mps"] == pytest.approx(0.2) and m["angular_radps"] == 0 for m in sent)
+    gaps = np.diff([m["t"] for m in sent])
+    assert 1000 / 20 * 0.5 < float(np.median(gaps)) < 1000 / 10 * 1.5
+    assert [m["seq"] for m in sent] == sorted({m["seq"] for m in sent})
+    page.keyboard.up("Space")
+    page.wait_for_function("window.sent.filter((m) => !m.deadman).length >= 3", timeout=3000)
+    n = len(drives(page))
+    page.wait_for_timeout(300)
+    after = drives(page)
+    assert not after[-1]["deadman"] and after[-1]["linear_mps"] == 0
+    assert len(after) == n  # after the stop burst, silence
+    page.keyboard.up("KeyW")
+
+
+def test_blur_stops_and_autorepeat_does_not_resume(page: Any) -> None:
+    page.evaluate(TELEOP_SETUP)
+    page.keyboard.down("Space")
+    page.keyboard.down("KeyA")
+    wait_sent(page, 3)
+    assert drives(page)[-1]["angular_radps"] == pytest.approx(0.5)
+    page.evaluate("window.dispatchEvent(new Event('blur'))")
+    page.evaluate("window.sent = []")
+    # the key is still physically down: its auto-repeat must not re-arm the deadman
+    page.evaluate("window.dispatchEvent(new KeyboardEvent('keydown', {code: 'Space', repeat: true}))")
+    page.wait_for_timeout(300)
+    assert all(not m["deadman"] for m in drives(page))
+    page.keyboard.up("Space")
+    page.keyboard.up("KeyA")
+
+
+def test_hidden_tab_and_lost_link_stop(page: Any) -> None:
+    page.evaluate(TELEOP_SETUP)
+    page.keyboard.down("Space")
+    page.keyboard.down("KeyW")
+    wait_sent(page, 3)
+    page.evaluate(
+        "Object.defineProperty(document, 'hidden', {value: true, configurable: true});"
+        "document.dispatchEvent(new Event('visibilitychange'))"
+    )
+    assert drives(page)[-1]["deadman"] is False
+    page.evaluate("window.sent = []")
+    page.wait_for_timeout(300)
+    assert all(not m["deadman"] for m in drives(page))
+    # link lost: the console calls releaseAll and canDrive turns false; nothing is sent
+    page.keyboard.up("Space")
+    page.keyboard.down("Space")
+    wait_sent(page, 2)
+    page.evaluate("window.canDrive = false; window.tp.releaseAll('link lost'); window.sent = []")
+    page.evaluate("window.canDrive = true")  # reconnected, Space still held
+    page.wait_for_timeout(300)
+    assert all(not m["deadman"] for m in drives(page))
+    page.keyboard.up("Space")
+    page.keyboard.up("KeyW")
+
+
+GAMEPAD_STUB = """
+window.__pad = { axes: [0, 0, 0, 0], pressed: new Set() };
+navigator.getGamepads = () => [{
+  id: 'stub pad', index: 0, connected: true, mapping: 'standard', timestamp: performance.now(),
+  axes: window.__pad.axes,
+  buttons: Array.from({ length: 17 }, (_, i) => ({ pressed: window.__pad.pressed.has(i), value: window.__pad.pressed.has(i) ? 1 : 0 })),
+}];
+"""
+
+
+def test_stubbed_gamepad_needs_its_deadman_and_has_an_estop(browser: Any, static_site: str) -> None:
+    ctx = browser.new_context()
+    ctx.add_init_script(GAMEPAD_STUB)
+    page = ctx.new_page()
+    try:
+        page.goto(f"{static_site}/__blank")
+        page.evaluate(TELEOP_SETUP)
+        page.evaluate("window.__pad.axes[1] = -1.0; window.__pad.axes[0] = 0.05")  # stick forward
+        page.wait_for_timeout(250)
+        assert drives(page) == []  # no deadman: nothing
+        page.evaluate("window.__pad.pressed.add(4)")
+        wait_sent(page, 3)
+        d = drives(page)[-1]
+        assert d["deadman"] and d["linear_mps"] == pytest.approx(0.2) and d["angular_radps"] == 0  # in the deadzone
+        page.evaluate("window.__pad.pressed.delete(4)")
+        page.wait_for_function("window.sent.length && !window.sent[window.sent.length - 1].deadman", timeout=3000)
+        page.evaluate("window.__pad.pressed.add(1)")
+        page.wait_for_function("window.estops === 1", timeout=3000)
+        # a deadman held across a link loss must be let go and pressed again
+        page.evaluate("window.__pad.pressed.add(4); window.tp.releaseAll('link lost'); window.sent = []")
+        page.wait_for_timeout(250)
+        assert all(not m["deadman"] for m in drives(page))
+        page.evaluate("window.__pad.pressed.delete(4)")
+        page.wait_for_timeout(150)
+        page.evaluate("window.__pad.pressed.add(4)")
+        page.wait_for_function("window.sent.some((m) => m.deadman)", timeout=3000)
+    finally:
+        ctx.close()
+
+
+# --- every server message type has a case ---------------------------------------------------
+
+
+def test_every_server_message_type_is_handled_by_the_console() -> None:
+    js = (REPO_ROOT / "web" / "js" / "main.js").read_text()
+    switch = js[js.index("switch (msg.type)") :]
+    cases = set(re.findall(r'case "([A-Za-z]+)":', switch))
+    assert set(protocol.MESSAGE_TYPES) <= cases, set(protocol.MESSAGE_TYPES) - cases
+    assert cases <= set(protocol.MESSAGE_TYPES), "a case for a type the server never sends"
+    default = switch[switch.index("default:") :]
+    assert default.split("\n")[1].strip().startswith("throw new Error(")

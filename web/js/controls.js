@@ -1,0 +1,89 @@
+// Buttons that send one command each: lease, e-stop, arms, cameras, stair mode, map save,
+// recording, map upload. Drive-only controls are hidden unless this tab holds the lease;
+// operator-only ones unless the user is an operator (the server enforces both anyway).
+import { api } from "./api.js";
+
+const $ = (id) => document.getElementById(id);
+const DEG = Math.PI / 180;
+
+export function installControls(send, { toast, onMapUploaded }) {
+  $("estop").addEventListener("click", () => send({ type: "EStop", reason: "console button" }));
+  $("estop-reset").addEventListener("click", () => send({ type: "EStopReset" }));
+  $("take-lease").addEventListener("click", () => send({ type: "TakeLease" }));
+  $("release-lease").addEventListener("click", () => send({ type: "ReleaseLease" }));
+  for (const b of document.querySelectorAll("[data-jog]")) {
+    const arm = b.dataset.arm;
+    const jog = Number(b.dataset.jog);
+    // Jog while held, like the seed's remote controller; letting go sends jog 0.
+    const stop = () => send({ type: "Arms", [`${arm}_jog`]: 0 });
+    b.addEventListener("pointerdown", () => send({ type: "Arms", [`${arm}_jog`]: jog }));
+    b.addEventListener("pointerup", stop);
+    b.addEventListener("pointerleave", (ev) => { if (ev.buttons) stop(); });
+  }
+  for (const b of document.querySelectorAll("[data-target]")) {
+    const arm = b.dataset.target;
+    b.addEventListener("click", () => {
+      const v = Number($(`${arm}-target`).value);
+      if (!Number.isFinite(v)) return toast("arm target must be a number of degrees");
+      send({ type: "Arms", [`${arm}_target_rad`]: v * DEG });
+    });
+  }
+  for (const b of document.querySelectorAll("[data-preset]")) {
+    b.addEventListener("click", () => send({ type: "Arms", preset: b.dataset.preset }));
+  }
+  for (const b of document.querySelectorAll("[data-camera]")) {
+    b.addEventListener("click", () => send({ type: "Camera", n: Number(b.dataset.camera) }));
+  }
+  $("stair-mode").addEventListener("change", (ev) => send({ type: "StairMode", on: ev.target.checked }));
+  $("save-map").addEventListener("click", () => send({ type: "SaveMap" }));
+  $("record-toggle").addEventListener("click", (ev) => {
+    send({ type: "Recording", action: ev.target.dataset.active === "1" ? "stop" : "start" });
+  });
+  $("logout").addEventListener("click", async () => {
+    try { await api("POST", "/api/logout"); } catch { /* going to the login page anyway */ }
+    location.href = "/login";
+  });
+  $("upload-form").addEventListener("submit", async (ev) => {
+    ev.preventDefault();
+    const file = $("upload-file").files[0];
+    if (!file) return toast("choose a PGM+YAML zip first");
+    const form = new FormData();
+    form.append("file", file);
+    $("upload-status").textContent = "uploading...";
+    try {
+      await api("POST", "/api/map", form);
+      $("upload-status").textContent = `uploaded ${file.name}`;
+      onMapUploaded?.();
+    } catch (err) {
+      $("upload-status").textContent = `upload refused: ${err.message}`;
+    }
+  });
+  const viser = $("viser");
+  $("view3d").addEventListener("toggle", (ev) => {
+    // Load the 3D view only when opened: it costs the robot CPU and bandwidth.
+    if (ev.target.open && !viser.src) viser.src = viser.dataset.src;
+  });
+}
+
+/** Show/hide controls by role and lease. */
+export function applyRole({ role, holdsLease, leaseFree }) {
+  const operator = role === "operator";
+  for (const el of document.querySelectorAll(".operator-only")) el.hidden = !operator;
+  for (const el of document.querySelectorAll(".drive-only")) el.hidden = !(operator && holdsLease);
+  $("take-lease").hidden = !operator || holdsLease;
+  $("take-lease").textContent = leaseFree ? "Take control" : "Take over";
+  $("release-lease").hidden = !holdsLease;
+}
+
+export function renderCamera(n) {
+  for (const b of document.querySelectorAll("[data-camera]")) {
+    b.classList.toggle("active", Number(b.dataset.camera) === n);
+  }
+}
+
+export function renderRecording(r) {
+  const b = $("record-toggle");
+  b.dataset.active = r.active ? "1" : "0";
+  b.textContent = r.active ? "Stop recording" : "Start recording";
+  $("record-state").textContent = r.active ? `recording to ${r.path ?? "?"}` : "";
+}

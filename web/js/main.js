@@ -1,0 +1,194 @@
+// The console page: wires the socket to the panels. One switch dispatches every server
+// message type (docs/websocket.md); its default throws so a new type cannot go unnoticed
+// (tests/web checks there is a case for each type in server/protocol.py MESSAGE_TYPES).
+import { Connection } from "./socket.js";
+import { MapView } from "./mapview.js";
+import { Teleop } from "./teleop.js";
+import { Plots } from "./plots.js";
+import { RevisionEditor } from "./revisions.js";
+import { installControls, applyRole, renderCamera, renderRecording } from "./controls.js";
+import { renderTelemetry, renderPose, renderDevices, renderSafety, addEvent } from "./telemetry.js";
+
+const $ = (id) => document.getElementById(id);
+
+const state = {
+  user: null,
+  role: null,
+  sessionId: null,
+  lease: { holder_user: null, holder_session: null },
+  safety: null,
+  mapInfo: null,
+  connected: false,
+  handled: {}, // message type -> count (diagnostics)
+};
+
+let toastTimer = null;
+function toast(text) {
+  const t = $("toast");
+  t.textContent = text;
+  t.hidden = false;
+  clearTimeout(toastTimer);
+  toastTimer = setTimeout(() => { t.hidden = true; }, 4000);
+}
+
+const holdsLease = () => state.sessionId !== null && state.lease.holder_session === state.sessionId;
+
+const view = new MapView($("map"), {
+  onCursor: (x, y, v) => {
+    const cell = v === null ? "outside map" : v < 0 ? "unknown" : `${v}%`;
+    $("cursor").textContent = `x ${x.toFixed(2)} m, y ${y.toFixed(2)} m (${cell})`;
+  },
+});
+view.setFollowExternally = (on) => { view.follow = on; $("follow").checked = on; };
+$("follow").addEventListener("change", (ev) => view.setFollow(ev.target.checked));
+$("zoom-in").addEventListener("click", () => view.zoomAt(1.5, view.canvas.width / 2, view.canvas.height / 2));
+$("zoom-out").addEventListener("click", () => view.zoomAt(1 / 1.5, view.canvas.width / 2, view.canvas.height / 2));
+
+const conn = new Connection({
+  onMessage: (msg) => {
+    try {
+      handle(msg);
+    } catch (err) {
+      console.error(err);
+      toast(String(err.message ?? err));
+    }
+  },
+  onState: (s, detail) => onLinkState(s, detail),
+  onDecodeError: (err) => toast(`bad frame from the robot: ${err.message}`),
+});
+
+const teleop = new Teleop({
+  send: (m) => conn.send(m),
+  canDrive: () => state.connected && holdsLease() && state.role === "operator",
+  limits: () => ({ linear: state.safety?.max_linear_mps ?? 0.3, angular: state.safety?.max_angular_radps ?? 0.6 }),
+  onEStop: () => conn.send({ type: "EStop", reason: "gamepad button" }),
+  onState: (s) => {
+    $("teleop-state").textContent = s.deadman
+      ? `driving (${s.source}): ${s.linear_mps.toFixed(2)} m/s, ${s.angular_radps.toFixed(2)} rad/s`
+      : `stopped${s.why ? ` (${s.why})` : ""}`;
+  },
+});
+teleop.attachJoystick($("joystick"), $("knob"));
+const speed = $("speed");
+const showSpeed = () => {
+  teleop.speed = Number(speed.value);
+  const lim = state.safety;
+  $("speed-out").textContent = lim
+    ? `max ${(teleop.speed * lim.max_linear_mps).toFixed(2)} m/s, ${(teleop.speed * lim.max_angular_radps).toFixed(2)} rad/s`
+    : `${Math.round(teleop.speed * 100)} % of the server limit`;
+};
+speed.addEventListener("input", showSpeed);
+showSpeed();
+addEventListener("gamepadconnected", (ev) => { $("gamepad").textContent = `gamepad: ${ev.gamepad.id}`; });
+addEventListener("gamepaddisconnected", () => { $("gamepad").textContent = "no gamepad"; });
+
+const plots = new Plots($("plot-speed"), $("plot-attitude"));
+const editor = new RevisionEditor(view, { toast, canEdit: () => state.role === "operator" });
+installControls((m) => {
+  if (!conn.send(m)) toast("not connected: command not sent");
+}, { toast, onMapUploaded: () => editor.refresh() });
+
+document.addEventListener("visibilitychange", () => {
+  conn.send({ type: "Visibility", visible: !document.hidden });
+});
+
+function onLinkState(s, detail) {
+  state.connected = s === "open";
+  const badge = $("conn");
+  badge.className = `badge conn-${s}`;
+  badge.textContent = s === "open" ? "online" : s === "connecting" ? "connecting..." : `offline (${detail})`;
+  if (s === "open") {
+    if (document.hidden) conn.send({ type: "Visibility", visible: false });
+    return;
+  }
+  teleop.releaseAll("link lost");
+  if (s === "closed") {
+    state.sessionId = null;
+    applyRole({ role: state.role, holdsLease: false, leaseFree: true });
+    // A refused handshake looks like any close: ask the API whether the session is gone.
+    fetch("/api/status", { credentials: "same-origin" }).then((r) => {
+      if (r.status === 401) location.href = "/login";
+    }).catch(() => {});
+  }
+}
+
+function refreshRole() {
+  applyRole({ role: state.role, holdsLease: holdsLease(), leaseFree: state.lease.holder_session === null });
+  const l = state.lease;
+  $("lease").textContent = l.holder_user === null ? "lease: free" : `lease: ${l.holder_user}${holdsLease() ? " (this tab)" : ""}`;
+}
+
+function handle(msg) {
+  state.handled[msg.type] = (state.handled[msg.type] ?? 0) + 1;
+  switch (msg.type) {
+    case "Hello":
+      state.user = msg.user;
+      state.role = msg.role;
+      state.sessionId = msg.session_id;
+      $("who").textContent = `${msg.user} (${msg.role})`;
+      document.body.dataset.role = msg.role;
+      if (view.grid) conn.send({ type: "Resume", map_version: view.grid.version });
+      refreshRole();
+      editor.refresh();
+      break;
+    case "LeaseState": {
+      const had = holdsLease();
+      state.lease = msg;
+      if (had && !holdsLease()) {
+        teleop.releaseAll("control taken over");
+        toast(`control now with ${msg.holder_user ?? "nobody"}`);
+      }
+      refreshRole();
+      break;
+    }
+    case "Pose":
+      view.setPose(msg);
+      renderPose(msg);
+      break;
+    case "Telemetry":
+      renderTelemetry(msg);
+      renderCamera(msg.camera);
+      $("stair-mode").checked = msg.stair_mode;
+      plots.onTelemetry(msg);
+      break;
+    case "DeviceHealth":
+      renderDevices(msg);
+      break;
+    case "SafetyState":
+      state.safety = msg;
+      renderSafety(msg);
+      $("estop-reset").disabled = !msg.estop;
+      showSpeed();
+      break;
+    case "SafetyEvent":
+      addEvent(msg);
+      break;
+    case "Error":
+      addEvent({ kind: "refused", message: `${msg.msg_type ?? "message"}${msg.seq === null || msg.seq === undefined ? "" : ` #${msg.seq}`}: ${msg.reason}`, user: null, stamp_ns: 1 });
+      if (msg.msg_type !== "Drive") toast(`refused: ${msg.reason}`);
+      break;
+    case "RecordingState":
+      renderRecording(msg);
+      break;
+    case "MapInfo":
+      state.mapInfo = msg;
+      $("map-meta").textContent = `${msg.width}x${msg.height} @ ${msg.resolution_m} m, v${msg.version}`;
+      break;
+    case "MapSnapshot":
+      view.setSnapshot(msg);
+      break;
+    case "MapTiles":
+      // A mismatch means the grid grew or a map was uploaded: a snapshot follows.
+      view.applyTiles(msg);
+      break;
+    case "Scan":
+      view.setScan(msg);
+      break;
+    default:
+      throw new Error(`unhandled server message type ${msg.type}`);
+  }
+}
+
+// Diagnostics for people (and the browser tests) poking at a live console.
+window.amr = { state, view, teleop, conn, editor };
+conn.start();
