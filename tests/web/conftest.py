@@ -60,7 +60,7 @@ def serve_in_thread(app: FastAPI) -> ThreadedServer:
     def run() -> None:
         async def main() -> None:
             task = asyncio.create_task(server.serve())
-            while not server.started and not task.done():
+            while not server.started and not task.done():  # noqa: ASYNC110 (uvicorn has only a flag)
                 await asyncio.sleep(5 * MS)
             started.set()
             await task

@@ -18,7 +18,7 @@ import pytest
 
 from server import protocol
 from server.protocol_binary import MapSnapshot, MapTiles, Tile, encode, scan_from_points
-from tests.util import REPO_ROOT
+from tests.util import MS, REPO_ROOT
 
 pytestmark = pytest.mark.browser
 
@@ -42,7 +42,8 @@ DECODE = """async (b64) => {
     const plain = (v) => (ArrayBuffer.isView(v) ? Array.from(v) : v);
     const out = {};
     for (const [k, v] of Object.entries(m)) {
-      out[k] = Array.isArray(v) ? v.map((t) => Object.fromEntries(Object.entries(t).map(([a, b]) => [a, plain(b)]))) : plain(v);
+      const plainTile = (t) => Object.fromEntries(Object.entries(t).map(([a, b]) => [a, plain(b)]));
+      out[k] = Array.isArray(v) ? v.map(plainTile) : plain(v);
     }
     return out;
   } catch (err) {
@@ -107,11 +108,11 @@ MAPVIEW = """async ([snap, tiles]) => {
   document.body.append(canvas);
   const view = new MapView(canvas);
   view.setSnapshot(await decodeBinary(bin(snap)));
-  const grey = () => Array.from(view.offCtx.getImageData(0, 0, view.off.width, view.off.height).data).filter((_, i) => i % 4 === 0);
+  const grey = () => Array.from(view.offCtx.getImageData(0, 0, view.off.width, view.off.height).data)
+    .filter((_, i) => i % 4 === 0);
   const before = grey();
   const ok = view.applyTiles(await decodeBinary(bin(tiles)));
-  return { before, after: grey(), ok, repainted: view.repaintedCells, smoothing: view.ctx.imageSmoothingEnabled,
-           cell: view.cellAt(0.25, 0.05) };
+  return { before, after: grey(), ok, repainted: view.repaintedCells, cell: view.cellAt(0.25, 0.05) };
 }"""
 
 
@@ -154,31 +155,41 @@ TELEOP_SETUP = """async () => {
 }"""
 
 
+WAIT_MS = 3000 * MS * 1000  # Playwright takes milliseconds
+
+
+def wait_ticks(page: Any, n: int) -> None:
+    """Wait for ``n`` more periods of the teleop send loop (no sleeping)."""
+    start = page.evaluate("window.tp.ticks")
+    page.wait_for_function(f"window.tp.ticks >= {start + n}", timeout=WAIT_MS)
+
+
 def drives(page: Any) -> list[dict[str, Any]]:
     return [m for m in page.evaluate("window.sent") if m["type"] == "Drive"]
 
 
 def wait_sent(page: Any, n: int) -> None:
-    page.wait_for_function(f"window.sent.length >= {n}", timeout=3000)
+    page.wait_for_function(f"window.sent.length >= {n}", timeout=WAIT_MS)
 
 
 def test_keyboard_drives_only_with_the_deadman_at_a_fixed_rate(page: Any) -> None:
     hz = page.evaluate(TELEOP_SETUP)
     assert 10 <= hz <= 20
     page.keyboard.down("KeyW")
-    page.wait_for_timeout(300)
+    wait_ticks(page, 5)
     assert drives(page) == []  # W without the deadman: nothing
     page.keyboard.down("Space")
     wait_sent(page, 8)
     sent = drives(page)
-    assert all(m["deadman"] and m["linear_mps"] == pytest.approx(0.2) and m["angular_radps"] == 0 for m in sent)
+    assert all(m["deadman"] and m["linear_mps"] == pytest.approx(0.2) for m in sent)
+    assert all(m["angular_radps"] == 0 for m in sent)
     gaps = np.diff([m["t"] for m in sent])
     assert 1000 / 20 * 0.5 < float(np.median(gaps)) < 1000 / 10 * 1.5
     assert [m["seq"] for m in sent] == sorted({m["seq"] for m in sent})
     page.keyboard.up("Space")
-    page.wait_for_function("window.sent.filter((m) => !m.deadman).length >= 3", timeout=3000)
+    page.wait_for_function("window.sent.filter((m) => !m.deadman).length >= 3", timeout=WAIT_MS)
     n = len(drives(page))
-    page.wait_for_timeout(300)
+    wait_ticks(page, 5)
     after = drives(page)
     assert not after[-1]["deadman"] and after[-1]["linear_mps"] == 0
     assert len(after) == n  # after the stop burst, silence
@@ -195,7 +206,7 @@ def test_blur_stops_and_autorepeat_does_not_resume(page: Any) -> None:
     page.evaluate("window.sent = []")
     # the key is still physically down: its auto-repeat must not re-arm the deadman
     page.evaluate("window.dispatchEvent(new KeyboardEvent('keydown', {code: 'Space', repeat: true}))")
-    page.wait_for_timeout(300)
+    wait_ticks(page, 5)
     assert all(not m["deadman"] for m in drives(page))
     page.keyboard.up("Space")
     page.keyboard.up("KeyA")
@@ -212,7 +223,7 @@ def test_hidden_tab_and_lost_link_stop(page: Any) -> None:
     )
     assert drives(page)[-1]["deadman"] is False
     page.evaluate("window.sent = []")
-    page.wait_for_timeout(300)
+    wait_ticks(page, 5)
     assert all(not m["deadman"] for m in drives(page))
     # link lost: the console calls releaseAll and canDrive turns false; nothing is sent
     page.keyboard.up("Space")
@@ -220,7 +231,7 @@ def test_hidden_tab_and_lost_link_stop(page: Any) -> None:
     wait_sent(page, 2)
     page.evaluate("window.canDrive = false; window.tp.releaseAll('link lost'); window.sent = []")
     page.evaluate("window.canDrive = true")  # reconnected, Space still held
-    page.wait_for_timeout(300)
+    wait_ticks(page, 5)
     assert all(not m["deadman"] for m in drives(page))
     page.keyboard.up("Space")
     page.keyboard.up("KeyW")
@@ -231,7 +242,10 @@ window.__pad = { axes: [0, 0, 0, 0], pressed: new Set() };
 navigator.getGamepads = () => [{
   id: 'stub pad', index: 0, connected: true, mapping: 'standard', timestamp: performance.now(),
   axes: window.__pad.axes,
-  buttons: Array.from({ length: 17 }, (_, i) => ({ pressed: window.__pad.pressed.has(i), value: window.__pad.pressed.has(i) ? 1 : 0 })),
+  buttons: Array.from({ length: 17 }, (_, i) => {
+    const on = window.__pad.pressed.has(i);
+    return { pressed: on, value: on ? 1 : 0 };
+  }),
 }];
 """
 
@@ -244,24 +258,25 @@ def test_stubbed_gamepad_needs_its_deadman_and_has_an_estop(browser: Any, static
         page.goto(f"{static_site}/__blank")
         page.evaluate(TELEOP_SETUP)
         page.evaluate("window.__pad.axes[1] = -1.0; window.__pad.axes[0] = 0.05")  # stick forward
-        page.wait_for_timeout(250)
+        wait_ticks(page, 4)
         assert drives(page) == []  # no deadman: nothing
         page.evaluate("window.__pad.pressed.add(4)")
         wait_sent(page, 3)
         d = drives(page)[-1]
-        assert d["deadman"] and d["linear_mps"] == pytest.approx(0.2) and d["angular_radps"] == 0  # in the deadzone
+        assert d["deadman"] and d["linear_mps"] == pytest.approx(0.2)
+        assert d["angular_radps"] == 0  # the stick's 0.05 sideways is inside the deadzone
         page.evaluate("window.__pad.pressed.delete(4)")
-        page.wait_for_function("window.sent.length && !window.sent[window.sent.length - 1].deadman", timeout=3000)
+        page.wait_for_function("window.sent.length && !window.sent.at(-1).deadman", timeout=WAIT_MS)
         page.evaluate("window.__pad.pressed.add(1)")
-        page.wait_for_function("window.estops === 1", timeout=3000)
+        page.wait_for_function("window.estops === 1", timeout=WAIT_MS)
         # a deadman held across a link loss must be let go and pressed again
         page.evaluate("window.__pad.pressed.add(4); window.tp.releaseAll('link lost'); window.sent = []")
-        page.wait_for_timeout(250)
+        wait_ticks(page, 4)
         assert all(not m["deadman"] for m in drives(page))
         page.evaluate("window.__pad.pressed.delete(4)")
-        page.wait_for_timeout(150)
+        wait_ticks(page, 2)
         page.evaluate("window.__pad.pressed.add(4)")
-        page.wait_for_function("window.sent.some((m) => m.deadman)", timeout=3000)
+        page.wait_for_function("window.sent.some((m) => m.deadman)", timeout=WAIT_MS)
     finally:
         ctx.close()
 

@@ -32,6 +32,7 @@ export class Teleop {
     this.pad = { armed: false, estopWasDown: false };
     this.speed = 0.5; // fraction of the server's limits (the slider)
     this.seq = 0;
+    this.ticks = 0; // send-loop iterations (lets tests wait for "n periods" without sleeping)
     this.stopsLeft = 0;
     this.last = { linear_mps: 0, angular_radps: 0, deadman: false, source: "none" };
     this.timer = setInterval(() => this.tick(), 1000 / SEND_HZ);
@@ -148,6 +149,7 @@ export class Teleop {
   }
 
   tick() {
+    this.ticks++;
     const lim = this.deps.limits();
     const inp = this.deps.canDrive() ? this.input() : null;
     if (inp) {
