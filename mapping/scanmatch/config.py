@@ -57,10 +57,32 @@ class ScanMatchConfig:
     odom_theta_per_m: float = 0.05
     odom_theta_min_rad: float = math.radians(1.0)
     insert_min_fraction: float = 0.3
+    keyframe_distance_m: float = 0.3
+    keyframe_angle_rad: float = math.radians(10.0)
+    local_keyframes: int = 30
+    edge_min_sigma_m: float = 0.01
+    edge_min_sigma_rad: float = math.radians(0.25)
+    loop_closure: bool = True
+    loop_every_keyframes: int = 1
+    loop_min_gap_keyframes: int = 40
+    loop_radius_m: float = 4.0
+    loop_submap_keyframes: int = 10
+    loop_search_xy_m: float = 1.5
+    loop_search_theta_rad: float = math.radians(15.0)
+    loop_min_score: float = 0.55
+    loop_max_sigma_m: float = 0.05
+    loop_min_sigma_m: float = 0.02
+    loop_min_sigma_rad: float = math.radians(0.5)
+    loop_cauchy_scale: float = 3.0
+    graph_iterations: int = 10
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
+            if f.name == "loop_closure":
+                if not isinstance(value, bool):
+                    raise ScanMatchConfigError(f"scanmatch.loop_closure: expected true/false, got {value!r}")
+                continue
             if not isinstance(value, int | float) or isinstance(value, bool) or not math.isfinite(value):
                 raise ScanMatchConfigError(f"scanmatch.{f.name}: expected a finite number, got {value!r}")
             if value < 0:

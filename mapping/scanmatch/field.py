@@ -150,3 +150,13 @@ class LikelihoodField:
             float(weight),
         )
         self.points_added += int(xs.size)
+
+    def mean_value(self, xs: FloatArray, ys: FloatArray) -> float:
+        """Mean field value at world points (nearest cell; outside the field counts 0)."""
+        if xs.size == 0:
+            return 0.0
+        c = np.floor((xs - self.origin_x_m) / self.resolution_m).astype(np.int64)
+        r = np.floor((ys - self.origin_y_m) / self.resolution_m).astype(np.int64)
+        inside = (c >= 0) & (c < self.width) & (r >= 0) & (r < self.height)
+        total = float(self.values[r[inside], c[inside]].sum())
+        return total / xs.size

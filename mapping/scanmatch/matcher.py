@@ -26,13 +26,16 @@ class MatchResult:
     ``pose`` is T_world_robot; ``covariance`` is 3x3 over (x_m, y_m, theta_rad) and
     includes the prior (so it never exceeds the prior's). ``matched`` is False when the
     scan had too few usable points or the map was empty: then ``pose`` is the prior.
-    ``overlap`` is the fraction of points that landed on mapped cells.
+    ``overlap`` is the fraction of points that landed on mapped cells; ``mean_score`` the
+    mean field value (0..1) under the points at ``pose``: near 1 when every point lies on
+    a mapped wall.
     """
 
     pose: Pose2D
     covariance: FloatArray
     matched: bool
     overlap: float
+    mean_score: float = 0.0
 
 
 def _pose_array(p: Pose2D) -> FloatArray:
@@ -60,9 +63,21 @@ class ScanMatcher:
         share = min(1.0, cfg.effective_points / max(n_points, 1))
         return share / (cfg.point_sigma * cfg.point_sigma)
 
-    def match(self, points: FloatArray, prior: Pose2D, prior_cov: FloatArray) -> MatchResult:
-        """Match robot-frame ``points`` near ``prior`` (with covariance ``prior_cov``)."""
+    def match(
+        self,
+        points: FloatArray,
+        prior: Pose2D,
+        prior_cov: FloatArray,
+        search_xy_m: float | None = None,
+        search_theta_rad: float | None = None,
+    ) -> MatchResult:
+        """Match robot-frame ``points`` near ``prior`` (with covariance ``prior_cov``).
+
+        The search window defaults to the configured one; loop closure passes a wider one.
+        """
         cfg = self.config
+        xy_m = cfg.search_xy_m if search_xy_m is None else search_xy_m
+        theta_rad = cfg.search_theta_rad if search_theta_rad is None else search_theta_rad
         prior_cov = np.asarray(prior_cov, dtype=np.float64)
         if self.field is None or self.scans_inserted == 0 or points.shape[0] < cfg.min_points:
             return MatchResult(prior, prior_cov, False, 0.0)
@@ -73,8 +88,8 @@ class ScanMatcher:
         wpt = self.point_weight(px.size)
         args = (field.values, field.origin_x_m, field.origin_y_m, field.resolution_m, px, py)
 
-        half = max(1, round(cfg.search_xy_m / cfg.resolution_m))
-        n_coarse = max(0, int(cfg.search_theta_rad / cfg.coarse_theta_step_rad))
+        half = max(1, round(xy_m / cfg.resolution_m))
+        n_coarse = max(0, int(theta_rad / cfg.coarse_theta_step_rad))
         dth = np.arange(-n_coarse, n_coarse + 1, dtype=np.float64) * cfg.coarse_theta_step_rad
         pr = (prior.x_m, prior.y_m, prior.theta_rad)
         bx, by, bth, _ = search_window(*args, *pr, *pr, info, wpt, half, cfg.coarse_step_cells, dth)
@@ -90,15 +105,23 @@ class ScanMatcher:
         except np.linalg.LinAlgError:
             cov = prior_cov
         cov = 0.5 * (cov + cov.T)
-        return MatchResult(Pose2D(float(pose[0]), float(pose[1]), float(pose[2])), cov, True, used / px.size)
+        result_pose = Pose2D(float(pose[0]), float(pose[1]), float(pose[2]))
+        score = field.mean_value(*_transform(result_pose, points))
+        return MatchResult(result_pose, cov, True, used / px.size, score)
 
     def insert(self, pose: Pose2D, points: FloatArray) -> None:
         """Add robot-frame ``points`` seen from ``pose`` to the field."""
         if points.shape[0] == 0:
             return
         field = self._field_for(pose)
-        c, s = math.cos(pose.theta_rad), math.sin(pose.theta_rad)
-        xs = pose.x_m + c * points[:, 0] - s * points[:, 1]
-        ys = pose.y_m + s * points[:, 0] + c * points[:, 1]
-        field.add_points(xs, ys)
+        field.add_points(*_transform(pose, points))
         self.scans_inserted += 1
+
+
+def _transform(pose: Pose2D, points: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Robot-frame points (N, 2) to world x and y arrays."""
+    c, s = math.cos(pose.theta_rad), math.sin(pose.theta_rad)
+    return (
+        pose.x_m + c * points[:, 0] - s * points[:, 1],
+        pose.y_m + s * points[:, 0] + c * points[:, 1],
+    )

@@ -1,0 +1,181 @@
+"""Keyframes, loop closures and pose-graph optimisation around the scan matcher.
+
+Each scan is matched against a local likelihood field built from the last few keyframes
+(so consecutive poses are consistent with each other). A scan becomes a keyframe when the
+robot has moved or turned enough since the last one; keyframes are the pose-graph nodes,
+joined by the tracked relative motion. Each new keyframe is also matched, with a wide
+search window, against a submap around the nearest old keyframe; a confident match adds
+a loop-closure edge and the graph is re-optimised. Every scan remembers its pose
+relative to its keyframe, so ``optimized_trajectory()`` returns all scans on the
+optimised graph.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from mapping.scanmatch.config import ScanMatchConfig
+from mapping.scanmatch.field import LikelihoodField
+from mapping.scanmatch.matcher import MatchResult, ScanMatcher
+from mapping.scanmatch.posegraph import Edge, PoseGraph
+from mapping.scanmatch.tracker import motion_covariance, rotate_covariance
+from mapping.types import FloatArray, Pose2D
+
+
+@dataclass(frozen=True, slots=True)
+class SlamStep:
+    """One processed scan: T_world_robot, its 3x3 covariance, and what happened."""
+
+    stamp_ns: int
+    pose: Pose2D
+    covariance: FloatArray
+    matched: bool
+    keyframe: bool
+    loop_closed: bool
+
+
+class GraphSlam:
+    """Scan-to-local-map tracking plus a loop-closing pose graph (see module docstring)."""
+
+    def __init__(self, config: ScanMatchConfig) -> None:
+        self.config = config
+        self.graph = PoseGraph(cauchy_scale=config.loop_cauchy_scale)
+        self._local = ScanMatcher(config)
+        self._kf_points: list[FloatArray] = []
+        # Per scan: (stamp_ns, keyframe index, pose relative to that keyframe).
+        self._scans: list[tuple[int, int, Pose2D]] = []
+        self._pose = Pose2D(0.0, 0.0, 0.0)
+        self._cov: FloatArray = np.zeros((3, 3))
+        self._last_odom: Pose2D | None = None
+        self._since_kf_cov: FloatArray = np.zeros((3, 3))
+        self._last_loop_kf = -(10**9)
+        self.loops_closed = 0
+        self.loops_tried = 0
+
+    @property
+    def pose(self) -> Pose2D:
+        """T_world_robot at the last scan (on the current graph)."""
+        return self._pose
+
+    @property
+    def last_odometry(self) -> Pose2D | None:
+        return self._last_odom
+
+    def optimized_trajectory(self) -> list[tuple[int, Pose2D]]:
+        """Every scan's (stamp_ns, T_world_robot) on the current, optimised graph."""
+        return [(stamp, self.graph.pose(k).compose(rel)) for stamp, k, rel in self._scans]
+
+    # -- tracking -----------------------------------------------------------------------
+
+    def step(self, stamp_ns: int, odometry_pose: Pose2D, points: FloatArray) -> SlamStep:
+        """Process one scan; ``points`` are robot-frame hits, shape (N, 2), metres."""
+        cfg = self.config
+        if self._last_odom is None:
+            self._pose = odometry_pose
+            self._last_odom = odometry_pose
+            self._add_keyframe(stamp_ns, odometry_pose, points, None)
+            return SlamStep(stamp_ns, odometry_pose, np.diag([1e-6, 1e-6, 1e-8]), False, True, False)
+        delta = odometry_pose.relative_to(self._last_odom)
+        prior = self._pose.compose(delta)
+        prior_cov = rotate_covariance(motion_covariance(cfg, delta), self._pose.theta_rad)
+        result = self._local.match(points, prior, prior_cov)
+        self._last_odom = odometry_pose
+        self._pose = result.pose
+        self._cov = result.covariance
+        last_kf = len(self.graph) - 1
+        kf_pose = self.graph.pose(last_kf)
+        rel = result.pose.relative_to(kf_pose)
+        # The local map is anchored on the keyframes, so the match covariance is already
+        # the uncertainty of the motion since the last keyframe.
+        self._since_kf_cov = rotate_covariance(result.covariance, -kf_pose.theta_rad)
+        is_kf = (
+            math.hypot(rel.x_m, rel.y_m) >= cfg.keyframe_distance_m
+            or abs(rel.theta_rad) >= cfg.keyframe_angle_rad
+        ) and points.shape[0] >= cfg.min_points
+        closed = False
+        if is_kf:
+            closed = self._add_keyframe(stamp_ns, result.pose, points, result)
+        else:
+            self._scans.append((stamp_ns, last_kf, rel))
+        return SlamStep(stamp_ns, self._pose, self._cov, result.matched, is_kf, closed)
+
+    def _add_keyframe(
+        self, stamp_ns: int, pose: Pose2D, points: FloatArray, result: MatchResult | None
+    ) -> bool:
+        cfg = self.config
+        k = self.graph.add_node(pose)
+        self._kf_points.append(np.ascontiguousarray(points, dtype=np.float64))
+        self._scans.append((stamp_ns, k, Pose2D(0.0, 0.0, 0.0)))
+        if k > 0:
+            prev = self.graph.pose(k - 1)
+            cov = self._since_kf_cov + np.diag(
+                [cfg.edge_min_sigma_m**2, cfg.edge_min_sigma_m**2, cfg.edge_min_sigma_rad**2]
+            )
+            self.graph.add_edge(Edge(k - 1, k, pose.relative_to(prev), np.asarray(np.linalg.inv(cov), dtype=np.float64)))
+        self._since_kf_cov = np.zeros((3, 3))
+        closed = False
+        if cfg.loop_closure and k - self._last_loop_kf >= cfg.loop_every_keyframes:
+            closed = self._try_loop(k)
+        self._rebuild_local()
+        return closed
+
+    def _rebuild_local(self) -> None:
+        """Local map = the last ``local_keyframes`` keyframes at their graph poses."""
+        cfg = self.config
+        k = len(self.graph) - 1
+        centre = self.graph.pose(k)
+        local = ScanMatcher(cfg)
+        local.field = LikelihoodField(
+            cfg.resolution_m, cfg.sigma_m, size_m=2.0 * cfg.max_range_m, centre=(centre.x_m, centre.y_m)
+        )
+        for i in range(max(0, k - cfg.local_keyframes + 1), k + 1):
+            local.insert(self.graph.pose(i), self._kf_points[i])
+        self._local = local
+
+    # -- loop closure -------------------------------------------------------------------
+
+    def _try_loop(self, k: int) -> bool:
+        cfg = self.config
+        poses = self.graph.poses_array()
+        old = poses[: max(0, k - cfg.loop_min_gap_keyframes)]
+        if old.shape[0] == 0:
+            return False
+        here = poses[k]
+        dist = np.hypot(old[:, 0] - here[0], old[:, 1] - here[1])
+        cand = int(np.argmin(dist))
+        if dist[cand] > cfg.loop_radius_m:
+            return False
+        self.loops_tried += 1
+        sub = ScanMatcher(cfg)
+        centre = self.graph.pose(cand)
+        sub.field = LikelihoodField(
+            cfg.resolution_m, cfg.sigma_m, size_m=2.0 * cfg.max_range_m, centre=(centre.x_m, centre.y_m)
+        )
+        lo = max(0, cand - cfg.loop_submap_keyframes)
+        hi = min(old.shape[0], cand + cfg.loop_submap_keyframes + 1)
+        for i in range(lo, hi):
+            sub.insert(self.graph.pose(i), self._kf_points[i])
+        guess = self.graph.pose(k)
+        wide = np.diag([cfg.loop_search_xy_m**2, cfg.loop_search_xy_m**2, cfg.loop_search_theta_rad**2])
+        result = sub.match(
+            self._kf_points[k], guess, wide * 100.0, cfg.loop_search_xy_m, cfg.loop_search_theta_rad
+        )
+        if not result.matched or result.mean_score < cfg.loop_min_score:
+            return False
+        sxy = math.sqrt(max(np.linalg.eigvalsh(result.covariance[:2, :2])))
+        if sxy > cfg.loop_max_sigma_m:
+            return False
+        # The submap is rigid in the world frame of node ``cand``: the closure is the
+        # matched pose of k seen from cand's current estimate.
+        z = result.pose.relative_to(centre)
+        floor = np.diag([cfg.loop_min_sigma_m**2] * 2 + [cfg.loop_min_sigma_rad**2])
+        info = np.asarray(np.linalg.inv(result.covariance + floor), dtype=np.float64)
+        self.graph.add_edge(Edge(cand, k, z, info, robust=True))
+        self.graph.optimize(iterations=cfg.graph_iterations)
+        self._last_loop_kf = k
+        self.loops_closed += 1
+        self._pose = self.graph.pose(k)
+        return True

@@ -1,0 +1,176 @@
+"""A 2D pose graph solved by sparse Gauss-Newton (scipy's sparse LU).
+
+Nodes are poses T_world_node; an edge (i, j, z, info) says "node j seen from node i is
+z" with information matrix ``info`` over (x_m, y_m, theta_rad) of the error
+``t2v(z^-1 (x_i^-1 x_j))``. Jacobians follow the standard least-squares formulation of
+graph SLAM (Grisetti et al., "A tutorial on graph-based SLAM", 2010). Node 0 is held
+fixed (the gauge). Edges flagged ``robust`` (loop closures) get a Cauchy weight, so one
+wrong closure bends the graph less than it would with plain least squares.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from mapping.types import FloatArray, Pose2D
+
+
+@dataclass(frozen=True, slots=True)
+class Edge:
+    """A relative-pose constraint: node ``j`` in the frame of node ``i`` is ``z``."""
+
+    i: int
+    j: int
+    z: Pose2D
+    info: FloatArray
+    robust: bool = False
+
+
+def _wrap(a: FloatArray) -> FloatArray:
+    out: FloatArray = (a + math.pi) % (2.0 * math.pi) - math.pi
+    return out
+
+
+class PoseGraph:
+    """Nodes, edges, and a Gauss-Newton optimiser over the node poses.
+
+    Args:
+        cauchy_scale: Mahalanobis scale of the Cauchy kernel applied to robust edges.
+    """
+
+    def __init__(self, cauchy_scale: float = 3.0) -> None:
+        self._poses: list[list[float]] = []
+        self.edges: list[Edge] = []
+        self.cauchy_scale = float(cauchy_scale)
+
+    def __len__(self) -> int:
+        return len(self._poses)
+
+    def add_node(self, pose: Pose2D) -> int:
+        """Add a node at ``pose``; returns its index."""
+        self._poses.append([pose.x_m, pose.y_m, pose.theta_rad])
+        return len(self._poses) - 1
+
+    def pose(self, i: int) -> Pose2D:
+        x, y, t = self._poses[i]
+        return Pose2D(x, y, t)
+
+    def poses_array(self) -> FloatArray:
+        """All node poses, shape (N, 3): x_m, y_m, theta_rad."""
+        return np.asarray(self._poses, dtype=np.float64).reshape(-1, 3)
+
+    def set_poses(self, poses: FloatArray) -> None:
+        self._poses = [[float(a), float(b), float(c)] for a, b, c in poses]
+
+    def add_edge(self, edge: Edge) -> None:
+        """Add a constraint; both nodes must exist and ``info`` must be 3x3 symmetric PSD."""
+        n = len(self._poses)
+        if not (0 <= edge.i < n and 0 <= edge.j < n) or edge.i == edge.j:
+            raise ValueError(f"edge ({edge.i}, {edge.j}) does not join two distinct nodes of {n}")
+        info = np.asarray(edge.info, dtype=np.float64)
+        if info.shape != (3, 3) or not np.all(np.isfinite(info)):
+            raise ValueError("edge information must be a finite 3x3 matrix")
+        self.edges.append(edge)
+
+    def _linearise(self, x: FloatArray) -> tuple[sp.csr_matrix, FloatArray, float]:
+        m = len(self.edges)
+        ii = np.fromiter((e.i for e in self.edges), dtype=np.int64, count=m)
+        jj = np.fromiter((e.j for e in self.edges), dtype=np.int64, count=m)
+        z = np.array([[e.z.x_m, e.z.y_m, e.z.theta_rad] for e in self.edges]).reshape(-1, 3)
+        info = np.stack([np.asarray(e.info, dtype=np.float64) for e in self.edges])
+        robust = np.fromiter((e.robust for e in self.edges), dtype=bool, count=m)
+
+        xi, xj = x[ii], x[jj]
+        ci, si = np.cos(xi[:, 2]), np.sin(xi[:, 2])
+        cz, sz = np.cos(z[:, 2]), np.sin(z[:, 2])
+        dx, dy = xj[:, 0] - xi[:, 0], xj[:, 1] - xi[:, 1]
+        # R_i^T (t_j - t_i), then R_z^T (that - t_z).
+        ax, ay = ci * dx + si * dy, -si * dx + ci * dy
+        bx, by = ax - z[:, 0], ay - z[:, 1]
+        err = np.empty((m, 3))
+        err[:, 0] = cz * bx + sz * by
+        err[:, 1] = -sz * bx + cz * by
+        err[:, 2] = _wrap(xj[:, 2] - xi[:, 2] - z[:, 2])
+
+        # A = d err / d x_i, B = d err / d x_j (each m x 3 x 3).
+        rzt = np.zeros((m, 2, 2))
+        rzt[:, 0, 0], rzt[:, 0, 1], rzt[:, 1, 0], rzt[:, 1, 1] = cz, sz, -sz, cz
+        rit = np.zeros((m, 2, 2))
+        rit[:, 0, 0], rit[:, 0, 1], rit[:, 1, 0], rit[:, 1, 1] = ci, si, -si, ci
+        drit = np.zeros((m, 2, 2))
+        drit[:, 0, 0], drit[:, 0, 1], drit[:, 1, 0], drit[:, 1, 1] = -si, ci, -ci, -si
+        rr = rzt @ rit
+        d = np.stack([dx, dy], axis=1)[:, :, None]
+        a = np.zeros((m, 3, 3))
+        b = np.zeros((m, 3, 3))
+        a[:, :2, :2] = -rr
+        a[:, :2, 2] = (rzt @ drit @ d)[:, :, 0]
+        a[:, 2, 2] = -1.0
+        b[:, :2, :2] = rr
+        b[:, 2, 2] = 1.0
+
+        chi2 = np.einsum("ka,kab,kb->k", err, info, err)
+        weight = np.ones(m)
+        c2 = self.cauchy_scale * self.cauchy_scale
+        weight[robust] = 1.0 / (1.0 + chi2[robust] / c2)
+        winfo = info * weight[:, None, None]
+        total = float(np.sum(np.where(robust, c2 * np.log1p(chi2 / c2), chi2)))
+
+        at = np.transpose(a, (0, 2, 1))
+        bt = np.transpose(b, (0, 2, 1))
+        h_ii = at @ winfo @ a
+        h_ij = at @ winfo @ b
+        h_jj = bt @ winfo @ b
+        we = (winfo @ err[:, :, None])[:, :, 0]
+        g_i = (at @ we[:, :, None])[:, :, 0]
+        g_j = (bt @ we[:, :, None])[:, :, 0]
+
+        n = x.shape[0]
+        r3 = np.arange(3)
+        rows_list, cols_list, vals_list = [], [], []
+        for blk, ra, ca in (
+            (h_ii, ii, ii),
+            (h_ij, ii, jj),
+            (np.transpose(h_ij, (0, 2, 1)), jj, ii),
+            (h_jj, jj, jj),
+        ):
+            rows_list.append((3 * ra[:, None, None] + r3[None, :, None]).repeat(3, axis=2).ravel())
+            cols_list.append((3 * ca[:, None, None] + r3[None, None, :]).repeat(3, axis=1).ravel())
+            vals_list.append(blk.ravel())
+        hess = sp.coo_matrix(
+            (np.concatenate(vals_list), (np.concatenate(rows_list), np.concatenate(cols_list))),
+            shape=(3 * n, 3 * n),
+        ).tocsr()
+        grad = np.zeros(3 * n)
+        np.add.at(grad, (3 * ii[:, None] + r3[None, :]).ravel(), g_i.ravel())
+        np.add.at(grad, (3 * jj[:, None] + r3[None, :]).ravel(), g_j.ravel())
+        return hess, grad, total
+
+    def optimize(self, iterations: int = 10, tolerance: float = 1e-6) -> float:
+        """Run Gauss-Newton in place; returns the final (robust) total chi-square.
+
+        Node 0 stays fixed. Stops when the largest update is below ``tolerance``.
+        """
+        if len(self._poses) < 2 or not self.edges:
+            return 0.0
+        x = self.poses_array()
+        n = x.shape[0]
+        total = 0.0
+        # Anchor node 0 with a stiff prior (the gauge freedom of a relative-only graph).
+        anchor = sp.coo_matrix((np.full(3, 1e12), (np.arange(3), np.arange(3))), shape=(3 * n, 3 * n))
+        for _ in range(iterations):
+            hess, grad, total = self._linearise(x)
+            step = spla.spsolve((hess + anchor).tocsc(), -grad)
+            if not np.all(np.isfinite(step)):
+                break
+            x = x + step.reshape(n, 3)
+            x[:, 2] = _wrap(x[:, 2])
+            if float(np.max(np.abs(step))) < tolerance:
+                break
+        self.set_poses(x)
+        return total

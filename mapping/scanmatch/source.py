@@ -1,0 +1,101 @@
+"""The ``scanmatch`` pose source: an inner odometry(+compass) source corrected by scans.
+
+The inner source gives the prior (its motion between scans) and the fallback (scans with
+too few hits keep the prior). Between scans, :attr:`pose` is the last corrected pose
+plus the inner source's motion since that scan, so the live pose never jumps back.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from mapping.frames import beams_to_laser_points, laser_to_robot
+from mapping.scanmatch.config import ScanMatchConfig
+from mapping.scanmatch.graph_slam import GraphSlam
+from mapping.types import Beams, CompassSample, EncoderSample, FloatArray, OdometryPoseSample, Pose2D
+
+if TYPE_CHECKING:
+    from mapping.frames import LaserMount
+    from mapping.grid import OccupancyGrid
+    from mapping.pose import PoseSource
+
+
+def beams_to_robot_points(beams: Beams, mount: LaserMount, config: ScanMatchConfig) -> FloatArray:
+    """Hit beams within the matcher's range limits, as robot-frame points (N, 2)."""
+    r = np.asarray(beams.ranges_m, dtype=np.float64)
+    keep = np.asarray(beams.hit, dtype=bool) & (r >= config.min_range_m) & (r <= config.max_range_m)
+    keep &= np.isfinite(r)
+    laser = beams_to_laser_points(beams)[keep]
+    return laser_to_robot(laser, mount)
+
+
+class ScanMatchSource:
+    """A :class:`mapping.pose.PoseSource` that scan-matches on top of ``inner``.
+
+    Args:
+        config: matcher settings.
+        inner: the prior, e.g. the fused odometry + compass source. It receives every
+            proprioceptive sample and every scan first.
+    """
+
+    def __init__(self, config: ScanMatchConfig, inner: PoseSource) -> None:
+        self.config = config
+        self.inner = inner
+        self.slam = GraphSlam(config)
+        # Trajectories of earlier sessions (before a ``set_pose`` re-anchor).
+        self._finished: list[tuple[int, Pose2D]] = []
+        self._start: Pose2D | None = None
+        self.last_covariance: FloatArray | None = None
+
+    def on_encoders(self, sample: EncoderSample) -> None:
+        self.inner.on_encoders(sample)
+
+    def on_odometry_pose(self, sample: OdometryPoseSample) -> None:
+        self.inner.on_odometry_pose(sample)
+
+    def on_compass(self, sample: CompassSample) -> None:
+        self.inner.on_compass(sample)
+
+    def on_scan(
+        self, beams: Beams, grid: OccupancyGrid, mount: LaserMount
+    ) -> tuple[Pose2D, FloatArray | None]:
+        """Match the scan; returns T_world_robot and its 3x3 covariance.
+
+        ``grid`` (the output map) is only passed on to ``inner``: the matcher keeps its
+        own likelihood fields at its working resolution.
+        """
+        inner_pose, _ = self.inner.on_scan(beams, grid, mount)
+        points = beams_to_robot_points(beams, mount, self.config)
+        if self._start is not None and self.slam.last_odometry is None:
+            # After a re-anchor, the first scan starts the new session at the given pose
+            # (the inner source was re-anchored to it as well).
+            inner_pose = self._start
+        step = self.slam.step(beams.stamp_ns, inner_pose, points)
+        self.last_covariance = step.covariance
+        return step.pose, step.covariance
+
+    @property
+    def pose(self) -> Pose2D:
+        """The last corrected pose plus the inner source's motion since that scan."""
+        last = self.slam.last_odometry
+        if last is None:
+            return self.inner.pose
+        return self.slam.pose.compose(self.inner.pose.relative_to(last))
+
+    def set_pose(self, pose: Pose2D) -> None:
+        """Re-anchor: start a new map and graph at ``pose`` (the old one is kept for
+        :meth:`optimized_trajectory`)."""
+        self._finished.extend(self.slam.optimized_trajectory())
+        self.slam = GraphSlam(self.config)
+        self.inner.set_pose(pose)
+        self._start = pose
+
+    def optimized_trajectory(self) -> list[tuple[int, Pose2D]]:
+        """Every scan's (stamp_ns, T_world_robot) after pose-graph optimisation.
+
+        Replay should write this instead of the live per-scan poses: loop closures move
+        past poses, and the live poses cannot be changed after they were emitted.
+        """
+        return self._finished + self.slam.optimized_trajectory()
