@@ -33,8 +33,8 @@ class TrackParams:
     encoder_ppr: int = 2000
     slip_left: float = 0.02
     slip_right: float = 0.04
-    turn_slip: float = 0.12
-    slip_walk_std: float = 0.01
+    turn_slip: float = 0.05
+    slip_walk_std: float = 0.004
     slip_walk_tau_s: float = 4.0
     speed_noise_std_mps: float = 0.01
     max_accel_mps2: float = 0.8
@@ -136,7 +136,7 @@ class SimRobot:
         self.left_speed_mps = _approach(self.left_speed_mps, self._cmd_left, max_dv)
         self.right_speed_mps = _approach(self.right_speed_mps, self._cmd_right, max_dv)
         if p.speed_noise_std_mps > 0.0 and (self.left_speed_mps or self.right_speed_mps):
-            nl, nr = self._rng.normal(0.0, p.speed_noise_std_mps, 2)
+            nl, nr = (float(n) for n in self._rng.normal(0.0, p.speed_noise_std_mps, 2))
             vl, vr = self.left_speed_mps + nl, self.right_speed_mps + nr
         else:
             vl, vr = self.left_speed_mps, self.right_speed_mps
@@ -166,7 +166,7 @@ class SimRobot:
         # Ornstein-Uhlenbeck: exact discretisation keeps the stationary std at slip_walk_std.
         a = math.exp(-dt_s / p.slip_walk_tau_s)
         s = p.slip_walk_std * math.sqrt(1.0 - a * a)
-        wl, wr = self._rng.normal(0.0, s, 2)
+        wl, wr = (float(w) for w in self._rng.normal(0.0, s, 2))
         self._slip_walk_left = a * self._slip_walk_left + wl
         self._slip_walk_right = a * self._slip_walk_right + wr
 

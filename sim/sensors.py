@@ -64,6 +64,21 @@ class SimLaser:
         lp = robot_pose.compose(self.params.mount)
         return self.world.raycast(lp.x_m, lp.y_m, self._angles + lp.theta_rad, self.params.max_range_m)
 
+    def true_hit_points(self, robot_pose: Pose2D, max_range_m: float) -> npt.NDArray[np.float64]:
+        """World (x, y) of the noise-free hits of steps 44..725 nearer than ``max_range_m``.
+
+        Each point is nudged a micrometre along its ray so it lies inside the wall cell
+        it struck (a ray stops on the cell's face).
+        """
+        d = self.true_ranges_m(robot_pose)
+        lp = robot_pose.compose(self.params.mount)
+        a = self._angles + lp.theta_rad
+        ok = np.isfinite(d) & (d < max_range_m)
+        ok[:URG_FIRST_VALID] = False
+        ok[URG_LAST_VALID + 1 :] = False
+        r = d[ok] + 1e-6
+        return np.stack([lp.x_m + r * np.cos(a[ok]), lp.y_m + r * np.sin(a[ok])], axis=1)
+
     def ranges_mm(self, robot_pose: Pose2D) -> npt.NDArray[np.uint32]:
         """One scan as the device encodes it: mm per step 0..768, error codes (< 20) where
         there is no valid distance."""

@@ -1,0 +1,76 @@
+"""sim-eval: JSON shape, sane scores on a short route, metrics that can fail, determinism."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from mapping.types import Pose2D
+from server.cli import main
+from sim.evaluate import map_scores, run_eval
+from sim.robot import TrackParams
+from sim.simulation import SimConfig, Simulation
+
+PERFECT = TrackParams(turn_slip=0.0, slip_walk_std=0.0, speed_noise_std_mps=0.0)
+
+
+def test_short_route_scores_are_sane() -> None:
+    result, mappers = run_eval(SimConfig(seed=3), sources=["odometry", "fused"], max_sim_s=20.0)
+    assert result.scans == 200
+    assert not result.route_done
+    assert 4.0 < result.distance_m < 6.5  # 0.3 m/s minus the start-up turn
+    assert set(result.ate_m) == {"encoders", "encoders+compass"}
+    assert all(0.0 <= v < 0.3 for v in result.ate_m.values())
+    assert 0.9 <= result.precision <= 1.0
+    assert 0.8 <= result.recall <= 1.0
+    assert set(mappers) == {"odometry", "fused"}
+
+
+def test_perfect_odometry_gives_near_zero_ate_and_a_clean_map() -> None:
+    result, _ = run_eval(
+        SimConfig(seed=1, tracks=PERFECT), sources=["odometry"], map_source="odometry", max_sim_s=30
+    )
+    assert result.ate_m["encoders"] < 0.01
+    assert result.precision > 0.97
+
+
+def test_map_scores_drop_when_the_map_is_misplaced() -> None:
+    config = SimConfig(seed=1, tracks=PERFECT)
+    _, mappers = run_eval(config, sources=["odometry"], map_source="odometry", max_sim_s=15)
+    sim = Simulation(config)
+    seen = sim.laser.true_hit_points(sim.true_pose(), 4.0)
+    start_inv = sim.true_pose().inverse()
+    good = map_scores(mappers["odometry"], sim, seen, start_inv)
+    shifted = map_scores(mappers["odometry"], sim, seen, Pose2D(0.6, 0.6, 0.0).compose(start_inv))
+    assert good[0] > 0.95 and good[1] > 0.8
+    assert shifted[0] < 0.5 and shifted[1] < 0.5
+
+
+def test_compass_fusion_beats_encoders_on_a_slipping_route() -> None:
+    result, _ = run_eval(SimConfig(seed=0), sources=["odometry", "fused"], max_sim_s=90)
+    assert result.ate_m["encoders+compass"] < result.ate_m["encoders"]
+
+
+def test_same_seed_same_scores() -> None:
+    a, _ = run_eval(SimConfig(seed=9), sources=["odometry"], map_source="odometry", max_sim_s=8)
+    b, _ = run_eval(SimConfig(seed=9), sources=["odometry"], map_source="odometry", max_sim_s=8)
+    assert a.ate_m == b.ate_m
+    assert (a.precision, a.recall) == (b.precision, b.recall)
+
+
+def test_cli_prints_one_json_object(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["sim-eval", "--json", "--duration", "6", "--seed", "2"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert {"encoders", "encoders+compass"} <= set(out["ate_m"])
+    assert all(isinstance(v, float) and math.isfinite(v) for v in out["ate_m"].values())
+    assert 0.0 <= out["map"]["precision"] <= 1.0
+    assert 0.0 <= out["map"]["recall"] <= 1.0
+    assert out["seed"] == 2
+    assert out["sim_s"] == pytest.approx(6.0)
+
+
+def test_cli_rejects_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["sim-eval", "--duration", "0"]) == 2
+    assert "--duration" in capsys.readouterr().err
