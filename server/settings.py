@@ -10,6 +10,7 @@ TOML layout (every key optional; see ``docs/http-api.md`` for an example)::
     [devices.laser]   url, mode ("GD"|"MD"), first_step, last_step, cluster
     [devices.compass] url, format ("nmea"|"hmr3000"|"xsens-mtdata"|"xsens-mtdata2")
     [devices.plc]     url, poll_hz, [devices.plc.registers] (the register map table)
+    [devices.infrared] bearings_rad (one per sensor, A/D register order), adc_bits, adc_vref_v
     [safety]       the fields of server.safety.SafetyConfig
     [auth]         allowed_origins, trusted_hosts, tls_cert, tls_key, session_max_age_s,
                    login_attempts_per_minute
@@ -69,11 +70,27 @@ class PlcSettings:
     registers: dict[str, Any] = field(default_factory=dict)
 
 
+def _default_ir_bearings() -> tuple[float, ...]:
+    # The ring of eight Sharp sensors: three front, one per side, three rear (degrees CCW).
+    return tuple(math.radians(d) for d in (30.0, 0.0, -30.0, 90.0, -90.0, 150.0, 180.0, -150.0))
+
+
+@dataclass(frozen=True)
+class InfraredSettings:
+    """The infrared ring read through the PLC: each sensor's bearing in the robot frame
+    (radians, in the order of the PLC's A/D registers) and the A/D converter."""
+
+    bearings_rad: tuple[float, ...] = field(default_factory=_default_ir_bearings)
+    adc_bits: int = 10
+    adc_vref_v: float = 5.0
+
+
 @dataclass(frozen=True)
 class DeviceSettings:
     laser: LaserSettings = field(default_factory=LaserSettings)
     compass: CompassSettings = field(default_factory=CompassSettings)
     plc: PlcSettings = field(default_factory=PlcSettings)
+    infrared: InfraredSettings = field(default_factory=InfraredSettings)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,148 @@
+"""The app factory: ``create_app(settings)`` and the lifespan that owns every resource.
+
+The lifespan builds, in order: auth (users file, session secret), the mapper (continuing
+the autosaved map when there is one), the map revisions, the map stream and hub, the robot
+runtime with its safety supervisor and lease, the devices (the simulator and emulators in
+sim mode, or the hardware links), the autosaver; and tears them down in reverse, saving the
+map last. Handlers reach them through ``app.state`` (``auth``, ``hub``, ``runtime``,
+``revisions``, ``autosaver``, ``settings``); there are no module globals.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import logging
+import time
+from collections.abc import AsyncIterator, Callable
+from pathlib import Path
+from typing import Any
+
+from fastapi import FastAPI
+from starlette.middleware.trustedhost import TrustedHostMiddleware
+
+from mapping.config import RobotConfig, robot_config_from_dict
+from mapping.mapper import Mapper
+from server.auth import Auth, UserStore, load_or_create_secret
+from server.hub import Hub
+from server.mapstream import MapStream
+from server.persistence import MAP_FILE, Autosaver, load_map
+from server.runtime import RobotRuntime
+from server.settings import Settings
+
+log = logging.getLogger("amr.app")
+
+USERS_FILE = "users.json"
+SECRET_FILE = "session.key"
+REVISIONS_FILE = "revisions.json"
+
+#: Starts the devices feeding a runtime inside an exit stack (see ``server.devices``).
+DeviceStarter = Callable[[Settings, RobotRuntime, contextlib.AsyncExitStack], Any]
+
+
+def robot_config(settings: Settings) -> RobotConfig:
+    """The mapping configuration from the ``[robot]`` table and the pose-source override."""
+    cfg = robot_config_from_dict(settings.robot)
+    if settings.server.pose_source is not None:
+        cfg = dataclasses.replace(cfg, pose_source=settings.server.pose_source)
+    return cfg
+
+
+def create_app(
+    settings: Settings,
+    *,
+    clock: Callable[[], int] = time.monotonic_ns,
+    start_devices: DeviceStarter | None = None,
+) -> FastAPI:
+    """Build the FastAPI app.
+
+    Args:
+        settings: everything configurable.
+        clock: monotonic ns clock for safety, sessions and rate limits.
+        start_devices: overrides ``server.devices.start_devices`` (benchmarks and tests
+            that feed the runtime directly).
+    """
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        state_dir = settings.state_dir
+        state_dir.mkdir(parents=True, exist_ok=True)
+        app.state.settings = settings
+        app.state.auth = Auth(
+            UserStore(state_dir / USERS_FILE),
+            load_or_create_secret(state_dir / SECRET_FILE),
+            settings.origins(),
+            secure_cookies=settings.tls,
+            session_max_age_s=settings.auth.session_max_age_s,
+            login_attempts_per_minute=settings.auth.login_attempts_per_minute,
+            clock=clock,
+        )
+        config = robot_config(settings)
+        grid = await asyncio.to_thread(load_map, state_dir / MAP_FILE, config.grid)
+        if grid is not None:
+            log.info("continuing the saved map (%dx%d cells)", grid.width, grid.height)
+        mapper = Mapper(config, grid)
+        revisions = _revision_store(state_dir / REVISIONS_FILE)
+        stream = MapStream(lambda: mapper.grid, revisions)
+        hub = Hub(stream)
+        runtime = RobotRuntime(mapper, hub, settings.safety, settings.devices.infrared, clock)
+        if revisions is not None:
+            revisions.on_change = lambda bounds: hub.map_changed(stream.tiles_in_bounds(bounds))
+        autosaver = Autosaver(
+            state_dir / MAP_FILE,
+            lambda: mapper.grid,
+            lambda: stream.version,
+            settings.persistence.autosave_period_s,
+        )
+        runtime.on_save_map = lambda: asyncio.get_running_loop().create_task(autosaver.save_now())
+        app.state.hub, app.state.runtime = hub, runtime
+        app.state.revisions, app.state.autosaver = revisions, autosaver
+        async with contextlib.AsyncExitStack() as stack:
+            if start_devices is None:
+                from server import devices
+
+                await devices.start_devices(settings, runtime, stack)
+            else:
+                await start_devices(settings, runtime, stack)
+            await runtime.start()
+            saver = asyncio.create_task(autosaver.run(), name="autosave")
+            try:
+                yield
+            finally:
+                saver.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await saver
+                await runtime.stop()
+                for ch in list(hub.clients.values()):
+                    ch.close()
+        # Devices are closed; save last so the file holds everything integrated.
+        await autosaver.save_now()
+
+    app = FastAPI(
+        title="amr-console",
+        version="0.1.0",
+        summary="Onboard server of a tracked mobile robot: live map, teleop, safety.",
+        lifespan=lifespan,
+    )
+    app.add_middleware(TrustedHostMiddleware, allowed_hosts=list(settings.hosts()))
+
+    from server import routes_api, routes_map, routes_pages, ws
+
+    app.include_router(routes_api.router)
+    app.include_router(routes_map.router)
+    with contextlib.suppress(ImportError):
+        from server import routes_revisions
+
+        app.include_router(routes_revisions.router)
+    app.include_router(ws.router)
+    app.include_router(routes_pages.router)
+    return app
+
+
+def _revision_store(path: Path) -> Any:
+    try:
+        from server.revisions import RevisionStore
+    except ImportError:  # the revisions backend is optional
+        return None
+    return RevisionStore(path)

@@ -1,0 +1,452 @@
+"""The robot runtime: sensor data -> pose -> mapper -> hub, and commands -> safety -> PLC.
+
+:class:`RobotRuntime` is the drivers' listener (``on_scan``, ``on_compass``,
+``on_telemetry``, ``on_state``) and the safety supervisor's listener. Everything runs on the
+event loop thread: drivers call back on it, websocket handlers call :meth:`handle` on it.
+
+Timing: a control loop calls ``SafetySupervisor.tick`` at ``control_hz`` (50 Hz) and writes
+the result to the PLC; an accepted drive command is ticked and written at once (the PLC
+driver sends it immediately when it can, so command -> register does not wait for a poll).
+State topics are published at fixed rates (pose 20 Hz, telemetry 10 Hz, health 1 Hz and on
+change), the map and scan as each scan is integrated.
+
+Which devices feed it (real hardware or the simulator's emulators) is decided in
+``server.devices``; the runtime never knows.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from drivers.infrared import AdcConfig, counts_to_reading
+from drivers.state import DeviceState, LinkState
+from mapping.frames import beams_to_laser_points, laser_to_robot
+from mapping.mapper import Mapper
+from mapping.preprocess import preprocess_urg
+from mapping.types import CompassSample, EncoderSample, Pose2D
+from server import protocol as p
+from server import protocol_binary as pb
+from server.hub import ClientChannel, Hub
+from server.lease import ControlLease
+from server.safety import SafetyConfig, SafetyEvent, SafetySupervisor, TrackCommand
+from server.settings import InfraredSettings
+
+log = logging.getLogger("amr.runtime")
+
+#: Arm presets (front, rear) in radians: flat on the ground, raised to climb, lowered to descend.
+ARM_PRESETS: dict[str, tuple[float, float]] = {
+    "flat": (0.0, 0.0),
+    "stairs_up": (math.radians(35.0), math.radians(-10.0)),
+    "stairs_down": (math.radians(-20.0), math.radians(30.0)),
+}
+
+
+class PlcOutput(Protocol):
+    """The command side of ``drivers.plc_driver.PlcDriver`` the runtime uses."""
+
+    def set_tracks(self, left_mps: float, right_mps: float) -> None: ...
+
+    def set_heartbeat(self, running: bool) -> None: ...
+
+    def set_enabled(self, enabled: bool) -> None: ...
+
+    def set_arms(
+        self,
+        front_target_rad: float | None,
+        rear_target_rad: float | None,
+        front_jog: int = 0,
+        rear_jog: int = 0,
+    ) -> None: ...
+
+    def set_camera(self, n: int) -> None: ...
+
+
+class Recorder(Protocol):
+    """What the runtime needs of ``server.recorder.Recorder`` (optional)."""
+
+    def stop(self) -> None: ...
+
+
+@dataclass(slots=True)
+class _Latest:
+    left_mps: float = math.nan
+    right_mps: float = math.nan
+    front_arm_rad: float = math.nan
+    rear_arm_rad: float = math.nan
+    ir: tuple[p.IrDistance, ...] = ()
+    pitch_rad: float = math.nan
+    roll_rad: float = math.nan
+    gps: p.GpsFix | None = None
+    camera: int = 1
+
+
+class RobotRuntime:
+    """Wires mapper, hub, safety and the PLC together. Create, ``await start()``, ``await stop()``.
+
+    Args:
+        mapper: the live mapper (possibly continuing a restored map).
+        hub: the websocket fan-out.
+        safety_config: limits for the safety supervisor this runtime owns (``.safety``;
+            the control lease is ``.lease``); both report their events to this runtime.
+        infrared: IR bearings and A/D config.
+        clock: monotonic ns clock (the supervisor must use the same one).
+        control_hz: safety tick rate.
+    """
+
+    def __init__(
+        self,
+        mapper: Mapper,
+        hub: Hub,
+        safety_config: SafetyConfig,
+        infrared: InfraredSettings,
+        clock: Callable[[], int] = time.monotonic_ns,
+        control_hz: float = 50.0,
+        pose_hz: float = 20.0,
+        telemetry_hz: float = 10.0,
+    ) -> None:
+        self.mapper = mapper
+        self.hub = hub
+        self.safety = SafetySupervisor(safety_config, clock, self)
+        self.lease = ControlLease(clock, self)
+        self._ir_bearings = infrared.bearings_rad
+        self._adc = AdcConfig(infrared.adc_bits, infrared.adc_vref_v)
+        self._clock = clock
+        self._periods = (1.0 / control_hz, 1.0 / pose_hz, 1.0 / telemetry_hz)
+        self.plc: PlcOutput | None = None
+        self.devices: dict[str, DeviceState] = {}
+        self._ever_connected: set[str] = set()
+        self._latest = _Latest()
+        self._last_cmd = TrackCommand(0.0, 0.0, False, True)
+        self._last_safety: p.SafetyState | None = None
+        self._pose_stamp_ns = 0
+        self._tasks: list[asyncio.Task[None]] = []
+        self.recording: p.RecordingState = p.RecordingState(False, None)
+        self.on_save_map: Callable[[], Any] | None = None
+        self.on_recording: Callable[[str], str | None] | None = None
+        self.scan_listeners: list[Callable[[int], None]] = []  # benchmarks: called after each scan
+        self.plc_write_listeners: list[Callable[[TrackCommand], None]] = []
+        self.scans_integrated = 0
+        self.scan_errors = 0
+        self.sim: Any = None  # the simulated robot in sim mode (fault hooks, ground truth)
+        self.recorder: Any = None  # a server.recorder.Recorder while recording
+
+    # ------------------------------------------------------------------ lifecycle
+    async def start(self) -> None:
+        """Start the control and publishing loops."""
+        self._publish_lease()
+        self._publish_safety(force=True)
+        self._publish_health()
+        self.hub.publish("RecordingState", p.encode_json(self.recording))
+        control, pose, telemetry = self._periods
+        self._tasks = [
+            asyncio.create_task(self._every(control, self._control_step), name="control"),
+            asyncio.create_task(self._every(pose, self._publish_pose), name="pose"),
+            asyncio.create_task(self._every(telemetry, self._publish_telemetry), name="telemetry"),
+            asyncio.create_task(self._every(1.0, self._publish_health), name="health"),
+        ]
+
+    async def stop(self) -> None:
+        """Stop the loops and command the tracks to zero with the heartbeat stopped."""
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await t
+        self._tasks = []
+        self.safety.estop(None, "server shutting down")
+        self._apply(self.safety.tick())
+
+    async def _every(self, period_s: float, step: Callable[[], None]) -> None:
+        loop = asyncio.get_running_loop()
+        next_t = loop.time()
+        while True:
+            try:
+                step()
+            except Exception:  # a bug in one step must not stop the control loop
+                log.exception("runtime step %s failed", getattr(step, "__name__", step))
+            next_t += period_s
+            delay = next_t - loop.time()
+            if delay < -period_s:  # fell behind (loop was busy): do not burst to catch up
+                next_t = loop.time()
+                delay = 0.0
+            await asyncio.sleep(max(0.0, delay))
+
+    # ------------------------------------------------------------------ PLC side
+    def attach_plc(self, plc: PlcOutput | None) -> None:
+        self.plc = plc
+
+    def _apply(self, cmd: TrackCommand) -> None:
+        self._last_cmd = cmd
+        if self.plc is not None:
+            self.plc.set_enabled(cmd.enabled)
+            self.plc.set_heartbeat(cmd.heartbeat)
+            self.plc.set_tracks(cmd.left_mps, cmd.right_mps)
+        for cb in self.plc_write_listeners:
+            cb(cmd)
+
+    def _control_step(self) -> None:
+        self._apply(self.safety.tick())
+        self._publish_safety()
+
+    # ------------------------------------------------------------------ driver listener
+    def on_scan(self, msg: Any) -> None:
+        """A ``LaserScanMsg``: preprocess, integrate, stream map tiles, pose and scan."""
+        try:
+            beams = preprocess_urg(
+                msg.ranges_mm, msg.first_step, msg.cluster, msg.host_stamp_ns, self.mapper.config.preprocess
+            )
+            update = self.mapper.on_scan(beams)
+        except ValueError as exc:
+            self.scan_errors += 1
+            log.warning("scan refused: %s", exc)
+            return
+        self.scans_integrated += 1
+        change = update.change
+        self.hub.map_changed(change.tiles, change.grew)
+        pose = update.pose
+        self._pose_stamp_ns = update.stamp_ns
+        pts = beams_to_laser_points(beams)[np.asarray(beams.hit, dtype=bool)]
+        robot_pts = laser_to_robot(pts, self.mapper.config.laser_mount) if len(pts) else pts
+        scan = pb.scan_from_points(update.stamp_ns, (pose.x_m, pose.y_m, pose.theta_rad), robot_pts)
+        self.hub.publish("Scan", pb.encode(scan))
+        self._publish_pose()
+        for cb in self.scan_listeners:
+            cb(update.stamp_ns)
+
+    def on_compass(self, msg: Any) -> None:
+        """A ``CompassMsg``: feed the mapper (heading) and the tip guard (pitch, roll)."""
+        self.mapper.on_compass(CompassSample(msg.host_stamp_ns, msg.yaw_rad, msg.pitch_rad, msg.roll_rad))
+        self._latest.pitch_rad = msg.pitch_rad
+        self._latest.roll_rad = msg.roll_rad
+        self.safety.on_attitude(msg.pitch_rad, msg.roll_rad)
+
+    def on_telemetry(self, t: Any) -> None:
+        """A ``PlcTelemetry``: encoders to the mapper, infrared to the guard, the rest shown."""
+        self.mapper.on_encoders(EncoderSample(t.host_stamp_ns, t.left_count, t.right_count))
+        lat = self._latest
+        lat.left_mps, lat.right_mps = t.left_speed_mps, t.right_speed_mps
+        lat.front_arm_rad, lat.rear_arm_rad = t.front_arm_rad, t.rear_arm_rad
+        lat.camera = int(t.camera) if 1 <= int(t.camera) <= 3 else lat.camera
+        ir: list[p.IrDistance] = []
+        distances: list[float | None] = []
+        for i, bearing in enumerate(self._ir_bearings):
+            counts = t.ir_counts[i] if i < len(t.ir_counts) else None
+            try:
+                reading = counts_to_reading(int(counts), self._adc) if counts is not None else None
+            except ValueError:
+                reading = None
+            if reading is None:
+                ir.append(p.IrDistance(bearing, None, "unknown"))
+                distances.append(None)
+                continue
+            ir.append(p.IrDistance(bearing, reading.distance_m, reading.status))
+            # "too near" is an obstacle closer than the sensor can measure: treat it as 0 m.
+            distances.append(0.0 if reading.status == "too_near" else reading.distance_m)
+        lat.ir = tuple(ir)
+        self.safety.on_ir(distances, self._ir_bearings)
+        gps = getattr(t, "gps", None)
+        if gps is not None and getattr(gps, "valid", False):
+            lat.gps = p.GpsFix(gps.latitude_deg, gps.longitude_deg, gps.fix_quality, gps.satellites or 0)
+
+    def on_state(self, state: DeviceState) -> None:
+        """A driver's health: shown in the console; a laser or PLC fault stops the tracks."""
+        previous = self.devices.get(state.name)
+        self.devices[state.name] = state
+        if state.link == LinkState.CONNECTED:
+            self._ever_connected.add(state.name)
+        if state.name in ("laser", "plc"):
+            faulted = state.link == LinkState.FAULTED or (
+                state.link != LinkState.CONNECTED and state.name in self._ever_connected
+            )
+            self.safety.on_device_fault(state.name, faulted)
+            self._publish_safety()
+        if previous is None or previous.link != state.link or previous.last_error != state.last_error:
+            self._publish_health()
+
+    def on_safety_event(self, event: SafetyEvent) -> None:
+        """Every safety event is logged and streamed (queued in full)."""
+        log.info("safety %s: %s (user %s)", event.kind, event.message, event.user)
+        self.hub.publish_event(
+            p.encode_json(p.SafetyEvent(event.stamp_ns, event.kind, event.message, event.user))
+        )
+
+    # ------------------------------------------------------------------ publishing
+    @property
+    def pose(self) -> Pose2D:
+        return self.mapper.pose
+
+    def _publish_pose(self) -> None:
+        pose = self.mapper.pose
+        stamp = self._pose_stamp_ns or self._clock()
+        self.hub.publish("Pose", p.encode_json(p.Pose(pose.x_m, pose.y_m, pose.theta_rad, stamp)))
+
+    def safety_message(self) -> p.SafetyState:
+        st = self.safety.state
+        cfg = self.safety.config
+        return p.SafetyState(
+            estop=st.estop,
+            reasons=st.reasons,
+            stair_mode=st.stair_mode,
+            max_linear_mps=st.max_linear_mps,
+            max_angular_radps=st.max_angular_radps,
+            watchdog_s=cfg.watchdog_s,
+            ir_stop_distance_m=cfg.ir_stop_distance_m,
+            pitch_limit_rad=st.pitch_limit_rad,
+            roll_limit_rad=st.roll_limit_rad,
+        )
+
+    def _publish_safety(self, force: bool = False) -> None:
+        msg = self.safety_message()
+        if force or msg != self._last_safety:
+            self._last_safety = msg
+            self.hub.publish("SafetyState", p.encode_json(msg))
+
+    def telemetry_message(self) -> p.Telemetry:
+        lat, cmd, st = self._latest, self._last_cmd, self.safety.state
+        return p.Telemetry(
+            stamp_ns=self._clock(),
+            left_cmd_mps=cmd.left_mps,
+            right_cmd_mps=cmd.right_mps,
+            left_mps=lat.left_mps,
+            right_mps=lat.right_mps,
+            front_arm_rad=lat.front_arm_rad,
+            rear_arm_rad=lat.rear_arm_rad,
+            ir=lat.ir,
+            pitch_rad=lat.pitch_rad,
+            roll_rad=lat.roll_rad,
+            pitch_limit_rad=st.pitch_limit_rad,
+            roll_limit_rad=st.roll_limit_rad,
+            gps=lat.gps,
+            camera=lat.camera,
+            stair_mode=st.stair_mode,
+            tracks_enabled=cmd.enabled,
+            heartbeat=cmd.heartbeat,
+        )
+
+    def _publish_telemetry(self) -> None:
+        self.hub.publish("Telemetry", p.encode_json(self.telemetry_message()))
+
+    def health_message(self) -> p.DeviceHealth:
+        return p.DeviceHealth(
+            {
+                name: p.DeviceStatus(s.link.value, s.last_error, s.message_rate_hz)  # type: ignore[arg-type]
+                for name, s in sorted(self.devices.items())
+            }
+        )
+
+    def _publish_health(self) -> None:
+        self.hub.publish("DeviceHealth", p.encode_json(self.health_message()))
+
+    def lease_message(self) -> p.LeaseState:
+        return p.LeaseState(self.lease.holder_user, self.lease.holder)
+
+    def _publish_lease(self) -> None:
+        self.hub.publish("LeaseState", p.encode_json(self.lease_message()))
+
+    def set_recording(self, state: p.RecordingState) -> None:
+        self.recording = state
+        self.hub.publish("RecordingState", p.encode_json(state))
+
+    def replace_grid(self, grid: Any) -> None:
+        """Continue mapping on another grid (an uploaded map); clients get a snapshot."""
+        self.mapper.grid = grid
+        self.hub.map_changed((), grew=True)
+
+    # ------------------------------------------------------------------ clients
+    def client_gone(self, ch: ClientChannel) -> None:
+        """A websocket closed: if it held the lease, the tracks stop now."""
+        if self.lease.drop_client(ch.id):
+            self.safety.on_operator_lost(ch.user)
+            self._apply(self.safety.tick())
+            self._publish_lease()
+
+    def handle(self, ch: ClientChannel, msg: p.ClientMessage) -> str | None:
+        """Execute one validated client message; returns a refusal reason or None."""
+        holder = self.lease.holds(ch.id)
+        operator = ch.role == "operator"
+        if isinstance(msg, p.Drive):
+            if not operator:
+                return "viewers cannot drive"
+            reason = self.safety.drive(
+                holder, msg.seq, msg.deadman, msg.linear_mps, msg.angular_radps, ch.user
+            )
+            self._apply(self.safety.tick())
+            self._publish_safety()
+            return reason
+        if isinstance(msg, p.EStop):
+            self.safety.estop(ch.user, msg.reason)
+            self._apply(self.safety.tick())
+            self._publish_safety()
+            return None
+        if isinstance(msg, p.EStopReset):
+            reason = self.safety.reset_estop(ch.user, ch.role)
+            self._apply(self.safety.tick())
+            self._publish_safety()
+            return reason
+        if isinstance(msg, p.Resume):
+            ch.resume(self.hub.stream.tiles_since(msg.map_version))
+            return None
+        if isinstance(msg, p.Visibility):
+            if not msg.visible and holder:
+                self.safety.on_operator_lost(ch.user)
+                self._apply(self.safety.tick())
+            return None
+        if isinstance(msg, p.TakeLease):
+            previous = self.lease.holder_user
+            reason = self.lease.take(ch.id, ch.user, ch.role)
+            if reason is None and previous is not None and not holder:
+                self.safety.on_operator_lost(previous)  # motion never carries over
+                self._apply(self.safety.tick())
+            self._publish_lease()
+            return reason
+        if isinstance(msg, p.ReleaseLease):
+            if holder:
+                self.lease.release(ch.id)
+                self.safety.on_operator_lost(ch.user)
+                self._apply(self.safety.tick())
+                self._publish_lease()
+            return None
+        if not operator:
+            return f"viewers cannot send {type(msg).__name__}"
+        if isinstance(msg, p.SaveMap):
+            if self.on_save_map is None:
+                return "map saving is not configured"
+            self.on_save_map()
+            return None
+        if isinstance(msg, p.Recording):
+            if self.on_recording is None:
+                return "recording is not available"
+            return self.on_recording(msg.action)
+        if not holder:
+            return "take the control lease first"
+        return self._handle_holder(ch, msg)
+
+    def _handle_holder(self, ch: ClientChannel, msg: p.ClientMessage) -> str | None:
+        if isinstance(msg, p.StairMode):
+            self.safety.set_stair_mode(msg.on, ch.user)
+            self._publish_safety()
+            return None
+        if self.safety.state.estop:
+            return "e-stop latched"
+        if self.plc is None:
+            return "the PLC is not connected"
+        if isinstance(msg, p.Arms):
+            front, rear = msg.front_target_rad, msg.rear_target_rad
+            if msg.preset is not None:
+                front, rear = ARM_PRESETS[msg.preset]
+            self.plc.set_arms(front, rear, msg.front_jog, msg.rear_jog)
+            return None
+        if isinstance(msg, p.Camera):
+            self.plc.set_camera(msg.n)
+            self._latest.camera = msg.n
+            return None
+        return f"unsupported message {type(msg).__name__}"  # pragma: no cover - all types handled
