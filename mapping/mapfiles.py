@@ -1,0 +1,508 @@
+"""Map files: ROS map_server / nav2 PGM+YAML (save and load), PNG, and ``.npz`` (raw log-odds).
+
+PGM+YAML follows nav2's ``map_io`` rules (see ``docs``/console.md section 1.4):
+
+- Saving is trinary: unknown -> 205, ``occupancy <= rint(free_thresh * 100)`` -> 254 (free),
+  ``occupancy >= rint(occupied_thresh * 100)`` -> 0 (occupied), anything between -> 205. The
+  YAML says ``mode: trinary``, ``negate: 0``, ``occupied_thresh: 0.65``, ``free_thresh: 0.196``
+  and ``origin: [x, y, yaw]`` = the lower-left corner of the lower-left pixel. The image's top
+  row is the map's highest-y row (our row ``height - 1``).
+- ``free_thresh`` must stay 0.196, not nav2's saving default 0.25: grey 205 reloads as
+  ``occ = 1 - 205/255 = 0.19608``, which is unknown with 0.196 but *free* with 0.25 (the
+  round-trip trap of slam_toolbox #587).
+- Loading takes any YAML nav2 accepts (modes trinary, scale, raw; ``negate``; PGM P5 or any
+  image pillow reads) and gives an ``OccupancyGrid`` to keep mapping on (free and occupied
+  cells become as certain as the grid's clamp bounds allow, unknown stays unknown).
+
+So a save -> load round trip keeps every cell's class exactly, where a cell is free if its
+occupancy is at most 20, occupied if at least 65, and unknown otherwise (including the
+uncertain ones in between, which the trinary format cannot carry).
+
+Writes are atomic: a temporary file in the target folder, fsync, then a rename. Readers have
+size limits and raise ``MapFileError`` naming the file and the problem.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import re
+import tempfile
+import zipfile
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import IO, Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+import yaml
+from PIL import Image
+
+from mapping.grid import GridConfig, OccupancyGrid
+
+FREE_THRESH = 0.196
+OCCUPIED_THRESH = 0.65
+#: Largest map image accepted (pixels), and largest YAML (bytes).
+MAX_PIXELS = 64_000_000
+MAX_YAML_BYTES = 64 * 1024
+NPZ_FORMAT = "amr-console-grid-1"
+
+MapMode = Literal["trinary", "scale", "raw"]
+UInt8Array = npt.NDArray[np.uint8]
+Int8Array = npt.NDArray[np.int8]
+
+
+class MapFileError(ValueError):
+    """A map file is malformed, truncated, too large or unsupported; the message says which."""
+
+
+@dataclass(frozen=True, slots=True)
+class MapYaml:
+    """The fields of a map_server YAML (``image`` as written, not resolved)."""
+
+    image: str
+    resolution_m: float
+    origin_x_m: float
+    origin_y_m: float
+    origin_yaw_rad: float
+    negate: bool
+    occupied_thresh: float
+    free_thresh: float
+    mode: MapMode = "trinary"
+
+
+# --- atomic writes ---------------------------------------------------------------------------
+
+
+def atomic_write(path: str | Path, write: Callable[[IO[bytes]], object]) -> None:
+    """Write a file through ``write(fileobj)`` into a temp file beside it, then rename."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+    """Atomically replace ``path`` with ``data``."""
+    atomic_write(path, lambda f: f.write(data))
+
+
+# --- trinary image <-> occupancy --------------------------------------------------------------
+
+
+def trinary_pixels(
+    occupancy: npt.ArrayLike, free_thresh: float = FREE_THRESH, occupied_thresh: float = OCCUPIED_THRESH
+) -> UInt8Array:
+    """nav2's trinary save rule; returns the image (top row = highest-y map row)."""
+    occ = np.asarray(occupancy).astype(np.int16)
+    free_max = int(np.rint(free_thresh * 100))
+    occ_min = int(np.rint(occupied_thresh * 100))
+    known = (occ >= 0) & (occ <= 100)
+    px = np.full(occ.shape, 205, dtype=np.uint8)
+    px[known & (occ <= free_max)] = 254
+    px[known & (occ >= occ_min)] = 0
+    return np.ascontiguousarray(px[::-1])
+
+
+def occupancy_from_pixels(pixels: npt.ArrayLike, alpha: npt.ArrayLike | None, meta: MapYaml) -> Int8Array:
+    """nav2's load rules: grey/colour image -> int8 occupancy with row 0 = lowest y.
+
+    ``pixels`` is [h, w] (grey) or [h, w, 3] (RGB) scaled to 0..255; ``alpha`` is [h, w]
+    with 255 = opaque, or None.
+    """
+    px = np.asarray(pixels, dtype=np.float64)
+    # nav2 averages R, G and B; a grey image has three equal channels.
+    channels = [px, px, px] if px.ndim == 2 else [px[..., i] for i in range(px.shape[-1])]
+    a = None if alpha is None else np.asarray(alpha, dtype=np.float64)
+    if meta.mode == "trinary" and a is not None:
+        channels.append(a)  # nav2 averages opacity in with the colour in trinary mode
+    shade: npt.NDArray[np.float64] = np.stack(channels).mean(axis=0) / 255.0
+    occ_p = shade if meta.negate else 1.0 - shade
+    out = np.full(shade.shape, -1, dtype=np.int8)
+    if meta.mode == "trinary":
+        out[occ_p > meta.occupied_thresh] = 100
+        out[occ_p < meta.free_thresh] = 0
+    elif meta.mode == "scale":
+        span = meta.occupied_thresh - meta.free_thresh
+        val = np.rint((occ_p - meta.free_thresh) / span * 100.0)
+        mid = (occ_p >= meta.free_thresh) & (occ_p <= meta.occupied_thresh)
+        out[mid] = val[mid].astype(np.int8)
+        out[occ_p > meta.occupied_thresh] = 100
+        out[occ_p < meta.free_thresh] = 0
+        if a is not None:
+            out[a < 255] = -1
+    else:  # raw
+        raw = np.rint(shade * 255.0)
+        ok = raw <= 100
+        out[ok] = raw[ok].astype(np.int8)
+    return np.ascontiguousarray(out[::-1])
+
+
+# --- PGM codec (binary P5, sans-I/O) -------------------------------------------------------------
+
+
+def encode_pgm(pixels: npt.ArrayLike, resolution_m: float | None = None) -> bytes:
+    """Binary PGM (P5, maxval 255) of a uint8 [h, w] image, map_saver's header layout."""
+    px = np.ascontiguousarray(np.asarray(pixels, dtype=np.uint8))
+    if px.ndim != 2:
+        raise ValueError(f"PGM needs a 2-D image, got shape {px.shape}")
+    h, w = px.shape
+    comment = f"# CREATOR: amr-console {resolution_m:.3f} m/pix\n" if resolution_m is not None else ""
+    return f"P5\n{comment}{w} {h}\n255\n".encode("ascii") + px.tobytes()
+
+
+_WS = b" \t\r\n\v\f"
+
+
+def decode_pgm(data: bytes, max_pixels: int = MAX_PIXELS, where: str = "PGM") -> tuple[UInt8Array, int]:
+    """Parse a binary PGM (P5) into ([h, w] uint8 scaled to 0..255, maxval).
+
+    Raises:
+        MapFileError: not a P5 PGM, a bad or oversized header, or truncated pixel data.
+    """
+    if not data.startswith(b"P5"):
+        kind = (
+            "ASCII PGM (P2) is not supported" if data.startswith(b"P2") else "not a binary PGM (no P5 magic)"
+        )
+        raise MapFileError(f"{where}: {kind}")
+    pos = 2
+    fields: list[int] = []
+    while len(fields) < 3:
+        if pos >= len(data) or pos > 4096:
+            raise MapFileError(f"{where}: truncated or oversized header")
+        c = data[pos : pos + 1]
+        if c[0] in _WS:
+            pos += 1
+        elif c == b"#":
+            end = data.find(b"\n", pos)
+            if end < 0:
+                raise MapFileError(f"{where}: truncated header comment")
+            pos = end + 1
+        else:
+            m = re.match(rb"[0-9]{1,9}", data[pos:])
+            if m is None:
+                raise MapFileError(f"{where}: header field is not a number at byte {pos}")
+            fields.append(int(m.group()))
+            pos += len(m.group())
+    if pos >= len(data) or data[pos] not in _WS:
+        raise MapFileError(f"{where}: missing whitespace after the header")
+    pos += 1
+    w, h, maxval = fields
+    if w < 1 or h < 1:
+        raise MapFileError(f"{where}: empty image ({w} x {h})")
+    if w * h > max_pixels:
+        raise MapFileError(f"{where}: {w} x {h} pixels exceed the limit of {max_pixels}")
+    if not 1 <= maxval <= 65535:
+        raise MapFileError(f"{where}: maxval {maxval} outside 1..65535")
+    size = 1 if maxval < 256 else 2
+    need = w * h * size
+    body = data[pos : pos + need]
+    if len(body) < need:
+        raise MapFileError(f"{where}: truncated pixel data: expected {need} bytes, got {len(body)}")
+    raw = np.frombuffer(body, dtype=np.uint8 if size == 1 else ">u2").reshape(h, w)
+    if (raw > maxval).any():
+        raise MapFileError(f"{where}: pixel values above maxval {maxval}")
+    if maxval == 255:
+        return raw.astype(np.uint8), maxval
+    return np.rint(raw.astype(np.float64) * (255.0 / maxval)).astype(np.uint8), maxval
+
+
+# --- YAML ---------------------------------------------------------------------------------
+
+
+def _yaml_scalar(text: str) -> str:
+    return text if re.fullmatch(r"[A-Za-z0-9._/\-]+", text) else json.dumps(text)
+
+
+def encode_yaml(meta: MapYaml) -> bytes:
+    """The map YAML in nav2's key order (floats written exactly, so origins round-trip)."""
+    lines = [
+        f"image: {_yaml_scalar(meta.image)}",
+        f"mode: {meta.mode}",
+        f"resolution: {meta.resolution_m!r}",
+        f"origin: [{meta.origin_x_m!r}, {meta.origin_y_m!r}, {meta.origin_yaw_rad!r}]",
+        f"negate: {int(meta.negate)}",
+        f"occupied_thresh: {meta.occupied_thresh!r}",
+        f"free_thresh: {meta.free_thresh!r}",
+    ]
+    return ("\n".join(lines) + "\n").encode("utf-8")
+
+
+def _number(doc: dict[str, Any], key: str, where: str) -> float:
+    value = doc[key]
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise MapFileError(f"{where}: {key}: expected a finite number, got {value!r}")
+    return float(value)
+
+
+def decode_yaml(data: bytes, where: str = "map YAML") -> MapYaml:
+    """Parse and check a map_server YAML.
+
+    Raises:
+        MapFileError: invalid YAML, a missing or malformed key (named in the message).
+    """
+    if len(data) > MAX_YAML_BYTES:
+        raise MapFileError(f"{where}: larger than {MAX_YAML_BYTES} bytes")
+    try:
+        doc = yaml.safe_load(data.decode("utf-8"))
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise MapFileError(f"{where}: not valid YAML ({exc})") from exc
+    if not isinstance(doc, dict):
+        raise MapFileError(f"{where}: expected a mapping of keys, got {type(doc).__name__}")
+    for key in ("image", "resolution", "origin", "negate", "occupied_thresh", "free_thresh"):
+        if key not in doc:
+            raise MapFileError(f"{where}: {key}: missing")
+    image = doc["image"]
+    if not isinstance(image, str) or not image:
+        raise MapFileError(f"{where}: image: expected a non-empty path, got {image!r}")
+    resolution = _number(doc, "resolution", where)
+    if resolution <= 0:
+        raise MapFileError(f"{where}: resolution: must be > 0, got {resolution}")
+    origin = doc["origin"]
+    if not isinstance(origin, list) or len(origin) != 3:
+        raise MapFileError(f"{where}: origin: expected [x, y, yaw], got {origin!r}")
+    ox, oy, yaw = (_number({"origin": v}, "origin", where) for v in origin)
+    negate = doc["negate"]
+    if isinstance(negate, bool) or negate in (0, 1):
+        negate_b = bool(negate)
+    else:
+        raise MapFileError(f"{where}: negate: expected 0 or 1, got {negate!r}")
+    occ_t = _number(doc, "occupied_thresh", where)
+    free_t = _number(doc, "free_thresh", where)
+    if not 0.0 <= free_t <= occ_t <= 1.0:
+        raise MapFileError(f"{where}: free_thresh/occupied_thresh: need 0 <= free <= occupied <= 1")
+    mode = doc.get("mode", "trinary")
+    if mode not in ("trinary", "scale", "raw"):
+        raise MapFileError(f"{where}: mode: expected trinary, scale or raw, got {mode!r}")
+    return MapYaml(image, resolution, ox, oy, yaw, negate_b, occ_t, free_t, mode)
+
+
+# --- grid <-> PGM+YAML, PNG -------------------------------------------------------------------
+
+
+def _meta(grid: OccupancyGrid, image: str) -> MapYaml:
+    return MapYaml(
+        image, grid.resolution_m, grid.origin_x_m, grid.origin_y_m, 0.0, False, OCCUPIED_THRESH, FREE_THRESH
+    )
+
+
+def pgm_yaml_bytes(grid: OccupancyGrid, image_name: str = "map.pgm") -> tuple[bytes, bytes]:
+    """(PGM bytes, YAML bytes) of the grid; the YAML's ``image`` is ``image_name``."""
+    pgm = encode_pgm(trinary_pixels(grid.occupancy()), grid.resolution_m)
+    return pgm, encode_yaml(_meta(grid, image_name))
+
+
+def map_zip_bytes(grid: OccupancyGrid, stem: str = "map") -> bytes:
+    """A zip holding ``<stem>.pgm`` and ``<stem>.yaml`` (for a download)."""
+    if not re.fullmatch(r"[A-Za-z0-9._\-]{1,64}", stem) or stem.startswith("."):
+        raise ValueError(f"zip stem must be a plain file name, got {stem!r}")
+    pgm, yml = pgm_yaml_bytes(grid, f"{stem}.pgm")
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr(f"{stem}.pgm", pgm)
+        zf.writestr(f"{stem}.yaml", yml)
+    return buf.getvalue()
+
+
+def save_pgm_yaml(grid: OccupancyGrid, pgm_path: str | Path, yaml_path: str | Path | None = None) -> None:
+    """Write ``pgm_path`` and its YAML (default: same stem, ``.yaml``), each atomically.
+
+    The YAML names the image relative to its own folder when both share one.
+    """
+    pgm_path = Path(pgm_path)
+    yaml_path = Path(yaml_path) if yaml_path is not None else pgm_path.with_suffix(".yaml")
+    same_dir = pgm_path.resolve().parent == yaml_path.resolve().parent
+    image = pgm_path.name if same_dir else str(pgm_path.resolve())
+    pgm, yml = pgm_yaml_bytes(grid, image)
+    atomic_write_bytes(pgm_path, pgm)
+    atomic_write_bytes(yaml_path, yml)
+
+
+def png_bytes(grid: OccupancyGrid) -> bytes:
+    """The trinary map image (same pixels as the PGM) as an 8-bit grey PNG."""
+    buf = io.BytesIO()
+    Image.fromarray(trinary_pixels(grid.occupancy()), mode="L").save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def save_png(grid: OccupancyGrid, path: str | Path) -> None:
+    """Write the trinary map image as PNG, atomically (pair it with a YAML to reload it)."""
+    atomic_write_bytes(path, png_bytes(grid))
+
+
+def _decode_image(data: bytes, where: str) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64] | None]:
+    """Pixels ([h, w] or [h, w, 3], 0..255) and alpha (0..255, 255 opaque) of any image."""
+    if data.startswith((b"P5", b"P2")):
+        px, _ = decode_pgm(data, MAX_PIXELS, where)
+        return px.astype(np.float64), None
+    try:
+        with Image.open(io.BytesIO(data)) as img:
+            w, h = img.size
+            if w * h > MAX_PIXELS:
+                raise MapFileError(f"{where}: {w} x {h} pixels exceed the limit of {MAX_PIXELS}")
+            img.load()
+            if img.mode in ("I;16", "I;16B", "I"):
+                arr = np.asarray(img, dtype=np.float64)
+                return arr * (255.0 / 65535.0), None
+            has_alpha = img.mode in ("LA", "RGBA", "PA") or (img.mode == "P" and "transparency" in img.info)
+            if img.mode in ("L", "LA"):
+                grey = np.asarray(img.convert("L"), dtype=np.float64)
+                alpha = np.asarray(img.getchannel("A"), dtype=np.float64) if img.mode == "LA" else None
+                return grey, alpha
+            rgba = np.asarray(img.convert("RGBA"), dtype=np.float64)
+            return rgba[..., :3], (rgba[..., 3] if has_alpha else None)
+    except MapFileError:
+        raise
+    except (OSError, ValueError, Image.DecompressionBombError) as exc:
+        raise MapFileError(f"{where}: cannot decode the image ({exc})") from exc
+
+
+def grid_from_image(
+    image: bytes, meta: MapYaml, config: GridConfig | None = None, where: str = "map image"
+) -> OccupancyGrid:
+    """An ``OccupancyGrid`` from image bytes and its YAML fields (nav2 load rules)."""
+    if abs(meta.origin_yaw_rad) > 1e-9:
+        raise MapFileError(f"{where}: origin yaw {meta.origin_yaw_rad} is not supported (only 0)")
+    px, alpha = _decode_image(image, where)
+    occ = occupancy_from_pixels(px, alpha, meta)
+    try:
+        return OccupancyGrid.from_occupancy(occ, meta.resolution_m, meta.origin_x_m, meta.origin_y_m, config)
+    except ValueError as exc:
+        raise MapFileError(f"{where}: {exc}") from exc
+
+
+def load_pgm_yaml_bytes(image: bytes, yaml_bytes: bytes, config: GridConfig | None = None) -> OccupancyGrid:
+    """Load from in-memory image + YAML bytes (e.g. an upload); the YAML's ``image`` is ignored."""
+    return grid_from_image(image, decode_yaml(yaml_bytes), config)
+
+
+def load_zip_bytes(data: bytes, config: GridConfig | None = None) -> OccupancyGrid:
+    """Load a zip holding one ``.yaml`` and the image it names (as ``map_zip_bytes`` writes)."""
+    try:
+        with zipfile.ZipFile(io.BytesIO(data)) as zf:
+            names = zf.namelist()
+            yamls = [n for n in names if n.endswith((".yaml", ".yml"))]
+            if len(yamls) != 1:
+                raise MapFileError(f"map zip: expected one .yaml, found {len(yamls)}")
+            info = zf.getinfo(yamls[0])
+            if info.file_size > MAX_YAML_BYTES:
+                raise MapFileError("map zip: YAML too large")
+            meta = decode_yaml(zf.read(info), f"map zip: {yamls[0]}")
+            folder = yamls[0].rpartition("/")[0]
+            image_name = f"{folder}/{meta.image}" if folder else meta.image
+            if image_name not in names:
+                raise MapFileError(f"map zip: image {meta.image!r} named by the YAML is missing")
+            img_info = zf.getinfo(image_name)
+            if img_info.file_size > 2 * MAX_PIXELS + 4096:
+                raise MapFileError("map zip: image too large")
+            return grid_from_image(zf.read(img_info), meta, config, f"map zip: {image_name}")
+    except zipfile.BadZipFile as exc:
+        raise MapFileError(f"map zip: not a zip file ({exc})") from exc
+
+
+def _read(path: Path, limit: int) -> bytes:
+    try:
+        size = path.stat().st_size
+        if size > limit:
+            raise MapFileError(f"{path}: {size} bytes exceed the limit of {limit}")
+        return path.read_bytes()
+    except OSError as exc:
+        raise MapFileError(f"{path}: cannot read ({exc.strerror or exc})") from exc
+
+
+def load_map_yaml(yaml_path: str | Path, config: GridConfig | None = None) -> OccupancyGrid:
+    """Load a map_server YAML and the image it names (relative to the YAML's folder).
+
+    Raises:
+        MapFileError: unreadable, malformed, truncated or unsupported files.
+    """
+    yaml_path = Path(yaml_path)
+    meta = decode_yaml(_read(yaml_path, MAX_YAML_BYTES), str(yaml_path))
+    image_path = Path(meta.image) if meta.image.startswith("/") else yaml_path.parent / meta.image
+    return grid_from_image(_read(image_path, 2 * MAX_PIXELS + 4096), meta, config, str(image_path))
+
+
+# --- npz ------------------------------------------------------------------------------------
+
+
+def save_npz(grid: OccupancyGrid, path: str | Path) -> None:
+    """Raw log-odds, the known mask and metadata (geometry, version, grid config), atomically."""
+    meta = {
+        "format": NPZ_FORMAT,
+        "resolution_m": grid.resolution_m,
+        "origin_x_m": grid.origin_x_m,
+        "origin_y_m": grid.origin_y_m,
+        "version": grid.version,
+        "dropped_points": grid.dropped_points,
+        "config": asdict(grid.config),
+    }
+    arrays = {"logodds": grid.logodds, "known": grid.known_mask(), "meta": np.array(json.dumps(meta))}
+    atomic_write(path, lambda f: np.savez_compressed(f, **arrays))  # type: ignore[arg-type]
+
+
+def load_npz(path: str | Path, config: GridConfig | None = None) -> OccupancyGrid:
+    """Load a ``save_npz`` file; ``config`` (else the stored one) gives the sensor model.
+
+    Raises:
+        MapFileError: not our npz, missing arrays, or inconsistent shapes.
+    """
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            missing = {"logodds", "known", "meta"} - set(z.files)
+            if missing:
+                raise MapFileError(f"{path}: missing arrays {sorted(missing)}")
+            meta = json.loads(str(z["meta"]))
+            logodds, known = z["logodds"], z["known"]
+    except MapFileError:
+        raise
+    except (OSError, ValueError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
+        raise MapFileError(f"{path}: not a readable npz map ({exc})") from exc
+    if not isinstance(meta, dict) or meta.get("format") != NPZ_FORMAT:
+        raise MapFileError(f"{path}: not an {NPZ_FORMAT} file")
+    if logodds.ndim != 2 or logodds.shape != known.shape or logodds.dtype.kind != "f":
+        raise MapFileError(f"{path}: log-odds {logodds.shape} and known {known.shape} do not match")
+    if logodds.size > MAX_PIXELS:
+        raise MapFileError(f"{path}: {logodds.size} cells exceed the limit of {MAX_PIXELS}")
+    try:
+        if config is None:
+            stored = dict(meta["config"])
+            config = GridConfig(**{**stored, "width_cells": 1, "height_cells": 1})
+        grid = OccupancyGrid.from_logodds(
+            logodds,
+            known,
+            float(meta["resolution_m"]),
+            float(meta["origin_x_m"]),
+            float(meta["origin_y_m"]),
+            config,
+        )
+        grid.version = int(meta["version"])
+        grid.dropped_points = int(meta["dropped_points"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise MapFileError(f"{path}: bad metadata ({exc})") from exc
+    return grid
+
+
+def load_map(path: str | Path, config: GridConfig | None = None) -> OccupancyGrid:
+    """Load any map we write: ``.yaml``/``.yml``, ``.npz``, or an image with a same-stem YAML."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix in (".yaml", ".yml"):
+        return load_map_yaml(path, config)
+    if suffix == ".npz":
+        return load_npz(path, config)
+    for ext in (".yaml", ".yml"):
+        side = path.with_suffix(ext)
+        if side.is_file():
+            return load_map_yaml(side, config)
+    raise MapFileError(f"{path}: an image needs its YAML (resolution, origin); none found beside it")
