@@ -1,7 +1,7 @@
 """How sensor samples travel from a ``Simulation`` to the mapper in headless runs.
 
 ``direct_links`` hands over typed values (the laser reply cut and clustered as the URG
-does it, encoder counts wrapped to 32 bits as the PLC registers hold them).
+does it, encoder counts wrapped to unsigned 32 bits as the PLC registers hold them).
 ``sim.byte_links`` (when the drivers' codecs are present) pushes the same samples through
 the device emulators' bytes and the drivers' parsers instead.
 """
@@ -60,9 +60,9 @@ def cluster_min(values: npt.NDArray[np.uint32], cluster: int) -> npt.NDArray[np.
     return result
 
 
-def wrap_int32(count: int) -> int:
-    """A counter as a signed 32-bit register pair holds it."""
-    return (count + 2**31) % 2**32 - 2**31
+def wrap_uint32(count: int) -> int:
+    """A counter as the PLC's 32-bit register pair holds it (``PlcTelemetry`` counts)."""
+    return count % 2**32
 
 
 class _DirectLinks:
@@ -71,7 +71,7 @@ class _DirectLinks:
 
     def encoders(self, now_ns: int) -> EncoderSample:
         left, right = self.sim.encoder_counts()
-        return EncoderSample(now_ns, wrap_int32(left), wrap_int32(right))
+        return EncoderSample(now_ns, wrap_uint32(left), wrap_uint32(right))
 
     def compass(self, now_ns: int) -> list[CompassSample]:
         return [CompassSample(now_ns, *self.sim.compass_reading())]

@@ -1,0 +1,24 @@
+# docker compose -f docker/compose.yaml up -d   (from the repository root)
+# The udev rules in docker/99-amr-console.rules give the devices these stable names.
+services:
+  amr-console:
+    build:
+      context: ..
+      dockerfile: docker/Dockerfile
+    image: amr-console:latest
+    restart: unless-stopped
+    devices:
+      - /dev/hokuyo:/dev/hokuyo      # Hokuyo URG-04LX (USB ACM or RS-232 adapter)
+      - /dev/compass:/dev/compass    # electronic compass / AHRS (RS-232)
+      - /dev/plc:/dev/plc            # PLC1 (RS-232; PLC2..4 behind it on RS-485)
+    group_add:
+      - dialout
+    ports:
+      - "8000:8000"
+    volumes:
+      - amr-data:/data               # users, maps, revisions, recordings (MCAP)
+      - ./amr-console.toml:/config/amr-console.toml:ro
+    stop_grace_period: 10s           # the server stops the tracks and saves the map
+
+volumes:
+  amr-data:
