@@ -18,6 +18,8 @@ const state = {
   lease: { holder_user: null, holder_session: null },
   safety: null,
   mapInfo: null,
+  telemetry: null,
+  pose: null,
   connected: false,
   handled: {}, // message type -> count (diagnostics)
 };
@@ -142,10 +144,12 @@ function handle(msg) {
       break;
     }
     case "Pose":
+      state.pose = msg;
       view.setPose(msg);
       renderPose(msg);
       break;
     case "Telemetry":
+      state.telemetry = msg;
       renderTelemetry(msg);
       renderCamera(msg.camera);
       $("stair-mode").checked = msg.stair_mode;

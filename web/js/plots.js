@@ -31,12 +31,13 @@ class Ring {
   }
 }
 
-function makePlot(el, title, series, unit) {
+function makePlot(el, title, series, unit, minSpan) {
   const opts = {
     title,
     width: Math.max(200, el.clientWidth || 380),
     height: 130,
-    scales: { x: { time: true } },
+    // A floor on the y span, so a robot at rest shows a flat line at 0 and not noise.
+    scales: { x: { time: true }, y: { range: (u, lo, hi) => [Math.min(lo ?? 0, -minSpan), Math.max(hi ?? 0, minSpan)] } },
     axes: [{ stroke: "#9aa1ab", grid: { stroke: "#333" } }, { stroke: "#9aa1ab", grid: { stroke: "#333" }, size: 46, label: unit }],
     series: [{}, ...series.map(([label, stroke]) => ({ label, stroke, width: 1.5 }))],
     legend: { live: false },
@@ -46,8 +47,8 @@ function makePlot(el, title, series, unit) {
 
 export class Plots {
   constructor(speedEl, attitudeEl) {
-    this.speed = makePlot(speedEl, "track speed", [["left", "#5fd38d"], ["right", "#3b82f6"], ["left cmd", "#a3e6bd"], ["right cmd", "#9cc0ff"]], "m/s");
-    this.attitude = makePlot(attitudeEl, "attitude", [["pitch", "#f0a020"], ["roll", "#d060e0"], ["pitch limit", "#ff5b52"]], "deg");
+    this.speed = makePlot(speedEl, "track speed", [["left", "#5fd38d"], ["right", "#3b82f6"], ["left cmd", "#a3e6bd"], ["right cmd", "#9cc0ff"]], "m/s", 0.5);
+    this.attitude = makePlot(attitudeEl, "attitude", [["pitch", "#f0a020"], ["roll", "#d060e0"], ["pitch limit", "#ff5b52"]], "deg", 10);
     this.speedRing = new Ring(5);
     this.attitudeRing = new Ring(4);
     this.dirty = false;

@@ -1,0 +1,406 @@
+"""The console end to end: headless Chromium against ``amr-console serve --sim``.
+
+One server (a subprocess on a free port, temporary state dir, users made with
+``amr-console passwd`` reading the password from stdin) is shared by the whole module; the
+tests run in file order and each leaves the robot stopped, e-stop clear and the lease free.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import re
+import subprocess
+import sys
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from tests.util import MS, REPO_ROOT, free_port
+
+pytestmark = pytest.mark.browser
+
+WAIT_MS = 15_000 * MS * 1000  # Playwright takes milliseconds; the sim shares 2 cores
+OPERATOR = ("olga", "operator-password")
+VIEWER = ("vic", "viewer-password")
+SERVE = [sys.executable, "-m", "server", "serve", "--sim", "--host", "127.0.0.1"]
+EVENTS_MENTION_DRIVE = "document.getElementById('events').textContent.includes('Drive')"
+SHOTS = Path(os.environ.get("AMR_SCREENSHOTS", "/tmp/amr-console-shots"))
+
+
+@dataclass
+class Console:
+    base: str
+    proc: subprocess.Popen[str]
+    state_dir: Path
+    log: io.StringIO
+
+
+def _cli(*args: str, stdin: str | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "server", *args],
+        input=stdin,
+        capture_output=True,
+        text=True,
+        cwd=REPO_ROOT,
+        timeout=60,
+        check=False,
+    )
+
+
+@pytest.fixture(scope="module")
+def console(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Console]:
+    state = tmp_path_factory.mktemp("state")
+    for (user, pw), role in ((OPERATOR, "operator"), (VIEWER, "viewer")):
+        done = _cli("passwd", user, "--role", role, "--state-dir", str(state), stdin=pw + "\n")
+        if done.returncode != 0:
+            pytest.fail(f"passwd failed: {done.stderr}")
+    port = free_port()
+    proc = subprocess.Popen(
+        [*SERVE, "--port", str(port), "--state-dir", str(state)],
+        cwd=REPO_ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    log = io.StringIO()
+    ready = threading.Event()
+    base = f"http://127.0.0.1:{port}"
+
+    def pump() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            log.write(line)
+            if "Application startup complete" in line or "Uvicorn running" in line:
+                ready.set()
+        ready.set()
+
+    threading.Thread(target=pump, daemon=True).start()
+    ready.wait(60_000 * MS)
+    try:
+        if proc.poll() is not None or httpx.get(f"{base}/api/health", timeout=5).status_code != 200:
+            pytest.fail(f"serve --sim did not start:\n{log.getvalue()[-3000:]}")
+        yield Console(base, proc, state, log)
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+@pytest.fixture
+def errors() -> list[str]:
+    return []
+
+
+def open_console(
+    browser: Any, console: Console, who: tuple[str, str], errors: list[str], init: str = ""
+) -> Any:
+    ctx = browser.new_context(viewport={"width": 1400, "height": 900})
+    if init:
+        ctx.add_init_script(init)
+    page = ctx.new_page()
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(f"{console.base}/")
+    assert page.url.endswith("/login")  # no session: nothing but the login page
+    page.fill("#username", who[0])
+    page.fill("#password", who[1])
+    page.click("#login-button")
+    page.wait_for_url(f"{console.base}/", timeout=WAIT_MS)
+    wait_online(page)
+    return page
+
+
+def wait_online(page: Any) -> None:
+    page.wait_for_function(
+        "window.amr && window.amr.state.connected && window.amr.view.grid && window.amr.state.pose",
+        timeout=WAIT_MS,
+    )
+
+
+def pose(page: Any) -> dict[str, float]:
+    p: dict[str, float] = page.evaluate("window.amr.state.pose")
+    return p
+
+
+def take_lease(page: Any) -> None:
+    page.click("#take-lease")
+    page.wait_for_selector("#drive-panel", state="visible", timeout=WAIT_MS)
+
+
+def release(page: Any) -> None:
+    for k in ("KeyW", "KeyA", "Space"):
+        page.keyboard.up(k)
+    page.click("#release-lease")
+
+
+def tracks_stopped(page: Any) -> None:
+    page.wait_for_function(
+        "(() => { const t = window.amr.state.telemetry;"
+        " return t && t.left_cmd_mps === 0 && t.right_cmd_mps === 0; })()",
+        timeout=WAIT_MS,
+    )
+
+
+def shot(page: Any, name: str) -> None:
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(SHOTS / f"{name}.png"))
+
+
+def test_wrong_password_is_explained(browser: Any, console: Console) -> None:
+    ctx = browser.new_context()
+    page = ctx.new_page()
+    try:
+        page.goto(f"{console.base}/login")
+        page.fill("#username", OPERATOR[0])
+        page.fill("#password", "not-the-password")
+        page.click("#login-button")
+        page.wait_for_function(
+            "document.getElementById('login-error').textContent.length > 0", timeout=WAIT_MS
+        )
+        assert "Wrong user name or password" in page.text_content("#login-error")
+        assert page.url.endswith("/login")
+    finally:
+        ctx.close()
+
+
+def test_keyboard_drive_maps_and_release_stops(browser: Any, console: Console, errors: list[str]) -> None:
+    page = open_console(browser, console, OPERATOR, errors)
+    try:
+        assert page.is_visible("#estop") and not page.is_visible("#drive-panel")
+        take_lease(page)
+        assert "this tab" in page.text_content("#lease")
+        start = pose(page)
+        page.evaluate("window.__cells0 = Int8Array.from(window.amr.view.grid.cells)")
+        page.keyboard.down("KeyW")
+        page.keyboard.down("Space")  # the deadman
+        page.wait_for_function(
+            "([x, y]) => Math.hypot(window.amr.state.pose.x_m - x, window.amr.state.pose.y_m - y) > 0.15",
+            arg=[start["x_m"], start["y_m"]],
+            timeout=WAIT_MS,
+        )
+        # the map pixels change as the simulated robot maps
+        page.wait_for_function(
+            "(() => { const a = window.amr.view.grid.cells, b = window.__cells0;"
+            " return a.length !== b.length || a.some((v, i) => v !== b[i]); })()",
+            timeout=WAIT_MS,
+        )
+        shot(page, "driving")
+        page.keyboard.up("Space")
+        tracks_stopped(page)
+        assert "stopped" in page.text_content("#teleop-state")
+        moved = pose(page)
+        page.wait_for_function("window.amr.teleop.ticks > 0")
+        release(page)
+    finally:
+        page.context.close()
+    assert not errors
+    assert moved != start
+
+
+def test_hidden_tab_stops_the_tracks(browser: Any, console: Console, errors: list[str]) -> None:
+    page = open_console(browser, console, OPERATOR, errors)
+    try:
+        take_lease(page)
+        page.keyboard.down("Space")
+        page.keyboard.down("KeyW")
+        page.wait_for_function("window.amr.state.telemetry && window.amr.state.telemetry.left_cmd_mps > 0")
+        page.evaluate(
+            "Object.defineProperty(document, 'hidden', {value: true, configurable: true});"
+            "document.dispatchEvent(new Event('visibilitychange'))"
+        )
+        tracks_stopped(page)  # while W and Space are still held down
+        page.evaluate(
+            "Object.defineProperty(document, 'hidden', {value: false, configurable: true});"
+            "document.dispatchEvent(new Event('visibilitychange'))"
+        )
+        release(page)
+    finally:
+        page.context.close()
+    assert not errors
+
+
+def test_estop_latches_until_an_operator_resets_it(browser: Any, console: Console, errors: list[str]) -> None:
+    page = open_console(browser, console, OPERATOR, errors)
+    try:
+        take_lease(page)
+        page.click("#estop")
+        page.wait_for_function("document.getElementById('estop-state').textContent.includes('LATCHED')")
+        shot(page, "estop")
+        page.keyboard.down("Space")
+        page.keyboard.down("KeyW")
+        # Driving is refused while latched: the tracks stay at zero and the refusals show.
+        page.wait_for_function(EVENTS_MENTION_DRIVE, timeout=WAIT_MS)
+        tracks_stopped(page)
+        page.keyboard.up("KeyW")
+        page.keyboard.up("Space")
+        page.wait_for_function("window.amr.state.safety.estop === true")
+        page.click("#estop-reset")
+        page.wait_for_function("window.amr.state.safety.estop === false", timeout=WAIT_MS)
+        tracks_stopped(page)  # a reset never restarts motion
+        release(page)
+    finally:
+        page.context.close()
+    assert not errors
+
+
+GAMEPAD_STUB = """
+window.__pad = { axes: [0, 0, 0, 0], pressed: new Set() };
+navigator.getGamepads = () => [{
+  id: 'stub pad', index: 0, connected: true, mapping: 'standard', timestamp: performance.now(),
+  axes: window.__pad.axes,
+  buttons: Array.from({ length: 17 }, (_, i) => {
+    const on = window.__pad.pressed.has(i);
+    return { pressed: on, value: on ? 1 : 0 };
+  }),
+}];
+"""
+
+
+def test_a_stubbed_gamepad_drives(browser: Any, console: Console, errors: list[str]) -> None:
+    page = open_console(browser, console, OPERATOR, errors, init=GAMEPAD_STUB)
+    try:
+        take_lease(page)
+        start = pose(page)
+        page.evaluate("window.__pad.axes[0] = -0.8")  # stick right: turn clockwise
+        page.evaluate("window.__pad.pressed.add(4)")  # deadman
+        page.wait_for_function(
+            f"Math.abs(window.amr.state.pose.theta_rad - {start['theta_rad']}) > 0.1", timeout=WAIT_MS
+        )
+        assert "gamepad" in page.text_content("#teleop-state")
+        page.evaluate("window.__pad.pressed.delete(4)")
+        tracks_stopped(page)
+        release(page)
+    finally:
+        page.context.close()
+    assert not errors
+
+
+def _free_block(page: Any) -> dict[str, float]:
+    """World coordinates of a 6x6-cell block of the current map with no occupied cell."""
+    found: dict[str, float] | None = page.evaluate(
+        """() => {
+      const g = window.amr.view.grid;
+      for (let r = 10; r + 6 < g.height - 10; r += 3) for (let c = 10; c + 6 < g.width - 10; c += 3) {
+        let ok = true;
+        for (let i = 0; i < 6 && ok; i++) for (let j = 0; j < 6 && ok; j++) {
+          const v = g.cells[(r + i) * g.width + c + j]; ok = v >= 0 && v < 50;
+        }
+        const res = g.resolution_m;
+        if (ok) return { x: g.origin_x_m + (c + 3) * res, y: g.origin_y_m + (r + 3) * res, res };
+      }
+      return null;
+    }"""
+    )
+    assert found is not None, "no free block in the map"
+    return found
+
+
+def _screen(page: Any, x: float, y: float) -> tuple[float, float]:
+    sx, sy = page.evaluate(
+        """([x, y]) => { const v = window.amr.view; const [sx, sy] = v.toScreen(x, y);
+        const r = v.canvas.getBoundingClientRect(); const k = r.width / v.canvas.width;
+        return [r.left + sx * k, r.top + sy * k]; }""",
+        [x, y],
+    )
+    return float(sx), float(sy)
+
+
+def _cell(page: Any, x: float, y: float) -> int:
+    v: int = page.evaluate("([x, y]) => window.amr.view.cellAt(x, y)", [x, y])
+    return v
+
+
+def _pgm_value(pgm: bytes, yaml_text: str, x: float, y: float) -> int:
+    m = re.match(rb"P5\s+(?:#[^\n]*\n\s*)*(\d+)\s+(\d+)\s+(\d+)\s", pgm)
+    assert m, pgm[:40]
+    w, h = int(m.group(1)), int(m.group(2))
+    pixels = pgm[m.end() :]
+    res = float(re.search(r"resolution:\s*([-\d.e]+)", yaml_text).group(1))  # type: ignore[union-attr]
+    origin = re.search(r"origin:\s*\[\s*([-\d.e]+),\s*([-\d.e]+)", yaml_text)
+    assert origin
+    col = int((x - float(origin.group(1))) // res)
+    row = int((y - float(origin.group(2))) // res)
+    return pixels[(h - 1 - row) * w + col]  # PGM row 0 is the map's top
+
+
+def test_edit_persists_downloads_and_undo_redo_revert(
+    browser: Any, console: Console, errors: list[str]
+) -> None:
+    page = open_console(browser, console, OPERATOR, errors)
+    try:
+        page.uncheck("#follow")
+        page.evaluate("window.amr.view.scale = 120; window.amr.view.dirty = true")
+        b = _free_block(page)
+        page.evaluate(f"window.amr.view.centre = {{x: {b['x']}, y: {b['y']}}}; window.amr.view.dirty = true")
+        page.select_option("#tool", "rect")
+        page.select_option("#cell-value", "occupied")
+        half = 2 * b["res"]
+        x0, y0 = _screen(page, b["x"] - half, b["y"] - half)
+        x1, y1 = _screen(page, b["x"] + half, b["y"] + half)
+        page.mouse.move(x0, y0)
+        page.mouse.down()
+        page.mouse.move(x1, y1, steps=4)
+        page.mouse.up()
+        probe = f"window.amr.view.cellAt({b['x']}, {b['y']})"
+        page.wait_for_function(f"{probe} === 100", timeout=WAIT_MS)  # streamed back as tiles
+        page.wait_for_selector("#revisions li[data-revision]")
+        shot(page, "revision")
+        page.reload()
+        wait_online(page)
+        assert _cell(page, b["x"], b["y"]) == 100  # still there after a reload
+        pgm = page.request.get(f"{console.base}/api/map.pgm").body()
+        yaml_text = page.request.get(f"{console.base}/api/map.yaml").text()
+        assert _pgm_value(pgm, yaml_text, b["x"], b["y"]) == 0  # occupied in the download
+        page.click("#undo")
+        page.wait_for_function(f"{probe} !== 100", timeout=WAIT_MS)
+        page.click("#redo")
+        page.wait_for_function(f"{probe} === 100", timeout=WAIT_MS)
+        rev = page.get_attribute("#revisions li[data-revision]", "data-revision")
+        page.click(f"#revisions li[data-revision='{rev}'] button")  # revert from the history
+        page.wait_for_function(f"{probe} !== 100", timeout=WAIT_MS)
+        page.wait_for_selector(f"#revisions li.reverted[data-revision='{rev}']")
+        pgm = page.request.get(f"{console.base}/api/map.pgm").body()
+        assert _pgm_value(pgm, yaml_text, b["x"], b["y"]) != 0
+    finally:
+        page.context.close()
+    assert not errors
+
+
+def test_viewer_sees_no_drive_controls_and_is_refused(
+    browser: Any, console: Console, errors: list[str]
+) -> None:
+    page = open_console(browser, console, VIEWER, errors)
+    try:
+        page.wait_for_function("window.amr.state.role === 'viewer'")
+        for sel in ("#drive-panel", "#arms-panel", "#take-lease", "#estop-reset", "#upload-form", ".editor"):
+            assert not page.is_visible(sel), sel
+        assert page.is_visible("#estop")
+        shot(page, "viewer")
+        page.evaluate(
+            "window.amr.conn.send({type: 'Drive', seq: 1, deadman: true, linear_mps: 0.2, angular_radps: 0})"
+        )
+        page.wait_for_function(EVENTS_MENTION_DRIVE, timeout=WAIT_MS)
+        tracks_stopped(page)
+        handled = page.evaluate("Object.keys(window.amr.state.handled)")
+        for t in (
+            "Hello",
+            "LeaseState",
+            "Pose",
+            "Telemetry",
+            "SafetyState",
+            "MapInfo",
+            "MapSnapshot",
+            "Error",
+        ):
+            assert t in handled, t
+    finally:
+        page.context.close()
+    assert not errors
