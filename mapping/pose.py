@@ -119,6 +119,8 @@ class OdometryPoseSource:
     def on_encoders(self, sample: EncoderSample) -> None:
         step = self._encoders.update(sample)
         if step is None:
+            if self._use_compass:
+                self._fusion.fuse(0.0, sample.stamp_ns)  # sets the compass reference
             return
         dtheta = self._fusion.fuse(step.dtheta_rad, step.stamp_ns) if self._use_compass else step.dtheta_rad
         self._pose = arc_step(self._pose, step.ds_m, dtheta)

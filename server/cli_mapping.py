@@ -1,11 +1,121 @@
-"""Subcommands registered by this module (being written)."""
+"""``amr-console replay`` and ``amr-console evaluate``.
+
+``replay LOG --out DIR [--config FILE] [--pose odometry|fused|scanmatch] [--force]``
+builds a map from a recorded log (format detected) and writes map.pgm, map.yaml, map.png
+and trajectory.tum into DIR, atomically; it then prints a summary.
+
+``evaluate TRAJECTORY.tum RELATIONS [--json] [--tolerance-s S]`` scores a trajectory with
+the Kuemmerle et al. relations metric.
+
+Heavy modules (numpy, numba kernels, rosbags) are imported inside the handlers.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import sys
+from collections.abc import Iterable
 from typing import Any
 
 
+def _error(command: str, message: str) -> int:
+    print(f"amr-console {command}: error: {message}", file=sys.stderr)
+    return 1
+
+
+def _progress(events: Iterable[Any], total: int | None) -> Iterable[Any]:
+    from tqdm import tqdm
+
+    from mapping.logs import ScanEvent
+
+    bar = tqdm(total=total, unit="scan", file=sys.stderr, dynamic_ncols=True, mininterval=0.25)
+    try:
+        for event in events:
+            yield event
+            if isinstance(event, ScanEvent):
+                bar.update(1)
+    finally:
+        bar.close()
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from mapping.config import ConfigError
+    from mapping.logs import LogFormatError
+    from mapping.replay import ReplayError, replay_log
+
+    try:
+        summary = replay_log(
+            args.log,
+            args.out,
+            config_path=args.config,
+            pose_source=args.pose,
+            overwrite=args.force,
+            progress=None if args.no_progress else _progress,
+        )
+    except (LogFormatError, ConfigError, ReplayError) as exc:
+        return _error("replay", str(exc))
+    except OSError as exc:
+        return _error("replay", f"{exc.filename or args.log}: {exc.strerror or exc}")
+    for line in summary.lines():
+        print(line)
+    return 0
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from mapping.evaluate import evaluate_relations, read_relations
+    from mapping.logs import LogFormatError
+    from mapping.trajectory import read_tum
+
+    if not args.tolerance_s >= 0:
+        return _error("evaluate", f"--tolerance-s must be >= 0, got {args.tolerance_s}")
+    try:
+        trajectory = read_tum(args.trajectory)
+        relations = read_relations(args.relations)
+    except LogFormatError as exc:
+        return _error("evaluate", str(exc))
+    except OSError as exc:
+        return _error("evaluate", f"{exc.filename}: {exc.strerror or exc}")
+    metrics = evaluate_relations(trajectory, relations, round(args.tolerance_s * 1e9))
+    if args.json:
+        print(json.dumps(metrics.to_json_dict()))
+    else:
+        print(f"relations matched: {metrics.matched} of {metrics.total}")
+        if metrics.matched:
+            print(
+                f"translation: |e| {metrics.trans_abs_mean_m:.4f} +- {metrics.trans_abs_std_m:.4f} m, "
+                f"e^2 {metrics.trans_sq_mean_m2:.4f} +- {metrics.trans_sq_std_m2:.4f} m^2"
+            )
+            print(
+                f"rotation:    |e| {metrics.rot_abs_mean_deg:.4f} +- {metrics.rot_abs_std_deg:.4f} deg, "
+                f"e^2 {metrics.rot_sq_mean_deg2:.4f} +- {metrics.rot_sq_std_deg2:.4f} deg^2"
+            )
+    if metrics.matched == 0:
+        print(
+            "amr-console evaluate: error: no relation matched a trajectory stamp "
+            "(different logs, or a larger --tolerance-s needed)",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
+
+
 def register(sub: argparse._SubParsersAction[Any]) -> None:
-    """Register this module's subcommands (none yet)."""
-    del sub
+    """Register ``replay`` and ``evaluate``."""
+    p = sub.add_parser("replay", help="build a map from a recorded log")
+    p.add_argument("log", help="BreezySLAM .dat, ROS bag, CARMEN .clf or MCAP file")
+    p.add_argument("--out", required=True, help="output folder (created atomically)")
+    p.add_argument("--config", help="robot config TOML merged over the format's preset")
+    p.add_argument("--pose", choices=("odometry", "fused", "scanmatch"), help="pose source (default: config)")
+    p.add_argument("--force", action="store_true", help="replace an existing non-empty output folder")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.set_defaults(func=_replay)
+
+    e = sub.add_parser("evaluate", help="score a TUM trajectory with Freiburg relations")
+    e.add_argument("trajectory", help="TUM file: t x y z qx qy qz qw")
+    e.add_argument("relations", help="Freiburg .relations file")
+    e.add_argument("--json", action="store_true", help="print one JSON object")
+    e.add_argument(
+        "--tolerance-s", type=float, default=0.001, help="stamp match tolerance in seconds (default 0.001)"
+    )
+    e.set_defaults(func=_evaluate)
