@@ -6,12 +6,14 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 import pytest
 from mcap.reader import make_reader
 
+from mapping.config import RobotConfig
 from mapping.logs import open_log
 from mapping.logs.events import CompassEvent, EncoderEvent, LogFormatError, ScanEvent
 from mapping.logs.mcap_log import count_scans, read_events
@@ -175,3 +177,54 @@ def test_reader_rejects_foreign_and_damaged_files(tmp_path: Path) -> None:
         list(read_events(damaged))
     with pytest.raises(LogFormatError, match="cannot open"):
         list(read_events(tmp_path / "missing.mcap"))
+
+
+def _replay_grid(path: Path, config: object) -> np.ndarray:
+    """Rebuild the map from the recording's raw topics, the way replay does."""
+    from mapping.mapper import Mapper
+    from mapping.replay import preprocess_event
+
+    assert isinstance(config, RobotConfig)
+    mapper = Mapper(config)
+    for event in read_events(path):
+        if isinstance(event, ScanEvent):
+            mapper.on_scan(preprocess_event(event, config.preprocess))
+        elif isinstance(event, EncoderEvent):
+            mapper.on_encoders(event.sample)
+        elif isinstance(event, CompassEvent):
+            mapper.on_compass(event.sample)
+    return mapper.grid.logodds
+
+
+@pytest.mark.parametrize("source", ["odometry", "fused"])
+def test_sim_run_recorded_then_replayed_gives_the_same_map_cell_for_cell(tmp_path: Path, source: str) -> None:
+    from mapping import mapfiles
+    from mapping.replay import replay_log
+    from sim.evaluate import robot_config_for, run_eval
+    from sim.simulation import SimConfig
+
+    config = SimConfig(seed=4)
+    path = tmp_path / "sim.mcap"
+    with Recorder(path) as rec:
+
+        def on_event(kind: str, sample: Any) -> None:
+            if kind == "scan":
+                rec.record_scan(sample)
+            elif kind == "encoders":
+                rec.record_encoders(sample.stamp_ns, sample.left_count, sample.right_count)
+            else:
+                rec.record_compass(sample.stamp_ns, sample.yaw_rad, sample.pitch_rad, sample.roll_rad)
+
+        result, mappers = run_eval(
+            config, sources=[source], map_source=source, max_sim_s=25.0, on_event=on_event
+        )
+    live = mappers[source].grid
+    assert result.scans == 250 and count_scans(path) == 250
+    assert (live.occupancy() > 50).sum() > 100  # a real map, not an empty one
+    robot = robot_config_for(config, source)
+    np.testing.assert_array_equal(_replay_grid(path, robot), live.logodds)
+    # The CLI's replay pipeline writes the same map file the live grid gives.
+    summary = replay_log(path, tmp_path / "replayed", config=robot, pose_source=source)
+    assert summary.scans == 250
+    mapfiles.save_pgm_yaml(live, tmp_path / "live.pgm")
+    assert (tmp_path / "replayed" / "map.pgm").read_bytes() == (tmp_path / "live.pgm").read_bytes()
