@@ -42,6 +42,7 @@ class ClientChannel:
         self._dirty: set[TileKey] = set()
         self._needs_snapshot = False
         self._map_held = True  # until Resume arrives or the resume window ends
+        self._force_tiles = False
         self._wake = asyncio.Event()
         self.closed = False
         self.frames_sent = 0
@@ -81,6 +82,7 @@ class ClientChannel:
         else:
             self._needs_snapshot = False
             self._dirty = set(tiles)
+            self._force_tiles = True  # even an empty frame tells the client its version is current
         self.release_map()
 
     def release_map(self) -> None:
@@ -114,9 +116,10 @@ class ClientChannel:
                 out.append(self._stream.snapshot_frame())
                 self._needs_snapshot = False
                 self._dirty.clear()
-            elif self._dirty:
+            elif self._dirty or self._force_tiles:
                 out.append(self._stream.tiles_frame(self._dirty))
                 self._dirty.clear()
+            self._force_tiles = False
         out.extend(self._state.values())
         self._state.clear()
         self._wake.clear()

@@ -16,6 +16,7 @@ import asyncio
 import contextlib
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -69,10 +70,13 @@ class SimPlc:
     arm_targets: list[float] = field(default_factory=lambda: [0.0, 0.0])
     _last_beat_ns: int = 0
     writes: int = 0
+    #: (stamp_ns, left_mps, right_mps) of every track write, newest last (bounded).
+    history: deque[tuple[int, float, float]] = field(default_factory=lambda: deque(maxlen=4096))
 
     def set_tracks(self, left_mps: float, right_mps: float) -> None:
         self.left_mps, self.right_mps = left_mps, right_mps
         self.writes += 1
+        self.history.append((self.clock(), left_mps, right_mps))
         self._command()
 
     def set_heartbeat(self, running: bool) -> None:
