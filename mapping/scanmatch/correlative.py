@@ -55,13 +55,18 @@ def search_window(
     half_cells: int,
     cell_step: int,
     dthetas: FloatArray,
-) -> tuple[float, float, float, float]:
-    """Best (x, y, theta, cost) over a square window of whole-cell shifts around ``centre``.
+) -> tuple[float, float, float, float, FloatArray, FloatArray]:
+    """Search a square window of whole-cell shifts around ``centre``.
 
     ``half_cells`` is the window half-width in cells of ``field``; candidates are every
     ``cell_step`` cells. ``dthetas`` are heading offsets (radians) from ``centre_th``.
     The prior term is charged relative to ``prior_*`` with information ``prior_info``.
     Points outside the field score as misses.
+
+    Returns the best (x, y, theta, cost) and, treating ``exp(-cost / 2)`` as the
+    posterior over the candidates (Olson 2009, section IV), its mean offset from
+    ``centre`` (3,) and its covariance (3, 3). In a corridor the candidates along the
+    axis cost the same but for the prior, so the covariance there is the prior's.
     """
     h, w = field.shape
     n = px.shape[0]
@@ -71,6 +76,12 @@ def search_window(
     bt = centre_th - prior_th
     bt = (bt + math.pi) % (2.0 * math.pi) - math.pi
     nsteps = half_cells // cell_step
+    # Running moments of exp(-(cost - cmin) / 2), rescaled whenever cmin drops.
+    cmin = 1e300
+    s0 = 0.0
+    s1 = np.zeros(3)
+    s2 = np.zeros((3, 3))
+    off = np.zeros(3)
     for a in range(dthetas.shape[0]):
         th = centre_th + dthetas[a]
         fx, fy = _rotated_cells(px, py, th, centre_x, centre_y, ox, oy, res)
@@ -104,4 +115,24 @@ def search_window(
                 cost = point_weight * acc + prior
                 if cost < best[3]:
                     best = (centre_x + dx_c * res, centre_y + dy_c * res, th, cost)
-    return best
+                if cost < cmin:
+                    scale = math.exp(-0.5 * (cmin - cost)) if cmin < 1e299 else 0.0
+                    s0 *= scale
+                    s1 *= scale
+                    s2 *= scale
+                    cmin = cost
+                wgt = math.exp(-0.5 * (cost - cmin))
+                off[0] = dx_c * res
+                off[1] = dy_c * res
+                off[2] = dthetas[a]
+                s0 += wgt
+                for u in range(3):
+                    s1[u] += wgt * off[u]
+                    for v in range(3):
+                        s2[u, v] += wgt * off[u] * off[v]
+    mean = s1 / s0
+    cov = s2 / s0
+    for u in range(3):
+        for v in range(3):
+            cov[u, v] -= mean[u] * mean[v]
+    return best[0], best[1], best[2], best[3], mean, cov

@@ -114,7 +114,8 @@ class GraphSlam:
             cov = self._since_kf_cov + np.diag(
                 [cfg.edge_min_sigma_m**2, cfg.edge_min_sigma_m**2, cfg.edge_min_sigma_rad**2]
             )
-            self.graph.add_edge(Edge(k - 1, k, pose.relative_to(prev), np.asarray(np.linalg.inv(cov), dtype=np.float64)))
+            info = np.asarray(np.linalg.inv(cov), dtype=np.float64)
+            self.graph.add_edge(Edge(k - 1, k, pose.relative_to(prev), info))
         self._since_kf_cov = np.zeros((3, 3))
         closed = False
         if cfg.loop_closure and k - self._last_loop_kf >= cfg.loop_every_keyframes:

@@ -92,19 +92,38 @@ class ScanMatcher:
         n_coarse = max(0, int(theta_rad / cfg.coarse_theta_step_rad))
         dth = np.arange(-n_coarse, n_coarse + 1, dtype=np.float64) * cfg.coarse_theta_step_rad
         pr = (prior.x_m, prior.y_m, prior.theta_rad)
-        bx, by, bth, _ = search_window(*args, *pr, *pr, info, wpt, half, cfg.coarse_step_cells, dth)
+        step_c = cfg.coarse_step_cells * cfg.resolution_m
+        bx, by, bth, _, mean_c, cov_c = search_window(
+            *args, *pr, *pr, info, wpt, half, cfg.coarse_step_cells, dth
+        )
         # Fine pass around the coarse winner: one coarse stride each way at single-cell
         # steps, fine headings across one coarse heading step each way.
         n_fine = max(1, math.ceil(cfg.coarse_theta_step_rad / cfg.fine_theta_step_rad))
         dth_f = np.arange(-n_fine, n_fine + 1, dtype=np.float64) * cfg.fine_theta_step_rad
-        fx, fy, fth, _ = search_window(*args, bx, by, bth, *pr, info, wpt, cfg.coarse_step_cells, 1, dth_f)
+        fx, fy, fth, _, _, cov_f = search_window(
+            *args, bx, by, bth, *pr, info, wpt, cfg.coarse_step_cells, 1, dth_f
+        )
         start = np.array([fx, fy, fth])
-        pose, hess, used = refine(*args, start, _pose_array(prior), info, wpt, iterations=cfg.gn_iterations)
-        try:
-            cov = np.linalg.inv(hess)
-        except np.linalg.LinAlgError:
-            cov = prior_cov
+        pose, _, used = refine(*args, start, _pose_array(prior), info, wpt, iterations=cfg.gn_iterations)
+
+        # Covariance from the sampled posterior (Olson 2009), not from the Gauss-Newton
+        # Hessian: at a wall the field peaks, so its gradient (and J^T J) vanishes exactly
+        # where the match is best. The coarse window sees ambiguity (corridors); when it
+        # says the peak is sharper than its own stride, the fine window measures it. The
+        # quantisation term keeps a sampled peak from collapsing to zero width.
+        quant_c = np.diag([step_c**2 / 12.0, step_c**2 / 12.0, cfg.coarse_theta_step_rad**2 / 12.0])
+        quant_f = np.diag([cfg.resolution_m**2 / 12.0] * 2 + [cfg.fine_theta_step_rad**2 / 12.0])
+        ambiguous = float(np.max(np.linalg.eigvalsh(cov_c[:2, :2]))) > 0.25 * step_c**2
+        cov = cov_c + quant_c if ambiguous else cov_f + quant_f
         cov = 0.5 * (cov + cov.T)
+        if ambiguous:
+            # Along the ambiguous directions trust the posterior mean (it leans on the
+            # prior), across them the refined optimum: a per-direction blend.
+            post = np.array([pr[0] + mean_c[0], pr[1] + mean_c[1]])
+            evals, evecs = np.linalg.eigh(cov_c[:2, :2])
+            alpha = evals / (evals + step_c**2)
+            gain = evecs @ np.diag(alpha) @ evecs.T
+            pose[:2] = pose[:2] + gain @ (post - pose[:2])
         result_pose = Pose2D(float(pose[0]), float(pose[1]), float(pose[2]))
         score = field.mean_value(*_transform(result_pose, points))
         return MatchResult(result_pose, cov, True, used / px.size, score)

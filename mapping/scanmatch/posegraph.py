@@ -77,7 +77,9 @@ class PoseGraph:
             raise ValueError("edge information must be a finite 3x3 matrix")
         self.edges.append(edge)
 
-    def _linearise(self, x: FloatArray) -> tuple[sp.csr_matrix, FloatArray, float]:
+    def _linearise(
+        self, x: FloatArray, cauchy_scale: float | None = None
+    ) -> tuple[sp.csr_matrix, FloatArray, float]:
         m = len(self.edges)
         ii = np.fromiter((e.i for e in self.edges), dtype=np.int64, count=m)
         jj = np.fromiter((e.j for e in self.edges), dtype=np.int64, count=m)
@@ -116,7 +118,8 @@ class PoseGraph:
 
         chi2 = np.einsum("ka,kab,kb->k", err, info, err)
         weight = np.ones(m)
-        c2 = self.cauchy_scale * self.cauchy_scale
+        c = self.cauchy_scale if cauchy_scale is None else cauchy_scale
+        c2 = c * c
         weight[robust] = 1.0 / (1.0 + chi2[robust] / c2)
         winfo = info * weight[:, None, None]
         total = float(np.sum(np.where(robust, c2 * np.log1p(chi2 / c2), chi2)))
@@ -163,14 +166,18 @@ class PoseGraph:
         total = 0.0
         # Anchor node 0 with a stiff prior (the gauge freedom of a relative-only graph).
         anchor = sp.coo_matrix((np.full(3, 1e12), (np.arange(3), np.arange(3))), shape=(3 * n, 3 * n))
-        for _ in range(iterations):
-            hess, grad, total = self._linearise(x)
+        for it in range(iterations):
+            # Graduated non-convexity: start almost quadratic, so that a true closure with
+            # a large initial error (drift) can pull the graph in, then tighten the kernel
+            # so that a closure the rest of the graph disagrees with loses its weight.
+            scale = self.cauchy_scale * max(1.0, 1000.0 / 10.0 ** (it))
+            hess, grad, total = self._linearise(x, scale)
             step = spla.spsolve((hess + anchor).tocsc(), -grad)
             if not np.all(np.isfinite(step)):
                 break
             x = x + step.reshape(n, 3)
             x[:, 2] = _wrap(x[:, 2])
-            if float(np.max(np.abs(step))) < tolerance:
+            if float(np.max(np.abs(step))) < tolerance and scale <= self.cauchy_scale:
                 break
         self.set_poses(x)
         return total

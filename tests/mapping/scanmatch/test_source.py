@@ -1,0 +1,107 @@
+"""The ``scanmatch`` pose source end to end on a synthetic drive with drifting odometry."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mapping.config import ConfigError, robot_config_from_dict
+from mapping.frames import LaserMount, sensor_pose
+from mapping.grid import OccupancyGrid
+from mapping.pose import make_pose_source
+from mapping.scanmatch import ScanMatchSource, make_scanmatch_source
+from mapping.types import Beams, OdometryPoseSample, Pose2D
+from tests.mapping.scanmatch.world import cast, room_world
+
+MOUNT = LaserMount(x_m=0.3, y_m=0.0, yaw_rad=0.0)
+ANGLES = np.linspace(-2.09, 2.09, 682)  # a URG-04LX-like 240 degree fan
+
+
+def _drive() -> list[Pose2D]:
+    """A loop around the inner wall of the room, 0.1 m / scan, turning at the corners."""
+    waypoints = [(1.5, 1.0), (8.5, 1.0), (8.5, 5.0), (4.0, 7.0), (1.0, 4.0), (1.5, 1.0)]
+    poses: list[Pose2D] = []
+    for (x0, y0), (x1, y1) in zip(waypoints, waypoints[1:], strict=False):
+        heading = math.atan2(y1 - y0, x1 - x0)
+        n = max(1, round(math.hypot(x1 - x0, y1 - y0) / 0.1))
+        for k in range(n):
+            f = k / n
+            poses.append(Pose2D(x0 + f * (x1 - x0), y0 + f * (y1 - y0), heading))
+    return poses
+
+
+def _beams(truth: Pose2D, stamp_ns: int, rng: np.random.Generator) -> Beams:
+    r = cast(room_world(), sensor_pose(truth, MOUNT), ANGLES, 5.6)
+    hit = np.isfinite(r)
+    ranges = np.where(hit, r + rng.normal(0.0, 0.01, r.shape), 4.0)
+    return Beams(stamp_ns, ANGLES, ranges, hit)
+
+
+def _odometry(truth: list[Pose2D]) -> list[Pose2D]:
+    """Odometry that over-reads turns by 8 % and distance by 3 %: it drifts away."""
+    odo = [truth[0]]
+    for a, b in zip(truth, truth[1:], strict=False):
+        rel = b.relative_to(a)
+        odo.append(odo[-1].compose(Pose2D(1.03 * rel.x_m, 1.03 * rel.y_m, 1.08 * rel.theta_rad + 0.002)))
+    return odo
+
+
+def _grid() -> OccupancyGrid:
+    from mapping.grid import GridConfig
+
+    return OccupancyGrid(GridConfig())
+
+
+def test_scanmatch_source_removes_odometry_drift() -> None:
+    config = robot_config_from_dict({"pose_source": "scanmatch"})
+    source = make_pose_source(config)
+    assert isinstance(source, ScanMatchSource)
+    truth = _drive()
+    odo = _odometry(truth)
+    rng = np.random.default_rng(5)
+    grid = _grid()
+    errors_sm, errors_odo = [], []
+    for k, (t, o) in enumerate(zip(truth, odo, strict=True)):
+        stamp = (k + 1) * 100_000_000
+        source.on_odometry_pose(OdometryPoseSample(stamp, o))
+        pose, cov = source.on_scan(_beams(t, stamp, rng), grid, MOUNT)
+        assert cov is not None and cov.shape == (3, 3)
+        # The inner source starts at the origin: compare in the frame of the start.
+        t0 = t.relative_to(truth[0])
+        o0 = o.relative_to(odo[0])
+        errors_sm.append(math.hypot(pose.x_m - t0.x_m, pose.y_m - t0.y_m))
+        errors_odo.append(math.hypot(o0.x_m - t0.x_m, o0.y_m - t0.y_m))
+    assert max(errors_odo) > 1.0
+    assert max(errors_sm) < 0.1
+    # The optimised trajectory has one pose per scan and is as good.
+    traj = source.optimized_trajectory()
+    assert [s for s, _ in traj] == [(k + 1) * 100_000_000 for k in range(len(truth))]
+    rel = [t.relative_to(truth[0]) for t in truth]
+    worst = max(math.hypot(p.x_m - t.x_m, p.y_m - t.y_m) for (_, p), t in zip(traj, rel, strict=True))
+    assert worst < 0.1
+
+
+def test_pose_between_scans_follows_the_inner_motion() -> None:
+    source = make_pose_source(robot_config_from_dict({"pose_source": "scanmatch"}))
+    rng = np.random.default_rng(2)
+    grid = _grid()
+    start = Pose2D(2.0, 1.0, 0.0)
+    source.on_odometry_pose(OdometryPoseSample(100, start))
+    first, _ = source.on_scan(_beams(start, 100, rng), grid, MOUNT)
+    assert first == Pose2D(0.0, 0.0, 0.0)  # the inner source's origin
+    # 0.25 m of odometry after the scan: the live pose moves with it, before any scan.
+    source.on_odometry_pose(OdometryPoseSample(200, Pose2D(2.25, 1.0, 0.0)))
+    live = source.pose
+    assert live.x_m == pytest.approx(0.25, abs=1e-9)
+    assert live.y_m == pytest.approx(0.0, abs=1e-9)
+
+
+def test_unknown_scanmatch_setting_names_the_key() -> None:
+    config = robot_config_from_dict({"scanmatch": {"no_such_knob": 1}})
+    with pytest.raises(ConfigError, match=r"scanmatch\.no_such_knob"):
+        make_scanmatch_source(config, make_pose_source(config, "fused"))
+    bad = robot_config_from_dict({"scanmatch": {"resolution_m": -0.05}})
+    with pytest.raises(ConfigError, match=r"scanmatch\.resolution_m"):
+        make_scanmatch_source(bad, make_pose_source(bad, "fused"))

@@ -1,0 +1,73 @@
+"""Synthetic worlds for the scan-matching tests: line segments and an exact ray caster."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mapping.types import FloatArray, Pose2D
+
+Segments = FloatArray  # (M, 4): x0, y0, x1, y1 in metres
+
+
+def room_world() -> Segments:
+    """A 10 m x 8 m room with an L-shaped inner wall and two pillars: no symmetry."""
+    segs = [
+        (0, 0, 10, 0),
+        (10, 0, 10, 8),
+        (10, 8, 0, 8),
+        (0, 8, 0, 0),
+        (3, 2, 6, 2),
+        (6, 2, 6, 4.5),
+        (7.5, 6, 8.3, 6),
+        (8.3, 6, 8.3, 6.6),
+        (8.3, 6.6, 7.5, 6.6),
+        (7.5, 6.6, 7.5, 6),
+        (1.5, 5.5, 2.0, 6.2),
+    ]
+    return np.asarray(segs, dtype=np.float64)
+
+
+def corridor_world(length_m: float = 60.0, width_m: float = 2.0) -> Segments:
+    """Two long parallel walls along x: a featureless corridor (ends out of laser range)."""
+    h = width_m / 2.0
+    return np.asarray([(-length_m / 2, -h, length_m / 2, -h), (-length_m / 2, h, length_m / 2, h)])
+
+
+def cast(
+    segments: Segments, pose: Pose2D, angles_rad: FloatArray, max_range_m: float
+) -> FloatArray:
+    """Exact ranges from ``pose`` (the sensor pose) along ``angles_rad``; inf = no hit."""
+    dx = np.cos(pose.theta_rad + angles_rad)[:, None]
+    dy = np.sin(pose.theta_rad + angles_rad)[:, None]
+    x0, y0, x1, y1 = (segments[:, k][None, :] for k in range(4))
+    ex, ey = x1 - x0, y1 - y0
+    wx, wy = x0 - pose.x_m, y0 - pose.y_m
+    den = dx * ey - dy * ex
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (wx * ey - wy * ex) / den
+        u = (wx * dy - wy * dx) / den
+    ok = (np.abs(den) > 1e-12) & (t > 0) & (u >= 0) & (u <= 1)
+    t = np.where(ok, t, np.inf)
+    r = t.min(axis=1)
+    r[r > max_range_m] = np.inf
+    return np.asarray(r, dtype=np.float64)
+
+
+def scan_points(
+    segments: Segments,
+    pose: Pose2D,
+    n_beams: int = 361,
+    fov_rad: float = math.pi,
+    max_range_m: float = 20.0,
+    noise_m: float = 0.0,
+    rng: np.random.Generator | None = None,
+) -> FloatArray:
+    """Robot-frame hit points (N, 2) of a laser at the robot centre."""
+    angles = np.linspace(-fov_rad / 2, fov_rad / 2, n_beams)
+    r = cast(segments, pose, angles, max_range_m)
+    hit = np.isfinite(r)
+    if noise_m > 0.0 and rng is not None:
+        r = r + rng.normal(0.0, noise_m, r.shape)
+    return np.stack([r[hit] * np.cos(angles[hit]), r[hit] * np.sin(angles[hit])], axis=1)
