@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -33,7 +34,7 @@ def _drifting_graph(truth: list[Pose2D], yaw_bias_rad: float) -> PoseGraph:
     graph = PoseGraph()
     est = truth[0]
     graph.add_node(est)
-    for a, b in zip(truth, truth[1:], strict=False):
+    for a, b in itertools.pairwise(truth):
         rel = b.relative_to(a)
         z = Pose2D(rel.x_m, rel.y_m, rel.theta_rad + yaw_bias_rad)
         est = est.compose(z)

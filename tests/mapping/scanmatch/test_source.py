@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -23,7 +24,7 @@ def _drive() -> list[Pose2D]:
     """A loop around the inner wall of the room, 0.1 m / scan, turning at the corners."""
     waypoints = [(1.5, 1.0), (8.5, 1.0), (8.5, 5.0), (4.0, 7.0), (1.0, 4.0), (1.5, 1.0)]
     poses: list[Pose2D] = []
-    for (x0, y0), (x1, y1) in zip(waypoints, waypoints[1:], strict=False):
+    for (x0, y0), (x1, y1) in itertools.pairwise(waypoints):
         heading = math.atan2(y1 - y0, x1 - x0)
         n = max(1, round(math.hypot(x1 - x0, y1 - y0) / 0.1))
         for k in range(n):
@@ -42,7 +43,7 @@ def _beams(truth: Pose2D, stamp_ns: int, rng: np.random.Generator) -> Beams:
 def _odometry(truth: list[Pose2D]) -> list[Pose2D]:
     """Odometry that over-reads turns by 8 % and distance by 3 %: it drifts away."""
     odo = [truth[0]]
-    for a, b in zip(truth, truth[1:], strict=False):
+    for a, b in itertools.pairwise(truth):
         rel = b.relative_to(a)
         odo.append(odo[-1].compose(Pose2D(1.03 * rel.x_m, 1.03 * rel.y_m, 1.08 * rel.theta_rad + 0.002)))
     return odo

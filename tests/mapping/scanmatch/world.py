@@ -35,9 +35,7 @@ def corridor_world(length_m: float = 60.0, width_m: float = 2.0) -> Segments:
     return np.asarray([(-length_m / 2, -h, length_m / 2, -h), (-length_m / 2, h, length_m / 2, h)])
 
 
-def cast(
-    segments: Segments, pose: Pose2D, angles_rad: FloatArray, max_range_m: float
-) -> FloatArray:
+def cast(segments: Segments, pose: Pose2D, angles_rad: FloatArray, max_range_m: float) -> FloatArray:
     """Exact ranges from ``pose`` (the sensor pose) along ``angles_rad``; inf = no hit."""
     dx = np.cos(pose.theta_rad + angles_rad)[:, None]
     dy = np.sin(pose.theta_rad + angles_rad)[:, None]
