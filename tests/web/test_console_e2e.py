@@ -404,3 +404,103 @@ def test_viewer_sees_no_drive_controls_and_is_refused(
     finally:
         page.context.close()
     assert not errors
+
+
+def test_reconnecting_never_resumes_motion(browser: Any, console: Console, errors: list[str]) -> None:
+    page = open_console(browser, console, OPERATOR, errors)
+    try:
+        take_lease(page)
+        page.keyboard.down("Space")
+        page.keyboard.down("KeyW")
+        page.wait_for_function("window.amr.state.telemetry && window.amr.state.telemetry.left_cmd_mps > 0")
+        version = page.evaluate("window.amr.view.grid.version")
+        page.evaluate("window.__hellos = window.amr.state.handled.Hello; window.amr.conn.ws.close()")
+        page.wait_for_function(
+            "window.amr.state.handled.Hello > window.__hellos && window.amr.state.connected", timeout=WAIT_MS
+        )
+        assert page.evaluate("window.amr.view.grid.version") >= version
+        if not page.is_visible("#drive-panel"):
+            take_lease(page)  # the lease went with the old socket; take it again
+        # Space and W are still held down, yet nothing drives until a fresh press.
+        start = page.evaluate("window.amr.teleop.ticks")
+        page.wait_for_function(f"window.amr.teleop.ticks > {start + 8}", timeout=WAIT_MS)
+        tracks_stopped(page)
+        assert "stopped" in page.text_content("#teleop-state")
+        page.keyboard.up("Space")
+        page.keyboard.up("KeyW")
+        page.keyboard.down("Space")  # fresh presses of both drive again
+        page.keyboard.down("KeyW")
+        page.wait_for_function("window.amr.state.telemetry.left_cmd_mps > 0", timeout=WAIT_MS)
+        release(page)
+        tracks_stopped(page)
+    finally:
+        page.context.close()
+    assert not errors
+
+
+def test_take_over_between_two_operators(browser: Any, console: Console, errors: list[str]) -> None:
+    first = open_console(browser, console, OPERATOR, errors)
+    second = open_console(browser, console, OPERATOR, errors)
+    try:
+        take_lease(first)
+        second.wait_for_function("document.getElementById('lease').textContent.includes('olga')")
+        assert "this tab" not in second.text_content("#lease")
+        assert second.text_content("#take-lease") == "Take over" and not second.is_visible("#drive-panel")
+        take_lease(second)
+        first.wait_for_selector("#drive-panel", state="hidden", timeout=WAIT_MS)
+        assert first.is_visible("#take-lease") and "this tab" in second.text_content("#lease")
+        second.click("#release-lease")
+        first.wait_for_function("document.getElementById('lease').textContent === 'lease: free'")
+        assert first.text_content("#take-lease") == "Take control"
+    finally:
+        first.context.close()
+        second.context.close()
+    assert not errors
+
+
+def test_camera_selector_and_arm_preset(browser: Any, console: Console, errors: list[str]) -> None:
+    page = open_console(browser, console, OPERATOR, errors)
+    try:
+        take_lease(page)
+        page.click("[data-camera='2']")
+        page.wait_for_function("window.amr.state.telemetry.camera === 2", timeout=WAIT_MS)
+        page.wait_for_selector("[data-camera='2'].active")
+        assert page.text_content("#t-camera") == "2"
+        page.click("[data-camera='1']")
+        page.wait_for_function("window.amr.state.telemetry.camera === 1", timeout=WAIT_MS)
+        front = page.evaluate("window.amr.state.telemetry.front_arm_rad")
+        page.click("[data-preset='stairs_up']")
+        page.wait_for_function(
+            f"Math.abs(window.amr.state.telemetry.front_arm_rad - {front}) > 0.05", timeout=WAIT_MS
+        )
+        page.click("[data-preset='flat']")
+        release(page)
+    finally:
+        page.context.close()
+    assert not errors
+
+
+def test_map_upload_takes_a_downloaded_zip_and_explains_a_bad_file(
+    browser: Any, console: Console, errors: list[str], tmp_path: Path
+) -> None:
+    page = open_console(browser, console, OPERATOR, errors)
+    try:
+        good = tmp_path / "map.zip"
+        good.write_bytes(page.request.get(f"{console.base}/api/map.zip").body())
+        bad = tmp_path / "notes.zip"
+        bad.write_text("this is not a zip")
+        page.set_input_files("#upload-file", str(bad))
+        page.click("#upload-form button")
+        page.wait_for_function(
+            "document.getElementById('upload-status').textContent.startsWith('upload refused')"
+        )
+        assert len(page.text_content("#upload-status")) > len("upload refused: ")
+        page.set_input_files("#upload-file", str(good))
+        page.click("#upload-form button")
+        page.wait_for_function(
+            "document.getElementById('upload-status').textContent === 'uploaded map.zip'", timeout=WAIT_MS
+        )
+        wait_online(page)
+    finally:
+        page.context.close()
+    assert not errors

@@ -292,3 +292,83 @@ def test_every_server_message_type_is_handled_by_the_console() -> None:
     assert cases <= set(protocol.MESSAGE_TYPES), "a case for a type the server never sends"
     default = switch[switch.index("default:") :]
     assert default.split("\n")[1].strip().startswith("throw new Error(")
+
+
+# --- map view geometry and the joystick ----------------------------------------------------
+
+VIEW_SETUP = """async () => {
+  const { MapView } = await import('/js/mapview.js');
+  const canvas = document.createElement('canvas');
+  canvas.style.cssText = 'width: 400px; height: 300px; display: block';
+  document.body.append(canvas);
+  window.v = new MapView(canvas);
+  window.v.resize();
+  return [canvas.width, canvas.height];
+}"""
+
+
+def test_view_transform_zoom_about_the_cursor_and_scale_bar(page: Any) -> None:
+    w, h = page.evaluate(VIEW_SETUP)
+    r = page.evaluate(
+        """() => {
+      const v = window.v;
+      v.centre = { x: 3.0, y: -2.0 }; v.scale = 50;
+      const pts = [[3, -2], [0, 0], [-7.5, 12.25], [100, -40]];
+      const back = pts.map(([x, y]) => v.toWorld(...v.toScreen(x, y)));
+      const centre = v.toScreen(3, -2);
+      const up = v.toScreen(3, -1);  // one metre north is 50 px up the screen
+      const before = v.toWorld(100, 60);
+      v.zoomAt(2, 100, 60);
+      const after = v.toWorld(100, 60);
+      v.draw();
+      const bar = v.scaleBarMetres;
+      v.scale = 2000; v.draw();
+      return { back, centre, up, before, after, scale: v.scale, bar, barZoomed: v.scaleBarMetres };
+    }"""
+    )
+    for got, want in zip(r["back"], [[3, -2], [0, 0], [-7.5, 12.25], [100, -40]], strict=True):
+        assert got == pytest.approx(want, abs=1e-9)
+    assert r["centre"] == [w / 2, h / 2] and r["up"] == [w / 2, h / 2 - 50]
+    assert r["after"] == pytest.approx(r["before"], abs=1e-9)  # the point under the cursor stays put
+    assert r["bar"] == 1 and r["barZoomed"] == pytest.approx(0.05)  # 1/2/5 steps that fit 120 px
+
+
+def test_pan_stops_follow_and_follow_recentres(page: Any) -> None:
+    page.evaluate(VIEW_SETUP)
+    page.evaluate("window.v.setPose({x_m: 5, y_m: 1, theta_rad: 0, stamp_ns: 1})")
+    assert page.evaluate("[window.v.centre.x, window.v.centre.y]") == [5, 1]
+    box = page.locator("canvas").bounding_box()
+    page.mouse.move(box["x"] + 200, box["y"] + 150)
+    page.mouse.down()
+    page.mouse.move(box["x"] + 250, box["y"] + 150, steps=3)
+    page.mouse.up()
+    c = page.evaluate("[window.v.centre.x, window.v.follow]")
+    assert c[0] < 5 and c[1] is False  # dragged east: the view looks further west
+    page.evaluate("window.v.setPose({x_m: 6, y_m: 1, theta_rad: 0, stamp_ns: 2})")
+    assert page.evaluate("window.v.centre.x") == c[0]  # not following
+    page.evaluate("window.v.setFollow(true)")
+    assert page.evaluate("[window.v.centre.x, window.v.centre.y]") == [6, 1]
+    assert page.evaluate("window.v.trail.length") == 2
+
+
+def test_joystick_drives_while_pressed_and_stops_on_release(page: Any) -> None:
+    page.evaluate(TELEOP_SETUP)
+    page.evaluate(
+        """() => {
+      const el = document.createElement('div');
+      el.style.cssText = 'position: absolute; left: 0; top: 0; width: 100px; height: 100px';
+      const knob = document.createElement('div');
+      el.append(knob); document.body.append(el);
+      window.tp.attachJoystick(el, knob);
+    }"""
+    )
+    page.mouse.move(50, 50)
+    page.mouse.down()
+    page.mouse.move(50, 0, steps=3)  # full forward
+    wait_sent(page, 3)
+    d = drives(page)[-1]
+    assert d["deadman"] and d["linear_mps"] == pytest.approx(0.2) and d["angular_radps"] == pytest.approx(0)
+    page.mouse.move(100, 50, steps=3)  # full right: turn clockwise
+    page.wait_for_function("window.sent.at(-1).angular_radps < -0.4", timeout=WAIT_MS)
+    page.mouse.up()
+    page.wait_for_function("!window.sent.at(-1).deadman", timeout=WAIT_MS)

@@ -168,7 +168,8 @@ function handle(msg) {
       addEvent(msg);
       break;
     case "Error":
-      addEvent({ kind: "refused", message: `${msg.msg_type ?? "message"}${msg.seq === null || msg.seq === undefined ? "" : ` #${msg.seq}`}: ${msg.reason}`, user: null, stamp_ns: 1 });
+      // Without the seq, so a burst of identical refusals folds into one line.
+      addEvent({ kind: "refused", message: `${msg.msg_type ?? "message"}: ${msg.reason}`, user: null });
       if (msg.msg_type !== "Drive") toast(`refused: ${msg.reason}`);
       break;
     case "RecordingState":

@@ -105,11 +105,22 @@ export function renderSafety(s) {
     `IR stop ${fmt(s.ir_stop_distance_m)} m. Stopped/limited by: ${reasons}`;
 }
 
+/** Add an event at the top of the list; a repeat of the newest one bumps its count instead
+ * (a refused Drive arrives at the send rate while the e-stop is latched). */
 export function addEvent(e, now = new Date()) {
   const list = $("events");
+  const text = `${e.kind}: ${e.message}${e.user ? ` (${e.user})` : ""}`;
+  const top = list.firstElementChild;
+  if (top && top.dataset.text === text) {
+    const n = Number(top.dataset.count) + 1;
+    top.dataset.count = String(n);
+    top.textContent = `${now.toLocaleTimeString()} ${text} (x${n})`;
+    return;
+  }
   const li = document.createElement("li");
-  const when = e.stamp_ns ? now.toLocaleTimeString() : "";
-  li.textContent = `${when} ${e.kind}: ${e.message}${e.user ? ` (${e.user})` : ""}`;
+  li.dataset.text = text;
+  li.dataset.count = "1";
+  li.textContent = `${now.toLocaleTimeString()} ${text}`;
   li.className = `kind-${e.kind}`;
   list.prepend(li);
   while (list.children.length > MAX_EVENTS) list.lastChild.remove();
