@@ -27,7 +27,16 @@ from typing import Any
 import numpy as np
 
 from mapping.config import FORMAT_PRESETS, RobotConfig, load_robot_config, robot_config_from_dict
-from mapping.logs import CompassEvent, EncoderEvent, LogEvent, OdometryEvent, ScanEvent, open_log
+from mapping.logs import (
+    CompassEvent,
+    EncoderEvent,
+    LogEvent,
+    LogFormatError,
+    OdometryEvent,
+    ScanEvent,
+    open_log,
+)
+from mapping.logs.events import ns_to_seconds_text
 from mapping.mapper import Mapper
 from mapping.pose import make_pose_source
 from mapping.preprocess import PreprocessConfig, preprocess_scan, preprocess_urg
@@ -222,7 +231,12 @@ def replay_log(
         with (tmp / "trajectory.tum").open("w", encoding="ascii") as tum:
             for event in events:
                 if isinstance(event, ScanEvent):
-                    update = mapper.on_scan(preprocess_event(event, cfg.preprocess))
+                    try:
+                        update = mapper.on_scan(preprocess_event(event, cfg.preprocess))
+                    except ValueError as exc:
+                        # Preprocessing and the grid reject impossible scans and poses.
+                        stamp = ns_to_seconds_text(event.stamp_ns)
+                        raise LogFormatError(f"{log.path}: scan at t = {stamp} s: {exc}") from exc
                     tum.write(tum_line(update.stamp_ns, update.pose) + "\n")
                     if last_pose is not None:
                         distance += math.hypot(

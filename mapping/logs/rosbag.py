@@ -37,7 +37,10 @@ def _scan_event(msg: Any, where: str) -> ScanEvent:
     n = len(ranges)
     if not 0 < n <= MAX_BEAMS:
         raise LogFormatError(f"{where}: LaserScan with {n} ranges")
-    angles = float(msg.angle_min) + float(msg.angle_increment) * np.arange(n, dtype=np.float64)
+    angle_min, increment = float(msg.angle_min), float(msg.angle_increment)
+    if not (math.isfinite(angle_min) and math.isfinite(increment)):
+        raise LogFormatError(f"{where}: LaserScan angles are not finite")
+    angles = angle_min + increment * np.arange(n, dtype=np.float64)
     range_max = float(msg.range_max)
     range_min = float(msg.range_min)
     if not (math.isfinite(range_max) and range_max > 0):

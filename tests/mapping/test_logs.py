@@ -290,3 +290,28 @@ def test_seconds_text_examples() -> None:
     assert seconds_text_to_ns("1e3") == 1000_000_000_000
     with pytest.raises(ValueError):
         seconds_text_to_ns("abc")
+
+
+@given(
+    lines=st.lists(
+        st.one_of(
+            st.text(alphabet="FLASEROMDB0123456789.- e\t", max_size=80),
+            st.builds(
+                lambda n, rest: f"FLASER {n} {rest}",
+                st.integers(-3, 12),
+                st.text(" 0123456789.", max_size=60),
+            ),
+            st.builds(lambda rest: f"ODOM {rest}", st.text(" 0123456789.-", max_size=60)),
+        ),
+        max_size=8,
+    )
+)
+def test_random_carmen_lines_give_events_or_a_located_error(tmp_path_factory: Any, lines: list[str]) -> None:
+    path = tmp_path_factory.mktemp("clf") / "r.clf"
+    path.write_text(CLF + "\n".join(lines) + "\n")
+    try:
+        events = list(open_log(path).events())
+    except LogFormatError as exc:
+        assert "r.clf:" in str(exc)
+    else:
+        assert sum(isinstance(e, ScanEvent) for e in events) >= 2

@@ -172,3 +172,16 @@ def test_replay_memory_stays_flat_as_the_log_grows(tmp_path: Path) -> None:
     # Five times the scans, the same peak: the grid and one scan at a time. Keeping even
     # 150 bytes per scan (a trajectory list) would add 70 kB here.
     assert peaks[1] <= peaks[0] + 32 * 1024
+
+
+def test_a_scan_the_grid_rejects_is_a_located_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # Odometry that jumps by 2e308 m overflows to an infinite pose, which the grid refuses.
+    clf = tmp_path / "absurd.clf"
+    clf.write_text("ODOM 1e308 0 0 0 0 0 1.0 h 1.0\nFLASER 3 1.0 1.0 1.0 0 0 0 -1e308 0 0 2.0 h 2.0\n")
+    out = tmp_path / "run"
+    assert main(["replay", str(clf), "--out", str(out), "--no-progress"]) == 1
+    err = capsys.readouterr().err
+    assert "absurd.clf: scan at t = 2.000000000 s:" in err and "finite" in err
+    assert leftovers(tmp_path) == ["absurd.clf"]
