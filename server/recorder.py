@@ -29,13 +29,14 @@ import threading
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
 from mapping.logs.mcap_log import RAW_TOPICS, TOPIC_COMPASS, TOPIC_ENCODERS, TOPIC_LASER_RAW
 from mapping.types import Pose2D
+from server import foxglove_msgs as fm
+from server.foxglove_msgs import GridLike, ScanLike
 
 __all__ = ["RAW_TOPICS", "Recorder", "RecorderError"]
 
@@ -47,9 +48,6 @@ TOPIC_TF = "/tf"
 TOPIC_MAP = "/map"
 #: Written into the MCAP metadata record ``amr-console`` so readers can tell our files apart.
 FORMAT_VERSION = "1"
-
-URG_FRONT_STEP = 384
-URG_RAD_PER_STEP = 2.0 * math.pi / 1024.0
 
 
 def _object_schema(title: str, properties: dict[str, Any]) -> dict[str, Any]:
@@ -86,35 +84,6 @@ SCHEMAS: dict[str, dict[str, Any]] = {
 }
 
 
-class ScanLike(Protocol):
-    """What the recorder needs of a laser scan (``drivers.laser_driver.LaserScanMsg``)."""
-
-    @property
-    def host_stamp_ns(self) -> int: ...
-    @property
-    def device_stamp_ms(self) -> int: ...
-    @property
-    def first_step(self) -> int: ...
-    @property
-    def last_step(self) -> int: ...
-    @property
-    def cluster(self) -> int: ...
-    @property
-    def ranges_mm(self) -> npt.NDArray[np.uint32]: ...
-
-
-class GridLike(Protocol):
-    """What the recorder needs of ``mapping.grid.OccupancyGrid``."""
-
-    resolution_m: float
-    origin_x_m: float
-    origin_y_m: float
-    width: int
-    height: int
-
-    def occupancy(self) -> npt.NDArray[np.int8]: ...
-
-
 class RecorderError(RuntimeError):
     """Recording could not start (the file exists, the folder is missing, ...)."""
 
@@ -136,21 +105,6 @@ def _jsonable(value: Any) -> Any:
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
-
-
-def _timestamp(stamp_ns: int) -> Any:
-    from foxglove.messages import Timestamp
-
-    return Timestamp(sec=stamp_ns // 1_000_000_000, nsec=stamp_ns % 1_000_000_000)
-
-
-def _planar_pose(x_m: float, y_m: float, theta_rad: float) -> Any:
-    from foxglove.messages import Pose, Quaternion, Vector3
-
-    return Pose(
-        position=Vector3(x=x_m, y=y_m, z=0.0),
-        orientation=Quaternion(x=0.0, y=0.0, z=math.sin(theta_rad / 2), w=math.cos(theta_rad / 2)),
-    )
 
 
 class Recorder:
@@ -258,8 +212,6 @@ class Recorder:
 
     def record_scan(self, scan: ScanLike) -> None:
         """A raw laser reply (``/laser/raw``) and its metric view (``/laser/scan``)."""
-        from foxglove.messages import LaserScan
-
         ranges = np.asarray(scan.ranges_mm, dtype=np.uint32)
         raw = {
             "stamp_ns": int(scan.host_stamp_ns),
@@ -269,20 +221,7 @@ class Recorder:
             "cluster": int(scan.cluster),
             "ranges_mm": ranges.tolist(),
         }
-        cluster = max(1, int(scan.cluster))
-        centre0 = scan.first_step + (cluster - 1) / 2.0
-        start = (centre0 - URG_FRONT_STEP) * URG_RAD_PER_STEP
-        end = start + (len(ranges) - 1) * cluster * URG_RAD_PER_STEP
-        metres = np.where(ranges >= 20, ranges * 1e-3, np.inf)
-        view = LaserScan(
-            timestamp=_timestamp(int(scan.host_stamp_ns)),
-            frame_id="laser",
-            pose=_planar_pose(0.0, 0.0, 0.0),
-            start_angle=start,
-            end_angle=end,
-            ranges=metres.tolist(),
-            intensities=[],
-        )
+        view = fm.laser_scan(scan)
         with self._lock:
             if self._writer is None:
                 return
@@ -317,34 +256,18 @@ class Recorder:
         self._record_json(TOPIC_COMMANDS, {**body, "type": name, "stamp_ns": int(stamp_ns)})
 
     def record_pose(self, stamp_ns: int, pose: Pose2D) -> None:
-        """The estimated T_map_base_link (``/pose`` and ``/tf``)."""
-        from foxglove.messages import FrameTransform, PoseInFrame, Quaternion, Vector3
-
-        ts = _timestamp(int(stamp_ns))
-        p = _planar_pose(pose.x_m, pose.y_m, pose.theta_rad)
-        h = pose.theta_rad / 2
-        tf = FrameTransform(
-            timestamp=ts,
-            parent_frame_id="map",
-            child_frame_id="base_link",
-            translation=Vector3(x=pose.x_m, y=pose.y_m, z=0.0),
-            rotation=Quaternion(x=0.0, y=0.0, z=math.sin(h), w=math.cos(h)),
-        )
-        m = self._laser_mount
-        hm = m.theta_rad / 2
-        laser_tf = FrameTransform(
-            timestamp=ts,
-            parent_frame_id="base_link",
-            child_frame_id="laser",
-            translation=Vector3(x=m.x_m, y=m.y_m, z=0.0),
-            rotation=Quaternion(x=0.0, y=0.0, z=math.sin(hm), w=math.cos(hm)),
+        """The estimated T_map_base_link (``/pose``, and ``/tf`` with the laser mount)."""
+        msgs = (
+            fm.pose_in_frame(stamp_ns, pose),
+            fm.frame_transform(stamp_ns, "map", "base_link", pose),
+            fm.frame_transform(stamp_ns, "base_link", "laser", self._laser_mount),
         )
         with self._lock:
             if self._writer is None:
                 return
-            self._log(TOPIC_POSE, PoseInFrame(timestamp=ts, frame_id="map", pose=p))
-            self._log(TOPIC_TF, tf)
-            self._log(TOPIC_TF, laser_tf)
+            self._log(TOPIC_POSE, msgs[0])
+            self._log(TOPIC_TF, msgs[1])
+            self._log(TOPIC_TF, msgs[2])
 
     def record_grid(self, stamp_ns: int, grid: GridLike, *, force: bool = False) -> bool:
         """The occupancy grid as a Foxglove ``Grid`` (int8 cells, row 0 = lowest y).
@@ -352,8 +275,6 @@ class Recorder:
         Skipped (returns False) when the last one is less than ``grid_period_s`` old,
         unless ``force``.
         """
-        from foxglove.messages import Grid, PackedElementField, PackedElementFieldNumericType, Vector2
-
         with self._lock:
             if self._writer is None:
                 return False
@@ -361,18 +282,7 @@ class Recorder:
             if not force and last is not None and stamp_ns - last < self._grid_period_ns:
                 return False
             self._last_grid_ns = int(stamp_ns)
-        cells = np.ascontiguousarray(grid.occupancy(), dtype=np.int8)
-        msg = Grid(
-            timestamp=_timestamp(int(stamp_ns)),
-            frame_id="map",
-            pose=_planar_pose(grid.origin_x_m, grid.origin_y_m, 0.0),
-            column_count=int(grid.width),
-            cell_size=Vector2(x=grid.resolution_m, y=grid.resolution_m),
-            row_stride=int(grid.width),
-            cell_stride=1,
-            fields=[PackedElementField(name="occupancy", offset=0, type=PackedElementFieldNumericType.Int8)],
-            data=cells.tobytes(),
-        )
+        msg = fm.grid(stamp_ns, grid)
         with self._lock:
             if self._writer is None:
                 return False
