@@ -8,6 +8,7 @@ rules run on raw millimetre values; every scan also carries the generic ``RangeS
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -82,15 +83,21 @@ class CompassEvent:
 LogEvent = ScanEvent | EncoderEvent | OdometryEvent | CompassEvent
 
 
-def urg_range_scan(
-    ranges_mm: npt.NDArray[np.uint32], first_step: int, cluster: int, stamp_ns: int
-) -> ScanEvent:
-    """Wrap raw URG values as a scan event (generic ``RangeScan`` plus the raw ``UrgScan``)."""
-    n = len(ranges_mm)
+@functools.lru_cache(maxsize=16)
+def _urg_angles(first_step: int, cluster: int, n: int) -> npt.NDArray[np.float64]:
     step_rad = 2.0 * math.pi / URG_STEPS_PER_REV
     # A cluster of c steps is reported at the centre of its group.
     centre = first_step + (cluster - 1) / 2.0 + cluster * np.arange(n, dtype=np.float64)
     angles = (centre - URG_FRONT_STEP) * step_rad
+    angles.flags.writeable = False  # shared by every scan of this geometry
+    return angles
+
+
+def urg_range_scan(
+    ranges_mm: npt.NDArray[np.uint32], first_step: int, cluster: int, stamp_ns: int
+) -> ScanEvent:
+    """Wrap raw URG values as a scan event (generic ``RangeScan`` plus the raw ``UrgScan``)."""
+    angles = _urg_angles(first_step, cluster, len(ranges_mm))
     valid = ranges_mm >= 20
     ranges_m = np.where(valid, ranges_mm.astype(np.float64) * 1e-3, 0.0)
     scan = RangeScan(stamp_ns, angles, ranges_m, valid, 5.6)
