@@ -165,7 +165,7 @@ def _beams(
     if k:
         keep[:k] = False
         keep[max(keep.shape[0] - k, 0) :] = False
-    return Beams(stamp_ns, angles_rad[keep], ranges[keep] * 0.001, hit[keep])
+    return Beams(stamp_ns, angles_rad[keep], ranges[keep] / 1000.0, hit[keep])
 
 
 def preprocess_urg(

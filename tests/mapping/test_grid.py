@@ -276,10 +276,20 @@ def test_scan_counter_renumbering_keeps_the_rules() -> None:
 @given(
     steps=st.lists(
         st.tuples(
-            st.integers(-400, 400).map(lambda v: v / 64),
-            st.integers(-400, 400).map(lambda v: v / 64),
+            # Poses on a lattice off the cell edges, ranges 0 or >= 1 mm: both grids then do the
+            # same arithmetic up to an exact integer offset. (A ray ending within one ulp of a
+            # cell edge may legitimately fall on either side in grids of different extent.)
+            st.integers(-400, 400).map(lambda v: v / 64 + 1 / 256),
+            st.integers(-400, 400).map(lambda v: v / 64 + 1 / 256),
             st.floats(-math.pi, math.pi),
-            scan_strategy,
+            st.lists(
+                st.tuples(
+                    st.floats(-math.pi, math.pi),
+                    st.one_of(st.just(0.0), st.floats(0.001, 9.0)),
+                    st.booleans(),
+                ),
+                max_size=60,
+            ),
         ),
         min_size=1,
         max_size=6,
