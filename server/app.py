@@ -100,9 +100,9 @@ def create_app(
         app.state.revisions, app.state.autosaver = revisions, autosaver
         async with contextlib.AsyncExitStack() as stack:
             if start_devices is None:
-                from server import devices
+                from server.devices import start_devices as default_devices
 
-                await devices.start_devices(settings, runtime, stack)
+                await default_devices(settings, runtime, stack)
             else:
                 await start_devices(settings, runtime, stack)
             await runtime.start()

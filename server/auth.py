@@ -259,6 +259,8 @@ class Auth:
         self._signer = URLSafeTimedSerializer(secret, salt="amr-console-session")
         self._sessions: dict[str, tuple[str, int]] = {}  # sid -> (username, expiry ns)
         self.limiter = RateLimiter(login_attempts_per_minute, 60.0, clock)
+        # Per address the limit is higher: several operators may share one address (NAT).
+        self.ip_limiter = RateLimiter(4 * login_attempts_per_minute, 60.0, clock)
 
     # -- sessions
     def create_session(self, username: str) -> tuple[str, str]:

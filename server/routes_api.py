@@ -100,9 +100,11 @@ _changing = [Depends(check_origin)]
 async def login(body: LoginIn, request: Request, response: Response) -> SessionOut:
     auth = _auth(request)
     client = request.client.host if request.client else "unknown"
-    keys = (f"ip:{client}", f"user:{body.username}")
-    wait = auth.limiter.retry_after_s(keys)
-    if wait is not None:
+    keys, ip_keys = (f"user:{body.username}",), (f"ip:{client}",)
+    checks = (auth.limiter.retry_after_s(keys), auth.ip_limiter.retry_after_s(ip_keys))
+    waits = [w for w in checks if w is not None]
+    if waits:
+        wait = max(waits)
         raise HTTPException(
             status.HTTP_429_TOO_MANY_REQUESTS,
             "too many failed logins; try again later",
@@ -111,6 +113,7 @@ async def login(body: LoginIn, request: Request, response: Response) -> SessionO
     user = auth.users.authenticate(body.username, body.password)
     if user is None:
         auth.limiter.fail(keys)
+        auth.ip_limiter.fail(ip_keys)
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "wrong user name or password")
     auth.limiter.succeed(keys)
     _, cookie = auth.create_session(user.username)

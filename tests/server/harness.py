@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import time
 from collections.abc import AsyncIterator, Callable
@@ -89,7 +90,7 @@ async def running_server(
         server=replace(base.server, port=port, state_dir=str(state_dir), sim=True),
         persistence=base.persistence if settings is not None else PersistenceSettings(autosave_period_s=0.5),
     )
-    state_dir.mkdir(parents=True, exist_ok=True)
+    state_dir.mkdir(parents=True, exist_ok=True)  # noqa: ASYNC240 - test set-up, before the server runs
     if users:
         make_users(state_dir)
     app = create_app(settings, **app_kw)
@@ -164,10 +165,8 @@ class WsClient:
             if remaining <= 0:
                 raise AssertionError(f"timed out waiting for {what}")
             self._new.clear()
-            try:
+            with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._new.wait(), remaining)
-            except TimeoutError:
-                pass
 
     async def wait_type(self, type_name: str, timeout_ms: float = 5000, after: int = 0) -> dict[str, Any]:
         def pred(c: WsClient) -> dict[str, Any] | None:
