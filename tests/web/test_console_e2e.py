@@ -382,7 +382,7 @@ def test_viewer_sees_no_drive_controls_and_is_refused(
         page.wait_for_function("window.amr.state.role === 'viewer'")
         for sel in ("#drive-panel", "#arms-panel", "#take-lease", "#estop-reset", "#upload-form", ".editor"):
             assert not page.is_visible(sel), sel
-        assert page.is_visible("#estop")
+        assert page.is_visible("#estop") and page.is_visible("#viewer-note")
         shot(page, "viewer")
         page.evaluate(
             "window.amr.conn.send({type: 'Drive', seq: 1, deadman: true, linear_mps: 0.2, angular_radps: 0})"
@@ -504,3 +504,20 @@ def test_map_upload_takes_a_downloaded_zip_and_explains_a_bad_file(
     finally:
         page.context.close()
     assert not errors
+
+
+def test_3d_view_is_embedded_through_the_authenticated_proxy(
+    browser: Any, console: Console, errors: list[str]
+) -> None:
+    page = open_console(browser, console, OPERATOR, errors)
+    try:
+        if page.request.get(f"{console.base}/viser/").status == 404:
+            pytest.skip("this server has no /viser/ proxy mounted")
+        assert httpx.get(f"{console.base}/viser/", timeout=5).status_code in (401, 403)  # no session
+        assert page.get_attribute("#viser", "src") is None  # not loaded until opened
+        with page.expect_response(lambda r: r.url.endswith("/viser/"), timeout=WAIT_MS) as resp:
+            page.click("#view3d summary")
+        assert resp.value.status == 200
+        shot(page, "view3d")
+    finally:
+        page.context.close()

@@ -81,6 +81,13 @@ const showSpeed = () => {
 };
 speed.addEventListener("input", showSpeed);
 showSpeed();
+let hintShown = 0;
+addEventListener("keydown", (ev) => {
+  if (ev.code !== "Space" || ev.repeat || state.role !== "operator" || holdsLease()) return;
+  if (performance.now() - hintShown < 5000 || ev.target instanceof HTMLInputElement) return;
+  hintShown = performance.now();
+  toast("To drive, press \u201cTake control\u201d first.");
+});
 addEventListener("gamepadconnected", (ev) => { $("gamepad").textContent = `gamepad: ${ev.gamepad.id}`; });
 addEventListener("gamepaddisconnected", () => { $("gamepad").textContent = "no gamepad"; });
 
@@ -95,6 +102,7 @@ document.addEventListener("visibilitychange", () => {
 });
 
 function onLinkState(s, detail) {
+  const wasConnected = state.connected;
   state.connected = s === "open";
   const badge = $("conn");
   badge.className = `badge conn-${s}`;
@@ -103,7 +111,7 @@ function onLinkState(s, detail) {
     if (document.hidden) conn.send({ type: "Visibility", visible: false });
     return;
   }
-  teleop.releaseAll("link lost");
+  if (wasConnected) teleop.releaseAll("link lost");
   if (s === "closed") {
     state.sessionId = null;
     applyRole({ role: state.role, holdsLease: false, leaseFree: true });
@@ -129,6 +137,7 @@ function handle(msg) {
       state.sessionId = msg.session_id;
       $("who").textContent = `${msg.user} (${msg.role})`;
       document.body.dataset.role = msg.role;
+      $("viewer-note").hidden = msg.role !== "viewer";
       if (view.grid) conn.send({ type: "Resume", map_version: view.grid.version });
       refreshRole();
       editor.refresh();
