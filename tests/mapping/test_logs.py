@@ -315,3 +315,33 @@ def test_random_carmen_lines_give_events_or_a_located_error(tmp_path_factory: An
         assert "r.clf:" in str(exc)
     else:
         assert sum(isinstance(e, ScanEvent) for e in events) >= 2
+
+
+# --- the real logs (skipped without ../shared/data) -----------------------------------
+
+
+@pytest.mark.data
+def test_real_exp2_has_641_scans_over_63_s(shared_data: Path) -> None:
+    records = list(read_breezyslam(shared_data / "breezyslam-mines" / "exp2.dat"))
+    assert len(records) == 641
+    assert (records[-1].stamp_ns - records[0].stamp_ns) / 1e9 == pytest.approx(63.2, abs=0.05)
+
+
+@pytest.mark.data
+def test_real_fr079_bag_counts_and_relation_stamps_match_scans_exactly(shared_data: Path) -> None:
+    from mapping.evaluate import read_relations
+
+    folder = shared_data / "freiburg-slam-benchmark"
+    scans: set[int] = set()
+    odometry = 0
+    for event in open_log(folder / "fr079.sort.bag").events():
+        if isinstance(event, ScanEvent):
+            scans.add(event.stamp_ns)
+            assert event.scan.angles_rad.shape == (360,)
+        elif isinstance(event, OdometryEvent):
+            odometry += 1
+    assert (len(scans), odometry) == (4934, 8951)
+    relations = read_relations(folder / "fr079.relations")
+    assert len(relations) == 1685
+    # Every relation endpoint is a scan stamp, to the nanosecond.
+    assert all(r.t1_ns in scans and r.t2_ns in scans for r in relations)

@@ -185,3 +185,27 @@ def test_a_scan_the_grid_rejects_is_a_located_error(
     err = capsys.readouterr().err
     assert "absurd.clf: scan at t = 2.000000000 s:" in err and "finite" in err
     assert leftovers(tmp_path) == ["absurd.clf"]
+
+
+@pytest.mark.data
+def test_fr079_odometry_replay_agrees_with_the_short_relations(
+    shared_data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import json
+
+    from mapping.evaluate import evaluate_relations, read_relations
+
+    folder = shared_data / "freiburg-slam-benchmark"
+    out = tmp_path / "fr079"
+    assert main(["replay", str(folder / "fr079.sort.bag"), "--out", str(out), "--pose", "odometry"]) == 0
+    assert "scans:           4934" in capsys.readouterr().out
+    assert main(["evaluate", str(out / "trajectory.tum"), str(folder / "fr079.relations"), "--json"]) == 0
+    metrics = json.loads(capsys.readouterr().out)
+    assert metrics["matched"] == metrics["total"] == 1685
+    # Odometry drifts over the long loop-closing relations, but over a second or two it is
+    # good to centimetres: frames, interpolation and stamps line up.
+    short = [r for r in read_relations(folder / "fr079.relations") if abs(r.t2_ns - r.t1_ns) < 5_000_000_000]
+    local = evaluate_relations(read_tum(out / "trajectory.tum"), short)
+    assert local.matched == len(short) > 500
+    assert local.trans_abs_mean_m < 0.1 and local.rot_abs_mean_deg < 4.0
+    assert metrics["trans_abs_mean_m"] > local.trans_abs_mean_m
