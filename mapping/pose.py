@@ -22,7 +22,7 @@ from __future__ import annotations
 import bisect
 import importlib
 from collections import deque
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Literal, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -42,6 +42,8 @@ Covariance = npt.NDArray[np.float64]
 
 #: Odometry poses kept for interpolation (the Freiburg logs have about two per scan).
 ODOMETRY_HISTORY = 256
+#: Encoder-integrated poses kept for interpolation (2.5 s of 20 Hz PLC polls).
+ENCODER_HISTORY = 50
 
 
 class PoseSource(Protocol):
@@ -87,8 +89,27 @@ def interpolate_pose(a: Pose2D, b: Pose2D, fraction: float) -> Pose2D:
     )
 
 
+def _interpolate_at(stamps: deque[int], poses: deque[Pose2D], stamp_ns: int) -> Pose2D:
+    """The pose at ``stamp_ns`` from sorted, non-empty histories (held at both ends)."""
+    i = bisect.bisect_right(stamps, stamp_ns)
+    if i >= len(stamps):
+        return poses[-1]
+    if i == 0:
+        return poses[0]
+    if stamps[i - 1] == stamp_ns:
+        return poses[i - 1]  # the latest sample at exactly this stamp
+    t0, t1 = stamps[i - 1], stamps[i]
+    return interpolate_pose(poses[i - 1], poses[i], (stamp_ns - t0) / (t1 - t0))
+
+
 class OdometryPoseSource:
     """Dead reckoning from encoders or logged odometry poses, optionally compass-fused.
+
+    The first of the two streams to arrive drives the pose; samples of the other are
+    ignored (counted in ``ignored_samples``), since adding both would count the motion
+    twice. Encoder poses are interpolated to the scan stamp too when a scan is older
+    than the latest encoder sample (live, the PLC poll and the laser run on their own
+    clocks).
 
     Args:
         config: the robot configuration (kinematics and fusion sections).
@@ -106,6 +127,18 @@ class OdometryPoseSource:
         # The raw odometry pose that ``self._pose`` corresponds to, once any has arrived.
         self._anchor_raw: Pose2D | None = None
         self._anchor_stamp_ns = 0
+        self._mode: Literal["encoders", "odometry"] | None = None
+        self._encoder_stamps: deque[int] = deque(maxlen=ENCODER_HISTORY)
+        self._encoder_poses: deque[Pose2D] = deque(maxlen=ENCODER_HISTORY)
+        self.ignored_samples = 0
+
+    def _claim(self, mode: Literal["encoders", "odometry"]) -> bool:
+        if self._mode is None:
+            self._mode = mode
+        if self._mode != mode:
+            self.ignored_samples += 1
+            return False
+        return True
 
     @property
     def pose(self) -> Pose2D:
@@ -115,17 +148,36 @@ class OdometryPoseSource:
 
     def set_pose(self, pose: Pose2D) -> None:
         self._pose = pose
+        if self._encoder_stamps:
+            # Poses before the re-anchor are in the old frame: interpolate from here on.
+            last = self._encoder_stamps[-1]
+            self._encoder_stamps.clear()
+            self._encoder_poses.clear()
+            self._remember(last, pose)
+
+    def _remember(self, stamp_ns: int, pose: Pose2D) -> None:
+        if self._encoder_stamps and stamp_ns < self._encoder_stamps[-1]:
+            self._encoder_stamps.clear()
+            self._encoder_poses.clear()
+        self._encoder_stamps.append(stamp_ns)
+        self._encoder_poses.append(pose)
 
     def on_encoders(self, sample: EncoderSample) -> None:
+        if not self._claim("encoders"):
+            return
         step = self._encoders.update(sample)
         if step is None:
             if self._use_compass:
                 self._fusion.fuse(0.0, sample.stamp_ns)  # sets the compass reference
+            self._remember(sample.stamp_ns, self._pose)
             return
         dtheta = self._fusion.fuse(step.dtheta_rad, step.stamp_ns) if self._use_compass else step.dtheta_rad
         self._pose = arc_step(self._pose, step.ds_m, dtheta)
+        self._remember(sample.stamp_ns, self._pose)
 
     def on_odometry_pose(self, sample: OdometryPoseSample) -> None:
+        if not self._claim("odometry"):
+            return
         if self._stamps and sample.stamp_ns < self._stamps[-1]:
             return  # out of order: a stale duplicate, keep the history sorted
         self._stamps.append(sample.stamp_ns)
@@ -145,20 +197,15 @@ class OdometryPoseSource:
             raw = self.raw_odometry_at(beams.stamp_ns)
             if raw is not None:
                 self._pose = self._advance(raw, commit=True, stamp_ns=beams.stamp_ns)
+        elif self._encoder_stamps:
+            return _interpolate_at(self._encoder_stamps, self._encoder_poses, beams.stamp_ns), None
         return self._pose, None
 
     def raw_odometry_at(self, stamp_ns: int) -> Pose2D | None:
         """The logged odometry pose interpolated to ``stamp_ns`` (held at the ends)."""
         if not self._raw:
             return None
-        i = bisect.bisect_left(self._stamps, stamp_ns)
-        if i == 0:
-            return self._raw[0]
-        if i >= len(self._stamps):
-            return self._raw[-1]
-        t0, t1 = self._stamps[i - 1], self._stamps[i]
-        fraction = 0.0 if t1 == t0 else (stamp_ns - t0) / (t1 - t0)
-        return interpolate_pose(self._raw[i - 1], self._raw[i], fraction)
+        return _interpolate_at(self._stamps, self._raw, stamp_ns)
 
     def _advance(self, raw: Pose2D, *, commit: bool, stamp_ns: int = 0) -> Pose2D:
         """Apply the odometry motion from the anchor to ``raw`` to the current pose."""

@@ -171,3 +171,29 @@ def test_scanmatch_source_is_built_from_the_scanmatch_package(monkeypatch: pytes
         make_pose_source(cfg)
     with pytest.raises(ConfigError, match="pose_source"):
         make_pose_source(cfg, "gps")
+
+
+def test_encoder_poses_are_interpolated_to_an_older_scan_stamp() -> None:
+    cfg = robot_config_from_dict({"kinematics": {"wheel_radius_m": 0.1, "encoder_ticks_per_rev": 1000}})
+    source = make_pose_source(cfg, "odometry")
+    ticks_per_m = 1000 / (2 * math.pi * 0.1)
+    source.on_encoders(EncoderSample(0, 0, 0))
+    source.on_encoders(EncoderSample(S // 10, round(ticks_per_m), round(ticks_per_m)))  # 1 m straight
+    mid, _ = source.on_scan(beams(S // 40), OccupancyGrid(), LaserMount())
+    assert mid.x_m == pytest.approx(0.25, abs=1e-3) and mid.y_m == 0.0
+    # A scan newer than every encoder sample gets the latest pose, and so does ``pose``.
+    late, _ = source.on_scan(beams(S), OccupancyGrid(), LaserMount())
+    assert late.x_m == pytest.approx(1.0, abs=1e-3) and source.pose == late
+    source.set_pose(Pose2D(5.0, 5.0, 0.0))
+    assert source.on_scan(beams(S // 40), OccupancyGrid(), LaserMount())[0] == Pose2D(5.0, 5.0, 0.0)
+
+
+def test_the_first_stream_drives_the_pose_and_the_other_is_ignored() -> None:
+    source = OdometryPoseSource(RobotConfig(), use_compass=False)
+    source.on_encoders(EncoderSample(0, 0, 0))
+    source.on_encoders(EncoderSample(S, 1000, 1000))
+    moved = source.pose
+    source.on_odometry_pose(OdometryPoseSample(2 * S, Pose2D(50.0, 0.0, 1.0)))
+    source.on_odometry_pose(OdometryPoseSample(3 * S, Pose2D(90.0, 0.0, 2.0)))
+    assert source.on_scan(beams(3 * S), OccupancyGrid(), LaserMount())[0] == moved
+    assert source.ignored_samples == 2
