@@ -49,6 +49,7 @@ class ScanMatchConfig:
     min_range_m: float = 0.1
     max_range_m: float = 30.0
     min_points: int = 20
+    voxel_m: float = 0.05
     point_sigma: float = 0.3
     effective_points: float = 60.0
     odom_xy_per_m: float = 0.1
@@ -63,7 +64,8 @@ class ScanMatchConfig:
     edge_min_sigma_m: float = 0.01
     edge_min_sigma_rad: float = math.radians(0.25)
     loop_closure: bool = True
-    loop_every_keyframes: int = 1
+    loop_every_keyframes: int = 3
+    loop_max_points: int = 150
     loop_min_gap_keyframes: int = 40
     loop_radius_m: float = 4.0
     loop_submap_keyframes: int = 10

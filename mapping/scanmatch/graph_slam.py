@@ -37,6 +37,26 @@ class SlamStep:
     loop_closed: bool
 
 
+def voxel_filter(points: FloatArray, voxel_m: float) -> FloatArray:
+    """Keep the first point in each ``voxel_m`` square (scan order), so dense close-range
+    beams do not outvote sparse far ones and matching cost stays bounded."""
+    if voxel_m <= 0.0 or points.shape[0] == 0:
+        return points
+    keys = np.floor(points / voxel_m).astype(np.int64)
+    _, first = np.unique(keys[:, 0] * 1_000_003 + keys[:, 1], return_index=True)
+    out: FloatArray = points[np.sort(first)]
+    return out
+
+
+def subsample(points: FloatArray, max_points: int) -> FloatArray:
+    """Every k-th point so that at most ``max_points`` remain."""
+    if points.shape[0] <= max_points:
+        return points
+    step = -(-points.shape[0] // max_points)
+    out: FloatArray = points[::step]
+    return out
+
+
 class GraphSlam:
     """Scan-to-local-map tracking plus a loop-closing pose graph (see module docstring)."""
 
@@ -51,7 +71,8 @@ class GraphSlam:
         self._cov: FloatArray = np.zeros((3, 3))
         self._last_odom: Pose2D | None = None
         self._since_kf_cov: FloatArray = np.zeros((3, 3))
-        self._last_loop_kf = -(10**9)
+        self._last_loop_try = -(10**9)
+        self._local_first = 0
         self.loops_closed = 0
         self.loops_tried = 0
 
@@ -73,6 +94,7 @@ class GraphSlam:
     def step(self, stamp_ns: int, odometry_pose: Pose2D, points: FloatArray) -> SlamStep:
         """Process one scan; ``points`` are robot-frame hits, shape (N, 2), metres."""
         cfg = self.config
+        points = voxel_filter(np.asarray(points, dtype=np.float64).reshape(-1, 2), cfg.voxel_m)
         if self._last_odom is None:
             self._pose = odometry_pose
             self._last_odom = odometry_pose
@@ -118,21 +140,27 @@ class GraphSlam:
             self.graph.add_edge(Edge(k - 1, k, pose.relative_to(prev), info))
         self._since_kf_cov = np.zeros((3, 3))
         closed = False
-        if cfg.loop_closure and k - self._last_loop_kf >= cfg.loop_every_keyframes:
+        if cfg.loop_closure and k - self._last_loop_try >= cfg.loop_every_keyframes:
             closed = self._try_loop(k)
-        self._rebuild_local()
+        if closed or k - self._local_first >= 2 * cfg.local_keyframes:
+            self._rebuild_local()
+        else:
+            # Cheap path: add the new keyframe; the window is trimmed at the next rebuild
+            # (a max-field cannot forget points), so it holds between N and 2N keyframes.
+            self._local.insert(pose, self._kf_points[k])
         return closed
 
     def _rebuild_local(self) -> None:
         """Local map = the last ``local_keyframes`` keyframes at their graph poses."""
         cfg = self.config
         k = len(self.graph) - 1
+        self._local_first = max(0, k - cfg.local_keyframes + 1)
         centre = self.graph.pose(k)
         local = ScanMatcher(cfg)
         local.field = LikelihoodField(
             cfg.resolution_m, cfg.sigma_m, size_m=2.0 * cfg.max_range_m, centre=(centre.x_m, centre.y_m)
         )
-        for i in range(max(0, k - cfg.local_keyframes + 1), k + 1):
+        for i in range(self._local_first, k + 1):
             local.insert(self.graph.pose(i), self._kf_points[i])
         self._local = local
 
@@ -150,6 +178,7 @@ class GraphSlam:
         if dist[cand] > cfg.loop_radius_m:
             return False
         self.loops_tried += 1
+        self._last_loop_try = k
         sub = ScanMatcher(cfg)
         centre = self.graph.pose(cand)
         sub.field = LikelihoodField(
@@ -162,7 +191,11 @@ class GraphSlam:
         guess = self.graph.pose(k)
         wide = np.diag([cfg.loop_search_xy_m**2, cfg.loop_search_xy_m**2, cfg.loop_search_theta_rad**2])
         result = sub.match(
-            self._kf_points[k], guess, wide * 100.0, cfg.loop_search_xy_m, cfg.loop_search_theta_rad
+            subsample(self._kf_points[k], cfg.loop_max_points),
+            guess,
+            wide * 100.0,
+            cfg.loop_search_xy_m,
+            cfg.loop_search_theta_rad,
         )
         if not result.matched or result.mean_score < cfg.loop_min_score:
             return False
@@ -176,7 +209,6 @@ class GraphSlam:
         info = np.asarray(np.linalg.inv(result.covariance + floor), dtype=np.float64)
         self.graph.add_edge(Edge(cand, k, z, info, robust=True))
         self.graph.optimize(iterations=cfg.graph_iterations)
-        self._last_loop_kf = k
         self.loops_closed += 1
         self._pose = self.graph.pose(k)
         return True
