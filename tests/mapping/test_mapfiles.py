@@ -93,6 +93,14 @@ def test_grey_205_is_unknown_with_0196_but_free_with_nav2s_025() -> None:
     assert mapfiles.occupancy_from_pixels(np.array([[205]]), None, trap)[0, 0] == free
 
 
+@given(value=st.floats(allow_nan=False, allow_infinity=False))
+def test_yaml_floats_round_trip_exactly_through_pyyaml(value: float) -> None:
+    meta = mapfiles.decode_yaml(GOLDEN_YAML)
+    text = mapfiles.encode_yaml(mapfiles.MapYaml("m.pgm", 0.05, value, -value, 0.0, False, 0.65, 0.196))
+    back = mapfiles.decode_yaml(text)
+    assert (back.origin_x_m, back.origin_y_m) == (value, -value) and meta.resolution_m == 0.25
+
+
 def test_pgm_header_variants_decode() -> None:
     data = b"P5 # comment\n2 # w\n1\n65535\n" + bytes([0xFF, 0xFF, 0x00, 0x00])
     px, maxval = mapfiles.decode_pgm(data)
