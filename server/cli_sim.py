@@ -39,7 +39,10 @@ def _sim_eval(args: argparse.Namespace) -> int:
         label = SOURCE_LABELS[name]
         print(f"ATE {label + ':':<19} {_fmt(result.ate_m[label])} m")
     print(f"map ({result.map_source}): precision {_fmt(result.precision)}, recall {_fmt(result.recall)}")
-    print(f"speed:        {result.speedup:.1f}x real time ({result.wall_s:.1f} s wall)")
+    print(
+        f"speed:        {result.speedup:.1f}x real time ({result.wall_s:.1f} s wall; "
+        f"{result.cpu_speedup:.1f}x per CPU second)"
+    )
     return 0
 
 

@@ -26,7 +26,7 @@ import numpy.typing as npt
 from mapping.config import RobotConfig
 from mapping.mapper import Mapper
 from mapping.types import BoolArray, Pose2D
-from sim.links import SensorLinks, direct_links
+from sim.links import SensorLinks
 from sim.route import CORRIDOR_OFFICE_ROUTE, FollowerParams, RouteFollower
 from sim.simulation import SimConfig, Simulation
 
@@ -46,6 +46,7 @@ class EvalResult:
     scans: int
     sim_s: float
     wall_s: float
+    cpu_s: float
     distance_m: float
     route_done: bool
     seed: int
@@ -55,6 +56,11 @@ class EvalResult:
         """Simulated seconds per wall-clock second."""
         return self.sim_s / self.wall_s if self.wall_s > 0 else math.inf
 
+    @property
+    def cpu_speedup(self) -> float:
+        """Simulated seconds per CPU second of this process (independent of other load)."""
+        return self.sim_s / self.cpu_s if self.cpu_s > 0 else math.inf
+
     def to_json(self) -> dict[str, Any]:
         return {
             "ate_m": self.ate_m,
@@ -62,7 +68,9 @@ class EvalResult:
             "scans": self.scans,
             "sim_s": self.sim_s,
             "wall_s": self.wall_s,
+            "cpu_s": self.cpu_s,
             "speedup_x": self.speedup,
+            "cpu_speedup_x": self.cpu_speedup,
             "distance_m": self.distance_m,
             "route_done": self.route_done,
             "seed": self.seed,
@@ -120,15 +128,17 @@ def run_eval(
     map_source: str = "fused",
     max_sim_s: float = 600.0,
     route: tuple[tuple[float, float], ...] = CORRIDOR_OFFICE_ROUTE,
-    links: Callable[[Simulation], SensorLinks] = direct_links,
+    links: Callable[[Simulation], SensorLinks] | None = None,
     on_event: Callable[[str, Any], None] | None = None,
     wall_clock: Callable[[], int] = time.perf_counter_ns,
+    cpu_clock: Callable[[], int] = time.process_time_ns,
 ) -> tuple[EvalResult, dict[str, Mapper]]:
     """Drive ``route`` until it is done or ``max_sim_s`` of simulated time has passed.
 
     Args:
         sources: pose sources to score (default: all available); ``map_source`` is added.
-        links: how samples get from the simulation to the mapper (``sim.links``).
+        links: how samples get from the simulation to the mapper; default: through the
+            emulators' bytes (``sim.byte_links``); ``sim.links.direct_links`` skips them.
         on_event: called with ``("encoders"|"compass"|"scan", sample)`` in feed order
             (a recorder hooks in here).
 
@@ -137,12 +147,16 @@ def run_eval(
     """
     from mapping.preprocess import preprocess_urg
 
-    started = wall_clock()
+    started, cpu_started = wall_clock(), cpu_clock()
     sim = Simulation(config)
     names = list(dict.fromkeys([*(sources or available_sources()), map_source]))
     runs = [_SourceRun(n, Mapper(robot_config_for(config, n))) for n in names]
     pre = runs[0].mapper.config.preprocess
     follower = RouteFollower(route, config.tracks.tread_m, FollowerParams())
+    if links is None:
+        from sim.byte_links import byte_links
+
+        links = byte_links
     link = links(sim)
     start_inv = sim.true_pose().inverse()
     seen = _SeenWalls()
@@ -152,7 +166,7 @@ def run_eval(
     distance = 0.0
     last = sim.true_pose()
     while sim.now_ns < max_ns and not follower.done:
-        sim.command_tracks(*follower.command(sim.true_pose()))
+        link.tracks(*follower.command(sim.true_pose()))
         sim.step()
         now = sim.now_ns
         pose = sim.true_pose()
@@ -200,6 +214,7 @@ def run_eval(
         scans=scans,
         sim_s=sim.now_ns * 1e-9,
         wall_s=(wall_clock() - started) * 1e-9,
+        cpu_s=(cpu_clock() - cpu_started) * 1e-9,
         distance_m=distance,
         route_done=follower.done,
         seed=config.seed,

@@ -164,8 +164,9 @@ def corridor_office_world(resolution_m: float = 0.05) -> World:
     """The default world: a 24 m corridor with an office off it, like the paper's tests.
 
     Built procedurally and deterministically (no randomness): a 2.4 m wide corridor along
-    x, a 9 m x 7 m office above it through a 1.2 m door, desks, cabinets, a table and chairs
-    with thin legs, a pillar, and a threshold ramp in the corridor that pitches the robot.
+    x with pilasters on its walls, a 9 m x 7 m office above it through a 1.2 m door,
+    desks, cabinets, a table and chairs with thin legs, a pillar, and a threshold ramp in
+    the corridor that pitches the robot.
     """
     width_m, height_m = 26.0, 11.0
     p = _Painter(width_m, height_m, resolution_m)
@@ -175,6 +176,12 @@ def corridor_office_world(resolution_m: float = 0.05) -> World:
     p.box(1 - t, 3.4, 25 + t, 3.4 + t)
     p.box(1 - t, 1 - t, 1, 3.4 + t)
     p.box(25, 1 - t, 25 + t, 3.4 + t)
+    # Pilasters along both corridor walls (door frames, columns): 0.3 m wide, 0.1 m deep,
+    # staggered, so a laser sees where along the corridor it is.
+    for x in (3.2, 9.2, 15.2, 21.2):
+        p.box(x, 1.0, x + 0.3, 1.1)
+    for x in (6.0, 10.4, 18.2, 23.4):
+        p.box(x, 3.3, x + 0.3, 3.4)
     # Office: interior x 8..17, y 3.4+t .. 10.4, sharing the corridor's upper wall.
     y_lo, y_hi = 3.4 + t, 10.4
     p.box(8 - t, y_lo, 8, y_hi + t)

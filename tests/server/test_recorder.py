@@ -196,11 +196,14 @@ def _replay_grid(path: Path, config: object) -> np.ndarray:
     return mapper.grid.logodds
 
 
-@pytest.mark.parametrize("source", ["odometry", "fused"])
-def test_sim_run_recorded_then_replayed_gives_the_same_map_cell_for_cell(tmp_path: Path, source: str) -> None:
+@pytest.mark.parametrize(("source", "through_bytes"), [("odometry", False), ("fused", True)])
+def test_sim_run_recorded_then_replayed_gives_the_same_map_cell_for_cell(
+    tmp_path: Path, source: str, through_bytes: bool
+) -> None:
     from mapping import mapfiles
     from mapping.replay import replay_log
     from sim.evaluate import robot_config_for, run_eval
+    from sim.links import direct_links
     from sim.simulation import SimConfig
 
     config = SimConfig(seed=4)
@@ -215,8 +218,9 @@ def test_sim_run_recorded_then_replayed_gives_the_same_map_cell_for_cell(tmp_pat
             else:
                 rec.record_compass(sample.stamp_ns, sample.yaw_rad, sample.pitch_rad, sample.roll_rad)
 
+        links = None if through_bytes else direct_links  # None: the emulators' bytes
         result, mappers = run_eval(
-            config, sources=[source], map_source=source, max_sim_s=25.0, on_event=on_event
+            config, sources=[source], map_source=source, max_sim_s=25.0, on_event=on_event, links=links
         )
     live = mappers[source].grid
     assert result.scans == 250 and count_scans(path) == 250

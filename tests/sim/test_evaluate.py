@@ -10,6 +10,7 @@ import pytest
 from mapping.types import Pose2D
 from server.cli import main
 from sim.evaluate import map_scores, run_eval
+from sim.links import direct_links
 from sim.robot import TrackParams
 from sim.simulation import SimConfig, Simulation
 
@@ -38,7 +39,9 @@ def test_perfect_odometry_gives_near_zero_ate_and_a_clean_map() -> None:
 
 def test_map_scores_drop_when_the_map_is_misplaced() -> None:
     config = SimConfig(seed=1, tracks=PERFECT)
-    _, mappers = run_eval(config, sources=["odometry"], map_source="odometry", max_sim_s=15)
+    _, mappers = run_eval(
+        config, sources=["odometry"], map_source="odometry", max_sim_s=15, links=direct_links
+    )
     sim = Simulation(config)
     seen = sim.laser.true_hit_points(sim.true_pose(), 4.0)
     start_inv = sim.true_pose().inverse()
@@ -49,7 +52,7 @@ def test_map_scores_drop_when_the_map_is_misplaced() -> None:
 
 
 def test_compass_fusion_beats_encoders_on_a_slipping_route() -> None:
-    result, _ = run_eval(SimConfig(seed=0), sources=["odometry", "fused"], max_sim_s=90)
+    result, _ = run_eval(SimConfig(seed=0), sources=["odometry", "fused"], max_sim_s=90, links=direct_links)
     assert result.ate_m["encoders+compass"] < result.ate_m["encoders"]
 
 
