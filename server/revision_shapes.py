@@ -258,6 +258,38 @@ def _paint_rect(out: Int8Grid, s: Rect, ox: float, oy: float, res: float) -> Non
         out[r0:r1, c0:c1] = np.int8(s.value)
 
 
+class PaintList:
+    """The shapes of the active layers in paint order, with their bounds as one array, so
+    painting a small window (one map tile) skips the shapes that miss it without a Python
+    loop over the whole history."""
+
+    def __init__(self, layers: Sequence[PaintLayer]) -> None:
+        self.shapes: tuple[Shape, ...] = tuple(s for layer in layers if layer.active for s in layer.shapes)
+        self.bounds = np.array([s.bounds() for s in self.shapes], dtype=np.float64).reshape(-1, 4)
+
+    def __len__(self) -> int:
+        return len(self.shapes)
+
+    def paint(self, out: Int8Grid, origin_x_m: float, origin_y_m: float, resolution_m: float) -> None:
+        """Paint onto ``out`` in place (see ``rasterize``)."""
+        if resolution_m <= 0.0 or not math.isfinite(resolution_m):
+            raise ValueError("resolution_m must be positive")
+        if not self.shapes:
+            return
+        h, w = out.shape
+        x1, y1 = origin_x_m + w * resolution_m, origin_y_m + h * resolution_m
+        b = self.bounds
+        hits = np.flatnonzero(
+            (b[:, 2] >= origin_x_m) & (b[:, 0] <= x1) & (b[:, 3] >= origin_y_m) & (b[:, 1] <= y1)
+        )
+        for i in hits:
+            s = self.shapes[i]
+            if isinstance(s, Rect):
+                _paint_rect(out, s, origin_x_m, origin_y_m, resolution_m)
+            else:
+                _paint_stroke(out, s, origin_x_m, origin_y_m, resolution_m)
+
+
 def rasterize(
     out: Int8Grid, revisions: Sequence[PaintLayer], origin_x_m: float, origin_y_m: float, resolution_m: float
 ) -> None:
@@ -266,18 +298,4 @@ def rasterize(
     ``out`` is row-major with row 0 the lowest y; its cell (0, 0)'s lower-left corner is at
     (``origin_x_m``, ``origin_y_m``) in the world frame.
     """
-    if resolution_m <= 0.0 or not math.isfinite(resolution_m):
-        raise ValueError("resolution_m must be positive")
-    h, w = out.shape
-    extent = (origin_x_m, origin_y_m, origin_x_m + w * resolution_m, origin_y_m + h * resolution_m)
-    for rev in revisions:
-        if not rev.active:
-            continue
-        for s in rev.shapes:
-            b = s.bounds()
-            if b[2] < extent[0] or b[0] > extent[2] or b[3] < extent[1] or b[1] > extent[3]:
-                continue
-            if isinstance(s, Rect):
-                _paint_rect(out, s, origin_x_m, origin_y_m, resolution_m)
-            else:
-                _paint_stroke(out, s, origin_x_m, origin_y_m, resolution_m)
+    PaintList(revisions).paint(out, origin_x_m, origin_y_m, resolution_m)

@@ -38,9 +38,10 @@ import numpy as np
 from server.revision_shapes import (
     Bounds,
     Int8Grid,
+    PaintList,
+    Rect,
     RevisionError,
     Shape,
-    rasterize,
     shape_from_json,
     shape_to_json,
     union_bounds,
@@ -55,6 +56,9 @@ FILE_FORMAT = 1
 # Limits on the history (shape limits live in server.revision_shapes).
 MAX_SHAPES_PER_REVISION = 256
 MAX_REVISIONS = 5000
+#: Points (stroke vertices, rectangle corners) over the whole history: every change rewrites
+#: the file, so this bounds both its size (~40 bytes a point) and the cost of a commit.
+MAX_TOTAL_POINTS = 500_000
 MAX_AUTHOR_LEN = 64
 MAX_NOTE_LEN = 200
 
@@ -157,6 +161,8 @@ class RevisionStore:
         self._undo: list[int] = []  # revision ids applied by commit/redo, newest last
         self._redo: list[int] = []
         self._version = 0
+        self._paint: tuple[int, PaintList] | None = None  # cached for this version
+        self._total_points = 0
         self.load_error: str | None = None
         self._load()
 
@@ -192,7 +198,7 @@ class RevisionStore:
         """Return a copy of ``occ`` (int8 [h, w], -1/0..100, row 0 = lowest y) with every
         active edit applied; ``occ`` itself is not modified."""
         out = np.array(occ, dtype=np.int8, copy=True)
-        rasterize(out, self.revisions(), origin_x_m, origin_y_m, resolution_m)
+        self._paint_list().paint(out, origin_x_m, origin_y_m, resolution_m)
         return out
 
     def overlay_region(
@@ -214,6 +220,12 @@ class RevisionStore:
             resolution_m,
         )
 
+    def _paint_list(self) -> PaintList:
+        with self._lock:
+            if self._paint is None or self._paint[0] != self._version:
+                self._paint = (self._version, PaintList(self._revisions))
+            return self._paint[1]
+
     # -- changing
 
     def commit(self, author: str, shapes: Sequence[Shape], note: str = "") -> Revision:
@@ -225,12 +237,16 @@ class RevisionStore:
             raise RevisionError(f"author must be 1..{MAX_AUTHOR_LEN} characters")
         if len(note) > MAX_NOTE_LEN:
             raise RevisionError(f"note must be at most {MAX_NOTE_LEN} characters")
+        points = sum(_points(s) for s in shapes)
         with self._lock:
             if len(self._revisions) >= MAX_REVISIONS:
                 raise RevisionConflict(f"the history is full ({MAX_REVISIONS} revisions)")
+            if self._total_points + points > MAX_TOTAL_POINTS:
+                raise RevisionConflict(f"the history is full ({MAX_TOTAL_POINTS} points in all)")
             next_id = self._revisions[-1].id + 1 if self._revisions else 1
             rev = Revision(next_id, author, self._clock(), tuple(shapes), note)
             self._revisions.append(rev)
+            self._total_points += points
             self._undo.append(rev.id)
             self._redo.clear()
             self._changed_locked()
@@ -351,6 +367,11 @@ class RevisionStore:
             log.error("map revisions: %s", self.load_error)
             return
         self._revisions, self._undo, self._redo, self._version = revisions, undo, redo, version
+        self._total_points = sum(_points(s) for r in revisions for s in r.shapes)
+
+
+def _points(shape: Shape) -> int:
+    return 2 if isinstance(shape, Rect) else len(shape.points_m)
 
 
 def _fsync_dir(folder: Path) -> None:

@@ -281,3 +281,18 @@ def test_bad_revisions_are_refused_and_change_nothing(tmp_path: Path) -> None:
     with pytest.raises(RevisionError, match="note"):
         store.commit("ann", [Rect(0, 0, 1, 1, OCC)], note="x" * 201)
     assert store.version == 0 and not changes and not (tmp_path / "revisions.json").exists()
+
+
+def test_the_history_has_a_total_size_limit(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import server.revisions as revisions
+
+    monkeypatch.setattr(revisions, "MAX_TOTAL_POINTS", 10)
+    store, _ = new_store(tmp_path)
+    store.commit("ann", [make_stroke([(0.0, 0.0)] * 8, 0.1, OCC)])
+    with pytest.raises(RevisionConflict, match="10 points"):
+        store.commit("ann", [make_rect(0, 0, 1, 1, OCC), make_rect(0, 0, 1, 1, OCC)])
+    store.commit("ann", [make_rect(0, 0, 1, 1, OCC)])  # exactly at the limit
+    # the count survives a restart
+    again = RevisionStore(tmp_path / "revisions.json", clock=Clock())
+    with pytest.raises(RevisionConflict):
+        again.commit("ann", [make_stroke([(0.0, 0.0)], 0.1, OCC)])
