@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import math
+import subprocess
+import sys
 from collections import deque
 
 import numpy as np
@@ -12,6 +15,7 @@ from hypothesis import strategies as st
 
 from mapping.grid import ChangeSet, GridConfig, OccupancyGrid, logit
 from mapping.types import Beams, Pose2D
+from tests.util import REPO_ROOT
 
 L_HIT = np.float32(logit(0.7))
 L_MISS = np.float32(logit(0.4))
@@ -433,3 +437,16 @@ def test_bad_input_is_rejected_with_a_reason() -> None:
 def test_config_errors_name_the_key(kwargs: dict[str, object], key: str) -> None:
     with pytest.raises(ValueError, match=f"^{key}:"):
         GridConfig(**kwargs)  # type: ignore[arg-type]
+
+
+def test_the_kernel_loads_from_the_on_disk_cache_in_a_fresh_interpreter() -> None:
+    # Replay must start fast: a new process loads the compiled kernel instead of compiling.
+    code = (
+        "import json; from mapping import grid_kernel as k; s = k.integrate_scan.stats;"
+        "print(json.dumps([sum(s.cache_hits.values()), sum(s.cache_misses.values())]))"
+    )
+    # This process imported the kernel already, so the cache is filled (compiling writes it).
+    cmd = [sys.executable, "-c", code]
+    run = subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=REPO_ROOT)
+    hits, misses = json.loads(run.stdout)
+    assert (hits, misses) == (1, 0)
