@@ -9,7 +9,8 @@ contributes its innovation ``wrap(yaw - estimate)``, so a reading of +179 deg af
 deg is a 2 deg step, not a 358 deg one. A reading whose innovation exceeds what the robot
 can turn in the elapsed time (plus a noise margin) is a spike and is rejected; after
 ``max_rejects`` consecutive rejections the filter accepts the new heading (a real jump,
-e.g. after a magnetic disturbance ends) rather than locking up.
+e.g. after a magnetic disturbance ends, or a bad first reading) rather than locking up;
+the fusion treats such a jump as a new compass reference, not as a turn.
 
 Pitch and roll pass through unfiltered: the safety layer watches them.
 """
@@ -79,12 +80,19 @@ class CompassFilter:
         self._last_stamp_ns = 0
         self._rejects = 0
         self.rejected = 0
+        #: How often the filter gave up on its estimate and jumped to a persistent reading.
+        self.jumps = 0
         self.attitude: Attitude | None = None
 
     @property
     def unwrapped_yaw_rad(self) -> float | None:
         """The filtered yaw without wrapping (continuous across +-pi), None before any reading."""
         return self._unwrapped
+
+    @property
+    def rejecting(self) -> bool:
+        """True while the latest reading(s) were rejected and the estimate is on hold."""
+        return self._rejects > 0
 
     @property
     def last_stamp_ns(self) -> int:
@@ -109,7 +117,9 @@ class CompassFilter:
             self.rejected += 1
             if self._rejects < cfg.max_rejects:
                 return False
-            # A persistent change is real: take it whole.
+            # A persistent change is real: take it whole. It is a new compass reference,
+            # not a turn (the robot cannot have turned that fast), see HeadingFusion.
+            self.jumps += 1
             self._accept(sample, estimate + innovation)
             return True
         self._accept(sample, estimate + cfg.smoothing * innovation)
@@ -141,6 +151,9 @@ class HeadingFusion:
         self._cfg = cfg
         self.filter = CompassFilter(cfg)
         self._yaw_at_last_step: float | None = None
+        self._jumps_at_last_step = 0
+        self._encoders_while_rejecting = 0.0
+        self._compass_while_rejecting = 0.0
 
     def on_compass(self, sample: CompassSample) -> bool:
         """Filter one compass reading; False when rejected."""
@@ -154,6 +167,23 @@ class HeadingFusion:
         )
         previous = self._yaw_at_last_step
         self._yaw_at_last_step = yaw if fresh else None
+        jumped = self.filter.jumps != self._jumps_at_last_step
+        self._jumps_at_last_step = self.filter.jumps
+        weight = self._cfg.compass_weight
+        if jumped:
+            # The held estimate the rejected readings were compared with was wrong, so the
+            # "no compass turn" it contributed while rejecting was too: redo those periods
+            # with the encoders alone. The jump itself is a new reference, not a turn.
+            correction = weight * (self._encoders_while_rejecting - self._compass_while_rejecting)
+            self._encoders_while_rejecting = self._compass_while_rejecting = 0.0
+            return dtheta_encoders_rad + correction
         if not fresh or previous is None or yaw is None:
+            # No usable compass change over this period (none yet, or stale).
             return dtheta_encoders_rad
-        return fuse_heading_change(yaw - previous, dtheta_encoders_rad, self._cfg.compass_weight)
+        dtheta_compass = yaw - previous
+        if self.filter.rejecting:
+            self._encoders_while_rejecting += dtheta_encoders_rad
+            self._compass_while_rejecting += dtheta_compass
+        else:
+            self._encoders_while_rejecting = self._compass_while_rejecting = 0.0
+        return fuse_heading_change(dtheta_compass, dtheta_encoders_rad, weight)

@@ -103,3 +103,16 @@ def test_heading_fusion_falls_back_to_encoders_without_a_fresh_compass() -> None
 def test_check_names_the_field(kwargs: dict[str, float], key: str) -> None:
     with pytest.raises(ValueError, match=key):
         FusionConfig(**kwargs).check()  # type: ignore[arg-type]
+
+
+def test_a_reacquired_compass_reference_is_not_fused_as_a_turn() -> None:
+    cfg = FusionConfig(compass_weight=0.5, smoothing=1.0, max_rejects=2)
+    fusion = HeadingFusion(cfg)
+    fusion.on_compass(sample(0, 1.5))  # a bad first reading
+    fusion.fuse(0.0, 0)
+    fusion.on_compass(sample(100, 0.0))
+    fusion.on_compass(sample(200, 0.0))  # second rejection: the filter jumps to 0
+    assert fusion.filter.jumps == 1
+    assert fusion.fuse(0.1, 200 * MS_NS) == 0.1  # encoders only over the jump
+    fusion.on_compass(sample(300, 0.2))
+    assert fusion.fuse(0.1, 300 * MS_NS) == pytest.approx(0.5 * 0.2 + 0.5 * 0.1)

@@ -197,3 +197,50 @@ def test_the_first_stream_drives_the_pose_and_the_other_is_ignored() -> None:
     source.on_odometry_pose(OdometryPoseSample(3 * S, Pose2D(90.0, 0.0, 2.0)))
     assert source.on_scan(beams(3 * S), OccupancyGrid(), LaserMount())[0] == moved
     assert source.ignored_samples == 2
+
+
+def _spin_run(spikes: bool, source_name: str) -> tuple[float, float]:
+    """Spin at 0.5 rad/s for 20 s; encoders over-read the turn by 10 %, the compass is noisy.
+
+    Returns the unwrapped fused heading and the true heading at the end.
+    """
+    cfg = robot_config_from_dict(
+        {
+            "kinematics": {"wheel_radius_m": 0.1, "encoder_ticks_per_rev": 10_000, "tread_m": 0.5},
+            "fusion": {"compass_weight": 0.5, "smoothing": 0.6},
+        }
+    )
+    source = make_pose_source(cfg, source_name)
+    rng = np.random.default_rng(7)
+    ticks_per_rad = 0.5 / 2 / (2 * math.pi * 0.1 / 10_000)
+    rate = 0.5
+    events: list[tuple[int, str]] = [(i * S // 20, "enc") for i in range(401)]
+    events += [(i * S // 12, "compass") for i in range(241)]
+    events.sort()
+    heading = 0.0
+    last_theta = 0.0
+    for k, (t, kind) in enumerate(events):
+        true_yaw = rate * t / S
+        if kind == "enc":
+            ticks = round(1.1 * true_yaw * ticks_per_rad)
+            source.on_encoders(EncoderSample(t, -ticks, ticks))
+        else:
+            yaw = true_yaw + rng.normal(0.0, 0.01)
+            if spikes and k % 37 == 0:
+                yaw += 1.5
+            source.on_compass(CompassSample(t, math.remainder(yaw, 2 * math.pi), 0.0, 0.0))
+        theta = source.pose.theta_rad
+        heading += math.remainder(theta - last_theta, 2 * math.pi)
+        last_theta = theta
+    return heading, rate * 20.0
+
+
+def test_fusion_with_the_compass_halves_the_encoder_heading_drift_despite_spikes() -> None:
+    encoders, truth = _spin_run(spikes=False, source_name="odometry")
+    fused, _ = _spin_run(spikes=False, source_name="fused")
+    fused_spiky, _ = _spin_run(spikes=True, source_name="fused")
+    assert encoders - truth == pytest.approx(0.1 * truth, rel=0.01)
+    # lambda = 0.5: half of each heading change comes from the compass.
+    assert abs(fused - truth) == pytest.approx(0.5 * abs(encoders - truth), rel=0.1)
+    # Spikes of 1.5 rad are rejected: the result barely moves.
+    assert fused_spiky == pytest.approx(fused, abs=0.03)
