@@ -372,3 +372,112 @@ def test_joystick_drives_while_pressed_and_stops_on_release(page: Any) -> None:
     page.wait_for_function("window.sent.at(-1).angular_radps < -0.4", timeout=WAIT_MS)
     page.mouse.up()
     page.wait_for_function("!window.sent.at(-1).deadman", timeout=WAIT_MS)
+
+
+# --- revision tools -----------------------------------------------------------------------
+
+EDITOR_SETUP = """async (canEdit) => {
+  document.body.innerHTML = `
+    <select id="tool">
+      <option>pan</option><option>brush</option><option>line</option><option>rect</option>
+    </select>
+    <select id="cell-value"><option>free</option><option>occupied</option><option>unknown</option></select>
+    <input id="radius" type="range" min="0" max="1" step="0.05" value="0.15"><span id="radius-out"></span>
+    <button id="undo">undo</button><button id="redo">redo</button>
+    <p id="edit-status"></p><ol id="revisions"></ol>
+    <canvas id="map" style="position: absolute; left: 0; top: 100px; width: 400px; height: 300px"></canvas>`;
+  const { MapView } = await import('/js/mapview.js');
+  const { RevisionEditor } = await import('/js/revisions.js');
+  const v = new MapView(document.getElementById('map'));
+  v.resize();
+  v.follow = false; v.centre = { x: 0, y: 0 }; v.scale = 100;  // 1 px = 1 cm, world (0,0) at (200, 250)
+  window.v = v;
+  window.ed = new RevisionEditor(v, { toast: (t) => { window.toasted = t; }, canEdit: () => canEdit });
+}"""
+
+
+def _capture_posts(page: Any) -> list[dict[str, Any]]:
+    posts: list[dict[str, Any]] = []
+
+    def handle(route: Any) -> None:
+        req = route.request
+        if req.method == "POST":
+            posts.append(req.post_data_json)
+            body = {
+                "version": len(posts),
+                "can_undo": True,
+                "can_redo": False,
+                "revision": {"id": len(posts), "author": "t"},
+            }
+            route.fulfill(status=201, json=body)
+        else:
+            route.fulfill(
+                status=200, json={"version": 0, "can_undo": False, "can_redo": False, "revisions": []}
+            )
+
+    page.route("**/api/revisions*", handle)
+    return posts
+
+
+def saved(page: Any, n: int) -> None:
+    page.wait_for_function(
+        f"document.getElementById('edit-status').textContent.startsWith('revision {n} saved')",
+        timeout=WAIT_MS,
+    )
+
+
+def _drag(page: Any, points: list[tuple[float, float]]) -> None:
+    page.mouse.move(*points[0])
+    page.mouse.down()
+    for p in points[1:]:
+        page.mouse.move(*p, steps=4)
+    page.mouse.up()
+
+
+def test_brush_line_and_rect_strokes_become_world_space_revisions(page: Any) -> None:
+    posts = _capture_posts(page)
+    page.evaluate(EDITOR_SETUP, True)
+    page.select_option("#cell-value", "occupied")
+    page.select_option("#tool", "brush")
+    _drag(page, [(200, 250), (250, 250), (250, 200)])  # world (0,0) -> (0.5,0) -> (0.5,0.5)
+    saved(page, 1)
+    brush = posts[-1]["shapes"][0]
+    assert brush["kind"] == "brush" and brush["value"] == "occupied" and brush["radius_m"] == 0.15
+    pts = brush["points_m"]
+    assert pts[0] == pytest.approx([0.0, 0.0], abs=0.011) and pts[-1] == pytest.approx([0.5, 0.5], abs=0.011)
+    assert len(pts) >= 4
+    page.select_option("#tool", "line")
+    page.fill("#radius", "0.25")
+    page.dispatch_event("#radius", "input")
+    _drag(page, [(100, 350), (300, 150)])
+    page.wait_for_function(
+        f"document.getElementById('edit-status').textContent.includes('revision {len(posts)}')"
+    )
+    page.wait_for_function("window.ed.busy !== undefined")
+    line = posts[-1]["shapes"][0]
+    assert line["kind"] == "line" and line["width_m"] == pytest.approx(0.5)
+    assert line["p0_m"] == pytest.approx([-1.0, -1.0], abs=0.011) and line["p1_m"] == pytest.approx(
+        [1.0, 1.0], abs=0.011
+    )
+    page.select_option("#tool", "rect")
+    page.select_option("#cell-value", "unknown")
+    _drag(page, [(300, 150), (200, 250)])
+    page.wait_for_function(
+        f"{len(posts)} === 3 || document.getElementById('edit-status').textContent.includes('3')"
+    )
+    rect = posts[-1]["shapes"][0]
+    assert rect["kind"] == "rect" and rect["value"] == "unknown"
+    assert [rect["x0_m"], rect["y0_m"], rect["x1_m"], rect["y1_m"]] == pytest.approx([1, 1, 0, 0], abs=0.011)
+    assert len(posts) == 3
+
+
+def test_pan_tool_and_viewers_never_post(page: Any) -> None:
+    posts = _capture_posts(page)
+    page.evaluate(EDITOR_SETUP, False)
+    page.select_option("#tool", "brush")
+    _drag(page, [(200, 250), (260, 250)])
+    page.evaluate(EDITOR_SETUP, True)  # an operator, but with the pan tool
+    _drag(page, [(200, 250), (260, 250)])
+    assert page.evaluate("window.v.centre.x") < 0  # it panned instead
+    page.wait_for_function("window.ed.listing !== null")
+    assert posts == []
