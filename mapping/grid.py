@@ -133,7 +133,8 @@ class OccupancyGrid:
             the grid grew.
 
         Raises:
-            ValueError: non-finite pose, mismatched beam arrays, or negative/non-finite ranges.
+            ValueError: non-finite pose, mismatched beam arrays, a negative or non-finite range
+                or a non-finite angle; the grid is left unchanged.
         """
         sx, sy, th = sensor_pose.x_m, sensor_pose.y_m, sensor_pose.theta_rad
         if not (math.isfinite(sx) and math.isfinite(sy) and math.isfinite(th)):
@@ -146,12 +147,12 @@ class OccupancyGrid:
             raise ValueError(
                 f"beam arrays must be 1-D and equally long, got {angles.shape}, {ranges.shape}, {hit.shape}"
             )
-        if n:
-            total = float(ranges.sum()) + float(angles.sum())
-            if not math.isfinite(total) or float(ranges.min()) < 0.0:
-                raise ValueError("beam ranges and angles must be finite and ranges >= 0")
         grew = False
         if self.config.growth == "grow" and n:
+            # Growth looks at the beams before the kernel does, so check them here first.
+            bad = ~((ranges >= 0) & (ranges <= grid_kernel.MAX_RANGE_M) & np.isfinite(angles))
+            if bad.any():
+                self._reject(int(np.argmax(bad)), angles, ranges)
             grew = self._grow_for(sx, sy, th, angles, ranges)
         self._scan_id += 1
         if self._scan_id > _MAX_SCAN_ID:
@@ -173,11 +174,20 @@ class OccupancyGrid:
             self._tile_shift,
             self.tiles_x,
         )
+        if n_changed < 0:
+            self._reject(dropped, angles, ranges)
         tiles = frozenset(map(tuple, self._changed[:n_changed].tolist()))
         if n_changed and not grew:  # a growth has bumped the version already
             self.version += 1
         self.dropped_points += dropped
         return ChangeSet(self.version, tiles, dropped, grew)  # type: ignore[arg-type]
+
+    @staticmethod
+    def _reject(i: int, angles: npt.NDArray[np.float64], ranges: npt.NDArray[np.float64]) -> None:
+        raise ValueError(
+            f"beam {i}: range {ranges[i]} m / angle {angles[i]} rad: ranges must be within "
+            f"0..{grid_kernel.MAX_RANGE_M:g} m and angles finite"
+        )
 
     def _renumber(self) -> None:
         # Once every ~10^9 scans: keep "observed" (stamp 1) and restart the counter.

@@ -34,6 +34,9 @@ _SIG = (
 # Index of each scalar inside ``params``.
 P_SX, P_SY, P_STHETA, P_OX, P_OY, P_RES, P_LHIT, P_LMISS, P_LMIN, P_LMAX, P_FADE = range(11)
 N_PARAMS = 11
+#: Beams beyond these are rejected (the kernel returns ``(-1, index)`` and changes nothing).
+MAX_RANGE_M = 1.0e6
+MAX_ANGLE_RAD = 1.0e6
 
 
 @njit(_SIG, cache=True, nogil=True, boundscheck=False)
@@ -51,6 +54,9 @@ def integrate_scan(
     tiles_x: int,
 ) -> tuple[int, int]:
     """Integrate one scan; return (number of changed tiles written to ``changed``, dropped hits).
+
+    Returns ``(-1, i)`` without changing anything when beam i has a range outside
+    ``0..MAX_RANGE_M`` or a non-finite angle.
 
     A hit whose end point is outside the map is dropped (and counted); the part of any ray
     inside the map is still walked, so the free space it saw is kept.
@@ -77,6 +83,11 @@ def integrate_scan(
     n = angles_rad.shape[0]
     fw = float(width)
     fh = float(height)
+
+    # Reject bad beams before touching the grid (NaN fails every comparison).
+    for i in range(n):
+        if not (0.0 <= ranges_m[i] <= MAX_RANGE_M and -MAX_ANGLE_RAD <= angles_rad[i] <= MAX_ANGLE_RAD):
+            return -1, i
 
     # Beam end offsets in cell units, computed once (trigonometry dominates short rays).
     ends = np.empty((n, 2))

@@ -408,17 +408,18 @@ def test_from_occupancy_keeps_classes_and_lets_mapping_continue() -> None:
 # --- bad input -------------------------------------------------------------------------------
 
 
-def test_bad_input_is_rejected_with_a_reason() -> None:
-    g = small_grid()
+@pytest.mark.parametrize("growth", ["fixed", "grow"])
+def test_bad_input_is_rejected_with_a_reason_and_changes_nothing(growth: str) -> None:
+    g = small_grid(growth=growth)
     with pytest.raises(ValueError, match="finite"):
         g.integrate(Pose2D(math.nan, 0.0, 0.0), beams([0.0], [1.0]))
-    with pytest.raises(ValueError, match="finite"):
-        g.integrate(Pose2D(0.0, 0.0, 0.0), beams([0.0], [math.inf]))
-    with pytest.raises(ValueError, match=">= 0"):
-        g.integrate(Pose2D(0.0, 0.0, 0.0), beams([0.0], [-1.0]))
+    # The bad beam comes last: the good ones before it must not have been applied.
+    for angle, rng in ((0.0, math.inf), (math.nan, 1.0), (0.0, -1.0), (0.0, math.nan), (0.0, 2e6)):
+        with pytest.raises(ValueError, match=r"beam 2: .*within 0\.\.1e\+06 m and angles finite"):
+            g.integrate(Pose2D(0.0, 0.0, 0.0), beams([0.1, 0.2, angle], [1.0, 1.0, rng]))
     with pytest.raises(ValueError, match="equally long"):
         g.integrate(Pose2D(0.0, 0.0, 0.0), Beams(0, np.zeros(2), np.zeros(3), np.zeros(2, dtype=np.bool_)))
-    assert g.version == 0 and not g.known_mask().any()
+    assert g.version == 0 and not g.known_mask().any() and (g.width, g.height) == (40, 30)
 
 
 @pytest.mark.parametrize(
