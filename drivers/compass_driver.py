@@ -25,7 +25,7 @@ from drivers.compass_types import COMPASS_FORMATS, CompassAttitude, CompassForma
 from drivers.compass_xsens import Mid, XsensFrame, XsensParser, attitude_from_euler
 from drivers.compass_xsens_data import LegacyOutputConfig, MtData, MtData2
 from drivers.errors import DeviceDisconnected, ProtocolError
-from drivers.link_health import LinkHealth
+from drivers.link_health import LinkHealth, stop_task
 from drivers.state import DeviceState, LinkState
 from drivers.transport import Transport, open_transport
 
@@ -172,9 +172,7 @@ class CompassDriver:
     async def close(self) -> None:
         """Stop and release the port."""
         if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
+            await stop_task(self._task)
             self._task = None
         await self._close_transport()
         self.health.set_link(LinkState.STOPPED)

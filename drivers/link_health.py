@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 from collections import deque
 from collections.abc import Callable
 
@@ -95,3 +97,17 @@ class LinkHealth:
         now = self.clock()
         if self._last_publish_ns is None or now - self._last_publish_ns >= PUBLISH_PERIOD_NS:
             self.publish()
+
+
+async def stop_task(task: asyncio.Task[None]) -> None:
+    """Cancel ``task`` and wait for it to end.
+
+    Python 3.11's ``asyncio.wait_for`` can swallow a cancellation that races with its inner
+    future completing (CPython gh-86296), and pymodbus waits that way on every request; so
+    the cancellation is repeated until the task is really done.
+    """
+    while not task.done():
+        task.cancel()
+        await asyncio.wait({task}, timeout=0.05)
+    with contextlib.suppress(asyncio.CancelledError):
+        await task
