@@ -74,6 +74,21 @@ class ReplaySummary:
     def scans_per_s(self) -> float:
         return self.scans / self.wall_s if self.wall_s > 0 else math.inf
 
+    def to_json_dict(self) -> dict[str, Any]:
+        """The summary as plain JSON values."""
+        return {
+            "log_format": self.log_format,
+            "pose_source": self.pose_source,
+            "scans": self.scans,
+            "distance_m": self.distance_m,
+            "map_size_m": list(self.map_size_m),
+            "observed_extent_m": None if self.observed_extent_m is None else list(self.observed_extent_m),
+            "dropped_points": self.dropped_points,
+            "wall_s": self.wall_s,
+            "scans_per_s": self.scans_per_s,
+            "out_dir": str(self.out_dir),
+        }
+
     def lines(self) -> list[str]:
         """Human-readable summary lines."""
         w, h = self.map_size_m

@@ -1,6 +1,6 @@
 """``amr-console replay`` and ``amr-console evaluate``.
 
-``replay LOG --out DIR [--config FILE] [--pose odometry|fused|scanmatch] [--force]``
+``replay LOG --out DIR [--config FILE] [--pose odometry|fused|scanmatch] [--force] [--json]``
 builds a map from a recorded log (format detected) and writes map.pgm, map.yaml, map.png
 and trajectory.tum into DIR, atomically; it then prints a summary.
 
@@ -57,8 +57,11 @@ def _replay(args: argparse.Namespace) -> int:
         return _error("replay", str(exc))
     except OSError as exc:
         return _error("replay", f"{exc.filename or args.log}: {exc.strerror or exc}")
-    for line in summary.lines():
-        print(line)
+    if args.json:
+        print(json.dumps(summary.to_json_dict()))
+    else:
+        for line in summary.lines():
+            print(line)
     return 0
 
 
@@ -109,6 +112,7 @@ def register(sub: argparse._SubParsersAction[Any]) -> None:
     p.add_argument("--pose", choices=("odometry", "fused", "scanmatch"), help="pose source (default: config)")
     p.add_argument("--force", action="store_true", help="replace an existing non-empty output folder")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=_replay)
 
     e = sub.add_parser("evaluate", help="score a TUM trajectory with Freiburg relations")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import json
 import math
 import tracemalloc
 from pathlib import Path
@@ -67,8 +68,11 @@ def test_config_file_and_pose_flag_override_the_preset(
     cfg = tmp_path / "robot.toml"
     cfg.write_text("[grid]\nresolution_m = 0.1\nwidth_cells = 300\nheight_cells = 300\n")
     out = tmp_path / "run"
-    assert main(["replay", str(EXP2_HEAD), "--out", str(out), "--config", str(cfg), "--pose", "fused"]) == 0
-    assert "pose source fused" in capsys.readouterr().out
+    args = ["replay", str(EXP2_HEAD), "--out", str(out), "--config", str(cfg), "--pose", "fused", "--json"]
+    assert main(args) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["pose_source"] == "fused" and summary["log_format"] == "breezyslam"
+    assert summary["scans"] == 60 and summary["map_size_m"] == [30.0, 30.0]
     assert mapfiles.load_map_yaml(out / "map.yaml").resolution_m == pytest.approx(0.1)
 
 
@@ -191,8 +195,6 @@ def test_a_scan_the_grid_rejects_is_a_located_error(
 def test_fr079_odometry_replay_agrees_with_the_short_relations(
     shared_data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    import json
-
     from mapping.evaluate import evaluate_relations, read_relations
 
     folder = shared_data / "freiburg-slam-benchmark"
