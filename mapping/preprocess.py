@@ -35,6 +35,7 @@ of them scattered specks outside the walls.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -98,7 +99,17 @@ class PreprocessConfig:
 
 
 def urg_steps_to_angles(first_step: int, last_step: int, cluster: int) -> FloatArray:
-    """Bearings (rad, CCW positive, 0 = forward) of a URG reply's groups.
+    """Bearings (rad, CCW positive, 0 = forward) of a URG reply's groups (a new array).
+
+    See ``_urg_angles`` for the geometry and the errors raised.
+    """
+    return _urg_angles(first_step, last_step, cluster).copy()
+
+
+@functools.lru_cache(maxsize=64)
+def _urg_angles(first_step: int, last_step: int, cluster: int) -> FloatArray:
+    """Bearings of a URG reply's groups, cached (a live laser repeats the same request); the
+    array is read-only.
 
     The reply covers steps ``first_step..last_step``; ``cluster`` consecutive steps form one
     reading, whose bearing is the centre of the steps it covers (a last, partial group is
@@ -117,7 +128,9 @@ def urg_steps_to_angles(first_step: int, last_step: int, cluster: int) -> FloatA
     starts = np.arange(first_step, last_step + 1, cluster, dtype=np.float64)
     ends = np.minimum(starts + (cluster - 1), last_step)
     centres = 0.5 * (starts + ends)
-    return (centres - URG_FRONT_STEP) * (2.0 * math.pi / URG_STEPS_PER_TURN)
+    angles = (centres - URG_FRONT_STEP) * (2.0 * math.pi / URG_STEPS_PER_TURN)
+    angles.flags.writeable = False
+    return angles
 
 
 def _noise_rules(d: FloatArray) -> FloatArray:
@@ -193,7 +206,7 @@ def preprocess_urg(
     if not np.isfinite(raw).all() or (raw < 0).any():
         raise ValueError("URG readings must be finite and >= 0 mm")
     last_step = first_step + n * cluster - 1
-    angles = urg_steps_to_angles(first_step, last_step, cluster)
+    angles = _urg_angles(first_step, last_step, cluster)
     no_echo = raw == 0
     dist = np.where(raw < cfg.min_valid_mm, 0.0, raw)
     return _beams(
