@@ -145,7 +145,8 @@ class LaserEmulator:
         handler = _HANDLERS.get(name)
         if handler is None or len(body) > 20:
             return encode_status(line, "0E")
-        return handler(self, line, params, tag.decode("ascii", "replace"))
+        method: Callable[[bytes, str, str], bytes] = getattr(self, handler)
+        return method(line, params, tag.decode("ascii", "replace"))
 
     # ------------------------------------------------------------------ commands
 
@@ -371,19 +372,20 @@ class LaserEmulator:
         return data
 
 
-_HANDLERS: dict[str, Callable[[LaserEmulator, bytes, str, str], bytes]] = {
-    "VV": LaserEmulator._vv,
-    "PP": LaserEmulator._pp,
-    "II": LaserEmulator._ii,
-    "BM": LaserEmulator._bm,
-    "QT": LaserEmulator._qt,
-    "RS": LaserEmulator._rs,
-    "TM": LaserEmulator._tm,
-    "SS": LaserEmulator._ss,
-    "CR": LaserEmulator._cr,
-    "HS": LaserEmulator._hs,
-    "GD": LaserEmulator._gd,
-    "GS": LaserEmulator._gd,
-    "MD": LaserEmulator._md_start,
-    "MS": LaserEmulator._md_start,
+# Method names rather than functions, so a subclass can override one command (fault tests).
+_HANDLERS = {
+    "VV": "_vv",
+    "PP": "_pp",
+    "II": "_ii",
+    "BM": "_bm",
+    "QT": "_qt",
+    "RS": "_rs",
+    "TM": "_tm",
+    "SS": "_ss",
+    "CR": "_cr",
+    "HS": "_hs",
+    "GD": "_gd",
+    "GS": "_gd",
+    "MD": "_md_start",
+    "MS": "_md_start",
 }

@@ -81,3 +81,8 @@ def decode_block(block: bytes, width: int, max_line_chars: int = LINE_CHARS) -> 
     if k == _BAD_CHAR:
         raise ProtocolError("data block holds bytes outside the SCIP character range")
     raise ProtocolError(f"data characters are not a multiple of {width}")
+
+
+def warm_up() -> None:
+    """Compile (or load the cached) kernel now, so the first real scan is not late."""
+    decode_block(b"000@\n", 3)
