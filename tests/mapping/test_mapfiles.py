@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import math
 import zipfile
 from pathlib import Path
 
@@ -304,3 +305,40 @@ def test_atomic_write_keeps_the_old_file_when_writing_fails(tmp_path: Path) -> N
         mapfiles.atomic_write(target, boom)
     assert target.read_bytes() == b"old"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["map.pgm"]
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    data=st.one_of(
+        st.binary(max_size=200),
+        st.binary(max_size=60).map(lambda b: b"P5\n" + b),
+        st.tuples(st.integers(0, len(GOLDEN_PGM)), st.binary(max_size=8)).map(
+            lambda t: GOLDEN_PGM[: t[0]] + t[1] + GOLDEN_PGM[t[0] + len(t[1]) :]
+        ),
+    )
+)
+def test_pgm_decoder_fuzz_only_raises_map_file_errors(data: bytes) -> None:
+    try:
+        px, maxval = mapfiles.decode_pgm(data, max_pixels=10_000)
+    except MapFileError:
+        return
+    assert px.ndim == 2 and px.dtype == np.uint8 and 1 <= maxval <= 65535
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    data=st.one_of(
+        st.binary(max_size=200),
+        st.tuples(st.integers(0, len(GOLDEN_YAML)), st.binary(min_size=1, max_size=6)).map(
+            lambda t: GOLDEN_YAML[: t[0]] + t[1] + GOLDEN_YAML[t[0] + len(t[1]) :]
+        ),
+    )
+)
+def test_yaml_decoder_fuzz_only_raises_map_file_errors(data: bytes) -> None:
+    try:
+        meta = mapfiles.decode_yaml(data)
+    except MapFileError:
+        return
+    assert (
+        meta.resolution_m > 0 and math.isfinite(meta.origin_x_m) and meta.mode in ("trinary", "scale", "raw")
+    )
