@@ -345,3 +345,37 @@ def test_real_fr079_bag_counts_and_relation_stamps_match_scans_exactly(shared_da
     assert len(relations) == 1685
     # Every relation endpoint is a scan stamp, to the nanosecond.
     assert all(r.t1_ns in scans and r.t2_ns in scans for r in relations)
+
+
+def test_ros2_bag_folder_is_read_too(tmp_path: Path) -> None:
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    t = ts.types
+    folder = tmp_path / "run_ros2"
+    with Writer(folder, version=8) as writer:
+        conn = writer.add_connection("/scan", "sensor_msgs/msg/LaserScan", typestore=ts)
+        scan = t["sensor_msgs/msg/LaserScan"](
+            header=t["std_msgs/msg/Header"](
+                stamp=t["builtin_interfaces/msg/Time"](sec=7, nanosec=5), frame_id="l"
+            ),
+            angle_min=0.0,
+            angle_max=0.2,
+            angle_increment=0.1,
+            time_increment=0.0,
+            scan_time=0.0,
+            range_min=0.05,
+            range_max=30.0,
+            ranges=np.array([1.0, 0.01, 3.0], dtype=np.float32),
+            intensities=np.array([], dtype=np.float32),
+        )
+        writer.write(conn, 7_000_000_005, ts.serialize_cdr(scan, scan.__msgtype__))
+    log = open_log(folder)
+    assert log.format == "rosbag"
+    (event,) = list(log.events())
+    assert isinstance(event, ScanEvent) and event.stamp_ns == 7_000_000_005
+    assert event.scan.valid.tolist() == [True, False, True]  # 0.01 m is below range_min
+    (tmp_path / "plain").mkdir()
+    with pytest.raises(LogFormatError, match="not a ROS 2 bag"):
+        open_log(tmp_path / "plain")
