@@ -65,6 +65,7 @@ class ScanMatchConfig:
     edge_min_sigma_rad: float = math.radians(0.25)
     loop_closure: bool = True
     loop_every_keyframes: int = 3
+    loop_after_close_keyframes: int = 5
     loop_max_points: int = 150
     loop_min_gap_keyframes: int = 40
     loop_radius_m: float = 4.0
@@ -76,7 +77,7 @@ class ScanMatchConfig:
     loop_min_sigma_m: float = 0.02
     loop_min_sigma_rad: float = math.radians(0.5)
     loop_cauchy_scale: float = 3.0
-    graph_iterations: int = 10
+    graph_iterations: int = 6
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -72,6 +72,7 @@ class GraphSlam:
         self._last_odom: Pose2D | None = None
         self._since_kf_cov: FloatArray = np.zeros((3, 3))
         self._last_loop_try = -(10**9)
+        self._last_try_closed = False
         self._local_first = 0
         self.loops_closed = 0
         self.loops_tried = 0
@@ -140,7 +141,8 @@ class GraphSlam:
             self.graph.add_edge(Edge(k - 1, k, pose.relative_to(prev), info))
         self._since_kf_cov = np.zeros((3, 3))
         closed = False
-        if cfg.loop_closure and k - self._last_loop_try >= cfg.loop_every_keyframes:
+        wait = cfg.loop_after_close_keyframes if self._last_try_closed else cfg.loop_every_keyframes
+        if cfg.loop_closure and k - self._last_loop_try >= wait:
             closed = self._try_loop(k)
         if closed or k - self._local_first >= 2 * cfg.local_keyframes:
             self._rebuild_local()
@@ -179,6 +181,7 @@ class GraphSlam:
             return False
         self.loops_tried += 1
         self._last_loop_try = k
+        self._last_try_closed = False
         sub = ScanMatcher(cfg)
         centre = self.graph.pose(cand)
         sub.field = LikelihoodField(
@@ -210,5 +213,6 @@ class GraphSlam:
         self.graph.add_edge(Edge(cand, k, z, info, robust=True))
         self.graph.optimize(iterations=cfg.graph_iterations)
         self.loops_closed += 1
+        self._last_try_closed = True
         self._pose = self.graph.pose(k)
         return True

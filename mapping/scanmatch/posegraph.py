@@ -14,10 +14,13 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from mapping.types import FloatArray, Pose2D
+from mapping.types import BoolArray, FloatArray, Pose2D
+
+IntArray = npt.NDArray[np.int64]
 
 
 @dataclass(frozen=True, slots=True)
@@ -47,6 +50,13 @@ class PoseGraph:
         self._poses: list[list[float]] = []
         self.edges: list[Edge] = []
         self.cauchy_scale = float(cauchy_scale)
+        self._cached: tuple[IntArray, IntArray, FloatArray, FloatArray, BoolArray] = (
+            np.zeros(0, np.int64),
+            np.zeros(0, np.int64),
+            np.zeros((0, 3)),
+            np.zeros((0, 3, 3)),
+            np.zeros(0, bool),
+        )
 
     def __len__(self) -> int:
         return len(self._poses)
@@ -77,15 +87,28 @@ class PoseGraph:
             raise ValueError("edge information must be a finite 3x3 matrix")
         self.edges.append(edge)
 
+    def _edge_arrays(self) -> tuple[IntArray, IntArray, FloatArray, FloatArray, BoolArray]:
+        """The edges as arrays, rebuilt only for edges added since the last call."""
+        done = self._cached[0].shape[0]
+        new = self.edges[done:]
+        if new:
+            m = len(new)
+            self._cached = (
+                np.concatenate([self._cached[0], np.fromiter((e.i for e in new), np.int64, m)]),
+                np.concatenate([self._cached[1], np.fromiter((e.j for e in new), np.int64, m)]),
+                np.concatenate([self._cached[2], np.array([[e.z.x_m, e.z.y_m, e.z.theta_rad] for e in new])]),
+                np.concatenate(
+                    [self._cached[3], np.stack([np.asarray(e.info, dtype=np.float64) for e in new])]
+                ),
+                np.concatenate([self._cached[4], np.fromiter((e.robust for e in new), bool, m)]),
+            )
+        return self._cached
+
     def _linearise(
         self, x: FloatArray, cauchy_scale: float | None = None
     ) -> tuple[sp.csr_matrix, FloatArray, float]:
-        m = len(self.edges)
-        ii = np.fromiter((e.i for e in self.edges), dtype=np.int64, count=m)
-        jj = np.fromiter((e.j for e in self.edges), dtype=np.int64, count=m)
-        z = np.array([[e.z.x_m, e.z.y_m, e.z.theta_rad] for e in self.edges]).reshape(-1, 3)
-        info = np.stack([np.asarray(e.info, dtype=np.float64) for e in self.edges])
-        robust = np.fromiter((e.robust for e in self.edges), dtype=bool, count=m)
+        ii, jj, z, info, robust = self._edge_arrays()
+        m = ii.shape[0]
 
         xi, xj = x[ii], x[jj]
         ci, si = np.cos(xi[:, 2]), np.sin(xi[:, 2])

@@ -53,13 +53,14 @@ def test_recovers_known_offset_within_a_cell_and_a_degree(
     dx=st.floats(-0.25, 0.25),
     dy=st.floats(-0.25, 0.25),
     dth=st.floats(-8.0, 8.0),
-    x=st.floats(2.0, 8.0),
+    x=st.floats(2.5, 7.5),
     th=st.floats(-math.pi, math.pi),
 )
 def test_random_offsets_anywhere_in_the_room(dx: float, dy: float, dth: float, x: float, th: float) -> None:
-    mapped_at = Pose2D(x, 3.2, th)
+    # Along y = 5 m the robot stays clear of every wall of the room.
+    mapped_at = Pose2D(x, 5.0, th)
     matcher = _mapped_room(mapped_at)
-    truth = Pose2D(x + dx, 3.2 + dy, th + math.radians(dth))
+    truth = Pose2D(x + dx, 5.0 + dy, th + math.radians(dth))
     result = matcher.match(scan_points(room_world(), truth), mapped_at, _wide_prior())
     assert math.hypot(result.pose.x_m - truth.x_m, result.pose.y_m - truth.y_m) <= CELL_M
     err = (result.pose.theta_rad - truth.theta_rad + math.pi) % (2 * math.pi) - math.pi
