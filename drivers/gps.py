@@ -112,6 +112,7 @@ class NmeaGpsReader:
     def __init__(self, max_line_chars: int = DEFAULT_MAX_LINE_CHARS) -> None:
         self.max_line_chars = max_line_chars
         self._partial = ""
+        self._discarding = False
         self.checksum_errors = 0
         self.bad_lines = 0
         self.last_error: str | None = None
@@ -120,12 +121,17 @@ class NmeaGpsReader:
         """Consume text (any chunking); return the fixes of complete GGA/RMC lines."""
         if isinstance(text, bytes):
             text = text.decode("ascii", errors="replace")
-        data = self._partial + text
-        lines = data.split("\n")
+        if self._discarding:  # inside an overlong line: skip to its end
+            if "\n" not in text:
+                return []
+            text = text[text.index("\n") + 1 :]
+            self._discarding = False
+        lines = (self._partial + text).split("\n")
         self._partial = lines.pop()
         if len(self._partial) > self.max_line_chars:
             self._reject(f"GPS line longer than {self.max_line_chars} characters")
             self._partial = ""
+            self._discarding = True
         fixes = []
         for line in lines:
             fix = self.parse_line(line, stamp_ns)
