@@ -37,7 +37,6 @@ from drivers.scip_encoding import (
     frame_block,
     with_sum,
 )
-from drivers.scip_kernel import decode_block
 
 #: A full 769-step 3-char reply is ~2.4 kB; anything far beyond is garbage.
 DEFAULT_MAX_REPLY = 8192
@@ -176,6 +175,9 @@ def _parse_scan(
         raise BlockError("timestamp line SUM mismatch", checksum=True)
     timestamp_ms = decode_int(ts_line[:4])
     data_start = len(lines[0]) + len(lines[1]) + len(lines[2]) + 3
+    # Imported here so that emulators, which only encode, never pay for importing numba.
+    from drivers.scip_kernel import decode_block
+
     ranges = decode_block(block[data_start:], 3 if command[1] == "D" else 2)
     expected = value_count(first, last, cluster)
     if ranges.size != expected:
