@@ -96,6 +96,7 @@ def create_app(
             settings.persistence.autosave_period_s,
         )
         runtime.on_save_map = lambda: asyncio.get_running_loop().create_task(autosaver.save_now())
+        runtime.recordings_dir = state_dir / "recordings"
         app.state.hub, app.state.runtime = hub, runtime
         app.state.revisions, app.state.autosaver = revisions, autosaver
         async with contextlib.AsyncExitStack() as stack:
@@ -106,6 +107,10 @@ def create_app(
             else:
                 await start_devices(settings, runtime, stack)
             await runtime.start()
+            if settings.server.record:
+                reason = runtime.start_recording(Path(settings.server.record))
+                if reason is not None:
+                    raise RuntimeError(f"--record: {reason}")
             saver = asyncio.create_task(autosaver.run(), name="autosave")
             try:
                 yield

@@ -178,9 +178,7 @@ async def robot_status(request: Request, user: UserDep) -> StatusOut:
 async def recording(body: RecordingIn, request: Request, user: OperatorDep) -> RecordingOut:
     del user
     rt = _runtime(request)
-    if rt.on_recording is None:
-        raise HTTPException(status.HTTP_409_CONFLICT, "recording is not available")
-    reason = rt.on_recording(body.action)
+    reason = rt.recording_action(body.action)
     if reason is not None:
         raise HTTPException(status.HTTP_409_CONFLICT, reason)
     return RecordingOut(active=rt.recording.active, path=rt.recording.path)

@@ -23,6 +23,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -120,6 +121,11 @@ class RobotRuntime:
         self._ir_bearings = infrared.bearings_rad
         self._adc = AdcConfig(infrared.adc_bits, infrared.adc_vref_v)
         self._clock = clock
+        self.clock = clock
+        # The PLC re-arms its watchdog only on a live heartbeat at standstill, so after the
+        # heartbeat (re)starts the setpoints stay zero for two PLC poll periods.
+        self.rearm_hold_ns = 100_000_000
+        self._heartbeat_since_ns: int | None = None
         self._periods = (1.0 / control_hz, 1.0 / pose_hz, 1.0 / telemetry_hz)
         self.plc: PlcOutput | None = None
         self.devices: dict[str, DeviceState] = {}
@@ -131,7 +137,7 @@ class RobotRuntime:
         self._tasks: list[asyncio.Task[None]] = []
         self.recording: p.RecordingState = p.RecordingState(False, None)
         self.on_save_map: Callable[[], Any] | None = None
-        self.on_recording: Callable[[str], str | None] | None = None
+        self.recordings_dir: Path | None = None
         self.scan_listeners: list[Callable[[int], None]] = []  # benchmarks: called after each scan
         self.plc_write_listeners: list[Callable[[TrackCommand], None]] = []
         self.scans_integrated = 0
@@ -156,6 +162,8 @@ class RobotRuntime:
 
     async def stop(self) -> None:
         """Stop the loops and command the tracks to zero with the heartbeat stopped."""
+        if self.recorder is not None:
+            self.recording_action("stop")
         for t in self._tasks:
             t.cancel()
         for t in self._tasks:
@@ -184,12 +192,27 @@ class RobotRuntime:
     def attach_plc(self, plc: PlcOutput | None) -> None:
         self.plc = plc
 
+    def set_adc(self, adc: AdcConfig) -> None:
+        """The A/D converter the PLC reads the infrared ring with."""
+        self._adc = adc
+
     def _apply(self, cmd: TrackCommand) -> None:
+        now = self._clock()
+        if not cmd.heartbeat:
+            self._heartbeat_since_ns = None
+        elif self._heartbeat_since_ns is None:
+            self._heartbeat_since_ns = now
+        if self._heartbeat_since_ns is not None and now - self._heartbeat_since_ns < self.rearm_hold_ns:
+            cmd = TrackCommand(0.0, 0.0, cmd.heartbeat, cmd.enabled)
         self._last_cmd = cmd
         if self.plc is not None:
             self.plc.set_enabled(cmd.enabled)
             self.plc.set_heartbeat(cmd.heartbeat)
-            self.plc.set_tracks(cmd.left_mps, cmd.right_mps)
+            try:
+                self.plc.set_tracks(cmd.left_mps, cmd.right_mps)
+            except ValueError as exc:  # beyond what the PLC registers carry: stop instead
+                log.error("track command refused by the PLC driver: %s", exc)
+                self.plc.set_tracks(0.0, 0.0)
         for cb in self.plc_write_listeners:
             cb(cmd)
 
@@ -210,6 +233,11 @@ class RobotRuntime:
             log.warning("scan refused: %s", exc)
             return
         self.scans_integrated += 1
+        rec = self.recorder
+        if rec is not None:
+            rec.record_scan(msg)
+            rec.record_pose(update.stamp_ns, update.pose)
+            rec.record_grid(update.stamp_ns, self.mapper.grid)
         change = update.change
         self.hub.map_changed(change.tiles, change.grew)
         pose = update.pose
@@ -225,6 +253,8 @@ class RobotRuntime:
     def on_compass(self, msg: Any) -> None:
         """A ``CompassMsg``: feed the mapper (heading) and the tip guard (pitch, roll)."""
         self.mapper.on_compass(CompassSample(msg.host_stamp_ns, msg.yaw_rad, msg.pitch_rad, msg.roll_rad))
+        if self.recorder is not None:
+            self.recorder.record_compass(msg.host_stamp_ns, msg.yaw_rad, msg.pitch_rad, msg.roll_rad)
         self._latest.pitch_rad = msg.pitch_rad
         self._latest.roll_rad = msg.roll_rad
         self.safety.on_attitude(msg.pitch_rad, msg.roll_rad)
@@ -232,6 +262,9 @@ class RobotRuntime:
     def on_telemetry(self, t: Any) -> None:
         """A ``PlcTelemetry``: encoders to the mapper, infrared to the guard, the rest shown."""
         self.mapper.on_encoders(EncoderSample(t.host_stamp_ns, t.left_count, t.right_count))
+        if self.recorder is not None:
+            self.recorder.record_encoders(t.host_stamp_ns, t.left_count, t.right_count)
+            self.recorder.record_telemetry(t.host_stamp_ns, t)
         lat = self._latest
         lat.left_mps, lat.right_mps = t.left_speed_mps, t.right_speed_mps
         lat.front_arm_rad, lat.rear_arm_rad = t.front_arm_rad, t.rear_arm_rad
@@ -356,6 +389,37 @@ class RobotRuntime:
         self.recording = state
         self.hub.publish("RecordingState", p.encode_json(state))
 
+    def recording_action(self, action: str) -> str | None:
+        """Start or stop the MCAP recording; returns a refusal reason or None."""
+        if action == "stop":
+            if self.recorder is None:
+                return "not recording"
+            rec, self.recorder = self.recorder, None
+            rec.stop()
+            self.set_recording(p.RecordingState(False, str(rec.path)))
+            return None
+        if self.recorder is not None:
+            return f"already recording to {self.recorder.path}"
+        if self.recordings_dir is None:
+            return "recording is not configured"
+        name = time.strftime("run-%Y%m%d-%H%M%S.mcap", time.gmtime())
+        return self.start_recording(self.recordings_dir / name)
+
+    def start_recording(self, path: Path) -> str | None:
+        """Record to ``path`` (MCAP, ``server.recorder``); returns a refusal reason or None."""
+        from server.recorder import Recorder, RecorderError
+
+        mount = self.mapper.config.laser_mount
+        rec = Recorder(path, laser_mount=Pose2D(mount.x_m, mount.y_m, mount.yaw_rad))
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            rec.start()
+        except (RecorderError, OSError) as exc:
+            return str(exc)
+        self.recorder = rec
+        self.set_recording(p.RecordingState(True, str(path)))
+        return None
+
     def replace_grid(self, grid: Any) -> None:
         """Continue mapping on another grid (an uploaded map); clients get a snapshot."""
         self.mapper.grid = grid
@@ -371,6 +435,8 @@ class RobotRuntime:
 
     def handle(self, ch: ClientChannel, msg: p.ClientMessage) -> str | None:
         """Execute one validated client message; returns a refusal reason or None."""
+        if self.recorder is not None:
+            self.recorder.record_command(self._clock(), {"user": ch.user, **p.client_to_dict(msg)})
         holder = self.lease.holds(ch.id)
         operator = ch.role == "operator"
         if isinstance(msg, p.Drive):
@@ -423,9 +489,7 @@ class RobotRuntime:
             self.on_save_map()
             return None
         if isinstance(msg, p.Recording):
-            if self.on_recording is None:
-                return "recording is not available"
-            return self.on_recording(msg.action)
+            return self.recording_action(msg.action)
         if not holder:
             return "take the control lease first"
         return self._handle_holder(ch, msg)

@@ -15,7 +15,7 @@ TOML layout (every key optional; see ``docs/http-api.md`` for an example)::
     [auth]         allowed_origins, trusted_hosts, tls_cert, tls_key, session_max_age_s,
                    login_attempts_per_minute
     [persistence]  autosave_period_s
-    [sim]          seed, world (passed to sim.embedded.SimConfig)
+    [sim]          seed, world (an occupancy image), feed ("pty" | "direct")
     [robot]        the mapping.config robot table (kinematics, laser_mount, grid, ...)
 
 Without any device URL the server runs the simulated robot.
@@ -123,6 +123,9 @@ class SimSettings:
 
     seed: int = 1
     world: str | None = None
+    #: ``pty``: the real drivers read the emulators over ptys (``sim.embedded``);
+    #: ``direct``: typed samples straight into the runtime (``server.simfeed``; benchmarks).
+    feed: Literal["pty", "direct"] = "pty"
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ import pytest
 from drivers.infrared import AdcConfig, distance_to_volts
 from drivers.state import DeviceState, LinkState
 from server import protocol as p
+from server.devices import REGISTER_SAMPLE_S
 from server.runtime import RobotRuntime
 from server.settings import Settings
 from server.simfeed import SimTelemetry
@@ -49,6 +50,11 @@ async def drive_for(ws: WsClient, seconds: float, start_seq: int = 1, lin: float
     return seq
 
 
+def left(server: Running) -> float:
+    """The left track setpoint in the PLC's command registers now."""
+    return float(server.runtime.sim.plc_commands().left_speed_mps)
+
+
 def first_zero_after(history: Any, t_ns: int) -> int | None:
     for stamp, left, right in history:
         if stamp > t_ns and left == 0.0 and right == 0.0:
@@ -67,23 +73,26 @@ async def test_lease_roles_and_take_over(server: Running) -> None:
     assert err2["msg_type"] == "Drive" and "viewers cannot drive" in err2["reason"]
 
     olga = await holder(server, OPERATOR)
-    seq = await drive_for(olga, 0.3)
-    plc = server.runtime.sim.plc
-    assert any(left > 0 for _, left, _ in plc.history)
-    oscar = await holder(server, OPERATOR2)  # explicit take-over
+    oscar = await server.ws(await server.login(OPERATOR2))
+    await oscar.wait_type("Hello")
+    driving = asyncio.create_task(drive_for(olga, 1.5))
+    await asyncio.sleep(700 * MS)
+    history = server.runtime.sim.track_history
+    assert left(server) > 0
+    t_takeover = time.monotonic_ns()
+    await oscar.send({"type": "TakeLease"})  # explicit take-over while olga drives
     events = await viewer.wait_for(
         lambda c: [e for e in c.of("SafetyEvent") if "took over control from olga" in e["message"]],
         3000,
         "take-over event",
     )
     assert events[0]["user"] == "oscar"
-    t_takeover = time.monotonic_ns()
-    await olga.send(drive(seq))
+    await driving
     refusal = await olga.wait_for(lambda c: [e for e in c.of("Error") if e["msg_type"] == "Drive"], 3000)
-    assert "lease" in refusal[0]["reason"]
-    # the take-over stopped the tracks: motion never carries over to the new holder
-    zero = first_zero_after(plc.history, t_takeover - 100_000_000)
-    assert zero is not None
+    assert "lease" in refusal[-1]["reason"]
+    # the take-over stopped the tracks at once: motion never carries over to the new holder
+    zero = first_zero_after(history, t_takeover)
+    assert zero is not None and (zero - t_takeover) / 1e9 <= PLC_POLL_S + 0.1
     assert viewer.last("LeaseState")["holder_user"] == "oscar"  # type: ignore[index]
     for c in (viewer, olga, oscar):
         await c.close()
@@ -91,16 +100,20 @@ async def test_lease_roles_and_take_over(server: Running) -> None:
 
 async def test_watchdog_zeroes_tracks_after_last_command(server: Running) -> None:
     ws = await holder(server)
-    await drive_for(ws, 0.5)
+    await drive_for(ws, 0.6)
     t_last = time.monotonic_ns()
-    plc = server.runtime.sim.plc
-    assert plc.left_mps > 0 and plc.heartbeat
+    assert left(server) > 0
+    beat = server.runtime.sim.plc_commands().heartbeat
     await asyncio.sleep(600 * MS)
-    zero = first_zero_after(plc.history, t_last)
+    history = server.runtime.sim.track_history
+    zero = first_zero_after(history, t_last)
     assert zero is not None, "tracks never reached zero"
-    assert (zero - t_last) / 1e9 <= 0.3 + PLC_POLL_S
+    assert (zero - t_last) / 1e9 <= 0.3 + PLC_POLL_S + REGISTER_SAMPLE_S
     assert (zero - t_last) / 1e9 >= 0.2  # not stopped early either: the watchdog did it
-    assert not plc.heartbeat
+    stopped_beat = server.runtime.sim.plc_commands().heartbeat
+    assert stopped_beat != beat  # it was running ...
+    await asyncio.sleep(150 * MS)
+    assert server.runtime.sim.plc_commands().heartbeat == stopped_beat  # ... and now it stopped
     events = [e["kind"] for e in ws.of("SafetyEvent")]
     assert "watchdog" in events
     await ws.close()
@@ -108,26 +121,26 @@ async def test_watchdog_zeroes_tracks_after_last_command(server: Running) -> Non
 
 async def test_socket_drop_stops_tracks(server: Running) -> None:
     ws = await holder(server)
-    await drive_for(ws, 0.4)
-    plc = server.runtime.sim.plc
-    assert plc.left_mps > 0
+    await drive_for(ws, 0.6)
+    assert left(server) > 0
     t_drop = time.monotonic_ns()
     ws.conn.transport.abort()  # the network goes away: no close handshake
-    await asyncio.sleep(400 * MS)
-    zero = first_zero_after(plc.history, t_drop)
-    assert zero is not None and (zero - t_drop) / 1e9 <= 0.3 + PLC_POLL_S
+    await asyncio.sleep(500 * MS)
+    zero = first_zero_after(server.runtime.sim.track_history, t_drop)
+    assert zero is not None and (zero - t_drop) / 1e9 <= 0.3 + PLC_POLL_S + REGISTER_SAMPLE_S
     assert server.runtime.lease.holder is None
 
 
 async def test_hidden_tab_stops_tracks(server: Running) -> None:
     ws = await holder(server)
-    seq = await drive_for(ws, 0.3)
-    plc = server.runtime.sim.plc
+    seq = await drive_for(ws, 0.5)
+    assert left(server) > 0
     t = time.monotonic_ns()
     await ws.send({"type": "Visibility", "visible": False})
     await ws.wait_for(lambda c: [e for e in c.of("SafetyEvent") if e["kind"] == "operator_lost"], 2000)
-    zero = first_zero_after(plc.history, t)
-    assert zero is not None and (zero - t) / 1e9 < 0.1
+    await asyncio.sleep(150 * MS)
+    zero = first_zero_after(server.runtime.sim.track_history, t)
+    assert zero is not None and (zero - t) / 1e9 <= PLC_POLL_S + 2 * REGISTER_SAMPLE_S + 0.05
     await ws.send(drive(seq))  # the sequence restarts after operator loss, any seq is fresh
     await ws.close()
 
@@ -136,12 +149,12 @@ async def test_estop_latches_any_client_operator_resets_never_restarts(server: R
     op = await holder(server)
     viewer = await server.ws(await server.login(VIEWER))
     await viewer.wait_type("Hello")
-    seq = await drive_for(op, 0.3)
-    plc = server.runtime.sim.plc
+    seq = await drive_for(op, 0.5)
     await viewer.send({"type": "EStop", "reason": "viewer saw a person"})
     state = await op.wait_for(lambda c: [s for s in c.of("SafetyState") if s["estop"]], 2000, "estop state")
     assert "e-stop latched" in state[0]["reasons"]
-    assert plc.left_mps == 0.0 and plc.enabled is False
+    await asyncio.sleep(2 * PLC_POLL_S + 0.02)
+    assert left(server) == 0.0 and server.runtime.sim.plc_commands().enabled is False
     await op.send(drive(seq))
     seq += 1
     err = await op.wait_for(lambda c: [e for e in c.of("Error") if e["msg_type"] == "Drive"], 2000)
@@ -159,11 +172,11 @@ async def test_estop_latches_any_client_operator_resets_never_restarts(server: R
     await op.wait_for(lambda c: len(c.of("Error")) > n_err, 2000, "refusal after reset")
     assert "release the deadman" in op.of("Error")[-1]["reason"]
     await asyncio.sleep(100 * MS)
-    assert plc.left_mps == 0.0
+    assert left(server) == 0.0
     await op.send(drive(seq, deadman=False))
     seq += 1
-    await drive_for(op, 0.5, seq)
-    assert plc.left_mps > 0.0 and plc.enabled
+    await drive_for(op, 0.6, seq)
+    assert left(server) > 0.0 and server.runtime.sim.plc_commands().enabled
     kinds = [e["kind"] for e in viewer.of("SafetyEvent")]
     assert "estop" in kinds and "estop_reset" in kinds
     await op.close()
@@ -173,10 +186,9 @@ async def test_estop_latches_any_client_operator_resets_never_restarts(server: R
 async def test_speed_clamped_on_server(server: Running) -> None:
     ws = await holder(server)
     await drive_for(ws, 1.5, lin=5.0)  # the browser asks for 5 m/s
-    plc = server.runtime.sim.plc
     limit = server.runtime.safety.config.max_linear_mps
-    assert max(left for _, left, _ in plc.history) <= limit + 1e-9
-    assert plc.left_mps == pytest.approx(limit)
+    assert max(v for _, v, _ in server.runtime.sim.track_history) <= limit + 1e-3
+    assert left(server) == pytest.approx(limit, abs=1e-3)  # registers hold mm/s
     await ws.close()
 
 
@@ -222,7 +234,7 @@ async def test_infrared_guard_refuses_motion_toward_obstacle(fed: tuple[Running,
     rt = server.runtime
     ws = await holder(server)
     rt.on_telemetry(ir_telemetry(0.25))  # 25 cm ahead, inside the 30 cm stop distance
-    await drive_for(ws, 0.3, 1, lin=0.3)
+    seq = await drive_for(ws, 0.3, 1, lin=0.3)
     assert max(left for _, left, _ in devices.plc.history) == 0.0  # no motion toward it
     state = await ws.wait_for(
         lambda c: [s for s in c.of("SafetyState") if "infrared: obstacle ahead" in s["reasons"]], 2000
@@ -232,11 +244,11 @@ async def test_infrared_guard_refuses_motion_toward_obstacle(fed: tuple[Running,
         lambda c: [t for t in c.of("Telemetry") if t["ir"] and t["ir"][1]["status"] == "in_range"], 2000
     )
     assert tele[-1]["ir"][1]["distance_m"] == pytest.approx(0.25, abs=0.03)
-    await drive_for(ws, 0.3, 2, lin=-0.2)  # moving away is allowed
+    seq = await drive_for(ws, 0.4, seq, lin=-0.2)  # moving away is allowed
     assert devices.plc.left_mps < 0
     rt.on_telemetry(ir_telemetry(None))
-    await ws.send(drive(100, deadman=False))
-    await drive_for(ws, 0.3, 101, lin=0.2)
+    await ws.send(drive(seq, deadman=False))
+    await drive_for(ws, 0.4, seq + 1, lin=0.2)
     assert devices.plc.left_mps > 0
     await ws.close()
 
