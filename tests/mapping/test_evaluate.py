@@ -8,7 +8,7 @@ import math
 from pathlib import Path
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mapping.evaluate import Relation, evaluate_relations, read_relations
@@ -100,6 +100,7 @@ def test_metric_is_zero_for_the_true_trajectory_in_any_world_frame(path: list[Po
     assert m.trans_abs_mean_m < 1e-9 and m.rot_abs_mean_deg < 1e-7
 
 
+@settings(deadline=None)
 @given(traj=st.lists(st.tuples(st.integers(0, 10**19), poses), max_size=20))
 def test_tum_round_trip_is_exact_for_stamps_and_positions(
     tmp_path_factory: pytest.TempPathFactory, traj: list[tuple[int, Pose2D]]

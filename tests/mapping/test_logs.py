@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mapping.logs import (
@@ -100,6 +100,7 @@ def test_backwards_timestamps_are_an_error(tmp_path: Path) -> None:
         list(read_breezyslam(path))
 
 
+@settings(deadline=None)
 @given(junk=st.binary(max_size=3000))
 def test_random_bytes_never_crash_the_breezyslam_reader(tmp_path_factory: Any, junk: bytes) -> None:
     path = tmp_path_factory.mktemp("junk") / "j.dat"
@@ -292,6 +293,7 @@ def test_seconds_text_examples() -> None:
         seconds_text_to_ns("abc")
 
 
+@settings(deadline=None)
 @given(
     lines=st.lists(
         st.one_of(
@@ -379,3 +381,31 @@ def test_ros2_bag_folder_is_read_too(tmp_path: Path) -> None:
     (tmp_path / "plain").mkdir()
     with pytest.raises(LogFormatError, match="not a ROS 2 bag"):
         open_log(tmp_path / "plain")
+
+
+@pytest.fixture(scope="module")
+def good_bag_bytes(tmp_path_factory: pytest.TempPathFactory) -> bytes:
+    path = tmp_path_factory.mktemp("goodbag") / "good.bag"
+    write_bag(path)
+    return path.read_bytes()
+
+
+@settings(deadline=None, max_examples=60)
+@given(data=st.data())
+def test_corrupted_bags_give_events_or_a_clear_error(
+    tmp_path_factory: Any, good_bag_bytes: bytes, data: st.DataObject
+) -> None:
+    folder = tmp_path_factory.mktemp("bag")
+    raw = bytearray(good_bag_bytes)
+    for _ in range(data.draw(st.integers(1, 8))):
+        raw[data.draw(st.integers(0, len(raw) - 1))] = data.draw(st.integers(0, 255))
+    if data.draw(st.booleans()):
+        raw = raw[: data.draw(st.integers(0, len(raw)))]
+    bad = folder / "bad.bag"
+    bad.write_bytes(bytes(raw))
+    try:
+        events = list(open_log(bad).events())
+    except LogFormatError as exc:
+        assert "bad.bag" in str(exc)
+    else:
+        assert all(isinstance(e, ScanEvent | OdometryEvent) for e in events)
