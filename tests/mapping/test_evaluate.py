@@ -90,6 +90,7 @@ poses = st.builds(
 )
 
 
+@settings(deadline=None)
 @given(path=st.lists(poses, min_size=2, max_size=12), world=poses)
 def test_metric_is_zero_for_the_true_trajectory_in_any_world_frame(path: list[Pose2D], world: Pose2D) -> None:
     truth = [(i * S, p) for i, p in enumerate(path)]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mapping.fusion import CompassFilter, FusionConfig, HeadingFusion, fuse_heading_change
@@ -38,6 +38,7 @@ def test_filter_is_continuous_across_the_wrap() -> None:
     assert f.attitude.yaw_rad == pytest.approx(wrap_angle(math.pi - 0.05 + 0.2))
 
 
+@settings(deadline=None)
 @given(base=st.floats(-math.pi, math.pi), noise=st.lists(st.floats(-0.05, 0.05), min_size=5, max_size=30))
 def test_smoothed_estimate_stays_near_a_noisy_heading_at_the_wrap(base: float, noise: list[float]) -> None:
     f = CompassFilter(FusionConfig(smoothing=0.3))

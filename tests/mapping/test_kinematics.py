@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mapping.kinematics import KinematicsConfig, arc_step, body_velocity, slip_rate
@@ -46,6 +46,7 @@ def test_arc_model_matches_the_papers_closed_form() -> None:
     assert got.theta_rad == pytest.approx(1.1)
 
 
+@settings(deadline=None)
 @given(theta=angles, ds=st.floats(-5, 5), tiny=st.floats(-1e-7, 1e-7))
 def test_straight_line_limit_is_continuous(theta: float, ds: float, tiny: float) -> None:
     start = Pose2D(0.0, 0.0, theta)

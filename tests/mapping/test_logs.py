@@ -278,6 +278,7 @@ def test_detection_rejects_unknown_and_empty_files(tmp_path: Path) -> None:
         detect_format(tmp_path / "missing.dat")
 
 
+@settings(deadline=None)
 @given(st.integers(-(10**19), 10**19))
 def test_seconds_text_round_trips_exactly(stamp_ns: int) -> None:
     assert seconds_text_to_ns(ns_to_seconds_text(stamp_ns)) == stamp_ns

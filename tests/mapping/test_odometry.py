@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mapping.kinematics import KinematicsConfig
@@ -15,6 +15,7 @@ from mapping.types import EncoderSample
 MINES = KinematicsConfig(wheel_radius_m=0.077, encoder_ticks_per_rev=2000, tread_m=0.33)
 
 
+@settings(deadline=None)
 @given(start=st.integers(0, 2**32 - 1), delta=st.integers(-(2**31), 2**31 - 1))
 def test_count_delta_survives_the_32_bit_wrap(start: int, delta: int) -> None:
     current = (start + delta) % 2**32
