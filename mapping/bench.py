@@ -6,6 +6,10 @@ dead reckoning gives them; ``worst_case_scans_per_s``: 682 beams, all hits at 5.
 same poses. Each figure is the median over repetitions of a full pass over the scans, each
 on a fresh grid; the time covers ``integrate`` only (the Python call included), not parsing
 or preprocessing. Without the shared data the committed head of exp2.dat is used.
+
+On a machine shared with other work the wall-clock figures drop with the load; the
+``*_per_cpu_s`` twins time the same runs by this thread's CPU time, and the 1-minute load
+average is reported beside them.
 """
 
 from __future__ import annotations
@@ -107,17 +111,23 @@ def _worst_case(beams: list[Beams]) -> list[Beams]:
     return [full] * len(beams)
 
 
-def scans_per_s(config: GridConfig, poses: list[Pose2D], beams: list[Beams], repeats: int) -> float:
-    """Median scans/s of integrating ``beams`` at ``poses`` on fresh grids."""
-    rates: list[float] = []
+def scans_per_s(
+    config: GridConfig, poses: list[Pose2D], beams: list[Beams], repeats: int
+) -> tuple[float, float]:
+    """Median scans/s of integrating ``beams`` at ``poses`` on fresh grids: by wall clock,
+    and by this thread's CPU time (which other processes on a shared machine do not skew)."""
+    wall: list[float] = []
+    cpu: list[float] = []
     for _ in range(repeats):
         grid = OccupancyGrid(config)
         integrate = grid.integrate
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         for pose, b in zip(poses, beams, strict=True):
             integrate(pose, b)
-        rates.append(len(beams) / (time.perf_counter() - t0))
-    return statistics.median(rates)
+        c1, t1 = time.thread_time(), time.perf_counter()
+        wall.append(len(beams) / (t1 - t0))
+        cpu.append(len(beams) / max(c1 - c0, 1e-9))
+    return statistics.median(wall), statistics.median(cpu)
 
 
 def run(quick: bool, data_dir: Path | None = None) -> dict[str, Any]:
@@ -127,7 +137,13 @@ def run(quick: bool, data_dir: Path | None = None) -> dict[str, Any]:
     repeats = 3 if quick else 9
     # One untimed pass so page faults of the first grid and the first dispatch do not count.
     scans_per_s(GRIDS["480x360@0.2"], poses[:10], beams[:10], 1)
+    real = {k: scans_per_s(c, poses, beams, repeats) for k, c in GRIDS.items()}
+    full = {k: scans_per_s(c, poses, worst, repeats) for k, c in GRIDS.items()}
     return {
-        "integrate_scans_per_s": {k: round(scans_per_s(c, poses, beams, repeats)) for k, c in GRIDS.items()},
-        "worst_case_scans_per_s": {k: round(scans_per_s(c, poses, worst, repeats)) for k, c in GRIDS.items()},
+        "integrate_scans_per_s": {k: round(v[0]) for k, v in real.items()},
+        "worst_case_scans_per_s": {k: round(v[0]) for k, v in full.items()},
+        # The same runs timed by CPU time, and the load they ran under (2 cores, shared).
+        "integrate_scans_per_cpu_s": {k: round(v[1]) for k, v in real.items()},
+        "worst_case_scans_per_cpu_s": {k: round(v[1]) for k, v in full.items()},
+        "mapping_bench_load_avg_1min": round(os.getloadavg()[0], 2),
     }

@@ -10,8 +10,11 @@ from mapping import bench
 def test_quick_run_reports_positive_medians_for_both_grids(tmp_path: Path) -> None:
     # An empty data folder: the bench falls back to the committed head of exp2.dat.
     result = bench.run(quick=True, data_dir=tmp_path)
-    assert set(result) == {"integrate_scans_per_s", "worst_case_scans_per_s"}
-    for key in ("integrate_scans_per_s", "worst_case_scans_per_s"):
+    per_s = ("integrate_scans_per_s", "worst_case_scans_per_s")
+    per_cpu_s = ("integrate_scans_per_cpu_s", "worst_case_scans_per_cpu_s")
+    assert set(result) == {*per_s, *per_cpu_s, "mapping_bench_load_avg_1min"}
+    assert result["mapping_bench_load_avg_1min"] >= 0
+    for key in per_s + per_cpu_s:
         assert set(result[key]) == {"480x360@0.2", "1920x1440@0.05"}
         assert all(isinstance(v, int) and v > 0 for v in result[key].values())
 
