@@ -1,0 +1,202 @@
+"""The simulated robot behind real byte-level emulators on pseudo-terminals.
+
+``EmbeddedSim`` is what ``amr-console serve --sim`` runs: the simulation steps at a fixed
+rate on the asyncio loop, and three emulators speak the devices' protocols from it, each on
+its own pty, so the real drivers open them like hardware:
+
+* laser: ``drivers.laser_emulator.LaserEmulator`` (SCIP 2.0) fed by the simulated raycast;
+* compass: ``drivers.compass_emulator.CompassEmulator`` (``compass_format``, 12 Hz) fed by
+  the simulated compass (yaw with noise and disturbance, terrain pitch/roll);
+* PLC: ``drivers.plc_emulator.PlcEmulator`` (Modbus RTU, the PLC watchdog and e-stop) whose
+  model (``sim.plc_model.SimPlcModel``) passes the track and arm commands to the robot.
+
+Usage::
+
+    async with EmbeddedSim(SimConfig(seed=1)) as sim:
+        laser = LaserDriver(sim.laser_url, ...)
+        compass = CompassDriver(sim.compass_url, sim.compass_format, ...)
+        plc = PlcDriver(sim.plc_url, sim.register_map, ...)
+        sim.true_pose()            # ground truth T_world_robot (world frame)
+        sim.faults.drop_laser()    # the laser "unplugged" ...
+        sim.faults.restore_laser() # ... and back
+
+Fault hooks (``sim.faults``; each is idempotent and safe to call at any time while running):
+
+* ``drop_laser()`` / ``restore_laser()``, ``drop_compass()`` / ``restore_compass()``: close
+  the device's pty, as on unplug or power loss; the driver's reads fail with
+  ``DeviceDisconnected``. ``laser_url``/``compass_url`` are symlinks in a private folder that
+  ``restore_*`` re-points at the new pty, so a reconnecting driver finds the device again at
+  the same path; the device comes back in its power-up state.
+* ``stall_plc()`` / ``resume_plc()``: the PLC stops answering (requests are lost: the
+  driver sees Modbus timeouts); the PLC program keeps running, so its watchdog stops the
+  tracks when the PC's heartbeat stops arriving.
+
+``faults.active()`` names the faults in force. Leaving the ``async with`` stops everything
+and removes the links.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import shutil
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+from mapping.types import Pose2D
+from sim.simulation import SimConfig, Simulation
+from sim.sources import COMPASS_RATE_HZ, AttitudeFromSim, ScanFromSim
+
+
+class SimFaults:
+    """Fault injection into a running ``EmbeddedSim`` (see the module docstring)."""
+
+    def __init__(self, laser_host: Any, compass_host: Any, plc: Any) -> None:
+        self._laser = laser_host
+        self._compass = compass_host
+        self._plc = plc
+        self.plc_stalled = False
+
+    def drop_laser(self) -> None:
+        self._laser.drop()
+
+    def restore_laser(self) -> None:
+        self._laser.restore()
+
+    def drop_compass(self) -> None:
+        self._compass.drop()
+
+    def restore_compass(self) -> None:
+        self._compass.restore()
+
+    def stall_plc(self) -> None:
+        self._plc.stall()
+        self.plc_stalled = True
+
+    def resume_plc(self) -> None:
+        self._plc.resume()
+        self.plc_stalled = False
+
+    def active(self) -> list[str]:
+        """Names of the faults in force: ``laser_dropped``, ``compass_dropped``, ``plc_stalled``."""
+        out = []
+        if not self._laser.connected:
+            out.append("laser_dropped")
+        if not self._compass.connected:
+            out.append("compass_dropped")
+        if self.plc_stalled:
+            out.append("plc_stalled")
+        return out
+
+
+class EmbeddedSim:
+    """The simulated robot on ptys (async context manager).
+
+    Args:
+        config: the simulated robot and world.
+        clock: monotonic ns clock shared with the drivers (the sim runs at its real time).
+        compass_format: one of ``drivers.compass_types.COMPASS_FORMATS``.
+        register_map: the PLC register map (``drivers.plc_registers.PlcRegisterMap``);
+            default map when None.
+
+    Attributes (valid inside the ``async with``): ``laser_url``, ``compass_url``,
+    ``compass_format``, ``plc_url``, ``register_map``, ``simulation``, ``faults``.
+    """
+
+    def __init__(
+        self,
+        config: SimConfig | None = None,
+        clock: Callable[[], int] = time.monotonic_ns,
+        *,
+        compass_format: str = "hmr3000",
+        register_map: Any = None,
+    ) -> None:
+        from drivers.compass_types import COMPASS_FORMATS
+        from drivers.plc_registers import PlcRegisterMap
+
+        if compass_format not in COMPASS_FORMATS:
+            raise ValueError(
+                f"unknown compass format {compass_format!r}; choose one of {', '.join(COMPASS_FORMATS)}"
+            )
+        self.config = config if config is not None else SimConfig()
+        self.clock = clock
+        self.compass_format = compass_format
+        self.register_map = register_map if register_map is not None else PlcRegisterMap()
+        self.simulation = Simulation(self.config, start_ns=clock())
+        self.laser_url = ""
+        self.compass_url = ""
+        self.plc_url = ""
+        self._stack: contextlib.AsyncExitStack | None = None
+        self._task: asyncio.Task[None] | None = None
+        self._dir: Path | None = None
+        self._faults: SimFaults | None = None
+
+    @property
+    def faults(self) -> SimFaults:
+        if self._faults is None:
+            raise RuntimeError("EmbeddedSim is not running (use `async with`)")
+        return self._faults
+
+    def true_pose(self) -> Pose2D:
+        """The robot's true pose T_world_robot in the world frame."""
+        return self.simulation.true_pose()
+
+    async def __aenter__(self) -> EmbeddedSim:
+        from drivers.compass_emulator import CompassEmulator
+        from drivers.emulator_host import PtyHost
+        from drivers.laser_emulator import LaserEmulator
+        from drivers.plc_emulator import PlcEmulator
+        from sim.plc_model import SimPlcModel
+
+        sim, clock = self.simulation, self.clock
+        self._dir = Path(tempfile.mkdtemp(prefix="amr-sim-"))
+        stack = contextlib.AsyncExitStack()
+        try:
+            stack.callback(shutil.rmtree, self._dir, True)
+            laser_host = PtyHost(
+                LaserEmulator(ScanFromSim(sim), clock=clock), clock, link=self._dir / "laser"
+            )
+            compass = CompassEmulator(AttitudeFromSim(sim), self.compass_format, COMPASS_RATE_HZ, clock)  # type: ignore[arg-type]
+            compass_host = PtyHost(compass, clock, link=self._dir / "compass")
+            await stack.enter_async_context(laser_host)
+            await stack.enter_async_context(compass_host)
+            model = SimPlcModel(sim, self.register_map.adc, self.register_map.ir_count, clock)
+            plc = PlcEmulator(self.register_map, model=model, clock=clock)
+            self.plc_url = await plc.start(pty=True)
+            stack.push_async_callback(plc.close)
+            self._task = asyncio.create_task(self._physics(), name="sim physics")
+            stack.push_async_callback(self._stop_physics)
+        except BaseException:
+            await stack.aclose()
+            raise
+        self.laser_url = laser_host.path
+        self.compass_url = compass_host.path
+        self._faults = SimFaults(laser_host, compass_host, plc)
+        self._stack = stack
+        return self
+
+    async def __aexit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        stack, self._stack = self._stack, None
+        self._faults = None
+        if stack is not None:
+            await stack.aclose()
+
+    async def _physics(self) -> None:
+        sim = self.simulation
+        period_s = sim.dt_ns * 1e-9
+        while True:
+            await asyncio.sleep(period_s)
+            sim.advance_to(self.clock())
+
+    async def _stop_physics(self) -> None:
+        task, self._task = self._task, None
+        if task is not None:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
