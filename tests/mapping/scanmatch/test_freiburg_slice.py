@@ -1,12 +1,13 @@
-"""Regression guard on real data: the first 1500 scans of the Freiburg Intel log.
+"""Regression guard on real data: the first 2000 scans of the Freiburg Intel log.
 
-Bound measured once, 2026-12-12, commit after 10157e9, on the shared 2-core machine:
-``run_source(intel.sort.bag, max_scans=1500)`` (the ``scanmatch`` source with default
+Bound measured once, 2026-12-12, at commit 002702a, on the shared 2-core machine:
+``run_source(intel.sort.bag, max_scans=2000)`` (the ``scanmatch`` source with default
 settings, ``freiburg`` preset, events ordered as ``replay`` orders them), scored with
-``mapping.evaluate.evaluate_relations`` on the optimised trajectory: 167 relations fall
-inside the slice; mean absolute translational error 0.0236 m, rotational 0.262 deg.
-The bounds below leave about 25 % headroom for numerical noise; a real regression (a
-broken loop closure or matcher) costs far more (raw odometry on this slice: > 0.1 m).
+``mapping.evaluate.evaluate_relations`` on the optimised trajectory: 246 relations fall
+inside the slice (some of them loop relations); mean absolute translational error
+0.0229 m, rotational 0.251 deg. The raw odometry on the same slice scores 0.220 m and
+3.99 deg. The bounds leave about 25 % headroom for numerical noise; a real regression
+(a broken loop closure or matcher) costs far more.
 """
 
 from __future__ import annotations
@@ -20,9 +21,9 @@ from mapping.scanmatch.bench import run_source
 
 pytestmark = pytest.mark.data
 
-SLICE_SCANS = 1500
-TRANS_BOUND_M = 0.030
-ROT_BOUND_DEG = 0.35
+SLICE_SCANS = 2000
+TRANS_BOUND_M = 0.029
+ROT_BOUND_DEG = 0.32
 
 
 def test_intel_slice_relations_error_stays_under_the_recorded_bound(shared_data: Path) -> None:
@@ -34,6 +35,6 @@ def test_intel_slice_relations_error_stays_under_the_recorded_bound(shared_data:
     assert len(run.live) == SLICE_SCANS
     assert [s for s, _ in run.optimized] == [s for s, _ in run.live]
     metrics = evaluate_relations(run.optimized, read_relations(folder / "intel.relations"))
-    assert metrics.matched >= 150
+    assert metrics.matched >= 240
     assert metrics.trans_abs_mean_m <= TRANS_BOUND_M
     assert metrics.rot_abs_mean_deg <= ROT_BOUND_DEG
