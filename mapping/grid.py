@@ -12,6 +12,11 @@ before. Within one scan each cell is updated at most once and a hit beats a pass
 With ``distance_fade_m > 0`` an update at distance d from the laser is scaled by
 ``1 / (1 + d / distance_fade_m)`` (far readings are less certain).
 
+Each beam walks the cells of the Bresenham line (8-connected) from the laser's cell to its end
+cell, clipped to the map; a hit outside the map is dropped and counted (``growth="fixed"``),
+or the map first grows in whole tiles to hold it (``growth="grow"``, up to ``max_cells``).
+The work per scan is O(cells on its rays): nothing here walks the whole grid per scan.
+
 Unknown cells are the ones no scan (or loaded map) has ever touched, tracked by the kernel's
 per-cell stamps rather than by comparing log-odds with ``l0``: evidence that happens to
 cancel out is still evidence.
@@ -61,6 +66,11 @@ class OccupancyGrid:
     Attributes: ``resolution_m``, ``origin_x_m``, ``origin_y_m``, ``width``, ``height``,
     ``logodds`` (float32 ``[height, width]``), ``tile_size``, ``version``, ``dropped_points``.
     Treat them as read-only; change the map through ``integrate`` or a ``from_*`` constructor.
+
+    Threads: one writer at a time. ``integrate`` releases the GIL inside the kernel, so a
+    reader in another thread may see a scan half applied, and after a growth the arrays are
+    new objects; a reader that needs a consistent picture takes ``copy()`` under the
+    writer's lock.
     """
 
     def __init__(self, config: GridConfig | None = None) -> None:
