@@ -113,6 +113,7 @@ class PlcDriver:
         clock: ns clock for stamps and health.
         timeout_s: per-request answer timeout.
         backoff_min_s, backoff_max_s: reconnect delay range (doubling).
+        read_only: never write commands (the probe uses this on a live bus).
     """
 
     def __init__(
@@ -126,6 +127,7 @@ class PlcDriver:
         timeout_s: float = 0.2,
         backoff_min_s: float = 0.05,
         backoff_max_s: float = 2.0,
+        read_only: bool = False,
     ) -> None:
         if not (math.isfinite(poll_hz) and 0 < poll_hz <= 200):
             raise ValueError(f"poll_hz must be in (0, 200], got {poll_hz}")
@@ -138,6 +140,7 @@ class PlcDriver:
         self.timeout_s = timeout_s
         self.backoff_min_s = backoff_min_s
         self.backoff_max_s = backoff_max_s
+        self.read_only = read_only
         self.health = LinkHealth("plc", listener, clock)
         self.gps_reader = NmeaGpsReader()
         self.polls = 0
@@ -333,7 +336,7 @@ class PlcDriver:
         for key, value in image.items():
             if key in always or self._written.get(key) != value:
                 due.setdefault(key[0], {})[key[1]] = value
-        for unit, regs in sorted(due.items()):
+        for unit, regs in sorted(due.items()) if not self.read_only else ():
             for start, values in _runs(regs):
                 what = f"unit {unit} write registers {start}..{start + len(values) - 1}"
                 await self._call(what, client.write_registers(start, values, device_id=unit))
