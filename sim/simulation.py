@@ -26,15 +26,16 @@ from sim.sensors import (
     SimInfrared,
     SimLaser,
 )
-from sim.world import World, corridor_office_world, world_from_image
+from sim.world import World, corridor_office_world, world_from_map
 
 
 @dataclass(frozen=True)
 class SimConfig:
     """Everything that defines a simulated run.
 
-    ``world_path`` (a PGM/PNG occupancy image at ``world_resolution_m``) replaces the
-    default corridor-and-office world when given. ``step_hz`` is the physics rate.
+    ``world_path`` replaces the default corridor-and-office world when given: a map as
+    ``amr-console`` writes them (YAML + image, npz; see ``sim.world.world_from_map``) or a
+    plain PGM/PNG occupancy image at ``world_resolution_m``. ``step_hz`` is the physics rate.
     """
 
     seed: int = 0
@@ -51,7 +52,7 @@ class SimConfig:
     def build_world(self) -> World:
         if self.world_path is None:
             return corridor_office_world(self.world_resolution_m)
-        return world_from_image(Path(self.world_path), self.world_resolution_m)
+        return world_from_map(Path(self.world_path), self.world_resolution_m)
 
 
 class Simulation:

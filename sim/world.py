@@ -239,10 +239,34 @@ def world_from_image(
     return World(occupied, resolution_m, origin_x_m, origin_y_m, (), start_pose, path.stem)
 
 
-def _free_start(occupied: BoolArray, res: float, ox: float, oy: float) -> Pose2D:
-    """The centre of the free cell farthest from any wall (chessboard metric), facing +x.
+def world_from_map(path: Path, resolution_m: float = 0.05) -> World:
+    """A world from any map ``amr-console`` writes (``mapping.mapfiles.load_map``): a
+    map_server YAML (or its image with the YAML beside it) or an npz. Cells with p > 0.5
+    are walls; unknown cells are free, but the robot starts in a known-free cell.
 
-    Grows the walls one cell at a time until nothing free is left; the last free cell wins.
+    A plain PGM/PNG without a YAML is read by ``world_from_image`` at ``resolution_m``.
+
+    Raises:
+        mapping.mapfiles.MapFileError: an unreadable or malformed map.
+    """
+    from mapping import mapfiles
+
+    has_yaml = path.suffix.lower() in (".yaml", ".yml", ".npz") or any(
+        path.with_suffix(ext).is_file() for ext in (".yaml", ".yml")
+    )
+    if not has_yaml:
+        return world_from_image(path, resolution_m)
+    grid = mapfiles.load_map(path)
+    occ = grid.occupancy()
+    walls = np.ascontiguousarray(occ > 50)
+    start = _free_start(walls | (occ < 0), grid.resolution_m, grid.origin_x_m, grid.origin_y_m)
+    return World(walls, grid.resolution_m, grid.origin_x_m, grid.origin_y_m, (), start, path.stem)
+
+
+def _free_start(occupied: BoolArray, res: float, ox: float, oy: float) -> Pose2D:
+    """The centre of the free cell farthest from any blocked cell (chessboard metric),
+    facing +x. Grows the blocked cells one at a time until nothing free is left; the last
+    free cell wins.
     """
     grown = occupied.copy()
     grown[0, :] = grown[-1, :] = True

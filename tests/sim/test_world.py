@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from PIL import Image
 
-from sim.world import World, box_world, corridor_office_world, world_from_image
+from sim.world import World, box_world, corridor_office_world, world_from_image, world_from_map
 
 
 def test_box_world_axis_rays_hit_the_inner_wall_faces() -> None:
@@ -108,3 +108,28 @@ def test_png_map_becomes_a_world_with_row_zero_at_the_bottom(tmp_path: Path) -> 
     assert not world.is_occupied(world.start_pose.x_m, world.start_pose.y_m)
     up = world.raycast(3.05, 1.0, np.array([math.pi / 2]), 10.0)[0]
     assert up == pytest.approx(2.4)
+
+
+def test_a_replayed_map_serves_as_a_world(tmp_path: Path) -> None:
+    from mapping import mapfiles
+    from mapping.grid import GridConfig, OccupancyGrid
+
+    grid = OccupancyGrid(
+        GridConfig(width_cells=60, height_cells=40, resolution_m=0.1, origin_x_m=-3.0, origin_y_m=-2.0)
+    )
+    logodds = np.full((40, 60), -2.0, dtype=np.float32)  # all known free ...
+    logodds[:, :5] = 0.0  # ... but an unknown strip on the left
+    logodds[10, :] = 3.0  # a wall along row 10 (y = -1.0 .. -0.9)
+    known = logodds != 0.0
+    grid = OccupancyGrid.from_logodds(logodds, known, 0.1, -3.0, -2.0, grid.config)
+    mapfiles.save_pgm_yaml(grid, tmp_path / "map.pgm")
+    world = world_from_map(tmp_path / "map.yaml")
+    assert world.resolution_m == pytest.approx(0.1)
+    assert (world.origin_x_m, world.origin_y_m) == pytest.approx((-3.0, -2.0))
+    assert world.occupied[10, 30] and not world.occupied[20, 30]
+    up = world.raycast(0.05, 1.0, np.array([-math.pi / 2]), 10.0)[0]
+    assert up == pytest.approx(1.0 - (-0.9))
+    start = world.start_pose
+    assert start.x_m > -3.0 + 0.5  # not in the unknown strip
+    assert not world.is_occupied(start.x_m, start.y_m)
+    assert world_from_map(tmp_path / "map.pgm").occupied.shape == (40, 60)  # the image, YAML beside it
