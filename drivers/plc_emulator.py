@@ -286,7 +286,8 @@ class PlcEmulator:
 
     # --- the PLC scan cycle -------------------------------------------------------------
 
-    async def _read_commands(self) -> PlcCommands:
+    async def read_holding_commands(self) -> PlcCommands:
+        """Decode the holding registers as they are right now (what the PC has written)."""
         server = self._server
         image: RegisterImage = {}
         for unit, start, count in self.map.read_spans(COMMAND_FIELDS, table="commands"):
@@ -344,7 +345,7 @@ class PlcEmulator:
             dt_s = max(0.0, (now - last) / 1e9)
             last = now
             try:
-                self._commands = await self._read_commands()
+                self._commands = await self.read_holding_commands()
             except ValueError:
                 continue  # a junk register value: keep the previous commands
             telemetry = self.model.step(self._gate(self._commands), dt_s)

@@ -21,9 +21,9 @@ from tests.util import REPO_ROOT
 async def test_probe_reads_without_writing() -> None:
     rmap = PlcRegisterMap()
     async with PlcEmulator(rmap) as emu:
-        before = await emu._read_commands()
+        before = await emu.read_holding_commands()
         result = await probe_once(emu.url, rmap, timeout_s=0.5)
-        assert await emu._read_commands() == before
+        assert await emu.read_holding_commands() == before
     assert result["units"] == [1, 2, 3, 4]
     assert "WATCHDOG_TRIPPED" in result["status_flags"]
     assert len(result["ir_counts"]) == 8 and result["ir_distance_m"][0] == pytest.approx(1.0, abs=0.02)

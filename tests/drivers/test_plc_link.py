@@ -67,7 +67,7 @@ async def test_a_command_goes_out_with_the_next_poll() -> None:
         drv.set_arms(math.radians(20.0), None, 0, -1)
         drv.set_camera(3)
         await drv.poll_once()
-        cmds = await emu._read_commands()  # the holding registers right after one poll
+        cmds = await emu.read_holding_commands()  # the holding registers right after one poll
         assert (cmds.left_speed_mps, cmds.right_speed_mps) == (0.3, -0.25)
         assert cmds.front_arm_target_rad == pytest.approx(math.radians(20.0))
         assert cmds.rear_arm_target_rad is None and cmds.rear_arm_jog == -1
@@ -76,7 +76,7 @@ async def test_a_command_goes_out_with_the_next_poll() -> None:
         drv.set_heartbeat(True)
         await drv.poll_once()
         await drv.poll_once()
-        assert (await emu._read_commands()).heartbeat == 2
+        assert (await emu.read_holding_commands()).heartbeat == 2
         await drv.close()
 
 
