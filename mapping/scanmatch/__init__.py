@@ -2,8 +2,9 @@
 
 Layers, bottom up: ``field`` (the matcher's likelihood field), ``correlative`` (Olson-style
 window search), ``gauss_newton`` (Hector-style refinement with the odometry prior),
-``matcher`` (the three together), ``tracker`` (odometry increments as the prior),
-``posegraph`` + ``graph_slam`` (keyframes, loop closures), ``source`` (the PoseSource).
+``matcher`` (the three together, covariance from the sampled posterior), ``motion``
+(the odometry prior's noise), ``posegraph`` (sparse Gauss-Newton) + ``graph_slam``
+(keyframes, local map, loop closures), ``source`` (the ``PoseSource``), ``bench``.
 """
 
 from __future__ import annotations

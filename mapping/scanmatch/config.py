@@ -13,9 +13,9 @@ class ScanMatchConfigError(ValueError):
 
 @dataclass(frozen=True, slots=True)
 class ScanMatchConfig:
-    """Tuning of the scan matcher. Defaults were chosen on Intel/FR079 (see bench.py).
+    """Tuning of the scan matcher. Defaults were measured on Intel/FR079 (see bench.py).
 
-    Field and search:
+    Field and search (per scan, against the local map):
         resolution_m: likelihood-field cell size.
         sigma_m: hit profile standard deviation in the field.
         search_xy_m: half-width of the translational search window around the prior.
@@ -26,16 +26,31 @@ class ScanMatchConfig:
     Points:
         min_range_m / max_range_m: hits outside are not used for matching.
         min_points: fewer usable hits than this: no match, the prior is returned.
+        voxel_m: keep one hit per square of this size (0 = all).
     Noise model:
         point_sigma: residual scale of one point in field units (1 - M).
         effective_points: the scan counts as at most this many independent points
             (neighbouring beams are correlated; without this the match is overconfident).
         odom_xy_per_m, odom_xy_min_m: prior translation sigma = min + per_m * distance.
         odom_theta_per_rad, odom_theta_per_m, odom_theta_min_rad: prior heading sigma.
-    Map:
-        insert_min_fraction: insert a scan into the field only if at least this fraction
-            of its points landed on the map after matching (a bad match must not
-            corrupt the map); the first scans always go in.
+    Keyframes and local map:
+        keyframe_distance_m / keyframe_angle_rad: motion that makes a scan a keyframe.
+        local_keyframes: the local map holds the last N to 2N keyframes.
+        edge_min_sigma_m / edge_min_sigma_rad: floor of a keyframe-to-keyframe edge.
+    Loop closure:
+        loop_closure: search for closures at all.
+        loop_every_keyframes / loop_after_close_keyframes: keyframes between attempts
+            (after a failed / a successful one).
+        loop_min_gap_keyframes: only keyframes at least this much older are candidates.
+        loop_radius_m: the nearest candidate must be this close (current estimate).
+        loop_submap_keyframes: the candidate's submap spans +-N keyframes.
+        loop_search_xy_m / loop_search_theta_rad: the wide window half-widths.
+        loop_max_points: scan points used in the wide search.
+        loop_min_score: accept only if the mean field value under the points reaches this.
+        loop_max_sigma_m: ... and the match is this well constrained.
+        loop_min_sigma_m / loop_min_sigma_rad: floor of a closure edge's uncertainty.
+        loop_cauchy_scale: robust kernel scale (Mahalanobis) of closure edges.
+        graph_iterations: Gauss-Newton iterations per optimisation.
     """
 
     resolution_m: float = 0.05
@@ -57,7 +72,6 @@ class ScanMatchConfig:
     odom_theta_per_rad: float = 0.1
     odom_theta_per_m: float = 0.05
     odom_theta_min_rad: float = math.radians(1.0)
-    insert_min_fraction: float = 0.3
     keyframe_distance_m: float = 0.3
     keyframe_angle_rad: float = math.radians(10.0)
     local_keyframes: int = 30
@@ -88,6 +102,8 @@ class ScanMatchConfig:
                 continue
             if not isinstance(value, int | float) or isinstance(value, bool) or not math.isfinite(value):
                 raise ScanMatchConfigError(f"scanmatch.{f.name}: expected a finite number, got {value!r}")
+            if f.type == "int" and not isinstance(value, int):
+                raise ScanMatchConfigError(f"scanmatch.{f.name}: expected an integer, got {value!r}")
             if value < 0:
                 raise ScanMatchConfigError(f"scanmatch.{f.name}: must not be negative, got {value!r}")
         for name in ("resolution_m", "sigma_m", "point_sigma", "effective_points"):
@@ -97,8 +113,15 @@ class ScanMatchConfig:
             raise ScanMatchConfigError("scanmatch: search steps must be positive")
         if self.max_range_m <= self.min_range_m:
             raise ScanMatchConfigError("scanmatch.max_range_m: must exceed min_range_m")
-        if self.insert_min_fraction > 1.0:
-            raise ScanMatchConfigError("scanmatch.insert_min_fraction: must be at most 1")
+        # Bounds that keep one scan's work and memory finite (a typo must not hang the robot).
+        if self.resolution_m < 0.01:
+            raise ScanMatchConfigError("scanmatch.resolution_m: must be at least 0.01 m")
+        if self.search_xy_m > 2.0 or self.loop_search_xy_m > 5.0:
+            raise ScanMatchConfigError("scanmatch: search_xy_m <= 2 m and loop_search_xy_m <= 5 m")
+        if self.search_theta_rad > math.pi / 2 or self.loop_search_theta_rad > math.pi / 2:
+            raise ScanMatchConfigError("scanmatch: heading windows must be at most pi/2")
+        if self.loop_min_score > 1.0:
+            raise ScanMatchConfigError("scanmatch.loop_min_score: must be at most 1")
 
 
 def scanmatch_config_from_dict(d: dict[str, Any] | None) -> ScanMatchConfig:
@@ -110,5 +133,9 @@ def scanmatch_config_from_dict(d: dict[str, Any] | None) -> ScanMatchConfig:
     for key, value in d.items():
         if key not in known:
             raise ScanMatchConfigError(f"scanmatch.{key}: unknown setting")
-        kwargs[key] = int(value) if known[key].type == "int" and isinstance(value, int | float) else value
+        if known[key].type == "int" and isinstance(value, float):
+            if not value.is_integer():
+                raise ScanMatchConfigError(f"scanmatch.{key}: expected an integer, got {value!r}")
+            value = int(value)
+        kwargs[key] = value
     return ScanMatchConfig(**kwargs)

@@ -20,8 +20,8 @@ import numpy as np
 from mapping.scanmatch.config import ScanMatchConfig
 from mapping.scanmatch.field import LikelihoodField
 from mapping.scanmatch.matcher import MatchResult, ScanMatcher
+from mapping.scanmatch.motion import motion_covariance, rotate_covariance
 from mapping.scanmatch.posegraph import Edge, PoseGraph
-from mapping.scanmatch.tracker import motion_covariance, rotate_covariance
 from mapping.types import FloatArray, Pose2D
 
 
