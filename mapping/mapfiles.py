@@ -30,7 +30,7 @@ import io
 import json
 import os
 import re
-import tempfile
+import secrets
 import zipfile
 from collections.abc import Callable
 from dataclasses import asdict
@@ -93,9 +93,15 @@ NPZ_FORMAT = "amr-console-grid-1"
 
 
 def atomic_write(path: str | Path, write: Callable[[IO[bytes]], object]) -> None:
-    """Write a file through ``write(fileobj)`` into a temp file beside it, then rename."""
+    """Write a file through ``write(fileobj)`` into a temp file beside it, then rename.
+
+    A reader sees the old file or the new one, never half of it; a failed write leaves the
+    old file and no temp file. The new file gets the usual permissions (0666 minus umask).
+    """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    tmp = path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
+    # Not tempfile.mkstemp: its 0600 mode would make saved maps private to this user.
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
     try:
         with os.fdopen(fd, "wb") as f:
             write(f)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import io
 import math
+import os
+import stat
 import zipfile
 from pathlib import Path
 
@@ -305,6 +307,14 @@ def test_atomic_write_keeps_the_old_file_when_writing_fails(tmp_path: Path) -> N
         mapfiles.atomic_write(target, boom)
     assert target.read_bytes() == b"old"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["map.pgm"]
+    # A successful write replaces the file with normal (umask) permissions, not 0600.
+    old_umask = os.umask(0o022)
+    try:
+        mapfiles.atomic_write_bytes(tmp_path / "new.pgm", b"new")
+    finally:
+        os.umask(old_umask)
+    assert (tmp_path / "new.pgm").read_bytes() == b"new"
+    assert stat.S_IMODE((tmp_path / "new.pgm").stat().st_mode) == 0o644
 
 
 @settings(max_examples=300, deadline=None)
