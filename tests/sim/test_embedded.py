@@ -128,3 +128,22 @@ async def test_plc_stall_and_resume() -> None:
         finally:
             await plc.close()
     assert not Path(sim.laser_url).exists()  # noqa: ASYNC240  (the private link folder is gone)
+
+
+async def test_compass_drop_and_restore() -> None:
+    async with EmbeddedSim(SimConfig(seed=6), compass_format="xsens-mtdata2") as sim:
+        ears = Listener()
+        compass = CompassDriver(sim.compass_url, "xsens-mtdata2", ears)
+        await compass.start()
+        try:
+            await ears.wait_for(lambda: len(ears.compass) >= 2)
+            sim.faults.drop_compass()
+            assert sim.faults.active() == ["compass_dropped"]
+            await ears.wait_for(lambda: bool(ears.states) and ears.states[-1].link is LinkState.FAULTED)
+            count = len(ears.compass)
+            sim.faults.restore_compass()
+            await ears.wait_for(lambda: len(ears.compass) >= count + 2)
+            yaw = ears.compass[-1].yaw_rad
+            assert math.isclose(yaw, sim.true_pose().theta_rad, abs_tol=math.radians(8))
+        finally:
+            await compass.close()

@@ -133,3 +133,26 @@ def test_a_replayed_map_serves_as_a_world(tmp_path: Path) -> None:
     assert start.x_m > -3.0 + 0.5  # not in the unknown strip
     assert not world.is_occupied(start.x_m, start.y_m)
     assert world_from_map(tmp_path / "map.pgm").occupied.shape == (40, 60)  # the image, YAML beside it
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    col=st.integers(0, 519),
+    row=st.integers(0, 219),
+    fx=st.floats(0.0, 0.999),
+    fy=st.floats(0.0, 0.999),
+    ox=st.floats(-50.0, 50.0),
+    oy=st.floats(-50.0, 50.0),
+)
+def test_world_cell_round_trips(col: int, row: int, fx: float, fy: float, ox: float, oy: float) -> None:
+    base = corridor_office_world()
+    world = World(base.occupied, base.resolution_m, ox, oy)
+    cx, cy = world.cell_to_world(col, row)
+    assert world.world_to_cell(cx, cy) == (col, row)
+    res = world.resolution_m
+    x, y = ox + (col + fx) * res, oy + (row + fy) * res
+    cell = world.world_to_cell(x, y)
+    assert cell is not None
+    assert abs(cell[0] - col) <= 1 and abs(cell[1] - row) <= 1  # float rounding at a cell edge
+    assert world.world_to_cell(ox - 1e-6 * res - 1e-9, cy) is None
+    assert world.world_to_cell(ox + world.width * res + 1e-9, cy) is None
