@@ -165,17 +165,17 @@ def _repeated_log(path: Path, copies: int) -> None:
 
 def test_replay_memory_stays_flat_as_the_log_grows(tmp_path: Path) -> None:
     peaks = []
-    for copies in (2, 10):
+    replay_log(EXP2_HEAD, tmp_path / "warm-up")  # imports and caches, outside the trace
+    for copies in (2, 6):
         log = tmp_path / f"x{copies}.dat"
         _repeated_log(log, copies)
-        replay_log(log, tmp_path / f"out{copies}")  # warm up caches and imports
         tracemalloc.start()
         replay_log(log, tmp_path / f"again{copies}")
         peaks.append(tracemalloc.get_traced_memory()[1])
         tracemalloc.stop()
-    # Five times the scans, the same peak: the grid and one scan at a time. Keeping even
-    # 150 bytes per scan (a trajectory list) would add 70 kB here.
-    assert peaks[1] <= peaks[0] + 32 * 1024
+    # Three times the scans, the same peak: the grid and one scan at a time. Keeping even
+    # 150 bytes per scan (a trajectory list) would add 36 kB here.
+    assert peaks[1] <= peaks[0] + 16 * 1024
 
 
 def test_a_scan_the_grid_rejects_is_a_located_error(
