@@ -10,7 +10,8 @@ framing) and a relay carries the bytes between that and what the driver opens:
   connection per client.
 
 Both have ``stalled``: while True every byte in either direction is discarded, as when a
-PLC hangs or the RS-485 line is cut (the driver sees timeouts, not a vanished port).
+PLC hangs or the RS-485 line is cut (the driver sees timeouts, not a vanished port), and
+``tap``: an optional callback that sees the bytes on the wire (tests, traces).
 """
 
 from __future__ import annotations
@@ -19,6 +20,10 @@ import asyncio
 import contextlib
 import os
 import tty
+from collections.abc import Callable
+
+#: ``tap(direction, data)`` sees every relayed chunk; direction ``to_device`` / ``from_device``.
+Tap = Callable[[str, bytes], None]
 
 #: Bound on bytes queued towards a pty client that does not read.
 MAX_PENDING_BYTES = 1 << 16
@@ -33,6 +38,7 @@ class PtyRelay:
     def __init__(self, upstream_host: str, upstream_port: int) -> None:
         self.upstream = (upstream_host, upstream_port)
         self.stalled = False
+        self.tap: Tap | None = None
         self.dropped_bytes = 0
         self._master: int | None = None
         self._slave: int | None = None
@@ -64,6 +70,8 @@ class PtyRelay:
         if self.stalled:
             self.dropped_bytes += len(data)
         elif self._writer is not None:
+            if self.tap is not None:
+                self.tap("to_device", data)
             self._writer.write(data)
 
     async def _from_upstream(self, reader: asyncio.StreamReader) -> None:
@@ -74,6 +82,8 @@ class PtyRelay:
             if self.stalled:
                 self.dropped_bytes += len(data)
                 continue
+            if self.tap is not None:
+                self.tap("from_device", data)
             self._write_pty(data)
 
     def _write_pty(self, data: bytes) -> None:
@@ -122,6 +132,7 @@ class TcpRelay:
         self.host = host
         self.port = port
         self.stalled = False
+        self.tap: Tap | None = None
         self.dropped_bytes = 0
         self._server: asyncio.Server | None = None
         self._tasks: set[asyncio.Task[None]] = set()
@@ -144,8 +155,8 @@ class TcpRelay:
             writer.close()
             return
         self._writers |= {writer, up_writer}
-        a = asyncio.create_task(self._pipe(reader, up_writer))
-        b = asyncio.create_task(self._pipe(up_reader, writer))
+        a = asyncio.create_task(self._pipe(reader, up_writer, "to_device"))
+        b = asyncio.create_task(self._pipe(up_reader, writer, "from_device"))
         self._tasks |= {a, b}
         try:
             await asyncio.wait({a, b}, return_when=asyncio.FIRST_COMPLETED)
@@ -157,7 +168,7 @@ class TcpRelay:
                 self._writers.discard(w)
             self._tasks -= {a, b}
 
-    async def _pipe(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+    async def _pipe(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, direction: str) -> None:
         while True:
             try:
                 data = await reader.read(4096)
@@ -168,6 +179,8 @@ class TcpRelay:
             if self.stalled:
                 self.dropped_bytes += len(data)
                 continue
+            if self.tap is not None:
+                self.tap(direction, data)
             writer.write(data)
             with contextlib.suppress(OSError):
                 await writer.drain()

@@ -189,6 +189,11 @@ class PlcEmulator:
         assert self._relay is not None, "start() the emulator first"
         self._relay.stalled = False
 
+    def set_tap(self, tap: Callable[[str, bytes], None] | None) -> None:
+        """See every byte on the line: ``tap("to_device" | "from_device", data)``."""
+        assert self._relay is not None, "start() the emulator first"
+        self._relay.tap = tap
+
     def set_absent(self, unit: int, absent: bool = True) -> None:
         """Make one unit (e.g. 4, the optional GPS PLC) stop answering."""
         if absent:
