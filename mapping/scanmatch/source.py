@@ -46,7 +46,6 @@ class ScanMatchSource:
         self.slam = GraphSlam(config)
         # Trajectories of earlier sessions (before a ``set_pose`` re-anchor).
         self._finished: list[tuple[int, Pose2D]] = []
-        self._start: Pose2D | None = None
         self.last_covariance: FloatArray | None = None
 
     def on_encoders(self, sample: EncoderSample) -> None:
@@ -68,10 +67,7 @@ class ScanMatchSource:
         """
         inner_pose, _ = self.inner.on_scan(beams, grid, mount)
         points = beams_to_robot_points(beams, mount, self.config)
-        if self._start is not None and self.slam.last_odometry is None:
-            # After a re-anchor, the first scan starts the new session at the given pose
-            # (the inner source was re-anchored to it as well).
-            inner_pose = self._start
+        # The first scan of a session (also after ``set_pose``) takes the inner pose as is.
         step = self.slam.step(beams.stamp_ns, inner_pose, points)
         self.last_covariance = step.covariance
         return step.pose, step.covariance
@@ -90,7 +86,6 @@ class ScanMatchSource:
         self._finished.extend(self.slam.optimized_trajectory())
         self.slam = GraphSlam(self.config)
         self.inner.set_pose(pose)
-        self._start = pose
 
     def optimized_trajectory(self) -> list[tuple[int, Pose2D]]:
         """Every scan's (stamp_ns, T_world_robot) after pose-graph optimisation.

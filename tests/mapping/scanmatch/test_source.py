@@ -106,3 +106,35 @@ def test_unknown_scanmatch_setting_names_the_key() -> None:
     bad = robot_config_from_dict({"scanmatch": {"resolution_m": -0.05}})
     with pytest.raises(ConfigError, match=r"scanmatch\.resolution_m"):
         make_scanmatch_source(bad, make_pose_source(bad, "fused"))
+
+
+def test_set_pose_starts_a_new_session_and_keeps_the_old_trajectory() -> None:
+    source = make_pose_source(robot_config_from_dict({"pose_source": "scanmatch"}))
+    assert isinstance(source, ScanMatchSource)
+    rng = np.random.default_rng(3)
+    grid = _grid()
+    truth = _drive()[:5]
+    for k, t in enumerate(truth):
+        source.on_odometry_pose(OdometryPoseSample((k + 1) * 100, t))
+        source.on_scan(_beams(t, (k + 1) * 100, rng), grid, MOUNT)
+    anchor = Pose2D(10.0, -3.0, 1.0)
+    source.set_pose(anchor)
+    assert source.pose == anchor
+    source.on_odometry_pose(OdometryPoseSample(700, truth[-1]))
+    pose, _ = source.on_scan(_beams(truth[-1], 700, rng), grid, MOUNT)
+    assert pose.x_m == pytest.approx(anchor.x_m, abs=1e-9)
+    assert pose.theta_rad == pytest.approx(anchor.theta_rad, abs=1e-9)
+    assert [s for s, _ in source.optimized_trajectory()] == [100, 200, 300, 400, 500, 700]
+
+
+def test_scans_without_hits_fall_back_to_the_prior() -> None:
+    source = make_pose_source(robot_config_from_dict({"pose_source": "scanmatch"}))
+    grid = _grid()
+    empty = Beams(100, ANGLES, np.full(ANGLES.shape, 4.0), np.zeros(ANGLES.shape, dtype=bool))
+    garbage = Beams(200, ANGLES, np.full(ANGLES.shape, np.nan), np.ones(ANGLES.shape, dtype=bool))
+    source.on_odometry_pose(OdometryPoseSample(100, Pose2D(0.0, 0.0, 0.0)))
+    source.on_odometry_pose(OdometryPoseSample(200, Pose2D(0.4, 0.0, 0.1)))
+    source.on_scan(empty, grid, MOUNT)
+    pose, cov = source.on_scan(garbage, grid, MOUNT)
+    assert pose.x_m == pytest.approx(0.4) and pose.theta_rad == pytest.approx(0.1)
+    assert cov is not None and np.all(np.isfinite(cov))
