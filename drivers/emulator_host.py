@@ -298,6 +298,7 @@ class TcpHost(_HostBase):
         self._server: asyncio.Server | None = None
         self._clients: set[asyncio.StreamWriter] = set()
         self._handlers: set[asyncio.Task[None]] = set()
+        self._restarting: asyncio.Task[None] | None = None
 
     @property
     def url(self) -> str:
@@ -375,7 +376,8 @@ class TcpHost(_HostBase):
         if self._server is not None:
             return
         self._reset_emulator()
-        asyncio.get_running_loop().create_task(self.start())
+        # Keep a reference: the loop holds tasks only weakly.
+        self._restarting = asyncio.get_running_loop().create_task(self.start())
 
     async def __aenter__(self) -> TcpHost:
         await self.start()

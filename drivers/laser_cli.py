@@ -153,7 +153,10 @@ def probe(args: argparse.Namespace) -> int:
             )
         )
     except (RuntimeError, ValueError) as exc:
-        print(f"probe laser: {args.port}: {exc}", file=sys.stderr)
+        message = str(exc)
+        if args.port not in message:
+            message = f"{args.port}: {message}"
+        print(f"probe laser: {message}", file=sys.stderr)
         return 1
     if args.json:
         print(json.dumps(info))

@@ -23,7 +23,7 @@ from collections.abc import Callable
 from types import TracebackType
 from typing import Protocol
 
-from drivers.errors import DeviceMismatch, DeviceTimeout, DriverError
+from drivers.errors import DeviceMismatch, DeviceStatusError, DeviceTimeout, DriverError
 from drivers.laser_codec import ScipParser
 from drivers.laser_messages import (
     AMAX,
@@ -41,7 +41,7 @@ from drivers.laser_messages import (
 )
 from drivers.scip_kernel import warm_up
 from drivers.state import DeviceState, LinkState
-from drivers.transport import Transport, open_transport
+from drivers.transport import Transport, open_transport, parse_url
 
 STEP_NS = 97_656  # 60 s / (600 rpm * 1024 steps)
 SCAN_PERIOD_NS = 100_000_000
@@ -62,6 +62,10 @@ class LaserListener(Protocol):
 
 class _NullListener(LaserListener):
     pass
+
+
+class _Silent(DeviceTimeout):
+    """No SCIP reply at start-up: possibly a wrong line speed."""
 
 
 class TimestampMapper:
@@ -96,7 +100,9 @@ class LaserDriver:
         first_step, last_step, cluster: the scan window (cluster 0 and 1 both mean 1).
         clock: ns clock for stamps and rates.
         baud: line speed to open a serial port at (URG-04LX RS-232 default 19200;
-            ignored by USB, ptys and TCP).
+            ignored by USB, ptys and TCP). When the sensor does not answer, the next attempt
+            tries the next rate of 19200, 115200, 57600, 250000, 500000, 750000, as
+            urg_library does (unless the URL fixes ``?baud=``).
         target_baud: if set, switch the sensor to this rate with ``SS`` after connecting.
         reply_timeout_s: how long to wait for any answer or scan.
         backoff_s, max_backoff_s: reconnect delays (doubling up to the max).
@@ -126,6 +132,11 @@ class LaserDriver:
         self._clock = clock
         self.baud = baud
         self.target_baud = target_baud
+        bauds = [baud, *([target_baud] if target_baud else []), 19200, 115200, 57600, 250000, 500000, 750000]
+        self._bauds = list(dict.fromkeys(bauds))
+        self._baud_index = 0
+        self._fixed_baud = parse_url(url).baud is not None if url else True
+        self.bytes_received = 0
         self.poll_period_s = 1.0 / poll_hz
         self.reply_timeout_s = reply_timeout_s
         self.backoff_s = backoff_s
@@ -149,6 +160,7 @@ class LaserDriver:
         self._scan_event = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
         self._stopping = False
+        self._stream_error: DeviceStatusError | None = None
 
     # ------------------------------------------------------------------ public API
 
@@ -204,12 +216,17 @@ class LaserDriver:
                 self._set_link(LinkState.CONNECTING)
                 scans_before = self.scans
                 try:
-                    transport = await open_transport(self.url, default_baud=self.baud)
+                    baud = self._bauds[self._baud_index % len(self._bauds)]
+                    transport = await open_transport(self.url, default_baud=baud)
                 except DriverError as exc:
                     self._fault(exc)
                 else:
                     try:
                         await self._session(transport)
+                    except _Silent as exc:
+                        if not self._fixed_baud:
+                            self._baud_index += 1  # maybe the line speed is wrong: try the next
+                        self._fault(exc)
                     except (DriverError, ValueError) as exc:
                         self._fault(exc)
                     finally:
@@ -249,7 +266,17 @@ class LaserDriver:
 
     async def _handshake(self, transport: Transport) -> None:
         await transport.write(b"\n")  # a bare LF flushes a half-sent command; no reply
-        reply = await self._request(Command("QT"))
+        received = self.bytes_received
+        try:
+            reply = await self._request(Command("QT"))
+        except DeviceTimeout as exc:
+            got = self.bytes_received - received
+            if got:
+                raise _Silent(
+                    f"{self.url}: {got} bytes but no SCIP 2.0 reply to QT: not a URG laser, "
+                    "or the wrong bit rate"
+                ) from exc
+            raise _Silent(f"{self.url}: no reply to QT (laser off, unplugged, or wrong bit rate?)") from exc
         if isinstance(reply, StatusReply) and reply.status == "E":
             reply = await self._request(Command("SCIP2.0"))
             if not (isinstance(reply, StatusReply) and reply.ok):
@@ -304,8 +331,10 @@ class LaserDriver:
             await asyncio.sleep(next_at - loop.time())
 
     async def _stream(self, reader: asyncio.Task[None]) -> None:
+        self._stream_error = None
         ack = await self._request(self.scan_command)
         self._require_ok(ack)
+        self._stream_error = None  # the ack itself is matched as the reply, not an error
         while True:
             self._scan_event.clear()
             try:
@@ -316,6 +345,8 @@ class LaserDriver:
                 raise DeviceTimeout(f"{self.url}: {what}") from exc
             if reader.done():
                 reader.result()  # re-raises the transport's DeviceDisconnected
+            if self._stream_error is not None:
+                raise self._stream_error
 
     async def _request(self, cmd: Command | ScanCommand) -> ScipReply:
         transport = self._transport
@@ -340,6 +371,7 @@ class LaserDriver:
         try:
             while True:
                 data = await transport.read(65536)
+                self.bytes_received += len(data)
                 for reply in self.parser.feed(data):
                     self._dispatch(reply)
         except DriverError as exc:
@@ -364,6 +396,16 @@ class LaserDriver:
         else:
             assert isinstance(reply, TimeReply)
             name = "TM"
+        if (
+            isinstance(reply, StatusReply)
+            and not reply.ok
+            and self.scan_command.continuous
+            and name == self.scan_command.name
+            and self._stream_error is None
+        ):
+            # e.g. 21-49 "processing stopped to verify an error", 50-97 hardware trouble
+            self._stream_error = reply.error()
+            self._scan_event.set()
         waiting = self._waiting
         # An MD/MS data reply is not the answer to the MD command itself (the ack is).
         is_stream_data = isinstance(reply, ScanReply) and reply.command[0] == "M"
@@ -416,3 +458,6 @@ class LaserDriver:
         while True:
             await asyncio.sleep(1.0)
             self.listener.on_state(self.state)
+
+
+__all__ = ["LaserDriver", "LaserListener", "LaserScanMsg", "TimestampMapper"]

@@ -2,8 +2,10 @@
 
 Host it with :mod:`drivers.emulator_host`. It answers VV, PP, II, BM, QT, RS, TM0/1/2, SS,
 CR, HS, GD/GS, MD/MS, SCIP2.0; a bare line terminator is ignored; anything else gets the
-undefined-command status ``0E``. With ``boot_scip1=True`` it powers up in SCIP 1.1 as
-classic URG-04LX firmware does: every command but ``SCIP2.0`` then answers status ``E``.
+undefined-command status ``0E``. It reports firmware 3.2.00, which has HS but not the DB
+malfunction simulation (3.3.00+), so DB is undefined as on such a unit. With
+``boot_scip1=True`` it powers up in SCIP 1.1 as classic URG-04LX firmware does: every
+command but ``SCIP2.0`` then answers status ``E``.
 
 Choices where the spec is silent (protocols.md section 8): ``SCIP2.0`` when already in
 SCIP 2.0 answers ``0`` (a no-op success); a final partial cluster is sent (682 steps at
@@ -158,7 +160,7 @@ class LaserEmulator:
             [
                 ("VEND", "Hokuyo Automatic Co.,Ltd."),
                 ("PROD", "SOKUIKI Sensor URG-04LX"),
-                ("FIRM", "3.3.00(amr-console emulator)"),
+                ("FIRM", "3.2.00(amr-console emulator)"),
                 ("PROT", "SCIP 2.0"),
                 ("SERI", self.serial),
             ],

@@ -109,7 +109,7 @@ def test_probe_against_another_device_fails_clearly(capsys: pytest.CaptureFixtur
         server.close()
     err = capsys.readouterr().err
     assert code != 0
-    assert "no answer" in err or "no scan" in err
+    assert "not a URG laser" in err and f"127.0.0.1:{port}" in err
 
 
 def test_emulate_rejects_a_bad_scene(capsys: pytest.CaptureFixture[str]) -> None:

@@ -13,6 +13,7 @@ import numpy.typing as npt
 import pytest
 
 from drivers.emulator_host import PtyHost
+from drivers.laser_codec import encode_status
 from drivers.laser_driver import LaserDriver, LaserListener, TimestampMapper
 from drivers.laser_emulator import LaserEmulator, cluster_values
 from drivers.laser_messages import LaserScanMsg
@@ -250,3 +251,43 @@ async def test_tcp_transport_works_too() -> None:
     ):
         await got.until(lambda: len(got.scans) >= 3)
     assert [s.ranges_mm.tolist() for s in got.scans] == expected_scans(source, 44, 725, 3)[: len(got.scans)]
+
+
+class TroubledLaser(LaserEmulator):
+    """After two MD scans it reports hardware trouble (status 55) once and stops streaming."""
+
+    troubled = False
+
+    def poll(self, now_ns: int) -> bytes:
+        out = super().poll(now_ns)
+        if out and self.scans_sent >= 2 and not self.troubled:
+            self.troubled = True
+            self._md = None
+            return out + encode_status(b"MD0044072501000", "55")
+        return out
+
+
+async def test_md_error_status_mid_stream_faults_and_recovers() -> None:
+    got = Collector()
+    host = PtyHost(TroubledLaser(Recording()))
+    async with host, LaserDriver(host.path, got, mode="MD", backoff_s=0.01):
+        await got.until(lambda: LinkState.FAULTED in got.links() and len(got.scans) >= 4)
+    fault = next(s for s in got.states if s.link == LinkState.FAULTED)
+    assert fault.last_error == "MD failed with status '55': hardware trouble (laser, motor malfunction)"
+
+
+class Mute:
+    def receive(self, data: bytes) -> bytes:
+        return b""
+
+    def poll(self, now_ns: int) -> bytes:
+        return b""
+
+
+async def test_a_silent_port_is_reported_as_such() -> None:
+    got = Collector()
+    host = PtyHost(Mute())
+    async with host, LaserDriver(host.path, got, reply_timeout_s=50 * MS, backoff_s=0.01):
+        await got.until(lambda: LinkState.FAULTED in got.links())
+    fault = next(s for s in got.states if s.link == LinkState.FAULTED)
+    assert "no reply to QT" in (fault.last_error or "")
