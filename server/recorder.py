@@ -118,6 +118,9 @@ class Recorder:
         clock: ns clock for the MCAP log times (default ``time.time_ns``).
         grid_period_s: the minimum time between two ``/map`` messages.
         laser_mount: T_base_link_laser, published as a static transform for viewing.
+        metadata: extra strings for the file's ``amr-console`` metadata record (e.g. the
+            robot configuration as JSON, so a replay can use the same one); read back
+            with ``mapping.logs.mcap_log.read_metadata``.
     """
 
     def __init__(
@@ -128,8 +131,10 @@ class Recorder:
         grid_period_s: float = 1.0,
         allow_overwrite: bool = False,
         laser_mount: Pose2D | None = None,
+        metadata: Mapping[str, str] | None = None,
     ) -> None:
         self.path = Path(path)
+        self._metadata = {str(k): str(v) for k, v in (metadata or {}).items()}
         self._clock = clock
         self._grid_period_ns = round(grid_period_s * 1e9)
         self._allow_overwrite = allow_overwrite
@@ -179,7 +184,7 @@ class Recorder:
             channels[TOPIC_POSE] = PoseInFrameChannel(TOPIC_POSE, context=ctx)
             channels[TOPIC_TF] = FrameTransformChannel(TOPIC_TF, context=ctx)
             channels[TOPIC_MAP] = GridChannel(TOPIC_MAP, context=ctx)
-            writer.write_metadata("amr-console", {"format_version": FORMAT_VERSION})
+            writer.write_metadata("amr-console", {**self._metadata, "format_version": FORMAT_VERSION})
             self._context = ctx
             self._channels = channels
             self._writer = writer

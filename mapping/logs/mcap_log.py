@@ -103,6 +103,29 @@ def read_events(path: str | Path) -> Iterator[LogEvent]:
             raise LogFormatError(f"{path}: damaged MCAP file: {exc}") from exc
 
 
+def read_metadata(path: str | Path) -> dict[str, str]:
+    """The ``amr-console`` metadata record of a recording (``format_version`` and whatever
+    the recorder was given); empty when there is none.
+
+    Raises:
+        LogFormatError: not a readable MCAP.
+    """
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    path = Path(path)
+    try:
+        with path.open("rb") as f:
+            for record in make_reader(f).iter_metadata():
+                if record.name == "amr-console":
+                    return dict(record.metadata)
+    except OSError as exc:
+        raise LogFormatError(f"{path}: cannot open: {exc.strerror or exc}") from exc
+    except McapError as exc:
+        raise LogFormatError(f"{path}: damaged MCAP file: {exc}") from exc
+    return {}
+
+
 def count_scans(path: str | Path) -> int | None:
     """Number of ``/laser/raw`` messages from the MCAP summary (None without one)."""
     from mcap.exceptions import McapError

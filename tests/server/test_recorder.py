@@ -16,7 +16,7 @@ from mcap.reader import make_reader
 from mapping.config import RobotConfig
 from mapping.logs import open_log
 from mapping.logs.events import CompassEvent, EncoderEvent, LogFormatError, ScanEvent
-from mapping.logs.mcap_log import count_scans, read_events
+from mapping.logs.mcap_log import count_scans, read_events, read_metadata
 from mapping.types import Pose2D
 from server.recorder import Recorder, RecorderError
 
@@ -113,7 +113,7 @@ def test_raw_topics_round_trip_exactly_in_call_order(tmp_path: Path) -> None:
 def test_file_carries_foxglove_schemas_and_json_side_channels(tmp_path: Path) -> None:
     path = tmp_path / "run.mcap"
     grid = FakeGrid(0.2, -4.0, -3.0, 4, 3, np.array([[-1, 0, 100, 50]] * 3, dtype=np.int8))
-    with Recorder(path, grid_period_s=1.0) as rec:
+    with Recorder(path, grid_period_s=1.0, metadata={"robot_config": '{"pose_source": "fused"}'}) as rec:
         rec.record_scan(_scan(1))
         rec.record_pose(5, Pose2D(1.0, 2.0, math.pi / 2))
         assert rec.record_grid(1_000_000_000, grid)
@@ -149,6 +149,7 @@ def test_file_carries_foxglove_schemas_and_json_side_channels(tmp_path: Path) ->
     }
     command = {"stamp_ns": 8, "type": "DriveCommand", "left_mps": 0.25, "right_mps": 0.2}
     assert bodies["/operator/commands"] == command
+    assert read_metadata(path) == {"robot_config": '{"pose_source": "fused"}', "format_version": "1"}
 
 
 def test_start_refuses_to_overwrite_or_write_into_a_missing_folder(tmp_path: Path) -> None:
