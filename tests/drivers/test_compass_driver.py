@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import random
 import struct
 from pathlib import Path
 
@@ -67,6 +68,39 @@ class Corrupting:
 
     def next_deadline_ns(self) -> int | None:
         return self.inner.next_deadline_ns()
+
+
+class Noisy:
+    """Wraps an emulator and puts seeded random garbage between the frames it streams."""
+
+    def __init__(self, inner: CompassEmulator, seed: int) -> None:
+        self.inner = inner
+        self.rng = random.Random(seed)
+
+    def receive(self, data: bytes) -> bytes:
+        return self.inner.receive(data)
+
+    def poll(self, now_ns: int) -> bytes:
+        out = self.inner.poll(now_ns)
+        if out:
+            out = self.rng.randbytes(self.rng.randrange(0, 40)) + out
+        return out
+
+    def next_deadline_ns(self) -> int | None:
+        return self.inner.next_deadline_ns()
+
+
+@pytest.mark.parametrize("fmt", COMPASS_FORMATS)
+async def test_driver_survives_garbage_between_frames(fmt: CompassFormat) -> None:
+    emulator = CompassEmulator(FixedAttitude(*ATT), fmt, rate_hz=100.0)
+    rec = Recorder()
+    async with PtyHost(Noisy(emulator, seed=len(fmt))) as host, CompassDriver(host.path, fmt, rec) as drv:
+        await rec.wait_for(lambda: len(rec.msgs) >= 15 and drv.state.resyncs > 0)
+        assert drv.state.link == LinkState.CONNECTED
+    tol = 2e-3 if fmt in ("nmea", "hmr3000") else 1e-6
+    # garbage can eat a frame, or (rarely) fake one with a valid checksum; the bulk is intact
+    good = [m for m in rec.msgs if (m.yaw_rad, m.pitch_rad, m.roll_rad) == pytest.approx(ATT, abs=tol)]
+    assert len(good) >= 0.9 * len(rec.msgs)
 
 
 @pytest.mark.parametrize("fmt", COMPASS_FORMATS)
