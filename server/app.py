@@ -42,8 +42,18 @@ DeviceStarter = Callable[[Settings, RobotRuntime, contextlib.AsyncExitStack], An
 
 
 def robot_config(settings: Settings) -> RobotConfig:
-    """The mapping configuration from the ``[robot]`` table and the pose-source override."""
-    cfg = robot_config_from_dict(settings.robot)
+    """The mapping configuration from the ``[robot]`` table and the pose-source override.
+
+    In sim mode without a ``[robot]`` table it is the simulated robot's calibration
+    (``sim.evaluate.robot_config_for``), so odometry matches the simulated tracks.
+    """
+    if settings.use_sim and not settings.robot:
+        from sim.evaluate import robot_config_for
+        from sim.simulation import SimConfig
+
+        cfg = robot_config_for(SimConfig(seed=settings.sim.seed), settings.server.pose_source or "fused")
+    else:
+        cfg = robot_config_from_dict(settings.robot)
     if settings.server.pose_source is not None:
         cfg = dataclasses.replace(cfg, pose_source=settings.server.pose_source)
     return cfg

@@ -45,13 +45,14 @@ class SimHandle:
         self,
         faults: Any,
         true_pose: Callable[[], Pose2D],
-        world: Any,
+        simulation: Any,
         track_history: deque[tuple[int, float, float]],
         plc_state: Callable[[], Any],
     ) -> None:
         self.faults = faults
         self.true_pose = true_pose
-        self.world = world
+        self.simulation = simulation
+        self.plc_emulator: Any = None
         self.track_history = track_history
         self._plc_state = plc_state
 
@@ -106,7 +107,8 @@ async def start_devices(settings: Settings, runtime: RobotRuntime, stack: contex
         emulator = sim.faults._plc  # the PlcEmulator: its registers are the ground truth
         task = asyncio.create_task(_sample_registers(emulator, history, clock), name="plc registers")
         stack.push_async_callback(_cancel, task)
-        runtime.sim = SimHandle(sim.faults, sim.true_pose, sim.simulation.world, history, emulator.commands)
+        runtime.sim = SimHandle(sim.faults, sim.true_pose, sim.simulation, history, emulator.commands)
+        runtime.sim.plc_emulator = emulator
     await _start_drivers(settings, runtime, stack, rmap, laser_url, compass_url, compass_format, plc_url)
 
 
@@ -168,7 +170,7 @@ async def _start_direct(runtime: RobotRuntime, config: Any, stack: contextlib.As
     feed = InProcessSim(runtime, config, runtime.clock)
     await feed.start()
     stack.push_async_callback(feed.stop)
-    runtime.sim = SimHandle(feed, feed.sim.true_pose, feed.sim.world, feed.plc.history, lambda: feed.plc)
+    runtime.sim = SimHandle(feed, feed.sim.true_pose, feed.sim, feed.plc.history, lambda: feed.plc)
 
 
 async def _sample_registers(
@@ -177,8 +179,8 @@ async def _sample_registers(
     while True:
         await asyncio.sleep(REGISTER_SAMPLE_S)
         try:
-            cmds = await emulator._read_commands()
-        except (ValueError, AttributeError):
+            cmds = await emulator.read_holding_commands()
+        except ValueError:  # a junk register value: the emulator keeps its previous commands
             continue
         if not history or history[-1][1:] != (cmds.left_speed_mps, cmds.right_speed_mps):
             history.append((clock(), cmds.left_speed_mps, cmds.right_speed_mps))
