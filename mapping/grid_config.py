@@ -25,6 +25,11 @@ class GridConfig:
     ``None`` centres the map on the world origin. ``growth="fixed"`` drops points outside the
     map (and counts them), like the paper; ``"grow"`` extends the map in whole tiles, up to
     ``max_cells`` cells in total.
+
+    Sensor model: the defaults 0.7 / 0.4 are the common textbook pair. Measured on exp2
+    (encoder dead reckoning, 0.05 m), ``p_hit = 0.9`` gives about twice the occupied wall
+    cells (7316 against 3520) and visibly more continuous walls: with 0.7 a wall cell seen
+    once is erased by two pass-throughs from a drifted pose. Set it per robot in the config.
     """
 
     width_cells: int = 480

@@ -18,18 +18,19 @@ Steps, in order, for one scan (all vectorised, decisions taken on the raw scan):
    ``margin_beams = k`` the first and last k beams are dropped.
 
 Choice of the ``no_return`` default, measured on the Mines logs (``breezyslam-mines``): maps
-built from encoder dead reckoning on an 800 x 800 grid at 0.05 m, p_hit 0.7 / p_miss 0.4,
-everything else equal. 55 % of the exp2 readings (52 % in exp1) are 0 and 2.5 % are error
-codes; the zeros are not only open space (the URG-04LX also gets no echo from dark or
-glancing surfaces), so they come in runs along walls. With ``"free"`` (free rays to d_th =
-4 m) the occupied cells (p >= 0.65) fall from 3520 to 850 on exp2 and from 3963 to 927 on
-exp1: the walls are erased, and the exp2 map turns into one white blob bounded by 4 m arcs.
-With ``"skip"`` the walls stay continuous and the free space is still filled by the beams
-that do return. So the default is ``"skip"``.
+built from encoder dead reckoning on an 800 x 800 grid at 0.05 m with the default sensor
+model (p_hit 0.7, p_miss 0.4), everything else equal. 55 % of the exp2 readings (52 % in
+exp1) are 0 and 2.5 % are error codes; the zeros are not only open space (the URG-04LX also
+gets no echo from dark or glancing surfaces), so they come in runs along walls. With
+``"free"`` (free rays to d_th = 4 m) the occupied cells (p >= 0.65) fall from 3520 to 850
+on exp2 and from 3963 to 927 on exp1 (with p_hit 0.9: 7316 to 2224 and 7334 to 2009): the
+walls are erased, and the exp2 map turns into one white blob bounded by 4 m arcs. With
+``"skip"`` the walls stay continuous and the free space is still filled by the beams that
+do return. So the default is ``"skip"``.
 
 ``d_th`` defaults to 4000 mm, the URG-04LX's specified range (it reports up to 5.6 m, less
 accurately). On exp2 that rule turns the 2.4 % of readings above 4 m into free rays; with
-d_th = 5600 those readings become hits instead (4935 occupied cells instead of 3520), most
+d_th = 5600 those readings become hits instead (4935 occupied cells instead of 3520), many
 of them scattered specks outside the walls.
 """
 

@@ -261,7 +261,7 @@ def test_dropped_points_accumulate_and_empty_scans_change_nothing() -> None:
 
 
 def test_scan_counter_renumbering_keeps_the_rules() -> None:
-    g = small_grid(40, 30, 0.25, origin_x_m=0.0, origin_y_m=0.0)
+    g = small_grid(40, 30, 0.25, origin_x_m=0.0, origin_y_m=0.0, p_clamp_min=1e-4, p_clamp_max=1 - 1e-4)
     g.integrate(Pose2D(0.125, 0.125, 0.0), beams([0.0], [2.0]))
     g._scan_id = (2**31 - 1) // 2 - 2  # force the wrap within two scans
     for _ in range(3):
