@@ -149,6 +149,25 @@ def tracks_stopped(page: Any) -> None:
     )
 
 
+def drive_until(page: Any, condition: str, arg: Any = None, keys: tuple[str, ...] = ("KeyW",)) -> None:
+    """Hold the deadman and ``keys`` until ``condition`` holds, like an operator would: when the
+    server refuses (after a fault it wants the deadman let go once), let go and press again."""
+    for k in keys:
+        page.keyboard.down(k)
+    page.keyboard.down("Space")
+    for _ in range(5):
+        try:
+            page.wait_for_function(condition, arg=arg, timeout=WAIT_MS / 5)
+            return
+        except Exception:
+            if "refused" not in page.text_content("#teleop-state"):
+                continue
+            page.keyboard.up("Space")
+            page.wait_for_function("!window.amr.teleop.last.deadman", timeout=WAIT_MS)
+            page.keyboard.down("Space")
+    page.wait_for_function(condition, arg=arg, timeout=WAIT_MS / 5)
+
+
 def shot(page: Any, name: str) -> None:
     SHOTS.mkdir(parents=True, exist_ok=True)
     page.screenshot(path=str(SHOTS / f"{name}.png"))
@@ -175,16 +194,17 @@ def test_keyboard_drive_maps_and_release_stops(browser: Any, console: Console, e
     page = open_console(browser, console, OPERATOR, errors)
     try:
         assert page.is_visible("#estop") and not page.is_visible("#drive-panel")
+        page.keyboard.press("Space")  # without the lease: a hint, no motion
+        page.wait_for_selector("#toast", state="visible", timeout=WAIT_MS)
+        assert "Take control" in page.text_content("#toast")
         take_lease(page)
         assert "this tab" in page.text_content("#lease")
         start = pose(page)
         page.evaluate("window.__cells0 = Int8Array.from(window.amr.view.grid.cells)")
-        page.keyboard.down("KeyW")
-        page.keyboard.down("Space")  # the deadman
-        page.wait_for_function(
+        drive_until(
+            page,
             "([x, y]) => Math.hypot(window.amr.state.pose.x_m - x, window.amr.state.pose.y_m - y) > 0.15",
-            arg=[start["x_m"], start["y_m"]],
-            timeout=WAIT_MS,
+            [start["x_m"], start["y_m"]],
         )
         # the map pixels change as the simulated robot maps
         page.wait_for_function(
@@ -209,9 +229,7 @@ def test_hidden_tab_stops_the_tracks(browser: Any, console: Console, errors: lis
     page = open_console(browser, console, OPERATOR, errors)
     try:
         take_lease(page)
-        page.keyboard.down("Space")
-        page.keyboard.down("KeyW")
-        page.wait_for_function("window.amr.state.telemetry && window.amr.state.telemetry.left_cmd_mps > 0")
+        drive_until(page, "window.amr.state.telemetry && window.amr.state.telemetry.left_cmd_mps > 0")
         page.evaluate(
             "Object.defineProperty(document, 'hidden', {value: true, configurable: true});"
             "document.dispatchEvent(new Event('visibilitychange'))"
@@ -238,6 +256,10 @@ def test_estop_latches_until_an_operator_resets_it(browser: Any, console: Consol
         page.keyboard.down("KeyW")
         # Driving is refused while latched: the tracks stay at zero and the refusals show.
         page.wait_for_function(EVENTS_MENTION_DRIVE, timeout=WAIT_MS)
+        page.wait_for_function(
+            "document.getElementById('teleop-state').textContent.startsWith('held, but refused')",
+            timeout=WAIT_MS,
+        )
         tracks_stopped(page)
         page.keyboard.up("KeyW")
         page.keyboard.up("Space")
@@ -245,6 +267,10 @@ def test_estop_latches_until_an_operator_resets_it(browser: Any, console: Consol
         page.click("#estop-reset")
         page.wait_for_function("window.amr.state.safety.estop === false", timeout=WAIT_MS)
         tracks_stopped(page)  # a reset never restarts motion
+        page.keyboard.press("Escape")  # the keyboard e-stop latches too
+        page.wait_for_function("window.amr.state.safety.estop === true", timeout=WAIT_MS)
+        page.click("#estop-reset")
+        page.wait_for_function("window.amr.state.safety.estop === false", timeout=WAIT_MS)
         release(page)
     finally:
         page.context.close()
@@ -270,11 +296,17 @@ def test_a_stubbed_gamepad_drives(browser: Any, console: Console, errors: list[s
         take_lease(page)
         start = pose(page)
         page.evaluate("window.__pad.axes[0] = -0.8")  # stick right: turn clockwise
-        page.evaluate("window.__pad.pressed.add(4)")  # deadman
-        page.wait_for_function(
-            f"Math.abs(window.amr.state.pose.theta_rad - {start['theta_rad']}) > 0.1", timeout=WAIT_MS
-        )
-        assert "gamepad" in page.text_content("#teleop-state")
+        turned = f"Math.abs(window.amr.state.pose.theta_rad - {start['theta_rad']}) > 0.1"
+        for _ in range(5):
+            page.evaluate("window.__pad.pressed.add(4)")  # deadman
+            try:
+                page.wait_for_function(turned, timeout=WAIT_MS / 5)
+                break
+            except Exception:  # refused after a fault: let go once, like an operator would
+                page.evaluate("window.__pad.pressed.delete(4)")
+                page.wait_for_function("!window.amr.teleop.last.deadman", timeout=WAIT_MS)
+        page.wait_for_function(turned, timeout=WAIT_MS / 5)
+        assert page.evaluate("window.amr.teleop.last.source") == "gamepad"
         page.evaluate("window.__pad.pressed.delete(4)")
         tracks_stopped(page)
         release(page)
@@ -410,9 +442,7 @@ def test_reconnecting_never_resumes_motion(browser: Any, console: Console, error
     page = open_console(browser, console, OPERATOR, errors)
     try:
         take_lease(page)
-        page.keyboard.down("Space")
-        page.keyboard.down("KeyW")
-        page.wait_for_function("window.amr.state.telemetry && window.amr.state.telemetry.left_cmd_mps > 0")
+        drive_until(page, "window.amr.state.telemetry && window.amr.state.telemetry.left_cmd_mps > 0")
         version = page.evaluate("window.amr.view.grid.version")
         page.evaluate("window.__hellos = window.amr.state.handled.Hello; window.amr.conn.ws.close()")
         page.wait_for_function(
@@ -428,9 +458,7 @@ def test_reconnecting_never_resumes_motion(browser: Any, console: Console, error
         assert "stopped" in page.text_content("#teleop-state")
         page.keyboard.up("Space")
         page.keyboard.up("KeyW")
-        page.keyboard.down("Space")  # fresh presses of both drive again
-        page.keyboard.down("KeyW")
-        page.wait_for_function("window.amr.state.telemetry.left_cmd_mps > 0", timeout=WAIT_MS)
+        drive_until(page, "window.amr.state.telemetry.left_cmd_mps > 0")  # fresh presses drive again
         release(page)
         tracks_stopped(page)
     finally:

@@ -11,15 +11,30 @@ export function installControls(send, { toast, onMapUploaded }) {
   $("estop-reset").addEventListener("click", () => send({ type: "EStopReset" }));
   $("take-lease").addEventListener("click", () => send({ type: "TakeLease" }));
   $("release-lease").addEventListener("click", () => send({ type: "ReleaseLease" }));
+  // Escape is a keyboard e-stop (anyone; it latches like the button).
+  addEventListener("keydown", (ev) => {
+    if (ev.code === "Escape" && !ev.repeat) send({ type: "EStop", reason: "Escape key" });
+  });
+  const jogging = new Set();
+  const stopJog = (arm) => {
+    if (jogging.delete(arm)) send({ type: "Arms", [`${arm}_jog`]: 0 });
+  };
   for (const b of document.querySelectorAll("[data-jog]")) {
     const arm = b.dataset.arm;
     const jog = Number(b.dataset.jog);
     // Jog while held, like the seed's remote controller; letting go sends jog 0.
-    const stop = () => send({ type: "Arms", [`${arm}_jog`]: 0 });
-    b.addEventListener("pointerdown", () => send({ type: "Arms", [`${arm}_jog`]: jog }));
-    b.addEventListener("pointerup", stop);
-    b.addEventListener("pointerleave", (ev) => { if (ev.buttons) stop(); });
+    b.addEventListener("pointerdown", () => {
+      jogging.add(arm);
+      send({ type: "Arms", [`${arm}_jog`]: jog });
+    });
+    b.addEventListener("pointerup", () => stopJog(arm));
+    b.addEventListener("pointercancel", () => stopJog(arm));
+    b.addEventListener("pointerleave", () => stopJog(arm));
   }
+  // Like the tracks: leaving the window or the tab stops a held jog.
+  const stopAll = () => { for (const arm of [...jogging]) stopJog(arm); };
+  addEventListener("blur", stopAll);
+  document.addEventListener("visibilitychange", () => { if (document.hidden) stopAll(); });
   for (const b of document.querySelectorAll("[data-target]")) {
     const arm = b.dataset.target;
     b.addEventListener("click", () => {

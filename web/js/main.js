@@ -20,6 +20,7 @@ const state = {
   mapInfo: null,
   telemetry: null,
   pose: null,
+  driveRefusal: null, // {reason, t} of the last refused Drive
   connected: false,
   handled: {}, // message type -> count (diagnostics)
 };
@@ -65,9 +66,14 @@ const teleop = new Teleop({
   limits: () => ({ linear: state.safety?.max_linear_mps ?? 0.3, angular: state.safety?.max_angular_radps ?? 0.6 }),
   onEStop: () => conn.send({ type: "EStop", reason: "gamepad button" }),
   onState: (s) => {
-    $("teleop-state").textContent = s.deadman
-      ? `driving (${s.source}): ${s.linear_mps.toFixed(2)} m/s, ${s.angular_radps.toFixed(2)} rad/s`
-      : `stopped${s.why ? ` (${s.why})` : ""}`;
+    // While the deadman is held, a recent refusal from the server explains why nothing moves.
+    const refusal = state.driveRefusal;
+    const refused = s.deadman && refusal && performance.now() - refusal.t < 1000;
+    $("teleop-state").textContent = refused
+      ? `held, but refused: ${refusal.reason}`
+      : s.deadman
+        ? `driving (${s.source}): ${s.linear_mps.toFixed(2)} m/s, ${s.angular_radps.toFixed(2)} rad/s`
+        : `stopped${s.why ? ` (${s.why})` : ""}`;
   },
 });
 teleop.attachJoystick($("joystick"), $("knob"));
@@ -81,7 +87,7 @@ const showSpeed = () => {
 };
 speed.addEventListener("input", showSpeed);
 showSpeed();
-let hintShown = 0;
+let hintShown = -Infinity;
 addEventListener("keydown", (ev) => {
   if (ev.code !== "Space" || ev.repeat || state.role !== "operator" || holdsLease()) return;
   if (performance.now() - hintShown < 5000 || ev.target instanceof HTMLInputElement) return;
@@ -179,7 +185,8 @@ function handle(msg) {
     case "Error":
       // Without the seq, so a burst of identical refusals folds into one line.
       addEvent({ kind: "refused", message: `${msg.msg_type ?? "message"}: ${msg.reason}`, user: null });
-      if (msg.msg_type !== "Drive") toast(`refused: ${msg.reason}`);
+      if (msg.msg_type === "Drive") state.driveRefusal = { reason: msg.reason, t: performance.now() };
+      else toast(`refused: ${msg.reason}`);
       break;
     case "RecordingState":
       renderRecording(msg);
