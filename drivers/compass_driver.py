@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable
 from types import TracebackType
 
-from drivers.compass_codec import NmeaAttitudeTracker, NmeaCompassParser
+from drivers.compass_codec import NmeaAttitudeTracker, NmeaCompassParser, NmeaQuery
 from drivers.compass_types import COMPASS_FORMATS, CompassAttitude, CompassFormat, CompassMsg
 from drivers.compass_xsens import Mid, XsensFrame, XsensParser, attitude_from_euler
 from drivers.compass_xsens_data import LegacyOutputConfig, MtData, MtData2
@@ -197,9 +197,7 @@ class CompassDriver:
                 await self._backoff()
                 continue
             try:
-                if self.fmt.startswith("xsens"):
-                    # A probe may have left the device in config mode; measurement is harmless.
-                    await self._transport.write(XsensFrame(Mid.GO_TO_MEASUREMENT).encode())
+                await self._wake(self._transport)
                 await self._read_loop(self._transport)
             except DeviceDisconnected as exc:
                 self.health.set_link(LinkState.FAULTED, f"compass lost: {exc}")
@@ -237,7 +235,20 @@ class CompassDriver:
                 self.health.set_link(
                     LinkState.FAULTED, f"{what} from {self.url} for {self.stale_after_s:g} s{detail}"
                 )
+                await self._wake(transport)
+                last_ok = now  # wake again one stale period later
             self.health.tick()
+
+    async def _wake(self, transport: Transport) -> None:
+        """Nudge a device that is not streaming (left in config mode, or set to polled output).
+
+        Xsens: GoToMeasurement; HMR3000: one ``$PTNT,HPR`` query. Both are harmless to a
+        device that is already streaming. Plain NMEA compasses have no query.
+        """
+        if self.fmt.startswith("xsens"):
+            await transport.write(XsensFrame(Mid.GO_TO_MEASUREMENT).encode())
+        elif self.fmt == "hmr3000":
+            await transport.write(NmeaQuery("HPR", proprietary=True).encode())
 
     async def _close_transport(self) -> None:
         transport, self._transport = self._transport, None

@@ -179,6 +179,22 @@ async def test_silent_device_goes_faulted() -> None:
         await drv.close()
 
 
+@pytest.mark.parametrize("fmt", ["xsens-mtdata2", "hmr3000"])
+async def test_driver_wakes_a_device_that_stopped_streaming(fmt: CompassFormat) -> None:
+    emulator = CompassEmulator(FixedAttitude(*ATT), fmt, rate_hz=50.0)
+    rec = Recorder()
+    async with PtyHost(emulator) as host, CompassDriver(host.path, fmt, rec, stale_after_s=0.1) as drv:
+        await rec.wait_for(lambda: len(rec.msgs) >= 3)
+        emulator.streaming = False  # left in config mode / switched to polled output
+        await rec.wait_for(lambda: drv.state.link == LinkState.FAULTED)
+        n = len(rec.msgs)
+        if fmt == "hmr3000":
+            await rec.wait_for(lambda: len(rec.msgs) >= n + 2)  # answered queries, one per stale period
+        else:
+            await rec.wait_for(lambda: emulator.streaming and len(rec.msgs) >= n + 3)
+            assert drv.state.link == LinkState.CONNECTED
+
+
 def test_hmr3000_answers_queries() -> None:
     emu = CompassEmulator(FixedAttitude(-math.pi / 2, 0.0, 0.0), "hmr3000")  # facing east
     p = NmeaCompassParser()
