@@ -208,6 +208,7 @@ def replay_log(
     config: RobotConfig | None = None,
     config_path: str | Path | None = None,
     pose_source: str | None = None,
+    initial_map: str | Path | None = None,
     overwrite: bool = False,
     progress: Callable[[Iterable[Any], int | None], Iterable[Any]] | None = None,
     clock: Callable[[], int] = time.monotonic_ns,
@@ -220,6 +221,9 @@ def replay_log(
         config: use this configuration instead of the format preset + ``config_path``.
         config_path: a TOML file merged over the format's preset.
         pose_source: ``odometry``, ``fused`` or ``scanmatch``; default from the config.
+        initial_map: a map file (``mapping.mapfiles.load_map``) to continue mapping on, a
+            partially known environment; its size, resolution and origin replace the
+            config's, the log's first pose is the map's world origin.
         overwrite: replace an existing non-empty ``out_dir``.
         progress: wraps the event stream, given the expected scan count (e.g. tqdm).
         clock: ns clock for the timing in the summary.
@@ -228,16 +232,22 @@ def replay_log(
         LogFormatError: the log is unreadable or malformed (no output is left).
         ConfigError: a bad configuration value (named by key).
         ReplayError: the output folder exists or cannot be created.
+        MapFileError: ``initial_map`` cannot be loaded.
     """
     started = clock()
     log = open_log(log_path)
     cfg = config if config is not None else resolve_config(log.format, config_path)
     source_name = pose_source or cfg.pose_source
     source = make_pose_source(cfg, source_name)
+    grid = None
+    if initial_map is not None:
+        from mapping import mapfiles
+
+        grid = mapfiles.load_map(initial_map, cfg.grid)
     out = Path(out_dir)
     tmp = _prepare_output(out, overwrite)
     try:
-        mapper = Mapper(cfg, pose_source=source)
+        mapper = Mapper(cfg, grid, pose_source=source)
         events: Iterable[Any] = ordered_for_mapping(log.events(), log.format in ODOMETRY_POSE_FORMATS)
         if progress is not None:
             events = progress(events, log.scan_count())

@@ -1,6 +1,7 @@
 """``amr-console replay`` and ``amr-console evaluate``.
 
-``replay LOG --out DIR [--config FILE] [--pose odometry|fused|scanmatch] [--force] [--json]``
+``replay LOG --out DIR [--config FILE] [--pose odometry|fused|scanmatch] [--map FILE] [--force]
+[--json]``
 builds a map from a recorded log (format detected) and writes map.pgm, map.yaml, map.png
 and trajectory.tum into DIR, atomically; it then prints a summary.
 
@@ -42,6 +43,7 @@ def _progress(events: Iterable[Any], total: int | None) -> Iterable[Any]:
 def _replay(args: argparse.Namespace) -> int:
     from mapping.config import ConfigError
     from mapping.logs import LogFormatError
+    from mapping.mapfiles import MapFileError
     from mapping.replay import ReplayError, replay_log
 
     try:
@@ -50,10 +52,11 @@ def _replay(args: argparse.Namespace) -> int:
             args.out,
             config_path=args.config,
             pose_source=args.pose,
+            initial_map=args.map,
             overwrite=args.force,
             progress=None if args.no_progress else _progress,
         )
-    except (LogFormatError, ConfigError, ReplayError) as exc:
+    except (LogFormatError, ConfigError, ReplayError, MapFileError) as exc:
         return _error("replay", str(exc))
     except OSError as exc:
         return _error("replay", f"{exc.filename or args.log}: {exc.strerror or exc}")
@@ -110,6 +113,7 @@ def register(sub: argparse._SubParsersAction[Any]) -> None:
     p.add_argument("--out", required=True, help="output folder (created atomically)")
     p.add_argument("--config", help="robot config TOML merged over the format's preset")
     p.add_argument("--pose", choices=("odometry", "fused", "scanmatch"), help="pose source (default: config)")
+    p.add_argument("--map", help="continue mapping on this map (.yaml, .npz, or an image with its YAML)")
     p.add_argument("--force", action="store_true", help="replace an existing non-empty output folder")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")

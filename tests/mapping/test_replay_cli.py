@@ -211,3 +211,29 @@ def test_fr079_odometry_replay_agrees_with_the_short_relations(
     assert local.matched == len(short) > 500
     assert local.trans_abs_mean_m < 0.1 and local.rot_abs_mean_deg < 4.0
     assert metrics["trans_abs_mean_m"] > local.trans_abs_mean_m
+
+
+def test_replay_continues_on_a_given_map(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    lines = EXP2_HEAD.read_text().splitlines(keepends=True)
+    first, second = tmp_path / "first.dat", tmp_path / "second.dat"
+    first.write_text("".join(lines[:30]))
+    second.write_text("".join(lines[30:]))
+    assert main(["replay", str(first), "--out", str(tmp_path / "a"), "--no-progress"]) == 0
+    before = mapfiles.load_map_yaml(tmp_path / "a" / "map.yaml").occupancy()
+    args = ["replay", str(second), "--out", str(tmp_path / "b"), "--no-progress"]
+    assert main([*args, "--map", str(tmp_path / "a" / "map.yaml")]) == 0
+    after = mapfiles.load_map_yaml(tmp_path / "b" / "map.yaml").occupancy()
+    assert main([*args[:3], str(tmp_path / "alone"), "--no-progress"]) == 0
+    alone = mapfiles.load_map_yaml(tmp_path / "alone" / "map.yaml").occupancy()
+    assert after.shape == before.shape
+    # The second run adds to the first map: what was known stays known (but for cells
+    # the new scans moved into the trinary "unknown" band), and the result knows more
+    # than the second run alone.
+    assert ((before >= 0) & (after >= 0)).sum() > 0.95 * (before >= 0).sum()
+    assert (after >= 0).sum() > (alone >= 0).sum()
+    free_before, free_after = (before >= 0) & (before < 20), (after >= 0) & (after < 20)
+    assert free_before.sum() > 1000
+    assert (free_after & free_before).sum() > 0.9 * free_before.sum()
+    capsys.readouterr()
+    assert main([*args, "--force", "--map", str(tmp_path / "missing.yaml")]) == 1
+    assert "missing.yaml" in capsys.readouterr().err
