@@ -26,7 +26,7 @@ from typing import Any, Literal
 
 from mapping.frames import LaserMount
 from mapping.fusion import FusionConfig
-from mapping.grid import GridConfig
+from mapping.grid_config import GridConfig
 from mapping.kinematics import KinematicsConfig
 from mapping.preprocess import PreprocessConfig
 
