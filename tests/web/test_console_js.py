@@ -481,3 +481,28 @@ def test_pan_tool_and_viewers_never_post(page: Any) -> None:
     assert page.evaluate("window.v.centre.x") < 0  # it panned instead
     page.wait_for_function("window.ed.listing !== null")
     assert posts == []
+
+
+def test_drive_keys_work_with_a_select_focused_but_not_in_a_text_field(page: Any) -> None:
+    page.evaluate(TELEOP_SETUP)
+    page.evaluate(
+        "document.body.innerHTML = '<select id=s><option>a</option><option>b</option></select><input id=t>'"
+    )
+    page.focus("#s")
+    page.keyboard.down("Space")
+    page.keyboard.down("ArrowUp")
+    wait_sent(page, 3)
+    assert drives(page)[-1]["deadman"] and drives(page)[-1]["linear_mps"] > 0
+    assert page.evaluate("document.getElementById('s').selectedIndex") == 0
+    page.keyboard.up("ArrowUp")
+    page.keyboard.up("Space")
+    page.wait_for_function("!window.sent.at(-1).deadman", timeout=WAIT_MS)
+    page.focus("#t")
+    page.evaluate("window.sent = []")
+    page.keyboard.down("Space")
+    page.keyboard.down("KeyW")
+    wait_ticks(page, 4)
+    assert not any(m["deadman"] for m in drives(page))  # only the tail of the earlier stop burst
+    assert page.evaluate("document.getElementById('t').value") == " w"
+    page.keyboard.up("KeyW")
+    page.keyboard.up("Space")

@@ -126,7 +126,10 @@ export class RevisionEditor {
   }
 
   commit(shape) {
-    return this.act("POST", "/api/revisions", "saved", { shapes: [shape] });
+    const noteInput = document.getElementById("edit-note");
+    const note = noteInput ? noteInput.value.trim() : "";
+    if (noteInput) noteInput.value = "";
+    return this.act("POST", "/api/revisions", "saved", { shapes: [shape], note });
   }
 
   /** Run one history request after the previous one (keeps the order of strokes). */

@@ -178,6 +178,11 @@ function round3(v) {
   return Math.round(v * 1000) / 1000;
 }
 
+/** Keys typed into a text field are not drive keys. Selects, sliders and checkboxes keep
+ * driving (their own arrow-key handling is suppressed) so a tool picked a moment ago does
+ * not swallow the deadman. */
 function isTyping(target) {
-  return target instanceof HTMLElement && (target.isContentEditable || ["INPUT", "TEXTAREA", "SELECT"].includes(target.tagName) && target.type !== "range" && target.type !== "checkbox");
+  if (!(target instanceof HTMLElement)) return false;
+  if (target.isContentEditable || target.tagName === "TEXTAREA") return true;
+  return target.tagName === "INPUT" && !["range", "checkbox", "radio", "button", "submit", "file"].includes(target.type);
 }
