@@ -318,7 +318,9 @@ class PlcDriver:
         """Write due commands, read telemetry, deliver it (the driver's own loop calls this).
 
         Raises:
-            ModbusExceptionError: a PLC answered with an exception.
+            ModbusExceptionError: a PLC answered with an exception. A refused write is raised
+                only after the telemetry of this poll was delivered; a refused read means no
+                telemetry this poll.
             LinkError: no answer or a failed port.
         """
         client = self._client
@@ -336,10 +338,17 @@ class PlcDriver:
         for key, value in image.items():
             if key in always or self._written.get(key) != value:
                 due.setdefault(key[0], {})[key[1]] = value
+        # A PLC that rejects one command (exception reply) must not stop the telemetry or the
+        # other commands: collect the refusals, finish the poll, then report them.
+        refused: list[str] = []
         for unit, regs in sorted(due.items()) if not self.read_only else ():
             for start, values in _runs(regs):
                 what = f"unit {unit} write registers {start}..{start + len(values) - 1}"
-                await self._call(what, client.write_registers(start, values, device_id=unit))
+                try:
+                    await self._call(what, client.write_registers(start, values, device_id=unit))
+                except ModbusExceptionError as exc:
+                    refused.append(str(exc))
+                    continue
                 self._written.update({(unit, start + i): v for i, v in enumerate(values)})
 
         with_gps = self.map.gps != "none" and self.polls % self.map.gps_poll_divider == 0
@@ -360,9 +369,11 @@ class PlcDriver:
         self._delay_s = self.backoff_min_s
         self.health.message(now)
         self.health.set_counters(self.gps_reader.checksum_errors, self.gps_reader.bad_lines)
-        self.health.set_link(LinkState.CONNECTED)
         self.last_telemetry = telemetry
         self.listener.on_telemetry(telemetry)
+        if refused:
+            raise ModbusExceptionError("; ".join(refused))
+        self.health.set_link(LinkState.CONNECTED)
         return telemetry
 
     def _update_gps(self, image: RegisterImage, now: int) -> None:

@@ -150,6 +150,22 @@ async def test_modbus_exception_is_a_fault_and_polling_goes_on() -> None:
         assert drv.state.link == LinkState.FAULTED and drv.state.reconnects == 0
 
 
+async def test_a_refused_command_does_not_stop_telemetry() -> None:
+    served = PlcRegisterMap()
+    commands = dict(served.commands)
+    commands["arm_mode"] = RegisterRef(3, 40)  # the arm PLC has no such register
+    wrong = PlcRegisterMap(commands=commands)
+    rec = Recorder()
+    async with PlcEmulator(served) as emu, PlcDriver(emu.url, wrong, rec, poll_hz=50.0) as drv:
+        drv.set_enabled(True)
+        drv.set_camera(2)
+        await rec.wait_for(lambda: len(rec.telemetry) >= 5)
+        assert drv.state.link == LinkState.FAULTED
+        assert "unit 3 write registers 40..40: Modbus exception 2" in (drv.state.last_error or "")
+        cmds = emu.commands()
+        assert cmds.enabled and cmds.camera == 2  # the other units' commands went out
+
+
 async def test_timeouts_fault_the_link_and_it_recovers() -> None:
     rmap = PlcRegisterMap()
     rec = Recorder()
