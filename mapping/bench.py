@@ -1,11 +1,12 @@
 """Mapping throughput for ``amr-console bench`` (section ``mapping``).
 
 ``integrate_scans_per_s``: ``OccupancyGrid.integrate`` on the real exp2.dat scans
-(BreezySLAM "Mines" log, URG-04LX, 682 steps, default preprocessing) at the poses encoder
-dead reckoning gives them; ``worst_case_scans_per_s``: 682 beams, all hits at 5.6 m, at the
-same poses. Each figure is the median over repetitions of a full pass over the scans, each
-on a fresh grid; the time covers ``integrate`` only (the Python call included), not parsing
-or preprocessing. Without the shared data the committed head of exp2.dat is used.
+(BreezySLAM "Mines" log, URG-04LX, 682 steps, read by ``mapping.logs.breezyslam``, default
+preprocessing) at the poses encoder dead reckoning gives them. ``worst_case_scans_per_s``:
+682 beams, all hits at 5.6 m, at the same poses. Each figure is the median over repetitions
+of a full pass over the scans, each on a fresh grid; the time covers ``integrate`` only (the
+Python call included), not parsing or preprocessing. Without the shared data the committed
+head of exp2.dat is used.
 
 On a machine shared with other work the wall-clock figures drop with the load; the
 ``*_per_cpu_s`` twins time the same runs by this thread's CPU time, and the 1-minute load
@@ -27,6 +28,7 @@ import numpy.typing as npt
 
 from mapping.frames import LaserMount, sensor_pose
 from mapping.grid import GridConfig, OccupancyGrid
+from mapping.logs.breezyslam import read_breezyslam
 from mapping.preprocess import PreprocessConfig, preprocess_urg
 from mapping.types import Beams, Pose2D
 
@@ -56,25 +58,9 @@ def exp2_path(data_dir: Path | None = None) -> Path:
 
 
 def _records(path: Path) -> Iterator[tuple[int, int, int, npt.NDArray[np.float64]]]:
-    """(stamp_ns, left, right, ranges_mm) per line, with A2's reader when it is there."""
-    try:
-        from mapping.logs import breezyslam
-    except ImportError:
-        breezyslam = None  # type: ignore[assignment]
-    if breezyslam is not None:
-        for rec in breezyslam.read_breezyslam(path):
-            yield rec.stamp_ns, rec.left_count, rec.right_count, rec.ranges_mm.astype(np.float64)
-        return
-    # Minimal private parser (used only until the log reader exists).
-    with path.open("rb") as f:
-        for lineno, line in enumerate(f, start=1):
-            tokens = line.split()
-            if not tokens:
-                continue
-            if len(tokens) < 24 + N_RANGES:
-                raise ValueError(f"{path}:{lineno}: expected {24 + N_RANGES} tokens, got {len(tokens)}")
-            ranges = np.array(tokens[24 : 24 + N_RANGES], dtype=np.float64)
-            yield int(tokens[0]) * 1000, int(tokens[2]), int(tokens[3]), ranges
+    """(stamp_ns, left, right, ranges_mm) per line, through the log reader."""
+    for rec in read_breezyslam(path):
+        yield rec.stamp_ns, rec.left_count, rec.right_count, rec.ranges_mm.astype(np.float64)
 
 
 def load_exp2(path: Path) -> tuple[list[Pose2D], list[Beams]]:
