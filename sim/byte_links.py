@@ -6,9 +6,10 @@ Each sample takes the path it takes on the robot, minus the serial line:
   reply through the driver's parser (``drivers.laser_codec.ScipParser``);
 * compass: the compass emulator's streamed frames (``compass_format``) through the driver's
   decoder (``drivers.compass_driver.CompassDecoder``);
-* PLC: track commands encoded into holding registers and decoded as the PLC reads them,
-  the simulated machine's telemetry encoded into input registers and decoded as the
-  driver reads them (``drivers.plc_messages``), with the documented register map.
+* PLC: at each poll (the ``encoders`` call, 20 Hz) the latest track command is encoded
+  into holding registers and decoded as the PLC reads them, and the simulated machine's
+  telemetry encoded into input registers and decoded as the driver reads them
+  (``drivers.plc_messages``), with the documented register map.
 
 All emulators run on the simulation's virtual clock, so a run is as deterministic and as
 fast as with ``sim.links.direct_links``.
@@ -55,6 +56,7 @@ class _ByteLinks:
         self.map = register_map
         self.model = SimPlcModel(sim, register_map.adc, register_map.ir_count, clock)
         self._heartbeat = 0
+        self._pending: tuple[float, float] | None = None
         self.bytes_in = 0
 
     def _clock(self) -> int:
@@ -66,10 +68,10 @@ class _ByteLinks:
             left_speed_mps=left_mps, right_speed_mps=right_mps, enabled=True, heartbeat=self._heartbeat
         )
         as_read = decode_commands(self.map, encode_commands(self.map, cmds))
-        self.model.step(as_read, self.sim.dt_ns * 1e-9)
+        self.model.apply(as_read)
 
     def encoders(self, now_ns: int) -> EncoderSample:
-        telemetry = self.model.step(self.model.last_commands, 0.0)
+        telemetry = self.model.telemetry()
         polled = decode_telemetry(self.map, encode_telemetry(self.map, telemetry), now_ns, None)
         return EncoderSample(now_ns, polled.left_count, polled.right_count)
 

@@ -57,12 +57,27 @@ class SimPlcModel:
         """Apply ``commands`` to the robot and report its state (``dt_s`` is unused: the
         simulation keeps its own time)."""
         del dt_s
+        self.apply(commands)
+        return self.telemetry()
+
+    def apply(self, commands: PlcCommands) -> None:
+        """Pass track and arm commands to the robot (no telemetry: cheap)."""
         self.last_commands = commands
         robot = self.sim.robot
         self.sim.command_tracks(commands.left_speed_mps, commands.right_speed_mps)
-        front = self._arm_target(robot.front_arm_rad, commands.front_arm_target_rad, commands.front_arm_jog)
-        rear = self._arm_target(robot.rear_arm_rad, commands.rear_arm_target_rad, commands.rear_arm_jog)
-        self.sim.command_arms(front, rear)
+        self._front_target = self._arm_target(
+            robot.front_arm_rad, commands.front_arm_target_rad, commands.front_arm_jog
+        )
+        self._rear_target = self._arm_target(
+            robot.rear_arm_rad, commands.rear_arm_target_rad, commands.rear_arm_jog
+        )
+        self.sim.command_arms(self._front_target, self._rear_target)
+
+    def telemetry(self) -> PlcTelemetry:
+        """The robot's state as the PLCs report it now."""
+        commands = self.last_commands
+        robot = self.sim.robot
+        front, rear = self._front_target, self._rear_target
         now = self.clock()
         left, right = self.sim.encoder_counts()
         volts = self.sim.infrared_volts()[: self.ir_count]

@@ -25,6 +25,7 @@ def test_samples_survive_the_byte_path(fmt: str) -> None:
     sim = Simulation(QUIET)
     links = byte_links(sim, fmt)  # type: ignore[arg-type]
     links.tracks(0.25, 0.3)
+    links.encoders(sim.now_ns)  # the poll that writes the setpoints
     for _ in range(150):
         sim.step()
     now = sim.now_ns
@@ -53,6 +54,7 @@ def test_direct_and_byte_links_agree_on_the_same_state() -> None:
     la, lb = direct_links(a), byte_links(b)
     for link, sim in ((la, a), (lb, b)):
         link.tracks(0.3, 0.3)
+        link.encoders(sim.now_ns)
         for _ in range(100):
             sim.step()
     sa, sb = la.scan(a.now_ns), lb.scan(b.now_ns)
