@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import re
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -143,3 +144,57 @@ async def test_undo_redo_revert_restore_over_http(site: Site) -> None:
     assert [rev["active"] for rev in listing["revisions"]] == [True, True]
     out = site.store.overlay(np.full((2, 2), -1, dtype=np.int8), 0.0, 0.0, 1.0)
     np.testing.assert_array_equal(out, np.array([[0, 0], [100, -1]], dtype=np.int8))
+
+
+# --- inside the real app: streamed, downloaded, kept across a restart -------------------------
+
+
+async def _no_devices(settings: object, runtime: object, stack: object) -> None:
+    """No drivers: the map stays as it is, so only the revision changes it."""
+
+
+def _pgm_cell(pgm: bytes, col: int, row: int) -> int:
+    """One pixel of a binary PGM (P5, comments allowed) at map cell (col, row)."""
+    m = re.match(rb"P5\s+(?:#[^\n]*\n\s*)*(\d+)\s+(\d+)\s+(\d+)\s", pgm)
+    assert m, pgm[:40]
+    w, h = int(m.group(1)), int(m.group(2))
+    return pgm[m.end() + (h - 1 - row) * w + col]  # PGM row 0 is the map's top
+
+
+async def test_edits_are_streamed_downloaded_and_survive_a_restart(tmp_path: Path) -> None:
+    from tests.server.harness import OPERATOR, running_server
+
+    state = tmp_path / "state"
+    async with running_server(state, start_devices=_no_devices) as srv:
+        cookie = await srv.login(OPERATOR)
+        async with srv.http(cookies={COOKIE_NAME: cookie}) as c:
+            info = (await c.get("/api/map")).json()
+            col, row = info["width"] // 2 + 3, info["height"] // 2 - 5
+            res, ox, oy = info["resolution_m"], info["origin_x_m"], info["origin_y_m"]
+            x, y = ox + (col + 0.5) * res, oy + (row + 0.5) * res
+            assert _pgm_cell((await c.get("/api/map.pgm")).content, col, row) == 205  # unknown
+            ws = await srv.ws(cookie)
+            await ws.wait_type("MapSnapshot")
+            seen = len(ws.received)
+            shape = {"kind": "brush", "points_m": [[x, y]], "radius_m": 0.0, "value": "occupied"}
+            r = await c.post("/api/revisions", json={"shapes": [shape], "note": "pillar"})
+            assert r.status_code == 201, r.text
+            tiles = (await ws.wait_type("MapTiles", after=seen))["msg"]
+            cells = {
+                (t.col0 + i % t.w, t.row0 + i // t.w): v
+                for t in tiles.tiles
+                for i, v in enumerate(np.frombuffer(t.cells, dtype=np.int8))
+            }
+            assert cells[(col, row)] == 100 and cells.get((col + 1, row)) != 100
+            assert _pgm_cell((await c.get("/api/map.pgm")).content, col, row) == 0  # occupied
+            await ws.close()
+    async with running_server(state, start_devices=_no_devices, users=False) as srv:
+        cookie = await srv.login(OPERATOR)
+        async with srv.http(cookies={COOKIE_NAME: cookie}) as c:
+            listing = (await c.get("/api/revisions")).json()
+            assert [(r["note"], r["author"], r["active"]) for r in listing["revisions"]] == [
+                ("pillar", "olga", True)
+            ]
+            assert _pgm_cell((await c.get("/api/map.pgm")).content, col, row) == 0
+            assert (await c.post("/api/revisions/undo")).status_code == 200
+            assert _pgm_cell((await c.get("/api/map.pgm")).content, col, row) == 205
