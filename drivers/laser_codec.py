@@ -134,19 +134,25 @@ def parse_reply(block: bytes, max_line_bytes: int = DEFAULT_MAX_LINE) -> ScipRep
     Raises:
         ProtocolError: malformed reply; ``BlockError`` with ``checksum=True`` for a bad SUM.
     """
-    lines = block[:-1].split(b"\n") if block.endswith(b"\n") else block.split(b"\n")
-    if len(lines) < 2:
+    if not block.endswith(b"\n"):
+        block += b"\n"
+    # Only the first three lines are cut apart here: a scan's data lines are checked and
+    # decoded in one pass by the kernel.
+    parts = block.split(b"\n", 3)
+    if len(parts) < 3:
         raise ProtocolError("reply has no status line")
-    echo, status_line = lines[0], lines[1]
+    echo, status_line = parts[0], parts[1]
     if len(echo) > max_line_bytes:
         raise ProtocolError(f"echo line longer than {max_line_bytes} bytes")
     head, tag = _split_tag(echo)
     status = _status_of(status_line)
     command = "SCIP2.0" if head.startswith("SCIP") else head[:2]
-    if command in SCAN_COMMANDS and status in ("00", "99") and len(lines) > 2:
-        return _parse_scan(command, head, tag, status, block, lines)
+    has_payload = len(parts) == 4
+    if command in SCAN_COMMANDS and status in ("00", "99") and has_payload:
+        return _parse_scan(command, head, tag, status, parts[2], parts[3])
+    lines = block[:-1].split(b"\n")
     if status != "00" or command not in ("VV", "PP", "II", "TM"):
-        if len(lines) > 2:
+        if has_payload:
             raise ProtocolError(f"unexpected payload after {command} status {status!r}")
         return StatusReply(head, status, tag)
     if command == "TM":
@@ -154,7 +160,7 @@ def parse_reply(block: bytes, max_line_bytes: int = DEFAULT_MAX_LINE) -> ScipRep
             if len(lines) != 3 or len(lines[2]) != 5 or checksum(lines[2][:4]) != lines[2][4]:
                 raise BlockError("bad TM1 time line", checksum=len(lines) == 3 and len(lines[2]) == 5)
             return TimeReply(decode_int(lines[2][:4]), tag)
-        if len(lines) > 2:
+        if has_payload:
             raise ProtocolError(f"unexpected payload after {head}")
         return StatusReply(head, status, tag)
     if any(len(line) > max_line_bytes for line in lines[2:]):
@@ -162,23 +168,19 @@ def parse_reply(block: bytes, max_line_bytes: int = DEFAULT_MAX_LINE) -> ScipRep
     return parse_info(command, lines[2:])
 
 
-def _parse_scan(
-    command: str, head: str, tag: str, status: str, block: bytes, lines: list[bytes]
-) -> ScanReply:
+def _parse_scan(command: str, head: str, tag: str, status: str, ts_line: bytes, data: bytes) -> ScanReply:
     if (command[0] == "G" and status != "00") or (command[0] == "M" and status != "99"):
         raise ProtocolError(f"{command} data with status {status!r}")
     first, last, cluster, remaining = _scan_window(command, head)
-    ts_line = lines[2]
     if len(ts_line) != 5:
         raise ProtocolError(f"bad timestamp line {ts_line!r}")
     if checksum(ts_line[:4]) != ts_line[4]:
         raise BlockError("timestamp line SUM mismatch", checksum=True)
     timestamp_ms = decode_int(ts_line[:4])
-    data_start = len(lines[0]) + len(lines[1]) + len(lines[2]) + 3
     # Imported here so that emulators, which only encode, never pay for importing numba.
     from drivers.scip_kernel import decode_block
 
-    ranges = decode_block(block[data_start:], 3 if command[1] == "D" else 2)
+    ranges = decode_block(data, 3 if command[1] == "D" else 2)
     expected = value_count(first, last, cluster)
     if ranges.size != expected:
         raise ProtocolError(f"{command} carried {ranges.size} values, expected {expected}")

@@ -18,42 +18,70 @@ from drivers.scip_encoding import LINE_CHARS, BlockError
 _BAD_CHAR, _BAD_SUM, _BAD_LINE, _BAD_WIDTH = -1, -2, -3, -4
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, boundscheck=False)
 def _decode_block(
     block: npt.NDArray[np.uint8], width: int, max_line: int, out: npt.NDArray[np.uint32]
 ) -> int:
     n = block.size
+    chars = np.empty(n, dtype=np.uint8)
+    nc = 0
     i = 0
-    k = 0
-    value = 0
-    have = 0
     while i < n:
-        j = i
-        while j < n and block[j] != 10:
-            j += 1
-        if j >= n or j - i < 2 or j - i - 1 > max_line:
-            return _BAD_LINE
-        total = 0
-        for q in range(i, j - 1):
-            c = int(block[q])
-            if c < 48 or c > 111:
-                return _BAD_CHAR
-            total += c
-            value = (value << 6) | (c - 48)
-            have += 1
-            if have == width:
-                if k >= out.size:
-                    return _BAD_WIDTH
-                out[k] = value
-                k += 1
-                value = 0
-                have = 0
+        # Fast path: the URG's full line (max_line chars + SUM + LF). An LF inside it shows
+        # up as a bad character below, and the line is then re-cut the slow way.
+        j = i + max_line + 1
+        fast = j < n and block[j] == 10
+        if not fast:
+            j = _line_end(block, i)
+            if j < 0 or j - i < 2 or j - i - 1 > max_line:
+                return _BAD_LINE
+        total, bad = _take(block, i, j - 1, chars, nc)
+        if bad and fast:
+            j = _line_end(block, i)
+            if j < 0 or j - i < 2:
+                return _BAD_LINE
+            total, bad = _take(block, i, j - 1, chars, nc)
+        if bad:
+            return _BAD_CHAR
         if (total & 63) + 48 != block[j - 1]:
             return _BAD_SUM
+        nc += j - 1 - i
         i = j + 1
-    if have:
+    if nc % width:
         return _BAD_WIDTH
+    k = nc // width
+    if k > out.size:
+        return _BAD_WIDTH
+    for v in range(k):
+        value = np.uint32(0)
+        for c in range(width):
+            value = (value << np.uint32(6)) | np.uint32(chars[v * width + c])
+        out[v] = value
     return k
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _line_end(block: npt.NDArray[np.uint8], i: int) -> int:
+    for j in range(i, block.size):
+        if block[j] == 10:
+            return j
+    return -1
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _take(
+    block: npt.NDArray[np.uint8], i: int, j: int, chars: npt.NDArray[np.uint8], nc: int
+) -> tuple[int, int]:
+    """Copy block[i:j] as 6-bit values to chars[nc:]; return (byte sum, bad-byte flag)."""
+    total = 0
+    bad = 0
+    for q in range(i, j):
+        c = block[q]
+        total += c
+        # bytes outside 0x30..0x6F set bit 6 or 7 of (c - 0x30) (wrapping below 0x30)
+        bad |= (c - 48) & 0xC0
+        chars[nc + q - i] = c - 48
+    return total, bad
 
 
 def decode_block(block: bytes, width: int, max_line_chars: int = LINE_CHARS) -> npt.NDArray[np.uint32]:

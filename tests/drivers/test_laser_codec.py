@@ -342,3 +342,33 @@ def test_bit_flip_drops_and_counts_or_keeps_the_data(bit: int) -> None:
     for r in got:
         if isinstance(r, ScanReply):
             assert any(np.array_equal(r.ranges_mm, o.ranges_mm) for o in originals)
+
+
+def _frame_with_width(chars: np.ndarray, width: int) -> bytes:
+    out = bytearray()
+    for i in range(0, chars.size, width):
+        line = chars[i : i + width].tobytes()
+        out += line + bytes((checksum(line),)) + b"\n"
+    return bytes(out)
+
+
+def test_short_lines_that_align_with_the_fast_path_still_decode() -> None:
+    # 31 chars + SUM + LF = 33 bytes: every second LF sits where a 64-char line's would
+    values = np.arange(62, dtype=np.uint32) * 91
+    chars = encode_values(values, 3)
+    block = _frame_with_width(chars, 31)
+    assert block[65] == 0x0A
+    assert np.array_equal(decode_block(block, 3), values)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.integers(0, 4095), min_size=1, max_size=300),
+    st.integers(1, 64),
+    st.sampled_from([2, 3]),
+)
+def test_any_line_width_up_to_64_decodes(values: list[int], line_chars: int, width: int) -> None:
+    v = np.array(values, dtype=np.uint32)
+    block = _frame_with_width(encode_values(v, width), line_chars)
+    assert np.array_equal(decode_block(block, width), v)
+    assert np.array_equal(decode_values(unframe_block(block), width), v)
