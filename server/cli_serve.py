@@ -82,6 +82,9 @@ def _serve(args: argparse.Namespace) -> int:
         host=host,
         port=settings.server.port,
         ws_max_size=WS_MAX_FRAME_BYTES,
+        # Map and scan frames are zlib/float32 already; per-message deflate per client
+        # would cost CPU on every fan-out for little gain.
+        ws_per_message_deflate=False,
         ssl_certfile=settings.auth.tls_cert,
         ssl_keyfile=settings.auth.tls_key,
         proxy_headers=False,

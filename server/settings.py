@@ -63,10 +63,14 @@ class CompassSettings:
 
 @dataclass(frozen=True)
 class PlcSettings:
-    """The PLC bus (Modbus RTU via PLC1); ``registers`` overrides the default register map."""
+    """The PLC bus (Modbus RTU via PLC1); ``registers`` overrides the default register map.
+
+    ``poll_hz`` 50: the driver writes commands on its poll, so the poll period bounds the
+    command -> register latency (p99 <= 20 ms needs 50 Hz; 20 Hz gives ~50 ms).
+    """
 
     url: str | None = None
-    poll_hz: float = 20.0
+    poll_hz: float = 50.0
     registers: dict[str, Any] = field(default_factory=dict)
 
 
