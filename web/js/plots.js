@@ -42,7 +42,12 @@ function makePlot(el, title, series, unit, minSpan) {
     series: [{}, ...series.map(([label, stroke]) => ({ label, stroke, width: 1.5 }))],
     legend: { live: false },
   };
-  return new uPlot(opts, [[], ...series.map(() => [])], el);
+  const plot = new uPlot(opts, [[], ...series.map(() => [])], el);
+  new ResizeObserver(() => {
+    const w = Math.max(200, el.clientWidth);
+    if (w !== plot.width) plot.setSize({ width: w, height: opts.height });
+  }).observe(el);
+  return plot;
 }
 
 export class Plots {
