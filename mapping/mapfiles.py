@@ -32,6 +32,7 @@ import os
 import re
 import secrets
 import zipfile
+import zlib
 from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
@@ -237,8 +238,12 @@ def load_zip_bytes(data: bytes, config: GridConfig | None = None) -> OccupancyGr
             if img_info.file_size > 2 * MAX_PIXELS + 4096:
                 raise MapFileError("map zip: image too large")
             return grid_from_image(zf.read(img_info), meta, config, f"map zip: {image_name}")
-    except zipfile.BadZipFile as exc:
-        raise MapFileError(f"map zip: not a zip file ({exc})") from exc
+    except MapFileError:
+        raise
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError) as exc:
+        raise MapFileError(f"map zip: not a zip file or corrupt ({exc})") from exc
+    except (NotImplementedError, RuntimeError) as exc:  # unknown compression, encryption
+        raise MapFileError(f"map zip: unsupported ({exc})") from exc
 
 
 def _read(path: Path, limit: int) -> bytes:

@@ -352,3 +352,17 @@ def test_yaml_decoder_fuzz_only_raises_map_file_errors(data: bytes) -> None:
     assert (
         meta.resolution_m > 0 and math.isfinite(meta.origin_x_m) and meta.mode in ("trinary", "scale", "raw")
     )
+
+
+ZIP = mapfiles.map_zip_bytes(grid_of(np.tile(OCC, (8, 8))), "m")
+
+
+@settings(max_examples=300, deadline=None)
+@given(pos=st.integers(0, len(ZIP) - 1), junk=st.binary(min_size=1, max_size=16), cut=st.booleans())
+def test_zip_loader_fuzz_only_raises_map_file_errors(pos: int, junk: bytes, cut: bool) -> None:
+    data = ZIP[:pos] if cut else ZIP[:pos] + junk + ZIP[pos + len(junk) :]
+    try:
+        grid = mapfiles.load_zip_bytes(data)
+    except MapFileError:
+        return
+    assert grid.width >= 1 and grid.height >= 1
