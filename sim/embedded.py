@@ -17,6 +17,8 @@ Usage::
         compass = CompassDriver(sim.compass_url, sim.compass_format, ...)
         plc = PlcDriver(sim.plc_url, sim.register_map, ...)
         sim.true_pose()            # ground truth T_world_robot (world frame)
+        sim.true_pose_in_map()     # ground truth in the mapper's frame (start = origin)
+        sim.map_scores(grid)       # (precision, recall) of a built map against the walls
         sim.faults.drop_laser()    # the laser "unplugged" ...
         sim.faults.restore_laser() # ... and back
 
@@ -48,6 +50,7 @@ from types import TracebackType
 from typing import Any
 
 from mapping.types import Pose2D
+from sim.scoring import GridLike, SeenWalls, map_scores
 from sim.simulation import SimConfig, Simulation
 from sim.sources import COMPASS_RATE_HZ, AttitudeFromSim, ScanFromSim
 
@@ -127,6 +130,9 @@ class EmbeddedSim:
         self.compass_format = compass_format
         self.register_map = register_map if register_map is not None else PlcRegisterMap()
         self.simulation = Simulation(self.config, start_ns=clock())
+        self.start_pose = self.simulation.true_pose()
+        #: True laser hits of every scan the emulator took (for ``map_scores``).
+        self.seen_walls = SeenWalls()
         self.laser_url = ""
         self.compass_url = ""
         self.plc_url = ""
@@ -145,6 +151,17 @@ class EmbeddedSim:
         """The robot's true pose T_world_robot in the world frame."""
         return self.simulation.true_pose()
 
+    def true_pose_in_map(self) -> Pose2D:
+        """The true pose in the mapper's frame (the robot's start pose is the map origin)."""
+        return self.simulation.true_pose().relative_to(self.start_pose)
+
+    def map_scores(self, grid: GridLike, map_from_world: Pose2D | None = None) -> tuple[float, float]:
+        """(precision, recall) of ``grid`` against the walls (``sim.scoring``), recall over
+        the walls the laser has truly hit so far. ``map_from_world`` defaults to the start
+        pose's inverse: a mapper that starts at the origin of its map."""
+        t = map_from_world if map_from_world is not None else self.start_pose.inverse()
+        return map_scores(grid, self.simulation.world, self.seen_walls.points(), t)
+
     async def __aenter__(self) -> EmbeddedSim:
         from drivers.compass_emulator import CompassEmulator
         from drivers.emulator_host import PtyHost
@@ -157,9 +174,8 @@ class EmbeddedSim:
         stack = contextlib.AsyncExitStack()
         try:
             stack.callback(shutil.rmtree, self._dir, True)
-            laser_host = PtyHost(
-                LaserEmulator(ScanFromSim(sim), clock=clock), clock, link=self._dir / "laser"
-            )
+            source = ScanFromSim(sim, on_scan=lambda: self.seen_walls.add(sim))
+            laser_host = PtyHost(LaserEmulator(source, clock=clock), clock, link=self._dir / "laser")
             compass = CompassEmulator(AttitudeFromSim(sim), self.compass_format, COMPASS_RATE_HZ, clock)  # type: ignore[arg-type]
             compass_host = PtyHost(compass, clock, link=self._dir / "compass")
             await stack.enter_async_context(laser_host)

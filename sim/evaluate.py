@@ -6,10 +6,8 @@ source sees exactly the same data. Scores:
 
 - ATE: RMS of the position error of each source's per-scan pose against the true pose,
   both expressed in the robot's start frame (where the mapper starts), without alignment.
-- Map: occupied cells (p > 0.5) of the chosen source's grid against the world's walls.
-  Precision: the share of mapped occupied cells within one cell of a wall. Recall: the
-  share of wall cells the laser truly hit (noise-free, below the preprocessing's
-  ``d_th``) that have a mapped occupied cell within one cell.
+- Map: occupied cells (p > 0.5) of the chosen source's grid against the world's walls,
+  precision and recall within one cell (``sim.scoring``).
 """
 
 from __future__ import annotations
@@ -21,13 +19,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
 from mapping.config import RobotConfig
 from mapping.mapper import Mapper
-from mapping.types import BoolArray, Pose2D
 from sim.links import SensorLinks
 from sim.route import CORRIDOR_OFFICE_ROUTE, FollowerParams, RouteFollower
+from sim.scoring import SeenWalls, map_scores
 from sim.simulation import SimConfig, Simulation
 
 LASER_PERIOD_NS = 100_000_000
@@ -159,7 +156,7 @@ def run_eval(
         links = byte_links
     link = links(sim)
     start_inv = sim.true_pose().inverse()
-    seen = _SeenWalls()
+    seen = SeenWalls(pre.d_th_mm * 1e-3)
     next_laser, next_compass, next_enc = LASER_PERIOD_NS, COMPASS_PERIOD_NS // 2, 0
     max_ns = round(max_sim_s * 1e9)
     scans = 0
@@ -196,12 +193,12 @@ def run_eval(
             for r in runs:
                 est = r.mapper.on_scan(beams).pose
                 r.sq_err.append((est.x_m - truth.x_m) ** 2 + (est.y_m - truth.y_m) ** 2)
-            seen.add(sim, pose, pre.d_th_mm * 1e-3)
+            seen.add(sim, pose)
             scans += 1
             if on_event:
                 on_event("scan", scan)
     mappers = {r.name: r.mapper for r in runs}
-    precision, recall = map_scores(mappers[map_source], sim, seen.points(), start_inv)
+    precision, recall = map_scores(mappers[map_source].grid, sim.world, seen.points(), start_inv)
     ate = {
         SOURCE_LABELS.get(r.name, r.name): math.sqrt(float(np.mean(r.sq_err))) if r.sq_err else math.nan
         for r in runs
@@ -220,57 +217,3 @@ def run_eval(
         seed=config.seed,
     )
     return result, mappers
-
-
-class _SeenWalls:
-    """World points the laser truly hit during the run (noise-free raycasts)."""
-
-    def __init__(self) -> None:
-        self._chunks: list[npt.NDArray[np.float64]] = []
-
-    def add(self, sim: Simulation, pose: Pose2D, max_range_m: float) -> None:
-        self._chunks.append(sim.laser.true_hit_points(pose, max_range_m))
-
-    def points(self) -> npt.NDArray[np.float64]:
-        return np.concatenate(self._chunks) if self._chunks else np.zeros((0, 2))
-
-
-def _rasterise(mapper: Mapper, pts_map: npt.NDArray[np.float64]) -> BoolArray:
-    """Cells of the mapper's grid (map frame) that hold at least one of the points."""
-    g = mapper.grid
-    out = np.zeros((g.height, g.width), dtype=bool)
-    cols = np.floor((pts_map[:, 0] - g.origin_x_m) / g.resolution_m).astype(np.int64)
-    rows = np.floor((pts_map[:, 1] - g.origin_y_m) / g.resolution_m).astype(np.int64)
-    inside = (cols >= 0) & (cols < g.width) & (rows >= 0) & (rows < g.height)
-    out[rows[inside], cols[inside]] = True
-    return out
-
-
-def _dilate(mask: BoolArray) -> BoolArray:
-    """Grow a mask by one cell in all eight directions."""
-    out = mask.copy()
-    out[1:, :] |= mask[:-1, :]
-    out[:-1, :] |= mask[1:, :]
-    grown = out.copy()
-    grown[:, 1:] |= out[:, :-1]
-    grown[:, :-1] |= out[:, 1:]
-    return grown
-
-
-def _to_map_frame(points_world: npt.NDArray[np.float64], start_inv: Pose2D) -> npt.NDArray[np.float64]:
-    c, s = math.cos(start_inv.theta_rad), math.sin(start_inv.theta_rad)
-    x, y = points_world[:, 0], points_world[:, 1]
-    return np.stack([start_inv.x_m + c * x - s * y, start_inv.y_m + s * x + c * y], axis=1)
-
-
-def map_scores(
-    mapper: Mapper, sim: Simulation, seen_world: npt.NDArray[np.float64], start_inv: Pose2D
-) -> tuple[float, float]:
-    """(precision, recall) of the mapper's occupied cells against the world (module doc)."""
-    occupied = mapper.grid.occupancy() > 50
-    walls = _rasterise(mapper, _to_map_frame(sim.world.occupied_points(), start_inv))
-    seen = _rasterise(mapper, _to_map_frame(seen_world, start_inv)) & walls
-    n_occ, n_seen = int(occupied.sum()), int(seen.sum())
-    precision = float((occupied & _dilate(walls)).sum()) / n_occ if n_occ else math.nan
-    recall = float((seen & _dilate(occupied)).sum()) / n_seen if n_seen else math.nan
-    return precision, recall

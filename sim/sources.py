@@ -7,6 +7,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import numpy.typing as npt
 
@@ -17,14 +19,19 @@ COMPASS_RATE_HZ = 12.0
 
 
 class ScanFromSim:
-    """All 769 URG step values from the simulated laser."""
+    """All 769 URG step values from the simulated laser; ``on_scan`` (if given) is called
+    after each scan is taken (e.g. to record the true hits for map scoring)."""
 
-    def __init__(self, sim: Simulation) -> None:
+    def __init__(self, sim: Simulation, on_scan: Callable[[], None] | None = None) -> None:
         self.sim = sim
+        self.on_scan = on_scan
 
     def ranges_mm(self, now_ns: int) -> npt.NDArray[np.uint32]:
         del now_ns
-        return self.sim.laser_ranges_mm()
+        ranges = self.sim.laser_ranges_mm()
+        if self.on_scan is not None:
+            self.on_scan()
+        return ranges
 
 
 class AttitudeFromSim:

@@ -147,3 +147,33 @@ async def test_compass_drop_and_restore() -> None:
             assert math.isclose(yaw, sim.true_pose().theta_rad, abs_tol=math.radians(8))
         finally:
             await compass.close()
+
+
+async def test_map_from_the_driven_laser_scores_against_the_walls() -> None:
+    from mapping.mapper import Mapper
+    from mapping.preprocess import preprocess_urg
+    from sim.evaluate import robot_config_for
+
+    config = SimConfig(seed=7)
+    async with EmbeddedSim(config) as sim:
+        ears = Listener()
+        laser = LaserDriver(sim.laser_url, ears, mode="MD", cluster=3)
+        await laser.start()
+        try:
+            await ears.wait_for(lambda: len(ears.scans) >= 8)
+        finally:
+            await laser.stop()
+        robot = robot_config_for(config, "odometry")
+        mapper = Mapper(robot)
+        for s in ears.scans:
+            mapper.on_scan(
+                preprocess_urg(s.ranges_mm, s.first_step, s.cluster, s.host_stamp_ns, robot.preprocess)
+            )
+        precision, recall = sim.map_scores(mapper.grid)
+        assert precision > 0.9 and recall > 0.8
+        assert sim.true_pose_in_map() == sim.true_pose().relative_to(sim.start_pose)
+        # A map shifted by half a metre scores badly: the scores can fail.
+        from mapping.types import Pose2D
+
+        bad = sim.map_scores(mapper.grid, Pose2D(0.5, 0.5, 0.0).compose(sim.start_pose.inverse()))
+        assert bad[0] < 0.5

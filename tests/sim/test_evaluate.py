@@ -9,9 +9,10 @@ import pytest
 
 from mapping.types import Pose2D
 from server.cli import main
-from sim.evaluate import map_scores, run_eval
+from sim.evaluate import run_eval
 from sim.links import direct_links
 from sim.robot import TrackParams
+from sim.scoring import map_scores
 from sim.simulation import SimConfig, Simulation
 
 PERFECT = TrackParams(turn_slip=0.0, slip_walk_std=0.0, speed_noise_std_mps=0.0)
@@ -45,8 +46,8 @@ def test_map_scores_drop_when_the_map_is_misplaced() -> None:
     sim = Simulation(config)
     seen = sim.laser.true_hit_points(sim.true_pose(), 4.0)
     start_inv = sim.true_pose().inverse()
-    good = map_scores(mappers["odometry"], sim, seen, start_inv)
-    shifted = map_scores(mappers["odometry"], sim, seen, Pose2D(0.6, 0.6, 0.0).compose(start_inv))
+    good = map_scores(mappers["odometry"].grid, sim.world, seen, start_inv)
+    shifted = map_scores(mappers["odometry"].grid, sim.world, seen, Pose2D(0.6, 0.6, 0.0).compose(start_inv))
     assert good[0] > 0.95 and good[1] > 0.8
     assert shifted[0] < 0.5 and shifted[1] < 0.5
 
