@@ -11,7 +11,8 @@ framing) and a relay carries the bytes between that and what the driver opens:
 
 Both have ``stalled``: while True every byte in either direction is discarded, as when a
 PLC hangs or the RS-485 line is cut (the driver sees timeouts, not a vanished port), and
-``tap``: an optional callback that sees the bytes on the wire (tests, traces).
+``tap``: an optional callback that sees the bytes on the wire (tests, traces) and may
+replace them (line noise injection).
 """
 
 from __future__ import annotations
@@ -22,8 +23,15 @@ import os
 import tty
 from collections.abc import Callable
 
-#: ``tap(direction, data)`` sees every relayed chunk; direction ``to_device`` / ``from_device``.
-Tap = Callable[[str, bytes], None]
+#: ``tap(direction, data)`` sees every relayed chunk (direction ``to_device`` / ``from_device``);
+#: if it returns bytes, those are relayed instead.
+Tap = Callable[[str, bytes], bytes | None]
+
+
+def _tapped(tap: Tap, direction: str, data: bytes) -> bytes:
+    replaced = tap(direction, data)
+    return data if replaced is None else replaced
+
 
 #: Bound on bytes queued towards a pty client that does not read.
 MAX_PENDING_BYTES = 1 << 16
@@ -71,7 +79,7 @@ class PtyRelay:
             self.dropped_bytes += len(data)
         elif self._writer is not None:
             if self.tap is not None:
-                self.tap("to_device", data)
+                data = _tapped(self.tap, "to_device", data)
             self._writer.write(data)
 
     async def _from_upstream(self, reader: asyncio.StreamReader) -> None:
@@ -83,7 +91,7 @@ class PtyRelay:
                 self.dropped_bytes += len(data)
                 continue
             if self.tap is not None:
-                self.tap("from_device", data)
+                data = _tapped(self.tap, "from_device", data)
             self._write_pty(data)
 
     def _write_pty(self, data: bytes) -> None:
@@ -180,7 +188,7 @@ class TcpRelay:
                 self.dropped_bytes += len(data)
                 continue
             if self.tap is not None:
-                self.tap(direction, data)
+                data = _tapped(self.tap, direction, data)
             writer.write(data)
             with contextlib.suppress(OSError):
                 await writer.drain()

@@ -15,8 +15,10 @@ heartbeat is stopped at start: the tracks only move once the safety supervisor s
 and the PLC stops them when it stalls (watchdog, docs/plc-registers.md).
 
 Failures: a Modbus exception response faults the link with its code and meaning but keeps
-polling (the bus works, the map or a PLC is wrong); a timeout, an I/O error or a port that
-cannot be opened faults the link, closes the port and reconnects with exponential backoff.
+polling (the bus works, the map or a PLC is wrong); a timeout faults the link and the next
+tick tries again, and after ``reconnect_after`` silent polls in a row (or at once on an I/O
+error) the port is closed and reopened with exponential backoff; a port that cannot be
+opened faults the link and is retried with backoff.
 """
 
 from __future__ import annotations
@@ -74,7 +76,11 @@ class ModbusExceptionError(Exception):
 
 
 class LinkError(Exception):
-    """No answer, or the port failed: reconnect."""
+    """No answer (``port_failed`` False) or a failed port (True: reconnect at once)."""
+
+    def __init__(self, message: str, port_failed: bool = False) -> None:
+        super().__init__(message)
+        self.port_failed = port_failed
 
 
 def split_url(url: str) -> tuple[str, int]:
@@ -114,6 +120,7 @@ class PlcDriver:
         timeout_s: per-request answer timeout.
         backoff_min_s, backoff_max_s: reconnect delay range (doubling).
         read_only: never write commands (the probe uses this on a live bus).
+        reconnect_after: consecutive polls without an answer before the port is reopened.
     """
 
     def __init__(
@@ -128,6 +135,7 @@ class PlcDriver:
         backoff_min_s: float = 0.05,
         backoff_max_s: float = 2.0,
         read_only: bool = False,
+        reconnect_after: int = 3,
     ) -> None:
         if not (math.isfinite(poll_hz) and 0 < poll_hz <= 200):
             raise ValueError(f"poll_hz must be in (0, 200], got {poll_hz}")
@@ -141,6 +149,8 @@ class PlcDriver:
         self.backoff_min_s = backoff_min_s
         self.backoff_max_s = backoff_max_s
         self.read_only = read_only
+        self.reconnect_after = reconnect_after
+        self._failed_polls = 0
         self.health = LinkHealth("plc", listener, clock)
         self.gps_reader = NmeaGpsReader()
         self.polls = 0
@@ -282,8 +292,14 @@ class PlcDriver:
                     self.health.set_link(LinkState.FAULTED, str(exc))
                 except LinkError as exc:
                     self.health.set_link(LinkState.FAULTED, str(exc))
-                    self._close_client()
-                    break
+                    self._failed_polls += 1
+                    # One lost or corrupted reply (line noise) is retried on the next tick;
+                    # a dead port, or several silent polls in a row, reopen the port.
+                    if exc.port_failed or self._failed_polls >= self.reconnect_after:
+                        self._close_client()
+                        break
+                else:
+                    self._failed_polls = 0
                 self.health.tick()
                 next_tick += self.period_s
                 delay = next_tick - loop.time()
@@ -300,14 +316,16 @@ class PlcDriver:
     # --- one poll -----------------------------------------------------------------------
 
     async def _call(self, what: str, coro: Any) -> Any:
-        from pymodbus.exceptions import ModbusException
+        from pymodbus.exceptions import ConnectionException, ModbusException
 
         try:
             result = await coro
+        except ConnectionException as exc:
+            raise LinkError(f"{what}: connection lost ({exc})", port_failed=True) from exc
         except ModbusException as exc:
             raise LinkError(f"{what}: no answer within {self.timeout_s * 1000:.0f} ms ({exc})") from exc
         except OSError as exc:
-            raise LinkError(f"{what}: port failed: {exc}") from exc
+            raise LinkError(f"{what}: port failed: {exc}", port_failed=True) from exc
         if result.isError():
             code = getattr(result, "exception_code", None)
             meaning = MODBUS_EXCEPTIONS.get(code or -1, "unknown exception")
@@ -325,7 +343,7 @@ class PlcDriver:
         """
         client = self._client
         if client is None:
-            raise LinkError(f"{self.url} is not open")
+            raise LinkError(f"{self.url} is not open", port_failed=True)
         if self._heartbeat_running:
             self._commands = replace(self._commands, heartbeat=(self._commands.heartbeat + 1) & 0xFFFF)
         image = encode_commands(self.map, self._commands)

@@ -189,8 +189,12 @@ class PlcEmulator:
         assert self._relay is not None, "start() the emulator first"
         self._relay.stalled = False
 
-    def set_tap(self, tap: Callable[[str, bytes], None] | None) -> None:
-        """See every byte on the line: ``tap("to_device" | "from_device", data)``."""
+    def set_tap(self, tap: Callable[[str, bytes], bytes | None] | None) -> None:
+        """See (and optionally replace) every byte on the line: ``tap(direction, data)``.
+
+        ``direction`` is ``to_device`` or ``from_device``; returning bytes relays those
+        instead, which is how tests inject line noise.
+        """
         assert self._relay is not None, "start() the emulator first"
         self._relay.tap = tap
 

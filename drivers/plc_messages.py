@@ -176,6 +176,9 @@ class PlcTelemetry:
         camera: active camera 1..3.
         status: :class:`PlcStatus` bits; faults: :class:`PlcFault` bits.
         gps: the latest fix from PLC4, or None.
+
+    The units are read one request after the other, so fields of different PLCs may be
+    one PLC scan apart (e.g. ``status`` from unit 1 a scan older than the speeds of unit 2).
     """
 
     host_stamp_ns: int

@@ -239,8 +239,10 @@ async def test_watchdog_stops_the_tracks_and_needs_a_zero_setpoint_to_rearm() ->
         drv.set_tracks(0.4, 0.4)
         await rec.wait_for(lambda: rec.last.left_speed_mps == 0.4)
         drv.set_heartbeat(False)  # operator lost: the supervisor stops the heartbeat
-        await rec.wait_for(lambda: rec.last.left_speed_mps == 0.0)
-        assert rec.last.status & PlcStatus.WATCHDOG_TRIPPED
+        # units are read one after the other, so wait until both show the trip
+        await rec.wait_for(
+            lambda: rec.last.left_speed_mps == 0.0 and bool(rec.last.status & PlcStatus.WATCHDOG_TRIPPED)
+        )
         assert emu.commands().left_speed_mps == 0.4  # the setpoint is still there; the PLC ignores it
         drv.set_heartbeat(True)
         await rec.next_polls(5)

@@ -6,11 +6,16 @@ the frames are what the register map in docs/plc-registers.md says a poll must s
 
 from __future__ import annotations
 
+import asyncio
+import random
+
 import pytest
 
 from drivers.plc_driver import PlcDriver, PlcListener
 from drivers.plc_emulator import PlcEmulator
+from drivers.plc_messages import PlcTelemetry
 from drivers.plc_registers import PlcRegisterMap
+from tests.util import MS
 
 
 def crc16_modbus(data: bytes) -> bytes:
@@ -41,7 +46,11 @@ async def test_poll_bytes_on_the_wire() -> None:
     rmap = PlcRegisterMap()
     wire: dict[str, bytearray] = {"to_device": bytearray(), "from_device": bytearray()}
     async with PlcEmulator(rmap) as emu:
-        emu.set_tap(lambda direction, data: wire[direction].extend(data))
+
+        def record(direction: str, data: bytes) -> None:
+            wire[direction].extend(data)
+
+        emu.set_tap(record)
         drv = PlcDriver(emu.url, rmap, PlcListener())
         assert await drv.connect()
         drv.set_enabled(True)
@@ -74,3 +83,39 @@ async def test_poll_bytes_on_the_wire() -> None:
             rtu("03 04 0000 0002"),
         ]
     )
+
+
+async def test_line_noise_is_survived() -> None:
+    """Corrupted replies (bit flips, garbage bursts) become faults, never crashes or hangs."""
+    rmap = PlcRegisterMap()
+    rng = random.Random(7)
+    chunks = 0
+
+    def noise(direction: str, data: bytes) -> bytes | None:
+        nonlocal chunks
+        if direction != "from_device":
+            return None
+        chunks += 1
+        if chunks % 10 == 0:
+            b = bytearray(data)
+            b[rng.randrange(len(b))] ^= 1 << rng.randrange(8)
+            return bytes(b)
+        if chunks % 13 == 0:
+            return rng.randbytes(rng.randrange(1, 30)) + data
+        return None
+
+    telemetry: list[int] = []
+
+    class Count(PlcListener):
+        def on_telemetry(self, t: PlcTelemetry) -> None:
+            telemetry.append(t.left_count)
+
+    async with PlcEmulator(rmap) as emu:
+        emu.set_tap(noise)
+        drv = PlcDriver(emu.url, rmap, Count(), 50.0, timeout_s=0.05, backoff_min_s=0.01, backoff_max_s=0.02)
+        async with drv:
+            deadline = asyncio.get_running_loop().time() + 3000 * MS
+            while len(telemetry) < 20 or drv.state.reconnects < 1:
+                assert asyncio.get_running_loop().time() < deadline, drv.state
+                await asyncio.sleep(20 * MS)
+            assert drv.state.last_error
