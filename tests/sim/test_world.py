@@ -135,6 +135,9 @@ def test_a_replayed_map_serves_as_a_world(tmp_path: Path) -> None:
     assert world_from_map(tmp_path / "map.pgm").occupied.shape == (40, 60)  # the image, YAML beside it
 
 
+_GRID_520x220 = np.zeros((220, 520), dtype=bool)
+
+
 @settings(max_examples=300, deadline=None)
 @given(
     col=st.integers(0, 519),
@@ -145,8 +148,7 @@ def test_a_replayed_map_serves_as_a_world(tmp_path: Path) -> None:
     oy=st.floats(-50.0, 50.0),
 )
 def test_world_cell_round_trips(col: int, row: int, fx: float, fy: float, ox: float, oy: float) -> None:
-    base = corridor_office_world()
-    world = World(base.occupied, base.resolution_m, ox, oy)
+    world = World(_GRID_520x220, 0.05, ox, oy)
     cx, cy = world.cell_to_world(col, row)
     assert world.world_to_cell(cx, cy) == (col, row)
     res = world.resolution_m
