@@ -195,7 +195,8 @@ def _decode_image(data: bytes, where: str) -> tuple[npt.NDArray[np.float64], npt
             return rgba[..., :3], (rgba[..., 3] if has_alpha else None)
     except MapFileError:
         raise
-    except (OSError, ValueError, Image.DecompressionBombError) as exc:
+    # Pillow reports some corrupt files as SyntaxError (e.g. "broken PNG file").
+    except (OSError, ValueError, SyntaxError, EOFError, zlib.error, Image.DecompressionBombError) as exc:
         raise MapFileError(f"{where}: cannot decode the image ({exc})") from exc
 
 

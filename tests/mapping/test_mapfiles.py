@@ -366,3 +366,17 @@ def test_zip_loader_fuzz_only_raises_map_file_errors(pos: int, junk: bytes, cut:
     except MapFileError:
         return
     assert grid.width >= 1 and grid.height >= 1
+
+
+PNG = mapfiles.png_bytes(grid_of(np.tile(OCC, (8, 8))))
+
+
+@settings(max_examples=300, deadline=None)
+@given(pos=st.integers(0, len(PNG) - 1), junk=st.binary(min_size=1, max_size=8), cut=st.booleans())
+def test_image_loader_fuzz_only_raises_map_file_errors(pos: int, junk: bytes, cut: bool) -> None:
+    data = PNG[:pos] if cut else PNG[:pos] + junk + PNG[pos + len(junk) :]
+    try:
+        grid = mapfiles.grid_from_image(data, mapfiles.decode_yaml(GOLDEN_YAML))
+    except MapFileError:
+        return
+    assert grid.width >= 1 and grid.height >= 1
