@@ -95,7 +95,13 @@ async def running_server(
         make_users(state_dir)
     app = create_app(settings, **app_kw)
     config = uvicorn.Config(
-        app, host="127.0.0.1", port=port, ws_max_size=WS_MAX_FRAME_BYTES, log_level="warning", lifespan="on"
+        app,
+        host="127.0.0.1",
+        port=port,
+        ws_max_size=WS_MAX_FRAME_BYTES,
+        ws_per_message_deflate=False,
+        log_level="warning",
+        lifespan="on",
     )
     server = uvicorn.Server(config)
     task = asyncio.create_task(server.serve())
