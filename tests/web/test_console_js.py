@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from server import protocol
 from server.protocol_binary import MapSnapshot, MapTiles, Tile, encode, scan_from_points
@@ -506,3 +508,65 @@ def test_drive_keys_work_with_a_select_focused_but_not_in_a_text_field(page: Any
     assert page.evaluate("document.getElementById('t').value") == " w"
     page.keyboard.up("KeyW")
     page.keyboard.up("Space")
+
+
+# --- random and corrupted frames (hypothesis, one browser page for all examples) -----------
+
+_cells = st.integers(1, 40).flatmap(
+    lambda w: st.integers(1, 30).flatmap(
+        lambda h: st.tuples(st.just(w), st.just(h), st.binary(min_size=w * h, max_size=w * h))
+    )
+)
+
+
+@pytest.fixture(scope="module")
+def shared_page(browser: Any, static_site: str) -> Iterator[Any]:
+    ctx = browser.new_context()
+    pg = ctx.new_page()
+    pg.goto(f"{static_site}/__blank")
+    try:
+        yield pg
+    finally:
+        ctx.close()
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    geo=_cells,
+    version=st.integers(0, 2**53),
+    origin=st.tuples(st.floats(-1e4, 1e4), st.floats(-1e4, 1e4)),
+    res=st.floats(0.001, 1.0),
+)
+def test_random_snapshots_decode_exactly(
+    shared_page: Any, geo: tuple[int, int, bytes], version: int, origin: tuple[float, float], res: float
+) -> None:
+    w, h, cells = geo
+    m = decode_in_browser(shared_page, encode(MapSnapshot(version, origin[0], origin[1], res, w, h, cells)))
+    assert (m["map_version"], m["origin_x_m"], m["origin_y_m"], m["resolution_m"]) == (version, *origin, res)
+    assert m["cells"] == np.frombuffer(cells, dtype=np.int8).tolist()
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    tiles=st.lists(_cells, min_size=0, max_size=4),
+    flips=st.lists(st.tuples(st.integers(0, 10_000), st.integers(1, 255)), min_size=1, max_size=4),
+    cut=st.integers(0, 10_000),
+)
+def test_corrupted_frames_decode_or_fail_cleanly(
+    shared_page: Any, tiles: list[tuple[int, int, bytes]], flips: list[tuple[int, int]], cut: int
+) -> None:
+    parts = tuple(Tile(i, 0, 64 * i, 0, w, h, c) for i, (w, h, c) in enumerate(tiles))
+    msg = MapTiles(3, 0.0, 0.0, 0.05, 200, 200, parts)
+    frame = bytearray(encode(msg))
+    ok = decode_in_browser(shared_page, bytes(frame))
+    want = [np.frombuffer(c, dtype=np.int8).tolist() for _, _, c in tiles]
+    assert [t["cells"] for t in ok["tiles"]] == want
+    for pos, x in flips:
+        frame[pos % len(frame)] ^= x
+    bad = bytes(frame[: max(4, len(frame) - cut % 8)])
+    m = decode_in_browser(shared_page, bad)
+    # Either a clean refusal, or a frame that is valid by its own header (a flipped cell byte).
+    if "error" not in m:
+        assert m["type"] in ("MapSnapshot", "MapTiles", "Scan")
+    else:
+        assert m["error"].split(":")[0] in ("FrameError", "TypeError", "RangeError")
