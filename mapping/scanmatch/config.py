@@ -27,6 +27,8 @@ class ScanMatchConfig:
         min_range_m / max_range_m: hits outside are not used for matching.
         min_points: fewer usable hits than this: no match, the prior is returned.
         voxel_m: keep one hit per square of this size (0 = all).
+        footprint_filter / footprint_margin_m: match only hits that land (at the prior)
+            inside the local keyframes' sensor discs shrunk by the margin.
     Noise model:
         point_sigma: residual scale of one point in field units (1 - M).
         effective_points: the scan counts as at most this many independent points
@@ -48,6 +50,8 @@ class ScanMatchConfig:
         loop_max_points: scan points used in the wide search.
         loop_min_score: accept only if the mean field value under the points reaches this.
         loop_max_sigma_m: ... and the match is this well constrained.
+        loop_gate_min_m / loop_gate_per_m: ... and it moves the keyframe by at most
+            min + per_m * (distance driven since the last accepted closure).
         loop_min_sigma_m / loop_min_sigma_rad: floor of a closure edge's uncertainty.
         loop_cauchy_scale: robust kernel scale (Mahalanobis) of closure edges.
         graph_iterations: Gauss-Newton iterations per optimisation.
@@ -65,6 +69,8 @@ class ScanMatchConfig:
     max_range_m: float = 30.0
     min_points: int = 20
     voxel_m: float = 0.05
+    footprint_filter: bool = True
+    footprint_margin_m: float = 0.3
     point_sigma: float = 0.3
     effective_points: float = 60.0
     odom_xy_per_m: float = 0.1
@@ -88,6 +94,8 @@ class ScanMatchConfig:
     loop_search_theta_rad: float = math.radians(15.0)
     loop_min_score: float = 0.55
     loop_max_sigma_m: float = 0.05
+    loop_gate_min_m: float = 0.3
+    loop_gate_per_m: float = 0.05
     loop_min_sigma_m: float = 0.02
     loop_min_sigma_rad: float = math.radians(0.5)
     loop_cauchy_scale: float = 3.0
@@ -96,9 +104,9 @@ class ScanMatchConfig:
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name == "loop_closure":
+            if f.type == "bool":
                 if not isinstance(value, bool):
-                    raise ScanMatchConfigError(f"scanmatch.loop_closure: expected true/false, got {value!r}")
+                    raise ScanMatchConfigError(f"scanmatch.{f.name}: expected true/false, got {value!r}")
                 continue
             if not isinstance(value, int | float) or isinstance(value, bool) or not math.isfinite(value):
                 raise ScanMatchConfigError(f"scanmatch.{f.name}: expected a finite number, got {value!r}")

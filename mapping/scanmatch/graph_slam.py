@@ -22,7 +22,7 @@ from mapping.scanmatch.field import LikelihoodField
 from mapping.scanmatch.matcher import MatchResult, ScanMatcher
 from mapping.scanmatch.motion import motion_covariance, rotate_covariance
 from mapping.scanmatch.posegraph import Edge, PoseGraph
-from mapping.types import FloatArray, Pose2D
+from mapping.types import BoolArray, FloatArray, Pose2D
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,6 +65,10 @@ class GraphSlam:
         self.graph = PoseGraph(cauchy_scale=config.loop_cauchy_scale)
         self._local = ScanMatcher(config)
         self._kf_points: list[FloatArray] = []
+        self._kf_radius: list[float] = []
+        # Path length (m) driven up to each keyframe, and at the last accepted closure.
+        self._kf_path_m: list[float] = []
+        self._path_at_close_m = 0.0
         # Per scan: (stamp_ns, keyframe index, pose relative to that keyframe).
         self._scans: list[tuple[int, int, Pose2D]] = []
         self._pose = Pose2D(0.0, 0.0, 0.0)
@@ -104,7 +108,9 @@ class GraphSlam:
         delta = odometry_pose.relative_to(self._last_odom)
         prior = self._pose.compose(delta)
         prior_cov = rotate_covariance(motion_covariance(cfg, delta), self._pose.theta_rad)
-        result = self._local.match(points, prior, prior_cov)
+        usable = self._in_local_footprint(points, prior)
+        match_points = points[usable] if int(usable.sum()) >= cfg.min_points else points
+        result = self._local.match(match_points, prior, prior_cov)
         self._last_odom = odometry_pose
         self._pose = result.pose
         self._cov = result.covariance
@@ -125,12 +131,40 @@ class GraphSlam:
             self._scans.append((stamp_ns, last_kf, rel))
         return SlamStep(stamp_ns, self._pose, self._cov, result.matched, is_kf, closed)
 
+    def _in_local_footprint(self, points: FloatArray, prior: Pose2D) -> BoolArray:
+        """Which points, placed at the prior, fall where the local map's keyframes could see.
+
+        A hit beyond what the map has explored (the next stretch of a corridor wall) finds
+        no wall in the map at the true pose but does at a pose shifted back, so scoring it
+        pulls every match backwards: in a featureless corridor the estimate then crawls
+        behind the truth. Those points are left out of the match (decided once, at the
+        prior). A keyframe's footprint is a disc of its longest hit, less a margin.
+        """
+        cfg = self.config
+        if not cfg.footprint_filter or points.shape[0] == 0:
+            return np.ones(points.shape[0], dtype=bool)
+        k = len(self.graph) - 1
+        kfs = self.graph.poses_array()[self._local_first : k + 1]
+        radius = np.asarray(self._kf_radius[self._local_first : k + 1]) - cfg.footprint_margin_m
+        c, s = math.cos(prior.theta_rad), math.sin(prior.theta_rad)
+        wx = prior.x_m + c * points[:, 0] - s * points[:, 1]
+        wy = prior.y_m + s * points[:, 0] + c * points[:, 1]
+        d2 = (wx[:, None] - kfs[None, :, 0]) ** 2 + (wy[:, None] - kfs[None, :, 1]) ** 2
+        inside: BoolArray = np.any(d2 < np.maximum(radius, 0.0)[None, :] ** 2, axis=1)
+        return inside
+
     def _add_keyframe(
         self, stamp_ns: int, pose: Pose2D, points: FloatArray, result: MatchResult | None
     ) -> bool:
         cfg = self.config
         k = self.graph.add_node(pose)
         self._kf_points.append(np.ascontiguousarray(points, dtype=np.float64))
+        self._kf_radius.append(float(np.hypot(points[:, 0], points[:, 1]).max()) if points.size else 0.0)
+        if k == 0:
+            self._kf_path_m.append(0.0)
+        else:
+            step = pose.relative_to(self.graph.pose(k - 1))
+            self._kf_path_m.append(self._kf_path_m[-1] + math.hypot(step.x_m, step.y_m))
         self._scans.append((stamp_ns, k, Pose2D(0.0, 0.0, 0.0)))
         if k > 0:
             prev = self.graph.pose(k - 1)
@@ -205,6 +239,13 @@ class GraphSlam:
         sxy = math.sqrt(max(np.linalg.eigvalsh(result.covariance[:2, :2])))
         if sxy > cfg.loop_max_sigma_m:
             return False
+        # Gate: the correction must be one the drift since the last closure can explain.
+        # Periodic structure (a corridor's doors) gives confident matches one period off;
+        # those need a correction far larger than a few metres of odometry drift.
+        correction = math.hypot(result.pose.x_m - guess.x_m, result.pose.y_m - guess.y_m)
+        driven = self._kf_path_m[k] - self._path_at_close_m
+        if correction > cfg.loop_gate_min_m + cfg.loop_gate_per_m * driven:
+            return False
         # The submap is rigid in the world frame of node ``cand``: the closure is the
         # matched pose of k seen from cand's current estimate.
         z = result.pose.relative_to(centre)
@@ -213,6 +254,7 @@ class GraphSlam:
         self.graph.add_edge(Edge(cand, k, z, info, robust=True))
         self.graph.optimize(iterations=cfg.graph_iterations)
         self.loops_closed += 1
+        self._path_at_close_m = self._kf_path_m[k]
         self._last_try_closed = True
         self._pose = self.graph.pose(k)
         return True
