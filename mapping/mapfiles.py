@@ -303,8 +303,10 @@ def load_npz(path: str | Path, config: GridConfig | None = None) -> OccupancyGri
             logodds, known = z["logodds"], z["known"]
     except MapFileError:
         raise
-    except (OSError, ValueError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
-        raise MapFileError(f"{path}: not a readable npz map ({exc})") from exc
+    except Exception as exc:
+        # A corrupt npz can fail in the zip layer, zlib, numpy's header parser (even
+        # tokenize.TokenError) or the JSON; all of them mean the same to the caller.
+        raise MapFileError(f"{path}: not a readable npz map ({type(exc).__name__}: {exc})") from exc
     if not isinstance(meta, dict) or meta.get("format") != NPZ_FORMAT:
         raise MapFileError(f"{path}: not an {NPZ_FORMAT} file")
     if logodds.ndim != 2 or logodds.shape != known.shape or logodds.dtype.kind != "f":

@@ -380,3 +380,19 @@ def test_image_loader_fuzz_only_raises_map_file_errors(pos: int, junk: bytes, cu
     except MapFileError:
         return
     assert grid.width >= 1 and grid.height >= 1
+
+
+def test_npz_loader_survives_corruption(tmp_path: Path) -> None:
+    mapfiles.save_npz(grid_of(np.tile(OCC, (8, 8))), tmp_path / "g.npz")
+    good = (tmp_path / "g.npz").read_bytes()
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        pos = int(rng.integers(len(good)))
+        junk = rng.bytes(int(rng.integers(1, 9)))
+        data = good[:pos] if rng.random() < 0.3 else good[:pos] + junk + good[pos + len(junk) :]
+        (tmp_path / "f.npz").write_bytes(data)
+        try:
+            grid = mapfiles.load_npz(tmp_path / "f.npz")
+        except MapFileError:
+            continue
+        assert grid.logodds.shape == (2 * 8, 3 * 8)
