@@ -151,6 +151,9 @@ class PlcDriver:
         self.read_only = read_only
         self.reconnect_after = reconnect_after
         self._failed_polls = 0
+        self._rx = b""
+        #: replies that arrived but failed the CRC or framing check
+        self.crc_errors = 0
         self.health = LinkHealth("plc", listener, clock)
         self.gps_reader = NmeaGpsReader()
         self.polls = 0
@@ -269,6 +272,7 @@ class PlcDriver:
             timeout=self.timeout_s,
             retries=0,
             reconnect_delay=0,  # we own reconnection (backoff, health reporting)
+            trace_packet=self._trace,
         )
         if not await client.connect():
             client.close()
@@ -291,6 +295,9 @@ class PlcDriver:
                 except ModbusExceptionError as exc:
                     self.health.set_link(LinkState.FAULTED, str(exc))
                 except LinkError as exc:
+                    self.health.set_counters(
+                        self.crc_errors + self.gps_reader.checksum_errors, self.gps_reader.bad_lines
+                    )
                     self.health.set_link(LinkState.FAULTED, str(exc))
                     self._failed_polls += 1
                     # One lost or corrupted reply (line noise) is retried on the next tick;
@@ -315,14 +322,24 @@ class PlcDriver:
 
     # --- one poll -----------------------------------------------------------------------
 
+    def _trace(self, sending: bool, data: bytes) -> bytes:
+        if not sending:
+            self._rx = data  # pymodbus hands over its whole receive buffer each time
+        return data
+
     async def _call(self, what: str, coro: Any) -> Any:
         from pymodbus.exceptions import ConnectionException, ModbusException
 
+        self._rx = b""
         try:
             result = await coro
         except ConnectionException as exc:
             raise LinkError(f"{what}: connection lost ({exc})", port_failed=True) from exc
         except ModbusException as exc:
+            if self._rx:
+                # bytes came back but pymodbus found no valid frame in them: bad CRC/framing
+                self.crc_errors += 1
+                raise LinkError(f"{what}: corrupt reply ({len(self._rx)} bytes, bad CRC or framing)") from exc
             raise LinkError(f"{what}: no answer within {self.timeout_s * 1000:.0f} ms ({exc})") from exc
         except OSError as exc:
             raise LinkError(f"{what}: port failed: {exc}", port_failed=True) from exc
@@ -386,7 +403,7 @@ class PlcDriver:
         self.polls += 1
         self._delay_s = self.backoff_min_s
         self.health.message(now)
-        self.health.set_counters(self.gps_reader.checksum_errors, self.gps_reader.bad_lines)
+        self.health.set_counters(self.crc_errors + self.gps_reader.checksum_errors, self.gps_reader.bad_lines)
         self.last_telemetry = telemetry
         self.listener.on_telemetry(telemetry)
         if refused:

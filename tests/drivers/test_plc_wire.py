@@ -119,3 +119,4 @@ async def test_line_noise_is_survived() -> None:
                 assert asyncio.get_running_loop().time() < deadline, drv.state
                 await asyncio.sleep(20 * MS)
             assert drv.state.last_error
+            assert drv.state.checksum_errors > 0 and drv.crc_errors > 0  # corrupt replies counted
