@@ -71,11 +71,17 @@ export async function decodeBinary(buffer) {
       o += 20;
       need(view, o, nbytes);
       if (t.w > MAX_TILE_EDGE || t.h > MAX_TILE_EDGE) throw new FrameError("tile too large");
-      t.cells = await inflate(new Uint8Array(buffer, o, nbytes), t.w * t.h);
+      t.data = new Uint8Array(buffer, o, nbytes);
       o += nbytes;
       tiles.push(t);
     }
     if (o !== view.byteLength) throw new FrameError("trailing bytes after the last tile");
+    // Inflate all tiles at once: one stream each, awaited together, not one after another.
+    const cells = await Promise.all(tiles.map((t) => inflate(t.data, t.w * t.h)));
+    tiles.forEach((t, i) => {
+      t.cells = cells[i];
+      delete t.data;
+    });
     return { type, ...g, tiles };
   }
   need(view, 4, 36);
