@@ -299,6 +299,11 @@ def load_npz(path: str | Path, config: GridConfig | None = None) -> OccupancyGri
             missing = {"logodds", "known", "meta"} - set(z.files)
             if missing:
                 raise MapFileError(f"{path}: missing arrays {sorted(missing)}")
+            # Check the declared sizes before inflating anything (zipfile enforces them).
+            for name in ("logodds", "known", "meta"):
+                size = z.zip.getinfo(f"{name}.npy").file_size
+                if size > 4 * MAX_PIXELS + 4096:
+                    raise MapFileError(f"{path}: array {name!r} of {size} bytes exceeds the limit")
             meta = json.loads(str(z["meta"]))
             logodds, known = z["logodds"], z["known"]
     except MapFileError:

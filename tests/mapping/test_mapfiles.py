@@ -396,3 +396,10 @@ def test_npz_loader_survives_corruption(tmp_path: Path) -> None:
         except MapFileError:
             continue
         assert grid.logodds.shape == (2 * 8, 3 * 8)
+
+
+def test_npz_size_limit_is_checked_before_inflating(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    mapfiles.save_npz(grid_of(np.zeros((100, 100), dtype=np.int8)), tmp_path / "g.npz")
+    monkeypatch.setattr(mapfiles, "MAX_PIXELS", 1000)
+    with pytest.raises(MapFileError, match="exceeds the limit"):
+        mapfiles.load_npz(tmp_path / "g.npz")
