@@ -150,6 +150,8 @@ def attitude_from_euler(euler: EulerDeg) -> CompassAttitude:
     ENU yaw counts from east, so north is ENU yaw 90 deg; NED is a z-down frame, so its yaw
     and pitch change sign; NWU already matches ours.
     """
+    if not all(math.isfinite(a) for a in (euler.roll_deg, euler.pitch_deg, euler.yaw_deg)):
+        raise ProtocolError(f"non-finite orientation {euler}")
     roll, pitch, yaw = (math.radians(a) for a in (euler.roll_deg, euler.pitch_deg, euler.yaw_deg))
     if euler.reference == "ENU":
         return CompassAttitude(wrap_rad(yaw - math.pi / 2.0), pitch, roll)

@@ -287,3 +287,27 @@ def test_a_single_bit_flip_loses_one_frame_and_is_counted(position: int, bit: in
             assert parser.checksum_errors + parser.too_long + parser.garbage_bytes > 0
         elif len(out) < total:
             assert parser.checksum_errors + parser.bad_lines + parser.garbage_bytes > 0
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=120), st.sampled_from([0x00000004, 0x00000005, 0x00000001, 0x00000105]))
+def test_random_payloads_raise_only_protocol_errors(payload: bytes, settings_word: int) -> None:
+    try:
+        euler = MtData2.decode(payload).euler()
+        if euler is not None:
+            att = attitude_from_euler(euler)
+            assert all(math.isfinite(a) for a in (att.yaw_rad, att.pitch_rad, att.roll_rad))
+    except ProtocolError:
+        pass
+    cfg = LegacyOutputConfig(settings=settings_word)
+    try:
+        att = attitude_from_euler(MtData.decode(payload, cfg).euler(cfg))
+        assert all(math.isfinite(a) for a in (att.yaw_rad, att.pitch_rad, att.roll_rad))
+    except ProtocolError:
+        pass
+
+
+def test_nan_orientation_is_rejected() -> None:
+    frame = mtdata2_euler(EulerDeg(float("nan"), 0.0, 0.0, "ENU")).encode()
+    with pytest.raises(ProtocolError, match="non-finite"):
+        attitude_from_euler(MtData2.decode(frame.data).euler())  # type: ignore[arg-type]
