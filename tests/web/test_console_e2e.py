@@ -523,6 +523,11 @@ def test_map_upload_takes_a_downloaded_zip_and_explains_a_bad_file(
             "document.getElementById('upload-status').textContent.startsWith('upload refused')"
         )
         assert len(page.text_content("#upload-status")) > len("upload refused: ")
+        page.click("#save-map")
+        page.wait_for_function(
+            "/^map (saved to|unchanged)/.test(document.getElementById('upload-status').textContent)",
+            timeout=WAIT_MS,
+        )
         page.set_input_files("#upload-file", str(good))
         page.click("#upload-form button")
         page.wait_for_function(
@@ -540,6 +545,12 @@ def test_3d_view_is_embedded_through_the_authenticated_proxy(
     page = open_console(browser, console, OPERATOR, errors)
     try:
         if page.request.get(f"{console.base}/viser/").status == 404:
+            page.click("#view3d summary")  # the panel says so instead of showing a 404 page
+            page.wait_for_function(
+                "document.getElementById('viser-status').textContent.includes('not available')",
+                timeout=WAIT_MS,
+            )
+            assert page.get_attribute("#viser", "src") is None
             pytest.skip("this server has no /viser/ proxy mounted")
         assert httpx.get(f"{console.base}/viser/", timeout=5).status_code in (401, 403)  # no session
         assert page.get_attribute("#viser", "src") is None  # not loaded until opened

@@ -50,7 +50,14 @@ export function installControls(send, { toast, onMapUploaded }) {
     b.addEventListener("click", () => send({ type: "Camera", n: Number(b.dataset.camera) }));
   }
   $("stair-mode").addEventListener("change", (ev) => send({ type: "StairMode", on: ev.target.checked }));
-  $("save-map").addEventListener("click", () => send({ type: "SaveMap" }));
+  $("save-map").addEventListener("click", async () => {
+    try {
+      const r = await api("POST", "/api/map/save");
+      $("upload-status").textContent = r.saved ? `map saved to ${r.path}` : "map unchanged since the last save";
+    } catch (err) {
+      $("upload-status").textContent = `not saved: ${err.message}`;
+    }
+  });
   $("record-toggle").addEventListener("click", (ev) => {
     send({ type: "Recording", action: ev.target.dataset.active === "1" ? "stop" : "start" });
   });
@@ -74,9 +81,15 @@ export function installControls(send, { toast, onMapUploaded }) {
     }
   });
   const viser = $("viser");
-  $("view3d").addEventListener("toggle", (ev) => {
+  $("view3d").addEventListener("toggle", async (ev) => {
     // Load the 3D view only when opened: it costs the robot CPU and bandwidth.
-    if (ev.target.open && !viser.src) viser.src = viser.dataset.src;
+    if (!ev.target.open || viser.src) return;
+    const res = await fetch(viser.dataset.src, { credentials: "same-origin" }).catch(() => null);
+    if (res && res.ok) {
+      viser.src = viser.dataset.src;
+    } else {
+      $("viser-status").textContent = `The 3D view is not available on this server (${res ? res.status : "no answer"}).`;
+    }
   });
 }
 
