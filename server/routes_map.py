@@ -14,11 +14,14 @@ import numpy as np
 from fastapi import APIRouter, Depends, File, HTTPException, Request, Response, UploadFile, status
 from pydantic import BaseModel
 
-from mapping.grid import OccupancyGrid, logit
-from server import mapexport
+from mapping import mapfiles
+from mapping.grid import OccupancyGrid
 from server.auth import Principal, check_origin, require_operator, require_user
-from server.persistence import Autosaver, GridData, encode_npz
+from server.persistence import Autosaver, npz_bytes
 from server.runtime import RobotRuntime
+
+#: Largest accepted upload (bytes).
+MAX_UPLOAD_BYTES = 32 * 1024 * 1024
 
 router = APIRouter(prefix="/api", tags=["map"])
 UserDep = Annotated[Principal, Depends(require_user)]
@@ -45,9 +48,26 @@ def _runtime(request: Request) -> RobotRuntime:
     return rt
 
 
-def _view(request: Request) -> tuple[np.ndarray, OccupancyGrid]:
+def _view(request: Request) -> OccupancyGrid:
+    """The map as the console shows it: the live grid with the revisions applied.
+
+    A new grid (raw log-odds kept where nothing was edited; edited cells as certain as the
+    grid allows, or unknown), so every file format written from it carries the edits.
+    """
     rt = _runtime(request)
-    return rt.hub.stream.occupancy(), rt.mapper.grid
+    live = rt.mapper.grid
+    shown = rt.hub.stream.occupancy()
+    logodds = np.array(live.logodds, dtype=np.float32, copy=True)
+    known = np.array(live.known_mask(), dtype=np.bool_, copy=True)
+    edited = shown != live.occupancy()
+    if edited.any():
+        cfg = live.config
+        p = np.clip(shown[edited].astype(np.float64) / 100.0, cfg.p_clamp_min, cfg.p_clamp_max)
+        logodds[edited] = np.log(p / (1.0 - p)).astype(np.float32)
+        known[edited] = shown[edited] >= 0
+    return OccupancyGrid.from_logodds(
+        logodds, known, live.resolution_m, live.origin_x_m, live.origin_y_m, live.config
+    )
 
 
 def _download(content: bytes, media: str, name: str) -> Response:
@@ -66,45 +86,36 @@ _BINARY: dict[int | str, dict[str, Any]] = {
 @router.get("/map.pgm", response_class=Response, responses=_BINARY, summary="Map image (PGM P5)")
 async def map_pgm(request: Request, user: UserDep) -> Response:
     del user
-    occ, g = _view(request)
-    return _download(mapexport.pgm_bytes(occ, g.resolution_m), "image/x-portable-graymap", "map.pgm")
+    pgm, _ = mapfiles.pgm_yaml_bytes(await asyncio.to_thread(_view, request), "map.pgm")
+    return _download(pgm, "image/x-portable-graymap", "map.pgm")
 
 
 @router.get("/map.yaml", response_class=Response, responses=_BINARY, summary="Map metadata (map_server YAML)")
 async def map_yaml(request: Request, user: UserDep) -> Response:
     del user
-    g = _runtime(request).mapper.grid
-    body = mapexport.yaml_bytes("map.pgm", g.resolution_m, g.origin_x_m, g.origin_y_m)
+    _, body = mapfiles.pgm_yaml_bytes(_runtime(request).mapper.grid, "map.pgm")
     return _download(body, "application/yaml", "map.yaml")
 
 
 @router.get("/map.png", response_class=Response, responses=_BINARY, summary="Map image (PNG)")
 async def map_png(request: Request, user: UserDep) -> Response:
     del user
-    occ, _ = _view(request)
-    return _download(await asyncio.to_thread(mapexport.png_bytes, occ), "image/png", "map.png")
+    grid = _view(request)
+    return _download(await asyncio.to_thread(mapfiles.png_bytes, grid), "image/png", "map.png")
 
 
 @router.get("/map.zip", response_class=Response, responses=_BINARY, summary="PGM + YAML in a zip")
 async def map_zip(request: Request, user: UserDep) -> Response:
     del user
-    occ, g = _view(request)
-    body = await asyncio.to_thread(mapexport.zip_bytes, occ, g.resolution_m, g.origin_x_m, g.origin_y_m)
-    return _download(body, "application/zip", "map.zip")
+    grid = _view(request)
+    return _download(await asyncio.to_thread(mapfiles.map_zip_bytes, grid), "application/zip", "map.zip")
 
 
 @router.get("/map.npz", response_class=Response, responses=_BINARY, summary="Raw log-odds (numpy npz)")
 async def map_npz(request: Request, user: UserDep) -> Response:
     del user
-    occ_view, g = _view(request)
-    data = GridData.of(g)
-    # Apply the revisions to the log-odds too: edited cells become certain (or unknown).
-    edited = occ_view != g.occupancy()
-    if edited.any():
-        p = np.clip(occ_view[edited].astype(np.float64) / 100.0, 0.03, 0.97)
-        data.logodds[edited] = np.vectorize(logit)(p).astype(np.float32)
-        data.known[edited] = occ_view[edited] >= 0
-    body = await asyncio.to_thread(encode_npz, data)
+    grid = _view(request)
+    body = await asyncio.to_thread(npz_bytes, grid)
     return _download(body, "application/octet-stream", "map.npz")
 
 
@@ -133,22 +144,14 @@ async def upload_map(
     request: Request, user: OperatorDep, file: Annotated[UploadFile, File(description="PGM+YAML zip")]
 ) -> MapOut:
     del user
-    payload = await file.read(mapexport.MAX_UPLOAD_BYTES + 1)
-    if len(payload) > mapexport.MAX_UPLOAD_BYTES:
-        raise HTTPException(
-            status.HTTP_413_CONTENT_TOO_LARGE, f"upload exceeds {mapexport.MAX_UPLOAD_BYTES} bytes"
-        )
-    try:
-        loaded = await asyncio.to_thread(mapexport.load_zip, payload)
-    except mapexport.MapFileError as exc:
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from exc
+    payload = await file.read(MAX_UPLOAD_BYTES + 1)
+    if len(payload) > MAX_UPLOAD_BYTES:
+        raise HTTPException(status.HTTP_413_CONTENT_TOO_LARGE, f"upload exceeds {MAX_UPLOAD_BYTES} bytes")
     rt = _runtime(request)
     try:
-        grid = OccupancyGrid.from_occupancy(
-            loaded.occupancy, loaded.resolution_m, loaded.origin_x_m, loaded.origin_y_m, rt.mapper.config.grid
-        )
-    except ValueError as exc:
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, f"map refused: {exc}") from exc
+        grid = await asyncio.to_thread(mapfiles.load_zip_bytes, payload, rt.mapper.config.grid)
+    except ValueError as exc:  # MapFileError, and a grid the config refuses
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from exc
     rt.replace_grid(grid)
     return await map_info(request, None)  # type: ignore[arg-type]
 

@@ -15,7 +15,8 @@ import pytest_asyncio
 import yaml
 from PIL import Image
 
-from server import mapexport
+from mapping import mapfiles
+from mapping.grid import OccupancyGrid
 from server.auth import COOKIE_NAME
 from tests.server.harness import OPERATOR, VIEWER, Running, running_server
 from tests.util import MS
@@ -158,8 +159,8 @@ async def test_map_downloads_match_the_streamed_map(server: Running) -> None:
         assert np.array_equal(np.asarray(png), want[::-1])
         z = zipfile.ZipFile(io.BytesIO((await c.get("/api/map.zip")).content))
         assert sorted(z.namelist()) == ["map.pgm", "map.yaml"]
-        loaded = mapexport.load_zip((await c.get("/api/map.zip")).content)
-        assert np.array_equal(loaded.occupancy == 100, occ >= 65)
+        loaded = mapfiles.load_zip_bytes((await c.get("/api/map.zip")).content).occupancy()
+        assert np.array_equal(loaded >= 65, occ >= 65)
         npz = np.load(io.BytesIO((await c.get("/api/map.npz")).content))
         assert npz["logodds"].shape == (g.height, g.width)
     server.runtime.sim.restore_laser()
@@ -175,11 +176,19 @@ async def test_downloads_include_revisions(server: Running) -> None:
     async with server.http(cookies={COOKIE_NAME: cookie}) as c:
         r = await c.post("/api/revisions", json={"shapes": [shape]})
         assert r.status_code == 201, r.text
-        loaded = mapexport.load_zip((await c.get("/api/map.zip")).content)
+        loaded = mapfiles.load_zip_bytes((await c.get("/api/map.zip")).content).occupancy()
+        npz = np.load(io.BytesIO((await c.get("/api/map.npz")).content))
     col, row = g.world_to_cell(x0 + 0.5, y0 + 0.5)  # type: ignore[misc]
-    assert loaded.occupancy[row, col] == 100
+    assert loaded[row, col] >= 65
+    assert npz["known"][row, col] and npz["logodds"][row, col] > 2.0
     assert server.runtime.hub.stream.occupancy()[row, col] == 100
     server.runtime.sim.restore_laser()
+
+
+_YAML = (
+    b"image: m.pgm\nresolution: 0.1\norigin: [0, 0, 0]\nnegate: 0\n"
+    b"occupied_thresh: 0.65\nfree_thresh: 0.196\n"
+)
 
 
 def _zip(files: dict[str, bytes]) -> bytes:
@@ -194,7 +203,7 @@ async def test_upload_a_known_map_and_continue_on_it(server: Running) -> None:
     occ = np.full((40, 60), -1, np.int8)
     occ[5:35, 5:55] = 0
     occ[5, 5:55] = 100
-    body = mapexport.zip_bytes(occ, 0.1, -3.0, -2.0)
+    body = mapfiles.map_zip_bytes(OccupancyGrid.from_occupancy(occ, 0.1, -3.0, -2.0))
     ws = await server.ws(await server.login(VIEWER))
     await ws.wait_type("MapSnapshot")
     n = len(ws.received)
@@ -213,11 +222,11 @@ async def test_upload_a_known_map_and_continue_on_it(server: Running) -> None:
     ("payload", "reason"),
     [
         (b"not a zip at all", "not a zip"),
-        (_zip({"a.pgm": b"P5\n1 1\n255\n\x00"}), "exactly one .yaml"),
-        (_zip({"m.yaml": b"image: m.pgm\nresolution: 0.1\norigin: [0, 0, 0]\n"}), "not in the zip"),
-        (_zip({"m.yaml": b"image: m.pgm\nresolution: -1\norigin: [0,0,0]\n", "m.pgm": b""}), "resolution"),
-        (_zip({"m.yaml": b"image: m.pgm\nresolution: 0.1\norigin: [0, 0]\n", "m.pgm": b""}), "origin"),
-        (_zip({"m.yaml": b"image: m.pgm\nresolution: 0.1\norigin: [0,0,0]\n", "m.pgm": b"garbage"}), "image"),
+        (_zip({"a.pgm": b"P5\n1 1\n255\n\x00"}), "expected one .yaml"),
+        (_zip({"m.yaml": _YAML.replace(b"0.1", b"-1"), "m.pgm": b""}), "resolution"),
+        (_zip({"m.yaml": _YAML.replace(b"[0, 0, 0]", b"[0, 0]"), "m.pgm": b""}), "origin"),
+        (_zip({"m.yaml": _YAML}), "missing"),
+        (_zip({"m.yaml": _YAML, "m.pgm": b"garbage"}), "m.pgm"),
         (_zip({"m.yaml": b": : :\n", "m.pgm": b""}), "YAML"),
     ],
 )

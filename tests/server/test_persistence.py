@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-import os
 import signal
 import subprocess
 import sys
@@ -17,10 +16,10 @@ import httpx
 import numpy as np
 import pytest
 
+from mapping import mapfiles
 from mapping.grid import GridConfig, OccupancyGrid
-from server import mapexport
 from server.auth import COOKIE_NAME
-from server.persistence import GridData, decode_npz, encode_npz, load_map, write_atomic
+from server.persistence import Autosaver, load_map, npz_bytes
 from tests.server.harness import OPERATOR, make_users
 from tests.util import MS, REPO_ROOT, free_port
 
@@ -32,26 +31,28 @@ def small_grid() -> OccupancyGrid:
     return OccupancyGrid.from_occupancy(occ, 0.1, -2.0, -1.5, GridConfig())
 
 
-def test_npz_round_trip_keeps_cells_and_geometry() -> None:
+def test_npz_bytes_round_trip_keeps_cells_and_geometry(tmp_path: Path) -> None:
     grid = small_grid()
-    back = decode_npz(encode_npz(GridData.of(grid)), GridConfig())
-    assert (back.width, back.height, back.resolution_m) == (50, 30, 0.1)
+    (tmp_path / "map.npz").write_bytes(npz_bytes(grid))
+    back = load_map(tmp_path / "map.npz", GridConfig())
+    assert back is not None and (back.width, back.height, back.resolution_m) == (50, 30, 0.1)
     assert (back.origin_x_m, back.origin_y_m) == (-2.0, -1.5)
     assert np.array_equal(back.occupancy(), grid.occupancy())
+    assert np.array_equal(back.logodds, grid.logodds)
 
 
-def test_interrupted_write_leaves_the_old_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    path = tmp_path / "map.npz"
-    write_atomic(path, b"old complete file")
-
-    def crash(src: object, dst: object) -> None:
-        raise OSError("disk pulled")
-
-    monkeypatch.setattr(os, "replace", crash)
-    with pytest.raises(OSError):
-        write_atomic(path, b"new")
-    assert path.read_bytes() == b"old complete file"
-    assert [p.name for p in tmp_path.iterdir()] == ["map.npz"]  # no temp file left
+async def test_autosaver_saves_changes_only(tmp_path: Path) -> None:
+    grid, version = small_grid(), [1]
+    saver = Autosaver(tmp_path / "map.npz", lambda: grid, lambda: version[0], 10.0)
+    assert await saver.save_now()
+    assert not await saver.save_now()  # unchanged: no write
+    version[0] = 2
+    assert await saver.save_now() and saver.saves == 2
+    assert sorted(os.listdir(tmp_path)) == ["map.npz"]  # no temp file left
+    saver.path = tmp_path / "missing-dir" / "map.npz"
+    version[0] = 3
+    assert not await saver.save_now()
+    assert saver.last_error is not None and "cannot save" in saver.last_error
 
 
 @pytest.mark.parametrize("payload", [b"", b"garbage", b"PK\x03\x04truncated zip"])
@@ -64,11 +65,12 @@ def test_corrupt_map_is_moved_aside_not_overwritten(tmp_path: Path, payload: byt
     assert not path.exists()
 
 
-def test_foreign_npz_is_refused(tmp_path: Path) -> None:
+def test_foreign_npz_is_moved_aside(tmp_path: Path) -> None:
     buf = io.BytesIO()
     np.savez(buf, logodds=np.zeros((2, 2), np.float32))
-    with pytest.raises(ValueError, match="not an amr-console"):
-        decode_npz(buf.getvalue(), GridConfig())
+    (tmp_path / "map.npz").write_bytes(buf.getvalue())
+    assert load_map(tmp_path / "map.npz", GridConfig()) is None
+    assert not (tmp_path / "map.npz").exists()
 
 
 def _wait_http(base: str, proc: subprocess.Popen[bytes], timeout_ms: float = 30000) -> None:
@@ -114,7 +116,8 @@ def test_kill_9_during_mapping_then_restart_resumes_the_autosaved_map(tmp_path: 
     try:
         _wait_http(base, proc)
         with _login(base) as c:
-            r = c.post("/api/map", files={"file": ("m.zip", mapexport.zip_bytes(occ, 0.1, -12.0, -10.0))})
+            body = mapfiles.map_zip_bytes(OccupancyGrid.from_occupancy(occ, 0.1, -12.0, -10.0))
+            r = c.post("/api/map", files={"file": ("m.zip", body)})
             assert r.status_code == 200, r.text
             uploaded_at = time.time()
             saved = state / "map.npz"
@@ -139,9 +142,9 @@ def test_kill_9_during_mapping_then_restart_resumes_the_autosaved_map(tmp_path: 
         with _login(base) as c:
             z = zipfile.ZipFile(io.BytesIO(c.get("/api/map.zip").content))
             assert sorted(z.namelist()) == ["map.pgm", "map.yaml"]
-            back = mapexport.load_zip(c.get("/api/map.zip").content)
-            assert back.occupancy.shape == (200, 240)
-            assert (back.occupancy[180:190, 10:30] == 100).all()
+            back = mapfiles.load_zip_bytes(c.get("/api/map.zip").content).occupancy()
+            assert back.shape == (200, 240)
+            assert (back[180:190, 10:30] >= 65).all()
             assert c.get("/api/status").json()["devices"]["laser"]["link"] == "connected"
     finally:
         proc.send_signal(signal.SIGTERM)
