@@ -288,6 +288,10 @@ class PlcDriver:
             if self._client is None and not await self.connect():
                 await self._backoff()
                 continue
+            # Let a late reply still in the port's buffer (from before a reopen) arrive now:
+            # pymodbus drops received bytes when it sends a request, but an RTU reply carries
+            # no transaction id, so one read after the request could be taken for its answer.
+            await asyncio.sleep(min(self.period_s, 0.05))
             next_tick = loop.time()
             while self._client is not None:
                 try:

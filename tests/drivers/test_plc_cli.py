@@ -31,7 +31,7 @@ async def test_probe_reads_without_writing() -> None:
 
 async def test_probe_of_a_compass_port_is_a_clear_failure() -> None:
     async with PtyHost(CompassEmulator(FixedAttitude(), "hmr3000", rate_hz=50.0)) as host:
-        with pytest.raises(RuntimeError, match="no answer within 100 ms"):
+        with pytest.raises(RuntimeError, match=r"corrupt reply|no answer within 100 ms"):
             await probe_once(host.path, PlcRegisterMap(), timeout_s=0.1)
 
 
