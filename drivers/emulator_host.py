@@ -26,7 +26,6 @@ host stops reading; the emulator itself never blocks.
 
 from __future__ import annotations
 
-import abc
 import asyncio
 import contextlib
 import os
@@ -36,94 +35,31 @@ import tty
 from collections.abc import Callable
 from pathlib import Path
 from types import TracebackType
-from typing import Protocol, runtime_checkable
 
-#: Longest wait between two ``poll`` calls when the emulator gives no deadline.
-DEFAULT_TICK_S = 0.005
-#: Default cap on bytes queued for a client that does not read.
-DEFAULT_MAX_PENDING = 1 << 20
+from drivers.host_core import (
+    DEFAULT_MAX_PENDING,
+    DEFAULT_TICK_S,
+    EmulatorProtocol,
+    HasDeadline,
+    HostBase,
+    Resettable,
+)
+from drivers.tcp_host import TcpHost
 
-
-class EmulatorProtocol(Protocol):
-    """A sans-I/O device emulator."""
-
-    def receive(self, data: bytes) -> bytes:
-        """Feed bytes the client sent; return the bytes the device answers (maybe b"")."""
-        ...
-
-    def poll(self, now_ns: int) -> bytes:
-        """Return bytes the device sends on its own at ``now_ns`` (b"" when nothing is due)."""
-        ...
-
-
-@runtime_checkable
-class HasDeadline(Protocol):
-    """Optional: emulators that know when ``poll`` next has something to send."""
-
-    def next_deadline_ns(self) -> int | None:
-        """Clock time of the next spontaneous output, or None when idle."""
-        ...
+__all__ = [
+    "DEFAULT_MAX_PENDING",
+    "DEFAULT_TICK_S",
+    "EmulatorProtocol",
+    "HasDeadline",
+    "PtyHost",
+    "Resettable",
+    "TcpHost",
+    "parse_listen",
+    "serve",
+]
 
 
-@runtime_checkable
-class Resettable(Protocol):
-    """Optional: emulators that model a power cycle on ``restore()``."""
-
-    def reset(self) -> None:
-        """Return to the power-up state."""
-        ...
-
-
-class _HostBase(abc.ABC):
-    """The poll loop shared by both hosts."""
-
-    def __init__(self, emulator: EmulatorProtocol, clock: Callable[[], int], tick_s: float) -> None:
-        self.emulator = emulator
-        self._clock = clock
-        self._tick_s = tick_s
-        self._waiter: asyncio.Future[None] | None = None
-        self._task: asyncio.Task[None] | None = None
-        self.dropped_bytes = 0
-
-    def _timeout_s(self) -> float:
-        if isinstance(self.emulator, HasDeadline):
-            deadline = self.emulator.next_deadline_ns()
-            if deadline is not None:
-                return max(0.0, min(self._tick_s, (deadline - self._clock()) / 1e9))
-        return self._tick_s
-
-    @abc.abstractmethod
-    def _broadcast(self, data: bytes) -> None:
-        """Send spontaneous output to whoever is connected."""
-
-    def _wake(self) -> None:
-        waiter = self._waiter
-        if waiter is not None and not waiter.done():
-            waiter.set_result(None)
-
-    async def run(self) -> None:
-        """Serve until cancelled: call ``poll`` on time and send its output."""
-        loop = asyncio.get_running_loop()
-        while True:
-            # A bare future + call_later rather than wait_for(Event.wait()): cheaper per tick,
-            # and cancelling it never waits on an inner task.
-            self._waiter = loop.create_future()
-            timer = loop.call_later(self._timeout_s(), self._wake)
-            try:
-                await self._waiter
-            finally:
-                timer.cancel()
-                self._waiter = None
-            out = self.emulator.poll(self._clock())
-            if out:
-                self._broadcast(out)
-
-    def _reset_emulator(self) -> None:
-        if isinstance(self.emulator, Resettable):
-            self.emulator.reset()
-
-
-class PtyHost(_HostBase):
+class PtyHost(HostBase):
     """Serve an emulator on a pseudo-terminal; clients open :attr:`path`.
 
     Args:
@@ -274,134 +210,6 @@ class PtyHost(_HostBase):
         if self._link is not None:
             with contextlib.suppress(FileNotFoundError):
                 self._link.unlink()
-
-
-class TcpHost(_HostBase):
-    """Serve an emulator on a TCP listener; clients connect to :attr:`url`.
-
-    Call ``await start()`` (or use ``async with``) before reading ``url``.
-    """
-
-    def __init__(
-        self,
-        emulator: EmulatorProtocol,
-        clock: Callable[[], int] = time.monotonic_ns,
-        host: str = "127.0.0.1",
-        port: int = 0,
-        max_pending_bytes: int = DEFAULT_MAX_PENDING,
-        tick_s: float = DEFAULT_TICK_S,
-    ) -> None:
-        super().__init__(emulator, clock, tick_s)
-        self.host = host
-        self.port = port
-        self._max_pending = max_pending_bytes
-        self._server: asyncio.Server | None = None
-        self._clients: set[asyncio.StreamWriter] = set()
-        self._handlers: set[asyncio.Task[None]] = set()
-        self._restarting: asyncio.Task[None] | None = None
-
-    @property
-    def url(self) -> str:
-        """``socket://HOST:PORT`` (the real port once started)."""
-        return f"socket://{self.host}:{self.port}"
-
-    @property
-    def connected(self) -> bool:
-        """False between ``drop()`` and ``restore()``."""
-        return self._server is not None
-
-    @property
-    def client_count(self) -> int:
-        """Number of connected clients."""
-        return len(self._clients)
-
-    async def start(self) -> None:
-        """Start listening (binds the port; idempotent)."""
-        if self._server is not None:
-            return
-        self._server = await asyncio.start_server(self._serve_client, self.host, self.port)
-        self.port = int(self._server.sockets[0].getsockname()[1])
-
-    async def _serve_client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        task = asyncio.current_task()
-        if task is not None:
-            self._handlers.add(task)
-        self._clients.add(writer)
-        try:
-            while True:
-                data = await reader.read(65536)
-                if not data:
-                    break
-                reply = self.emulator.receive(data)
-                if reply:
-                    self._send(writer, reply)
-                self._wake()
-        except OSError:
-            pass  # client reset the connection: same as a clean close for a device
-        finally:
-            self._clients.discard(writer)
-            writer.close()
-            if task is not None:
-                self._handlers.discard(task)
-
-    def _send(self, writer: asyncio.StreamWriter, data: bytes) -> None:
-        transport = writer.transport
-        room = self._max_pending - transport.get_write_buffer_size()
-        if len(data) > room:
-            self.dropped_bytes += len(data) - max(room, 0)
-            data = data[: max(room, 0)]
-        if data and not transport.is_closing():
-            writer.write(data)
-
-    def _broadcast(self, data: bytes) -> None:
-        for writer in list(self._clients):
-            self._send(writer, data)
-
-    def _disconnect_all(self) -> None:
-        for writer in list(self._clients):
-            writer.transport.abort()
-        self._clients.clear()
-        for task in list(self._handlers):
-            task.cancel()
-
-    def drop(self) -> None:
-        """Close every connection and stop listening (a device that lost power)."""
-        self._disconnect_all()
-        if self._server is not None:
-            self._server.close()
-            self._server = None
-
-    def restore(self) -> None:
-        """Listen again on the same port (power-cycling the emulator)."""
-        if self._server is not None:
-            return
-        self._reset_emulator()
-        # Keep a reference: the loop holds tasks only weakly.
-        self._restarting = asyncio.get_running_loop().create_task(self.start())
-
-    async def __aenter__(self) -> TcpHost:
-        await self.start()
-        self._task = asyncio.create_task(self.run())
-        return self
-
-    async def __aexit__(
-        self, et: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        await self.close()
-
-    async def close(self) -> None:
-        """Stop serving and close every connection."""
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-            self._task = None
-        server = self._server
-        self.drop()
-        if server is not None:
-            await server.wait_closed()
-        if self._handlers:
-            await asyncio.gather(*self._handlers, return_exceptions=True)
 
 
 def parse_listen(listen: str) -> tuple[str, int]:
