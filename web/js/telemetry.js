@@ -89,7 +89,11 @@ export function renderDevices(msg) {
     link.textContent = st.link;
     link.className = `link-${st.link}`;
     tr.insertCell().textContent = `${fmt(st.message_rate_hz, 1)} Hz`;
-    tr.insertCell().textContent = st.last_error ?? "";
+    const err = tr.insertCell();
+    const text = st.last_error ?? "";
+    err.textContent = text.length > 48 ? `${text.slice(0, 47)}…` : text;
+    err.title = text; // the whole message on hover
+    err.className = "muted";
     tr.dataset.device = name;
     tr.dataset.link = st.link;
   }
