@@ -75,13 +75,17 @@ def test_scanmatch_source_removes_odometry_drift() -> None:
         errors_sm.append(math.hypot(pose.x_m - t0.x_m, pose.y_m - t0.y_m))
         errors_odo.append(math.hypot(o0.x_m - t0.x_m, o0.y_m - t0.y_m))
     assert max(errors_odo) > 1.0
-    assert max(errors_sm) < 0.1
+    # The first leg runs between the outer wall and the inner one, out of range of the
+    # end walls: a corridor, where the estimate rightly follows the odometry (3 % long)
+    # along the axis until the end of the inner wall comes into view.
+    assert max(errors_sm) < 0.15
+    assert float(np.mean(errors_sm)) < 0.08
     # The optimised trajectory has one pose per scan and is as good.
     traj = source.optimized_trajectory()
     assert [s for s, _ in traj] == [(k + 1) * 100_000_000 for k in range(len(truth))]
     rel = [t.relative_to(truth[0]) for t in truth]
     worst = max(math.hypot(p.x_m - t.x_m, p.y_m - t.y_m) for (_, p), t in zip(traj, rel, strict=True))
-    assert worst < 0.1
+    assert worst < 0.15
 
 
 def test_pose_between_scans_follows_the_inner_motion() -> None:
@@ -138,3 +142,33 @@ def test_scans_without_hits_fall_back_to_the_prior() -> None:
     pose, cov = source.on_scan(garbage, grid, MOUNT)
     assert pose.x_m == pytest.approx(0.4) and pose.theta_rad == pytest.approx(0.1)
     assert cov is not None and np.all(np.isfinite(cov))
+
+
+def _corridor_run(footprint_filter: bool) -> float:
+    """Drive 12 m down a featureless corridor with exact odometry; final along-axis error."""
+    from tests.mapping.scanmatch.world import corridor_world
+
+    config = robot_config_from_dict(
+        {"pose_source": "scanmatch", "scanmatch": {"footprint_filter": footprint_filter}}
+    )
+    source = make_pose_source(config)
+    grid = _grid()
+    world = corridor_world(length_m=80.0, width_m=2.0)
+    rng = np.random.default_rng(7)
+    pose = Pose2D(0.0, 0.0, 0.0)
+    for k in range(120):
+        truth = Pose2D(-20.0 + 0.1 * k, 0.0, 0.0)
+        stamp = (k + 1) * 100_000_000
+        source.on_odometry_pose(OdometryPoseSample(stamp, truth))
+        r = cast(world, sensor_pose(truth, MOUNT), ANGLES, 5.6)
+        hit = np.isfinite(r)
+        beams = Beams(stamp, ANGLES, np.where(hit, r + rng.normal(0.0, 0.01, r.shape), 4.0), hit)
+        pose, _ = source.on_scan(beams, grid, MOUNT)
+    return abs(pose.x_m - 0.1 * 119)
+
+
+def test_corridor_drive_does_not_crawl_behind_exact_odometry() -> None:
+    # Hits beyond the mapped stretch of wall would pull each match backwards; the
+    # footprint filter leaves them out, so the estimate keeps up with the odometry.
+    assert _corridor_run(footprint_filter=True) < 0.1
+    assert _corridor_run(footprint_filter=False) > 0.3

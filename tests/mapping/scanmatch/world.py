@@ -43,7 +43,7 @@ def cast(segments: Segments, pose: Pose2D, angles_rad: FloatArray, max_range_m: 
     ex, ey = x1 - x0, y1 - y0
     wx, wy = x0 - pose.x_m, y0 - pose.y_m
     den = dx * ey - dy * ex
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         t = (wx * ey - wy * ex) / den
         u = (wx * dy - wy * dx) / den
     ok = (np.abs(den) > 1e-12) & (t > 0) & (u >= 0) & (u <= 1)
