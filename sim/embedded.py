@@ -84,6 +84,11 @@ class SimFaults:
         self._plc.resume()
         self.plc_stalled = False
 
+    @property
+    def plc_emulator(self) -> Any:
+        """The running ``drivers.plc_emulator.PlcEmulator`` (its registers, ``commands()``)."""
+        return self._plc
+
     def active(self) -> list[str]:
         """Names of the faults in force: ``laser_dropped``, ``compass_dropped``, ``plc_stalled``."""
         out = []

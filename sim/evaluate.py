@@ -19,12 +19,15 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from mapping.config import RobotConfig
 from mapping.mapper import Mapper
+from mapping.types import Pose2D
+from sim import scoring
 from sim.links import SensorLinks
 from sim.route import CORRIDOR_OFFICE_ROUTE, FollowerParams, RouteFollower
-from sim.scoring import SeenWalls, map_scores
+from sim.scoring import SeenWalls
 from sim.simulation import SimConfig, Simulation
 
 LASER_PERIOD_NS = 100_000_000
@@ -198,7 +201,7 @@ def run_eval(
             if on_event:
                 on_event("scan", scan)
     mappers = {r.name: r.mapper for r in runs}
-    precision, recall = map_scores(mappers[map_source].grid, sim.world, seen.points(), start_inv)
+    precision, recall = scoring.map_scores(mappers[map_source].grid, sim.world, seen.points(), start_inv)
     ate = {
         SOURCE_LABELS.get(r.name, r.name): math.sqrt(float(np.mean(r.sq_err))) if r.sq_err else math.nan
         for r in runs
@@ -217,3 +220,12 @@ def run_eval(
         seed=config.seed,
     )
     return result, mappers
+
+
+def map_scores(
+    mapper: Mapper, sim: Simulation, seen_world: npt.NDArray[np.float64], start_inv: Pose2D
+) -> tuple[float, float]:
+    """(precision, recall) of a mapper's grid against a simulation's world: the form of
+    ``sim.scoring.map_scores`` for a ``Mapper`` and a ``Simulation`` (``start_inv`` is
+    T_map_world)."""
+    return scoring.map_scores(mapper.grid, sim.world, seen_world, start_inv)
