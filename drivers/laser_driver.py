@@ -39,6 +39,7 @@ from drivers.laser_messages import (
     TimeReply,
     VersionInfo,
 )
+from drivers.laser_time import TimestampMapper
 from drivers.scip_kernel import warm_up
 from drivers.state import DeviceState, LinkState
 from drivers.transport import Transport, open_transport, parse_url
@@ -66,28 +67,6 @@ class _NullListener(LaserListener):
 
 class _Silent(DeviceTimeout):
     """No SCIP reply at start-up: possibly a wrong line speed."""
-
-
-class TimestampMapper:
-    """Unwraps the 24-bit device timer and maps it to host ns (see the module docstring)."""
-
-    def __init__(self, window: int = 50) -> None:
-        self._offsets: deque[int] = deque(maxlen=window)
-        self._last_ms: int | None = None
-        self._wraps = 0
-
-    def reset(self) -> None:
-        self._offsets.clear()
-        self._last_ms = None
-        self._wraps = 0
-
-    def map(self, device_ms: int, received_ns: int, latency_ns: int = 0) -> int:
-        if self._last_ms is not None and device_ms < self._last_ms - _WRAP_MS // 2:
-            self._wraps += 1
-        self._last_ms = device_ms
-        device_ns = (self._wraps * _WRAP_MS + device_ms) * 1_000_000
-        self._offsets.append(received_ns - latency_ns - device_ns)
-        return device_ns + min(self._offsets)
 
 
 class LaserDriver:
