@@ -1,13 +1,14 @@
 """Regression guard on real data: the first 2000 scans of the Freiburg Intel log.
 
-Bound measured once, 2026-12-12, at commit 002702a, on the shared 2-core machine:
-``run_source(intel.sort.bag, max_scans=2000)`` (the ``scanmatch`` source with default
-settings, ``freiburg`` preset, events ordered as ``replay`` orders them), scored with
-``mapping.evaluate.evaluate_relations`` on the optimised trajectory: 246 relations fall
-inside the slice (some of them loop relations); mean absolute translational error
-0.0229 m, rotational 0.251 deg. The raw odometry on the same slice scores 0.220 m and
-3.99 deg. The bounds leave about 25 % headroom for numerical noise; a real regression
-(a broken loop closure or matcher) costs far more.
+How the bound was measured (2026-12-12, commit 002702a, the shared 2-core machine):
+``run_source(intel.sort.bag, max_scans=2000)``, i.e. the ``scanmatch`` source with
+default settings and the ``freiburg`` preset, events ordered as ``replay`` orders them,
+scored with ``mapping.evaluate.evaluate_relations`` on the optimised trajectory. 246
+relations fall inside the slice (some are loop relations). Mean absolute translational
+error 0.0229 m, rotational 0.251 deg; re-checked at a6f818f: 0.0231 m, 0.238 deg. Raw
+odometry on the same slice scores 0.220 m and 3.99 deg. The bounds leave about 25 %
+headroom for numerical noise; a real regression (a broken loop closure or matcher)
+costs far more.
 """
 
 from __future__ import annotations
