@@ -372,3 +372,44 @@ def test_any_line_width_up_to_64_decodes(values: list[int], line_chars: int, wid
     block = _frame_with_width(encode_values(v, width), line_chars)
     assert np.array_equal(decode_block(block, width), v)
     assert np.array_equal(decode_values(unframe_block(block), width), v)
+
+
+@pytest.mark.parametrize(
+    ("command", "wire"),
+    [
+        (Command("VV"), b"VV\n"),
+        (Command("PP"), b"PP\n"),
+        (Command("II"), b"II\n"),
+        (Command("BM"), b"BM\n"),
+        (Command("QT"), b"QT\n"),
+        (Command("RS"), b"RS\n"),
+        (Command("TM", "0"), b"TM0\n"),
+        (Command("TM", "1", tag="a"), b"TM1;a\n"),
+        (Command("TM", "2"), b"TM2\n"),
+        (Command("SS", "115200"), b"SS115200\n"),
+        (Command("CR", "00"), b"CR00\n"),
+        (Command("HS", "1"), b"HS1\n"),
+        (Command("SCIP2.0"), b"SCIP2.0\n"),
+        (ScanCommand("GD"), b"GD0044072501\n"),
+        (ScanCommand("GS", 0, 768, 0), b"GS0000076800\n"),
+        (ScanCommand("MD", 44, 725, 1, 0, 0), b"MD0044072501000\n"),  # urg_library's request
+        (ScanCommand("MS", 100, 200, 3, 9, 99, tag="x"), b"MS0100020003999;x\n"),
+    ],
+)
+def test_command_golden_bytes(command: Command | ScanCommand, wire: bytes) -> None:
+    assert command.encode() == wire
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        ScanCommand("GE"),
+        ScanCommand("GD", 100, 50),
+        ScanCommand("GD", 0, 769),
+        ScanCommand("MD", cluster=100),
+        ScanCommand("MD", interval=10),
+    ],
+)
+def test_scan_command_limits(bad: ScanCommand) -> None:
+    with pytest.raises(ValueError, match=r"scan command|steps|cluster"):
+        bad.encode()
