@@ -128,6 +128,7 @@ class LaserDriver:
         self.status: SensorStatus | None = None
         self.scans = 0
         self.gaps = 0  # MD scans missing according to the device timer
+        self.stale_scans = 0  # scans not of our window or before start-up finished
         self.reconnects = 0
         self._link = LinkState.STOPPED
         self._last_error: str | None = None
@@ -362,7 +363,11 @@ class LaserDriver:
 
     def _dispatch(self, reply: ScipReply) -> None:
         if isinstance(reply, ScanReply):
-            self._deliver(reply)
+            if self._wanted(reply):
+                self._deliver(reply)
+            else:
+                # e.g. MD data another client left running, arriving before our QT stops it
+                self.stale_scans += 1
             name = reply.command
         elif isinstance(reply, StatusReply):
             name = reply.command
@@ -390,6 +395,15 @@ class LaserDriver:
         is_stream_data = isinstance(reply, ScanReply) and reply.command[0] == "M"
         if waiting is not None and waiting[0] == name and not waiting[1].done() and not is_stream_data:
             waiting[1].set_result(reply)
+
+    def _wanted(self, scan: ScanReply) -> bool:
+        c = self.scan_command
+        return (
+            self._link == LinkState.CONNECTED
+            and scan.command == c.name
+            and (scan.first_step, scan.last_step, max(scan.cluster, 1))
+            == (c.first_step, c.last_step, max(c.cluster, 1))
+        )
 
     def _deliver(self, scan: ScanReply) -> None:
         now = self._clock()

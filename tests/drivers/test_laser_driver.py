@@ -291,3 +291,16 @@ async def test_a_silent_port_is_reported_as_such() -> None:
         await got.until(lambda: LinkState.FAULTED in got.links())
     fault = next(s for s in got.states if s.link == LinkState.FAULTED)
     assert "no reply to QT" in (fault.last_error or "")
+
+
+def test_scans_of_another_window_or_before_start_up_are_not_delivered() -> None:
+    from drivers.laser_messages import ScanReply
+
+    got = Collector()
+    driver = LaserDriver("/dev/null", got, mode="GD", cluster=3)
+    ours = ScanReply("GD", 44, 725, 3, 0, 5, np.zeros(228, dtype=np.uint32))
+    driver._dispatch(ours)  # still connecting: a leftover from a previous client
+    driver._link = LinkState.CONNECTED
+    driver._dispatch(ScanReply("MD", 0, 768, 1, 0, 6, np.zeros(769, dtype=np.uint32)))
+    driver._dispatch(ours)
+    assert len(got.scans) == 1 and driver.stale_scans == 2
