@@ -103,7 +103,21 @@ class CompassDecoder:
         self.last_error = self.xsens.last_error or self.last_error
         return out
 
+    def _learn_output_config(self, frame: XsensFrame) -> None:
+        """Adopt the OutputMode/OutputSettings a legacy MTi reports (answers to requests)."""
+        cfg = self.legacy_config
+        if frame.mid == Mid.OUTPUT_MODE_ACK and len(frame.data) == 2:
+            new = LegacyOutputConfig(int.from_bytes(frame.data, "big"), cfg.settings)
+        elif frame.mid == Mid.OUTPUT_SETTINGS_ACK and len(frame.data) == 4:
+            new = LegacyOutputConfig(cfg.mode, int.from_bytes(frame.data, "big"))
+        else:
+            return
+        new.check()  # ProtocolError: the device is set up in a way we cannot decode
+        self.legacy_config = new
+
     def _xsens_attitude(self, frame: XsensFrame) -> CompassAttitude | None:
+        if self.fmt == "xsens-mtdata":
+            self._learn_output_config(frame)
         if frame.mid == Mid.MT_DATA and self.fmt == "xsens-mtdata":
             return attitude_from_euler(
                 MtData.decode(frame.data, self.legacy_config).euler(self.legacy_config)
@@ -126,7 +140,9 @@ class CompassDriver:
         fmt: ``nmea``, ``hmr3000``, ``xsens-mtdata`` or ``xsens-mtdata2``.
         listener: receives ``on_compass`` and ``on_state``.
         clock: ns clock for host stamps and health.
-        legacy_config: OutputMode/Settings of a legacy MTi (``xsens-mtdata``).
+        legacy_config: OutputMode/Settings of a legacy MTi (``xsens-mtdata``); None asks
+            the device at every connect (ReqOutputMode/ReqOutputSettings) and starts
+            from Euler + sample counter until it answers.
         stale_after_s: no attitude for this long marks the link faulted (it recovers by
             itself when frames come back).
         backoff_min_s, backoff_max_s: reconnect delay range (doubling).
@@ -245,6 +261,10 @@ class CompassDriver:
         Xsens: GoToMeasurement; HMR3000: one ``$PTNT,HPR`` query. Both are harmless to a
         device that is already streaming. Plain NMEA compasses have no query.
         """
+        if self.fmt == "xsens-mtdata" and self.legacy_config is None:
+            # The legacy MTData layout depends on the device's settings: ask for them.
+            for mid in (Mid.GO_TO_CONFIG, Mid.OUTPUT_MODE, Mid.OUTPUT_SETTINGS):
+                await transport.write(XsensFrame(mid).encode())
         if self.fmt.startswith("xsens"):
             await transport.write(XsensFrame(Mid.GO_TO_MEASUREMENT).encode())
         elif self.fmt == "hmr3000":

@@ -35,9 +35,16 @@ from drivers.compass_xsens import (
     Reference,
     XsensFrame,
     XsensParser,
+    encode_reals,
     euler_from_attitude,
 )
-from drivers.compass_xsens_data import LegacyOutputConfig, MtData, mtdata2_euler
+from drivers.compass_xsens_data import (
+    MODE_TEMPERATURE,
+    SETTINGS_SAMPLE_COUNTER,
+    LegacyOutputConfig,
+    MtData,
+    mtdata2_euler,
+)
 from drivers.errors import ProtocolError
 
 #: Identity the emulated Xsens reports (an MTi-series id) and its firmware 2.8.1.
@@ -159,9 +166,17 @@ class CompassEmulator:
         if self.fmt == "hmr3000":
             return self._hpr(yaw, pitch, roll)
         if self.fmt == "xsens-mtdata":
-            e = euler_from_attitude(yaw, pitch, roll, self.legacy_config.reference)
-            msg = MtData((e.roll_deg, e.pitch_deg, e.yaw_deg), self.counter)
-            return msg.encode(self.legacy_config).encode()
+            cfg = self.legacy_config
+            e = euler_from_attitude(yaw, pitch, roll, cfg.reference)
+            before, _, after = cfg.layout()
+            # Fields other than orientation: 25 degC when temperature is on, zeros otherwise.
+            prefix = bytearray(before)
+            if cfg.mode & MODE_TEMPERATURE:
+                prefix[:4] = encode_reals((25.0,), cfg.number_format)
+            counter_bytes = 2 if cfg.settings & 0x3 == SETTINGS_SAMPLE_COUNTER else 0
+            suffix = bytes(after - counter_bytes)
+            msg = MtData((e.roll_deg, e.pitch_deg, e.yaw_deg), self.counter, bytes(prefix), suffix)
+            return msg.encode(cfg).encode()
         e = euler_from_attitude(yaw, pitch, roll, self.reference)
         return mtdata2_euler(e, self.counter).encode().encode()
 

@@ -195,6 +195,18 @@ async def test_driver_wakes_a_device_that_stopped_streaming(fmt: CompassFormat) 
             assert drv.state.link == LinkState.CONNECTED
 
 
+async def test_driver_learns_the_legacy_output_configuration() -> None:
+    # temperature + Euler, no sample counter, NED reference: nothing like the default layout
+    cfg = LegacyOutputConfig(mode=0x0001 | 0x0004, settings=0x80000004)
+    emulator = CompassEmulator(FixedAttitude(*ATT), "xsens-mtdata", rate_hz=50.0, legacy_config=cfg)
+    rec = Recorder()
+    async with PtyHost(emulator) as host, CompassDriver(host.path, "xsens-mtdata", rec) as drv:
+        await rec.wait_for(lambda: len(rec.msgs) >= 5)
+        assert drv.decoder.legacy_config == cfg
+    for m in rec.msgs:
+        assert (m.yaw_rad, m.pitch_rad, m.roll_rad) == pytest.approx(ATT, abs=1e-6)
+
+
 def test_hmr3000_answers_queries() -> None:
     emu = CompassEmulator(FixedAttitude(-math.pi / 2, 0.0, 0.0), "hmr3000")  # facing east
     p = NmeaCompassParser()
