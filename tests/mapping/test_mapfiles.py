@@ -58,7 +58,7 @@ def nav2_load(yaml_path: Path) -> tuple[np.ndarray, float, tuple[float, float, f
     channels = [rgb[..., 0], rgb[..., 1], rgb[..., 2]]
     if img.mode in ("LA", "RGBA"):
         channels.append(np.asarray(img.getchannel("A"), dtype=np.float64))
-    shade = sum(channels) / len(channels) / 255.0
+    shade = np.add.reduce(channels) / len(channels) / 255.0
     occ = shade if int(doc["negate"]) else 1.0 - shade
     h, w = shade.shape
     data = np.full(w * h, -1, dtype=np.int8)

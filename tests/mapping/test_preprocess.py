@@ -13,13 +13,13 @@ from hypothesis import strategies as st
 from mapping import bench
 from mapping.grid import GridConfig, OccupancyGrid
 from mapping.preprocess import PreprocessConfig, preprocess_scan, preprocess_urg, urg_steps_to_angles
-from mapping.types import RangeScan
+from mapping.types import Beams, RangeScan
 
 STEP_RAD = 2 * math.pi / 1024
 RAW = PreprocessConfig(noise_rules=False)
 
 
-def urg(values: list[int], cfg: PreprocessConfig = RAW, first_step: int = 384, cluster: int = 1):  # type: ignore[no-untyped-def]
+def urg(values: list[int], cfg: PreprocessConfig = RAW, first_step: int = 384, cluster: int = 1) -> Beams:
     return preprocess_urg(np.array(values), first_step, cluster, 7, cfg)
 
 
