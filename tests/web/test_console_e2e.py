@@ -8,6 +8,7 @@ tests run in file order and each leaves the robot stopped, e-stop clear and the 
 from __future__ import annotations
 
 import io
+import json
 import os
 import re
 import subprocess
@@ -20,7 +21,10 @@ from typing import Any
 
 import httpx
 import pytest
+from websockets.sync.client import connect
+from websockets.typing import Origin
 
+from server.auth import COOKIE_NAME
 from tests.util import MS, REPO_ROOT, free_port
 
 pytestmark = pytest.mark.browser
@@ -96,8 +100,24 @@ def console(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Console]:
 
 
 @pytest.fixture
-def errors() -> list[str]:
-    return []
+def errors(console: Console) -> Iterator[list[str]]:
+    """Page errors of the test; afterwards, a latched e-stop left by a failed test is reset
+    so the next test starts from a clear robot."""
+    found: list[str] = []
+    yield found
+    reset_estop(console)
+
+
+def reset_estop(console: Console) -> None:
+    """Reset a latched e-stop over the websocket, as an operator (no-op when clear)."""
+    with httpx.Client(base_url=console.base, headers={"Origin": console.base}, timeout=5) as c:
+        c.post("/api/login", json={"username": OPERATOR[0], "password": OPERATOR[1]})
+        if not c.get("/api/status").json().get("estop"):
+            return
+        cookie = c.cookies.get(COOKIE_NAME)
+    headers = {"Cookie": f"{COOKIE_NAME}={cookie}"}
+    with connect(f"ws{console.base[4:]}/ws", origin=Origin(console.base), additional_headers=headers) as ws:
+        ws.send(json.dumps({"type": "EStopReset"}))
 
 
 def open_console(
