@@ -158,6 +158,8 @@ class PlcEmulator:
         self.nmea_text = nmea_text
         self.absent_units: set[int] = set()
         self.steps = 0
+        #: why the last model output could not be written, or None
+        self.last_error: str | None = None
         self._commands = PlcCommands()
         self._telemetry: PlcTelemetry | None = None
         self._server: Any = None
@@ -358,5 +360,11 @@ class PlcEmulator:
             except ValueError:
                 continue  # a junk register value: keep the previous commands
             telemetry = self.model.step(self._gate(self._commands), dt_s)
-            await self._write_telemetry(telemetry)
+            try:
+                await self._write_telemetry(telemetry)
+            except ValueError as exc:
+                # The model produced something the registers cannot carry (e.g. a speed
+                # beyond 32.767 m/s): keep serving the last good values and say why.
+                self.last_error = f"telemetry not written: {exc}"
+                continue
             self.steps += 1

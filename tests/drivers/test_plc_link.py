@@ -6,6 +6,7 @@ import asyncio
 import itertools
 import math
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -14,7 +15,7 @@ from drivers.gps import GpsFix
 from drivers.infrared import counts_to_reading
 from drivers.plc_driver import PlcDriver, PlcListener
 from drivers.plc_emulator import IntegratingModel, PlcEmulator
-from drivers.plc_messages import PlcStatus, PlcTelemetry
+from drivers.plc_messages import PlcCommands, PlcStatus, PlcTelemetry
 from drivers.plc_registers import PlcRegisterMap, RegisterRef, register_map_from_dict
 from drivers.state import DeviceState, LinkState
 from tests.util import MS
@@ -284,3 +285,20 @@ def test_driver_refuses_impossible_commands() -> None:
     with pytest.raises(ValueError, match="jog"):
         drv.set_arms(None, None, 2, 0)
     assert drv.commands.left_speed_mps == 0.0
+
+
+async def test_model_output_the_registers_cannot_carry_is_reported() -> None:
+    rmap = PlcRegisterMap()
+
+    class Runaway(IntegratingModel):
+        def step(self, commands: PlcCommands, dt_s: float) -> PlcTelemetry:
+            t = super().step(commands, dt_s)
+            return replace(t, left_speed_mps=40.0) if dt_s > 0 else t  # the first write is at dt 0
+
+    emu = PlcEmulator(rmap, Runaway())
+    async with emu:
+        rec = Recorder()
+        async with PlcDriver(emu.url, rmap, rec, poll_hz=50.0):
+            await rec.wait_for(lambda: emu.last_error is not None and len(rec.telemetry) >= 3)
+    assert "left_speed_mm_s" in (emu.last_error or "")
+    assert all(t.left_speed_mps == 0.0 for t in rec.telemetry)  # the last good values stay
