@@ -1,8 +1,9 @@
 """``amr-console bench`` section ``laser``: decode throughput and the driver over a pty.
 
 * ``laser_decode_replies_per_s``: full 682-step GD replies (3-char, 2134 bytes) through
-  :class:`~drivers.laser_codec.ScipParser`, median of several timed batches;
-  ``laser_decode_md_replies_per_s`` the same for MD data replies.
+  :class:`~drivers.laser_codec.ScipParser` per CPU second, median of several batches;
+  ``laser_decode_md_replies_per_s`` the same for MD data replies; ``*_per_wall_s`` the
+  same per wall-clock second (lower on a loaded machine).
 * ``laser_pty_*``: the emulator runs in a child process (``amr-console emulate laser
   --pty``) streaming MD at 10 Hz; the driver runs here, so this process's CPU time is the
   driver's. 60 s, or ~3 s when ``quick``. Lost scans are counted from the device timer.
@@ -28,17 +29,24 @@ from drivers.laser_messages import LaserScanMsg
 _REPO = Path(__file__).resolve().parent.parent
 
 
-def _decode_rate(reply: bytes, batch: int, repeats: int) -> float:
+def _decode_rates(reply: bytes, batch: int, repeats: int) -> tuple[float, float]:
+    """(replies per CPU second, replies per wall second), medians over ``repeats`` batches.
+
+    The CPU figure (``time.process_time``) is the decoder's own cost; on a shared machine
+    the wall-clock figure also counts time the scheduler gave to other processes.
+    """
     parser = ScipParser()
     if len(parser.feed(reply)) != 1:
         raise RuntimeError("benchmark reply does not decode")
-    rates = []
+    cpu_rates, wall_rates = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        cpu0, wall0 = time.process_time(), time.perf_counter()
         for _ in range(batch):
             parser.feed(reply)
-        rates.append(batch / (time.perf_counter() - start))
-    return statistics.median(rates)
+        cpu1, wall1 = time.process_time(), time.perf_counter()
+        cpu_rates.append(batch / max(cpu1 - cpu0, 1e-9))
+        wall_rates.append(batch / (wall1 - wall0))
+    return statistics.median(cpu_rates), statistics.median(wall_rates)
 
 
 class _Counter(LaserListener):
@@ -105,9 +113,13 @@ def run(quick: bool) -> dict[str, Any]:
     gd = encode_scan(b"GD0044072500", "00", 123_456, values, 3)
     md = encode_scan(b"MD0044072500000", "99", 123_456, values, 3)
     batch, repeats = (500, 5) if quick else (5000, 9)
+    gd_cpu, gd_wall = _decode_rates(gd, batch, repeats)
+    md_cpu, md_wall = _decode_rates(md, batch, repeats)
     out: dict[str, Any] = {
-        "laser_decode_replies_per_s": round(_decode_rate(gd, batch, repeats)),
-        "laser_decode_md_replies_per_s": round(_decode_rate(md, batch, repeats)),
+        "laser_decode_replies_per_s": round(gd_cpu),
+        "laser_decode_md_replies_per_s": round(md_cpu),
+        "laser_decode_replies_per_wall_s": round(gd_wall),
+        "laser_decode_md_replies_per_wall_s": round(md_wall),
     }
     out.update(_pty_run(3.0 if quick else 60.0))
     out["laser_bench_load_average_1min"] = round(os.getloadavg()[0], 2)

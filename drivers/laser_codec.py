@@ -226,33 +226,32 @@ class ScipParser:
         out: list[ScipReply] = []
         buf = self._buf
         buf += data
+        pos = 0  # consumed prefix of buf; removed once at the end
         while True:
             if self._discarding:
                 # Inside an over-long reply: skip to its end (an empty line).
-                end = buf.find(b"\n\n")
+                end = buf.find(b"\n\n", pos)
                 if end < 0:
-                    keep = 1 if buf.endswith(b"\n") else 0
-                    del buf[: len(buf) - keep]
+                    pos = len(buf) - (1 if buf.endswith(b"\n") else 0)
+                    self._search_from = 0
                     break
-                del buf[: end + 2]
+                pos = end + 2
                 self._discarding = False
                 self._search_from = 0
             # Stray LFs between replies carry nothing.
-            strip = 0
-            while strip < len(buf) and buf[strip] == 0x0A:
-                strip += 1
-            if strip:
-                del buf[:strip]
-                self._search_from = 0
-            end = buf.find(b"\n\n", max(self._search_from - 1, 0))
+            n = len(buf)
+            while pos < n and buf[pos] == 0x0A:
+                pos += 1
+            end = buf.find(b"\n\n", max(pos, self._search_from - 1))
             if end < 0:
-                self._search_from = len(buf)
-                if len(buf) > self.max_reply_bytes:
+                self._search_from = n
+                if n - pos > self.max_reply_bytes:
+                    pos = n
                     self._drop_oversize()
                     continue
                 break
-            block = bytes(buf[: end + 1])
-            del buf[: end + 2]
+            block = bytes(buf[pos : end + 1])
+            pos = end + 2
             self._search_from = 0
             if len(block) > self.max_reply_bytes:
                 self.oversize += 1
@@ -262,13 +261,15 @@ class ScipParser:
             reply = self._parse(block)
             if reply is not None:
                 out.append(reply)
+        if pos:
+            del buf[:pos]
+            self._search_from = max(self._search_from - pos, 0)
         return out
 
     def _drop_oversize(self) -> None:
         self.oversize += 1
         self.resyncs += 1
         self.last_error = f"no reply end within {self.max_reply_bytes} bytes; skipping to the next"
-        self._buf.clear()
         self._search_from = 0
         self._discarding = True
 
