@@ -104,6 +104,11 @@ class LaserEmulator:
         self._md_remaining = 0
         self._md_skip = 0
 
+    @property
+    def pending_input_bytes(self) -> int:
+        """Bytes of an unterminated command line held (at most ``MAX_COMMAND_BYTES``)."""
+        return len(self._inbuf)
+
     # ------------------------------------------------------------------ timer
 
     def timer_ms(self, now_ns: int | None = None) -> int:

@@ -46,6 +46,11 @@ class TcpHost(HostBase):
         return self._server is not None
 
     @property
+    def serving(self) -> bool:
+        """True once the listener accepts connections (``restore()`` re-binds in a task)."""
+        return self._server is not None and self._server.is_serving()
+
+    @property
     def client_count(self) -> int:
         """Number of connected clients."""
         return len(self._clients)

@@ -193,7 +193,7 @@ def test_terminators_and_bare_lf() -> None:
     assert emu.receive(b"QT\r") == b"QT\n00P\n\n"
     assert emu.receive(b"Q") == b"" and emu.receive(b"T\n") == b"QT\n00P\n\n"
     assert emu.receive(b"x" * 500) == b""  # an endless line is bounded
-    assert len(emu._inbuf) <= 64
+    assert emu.pending_input_bytes <= 64
 
 
 def test_scip1_boot_needs_the_switch() -> None:

@@ -173,7 +173,7 @@ async def test_tcp_many_clients_drop_and_restore() -> None:
         port = host.port
         host.restore()
         for _ in range(100):
-            if host.connected and host._server is not None and host._server.is_serving():
+            if host.serving:
                 break
             await asyncio.sleep(5 * MS)
         assert host.port == port and emu.resets == 1
