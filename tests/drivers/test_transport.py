@@ -210,3 +210,18 @@ async def test_serve_prints_where_it_listens(use_pty: bool, capsys: pytest.Captu
             await task
     assert capsys.readouterr().out == f"listening on {url}\n"
     assert url.startswith("/dev/pts/" if use_pty else "socket://127.0.0.1:")
+
+
+async def test_serial_scheme_and_write_after_unplug() -> None:
+    async with PtyHost(Upper()) as host:
+        t = await open_transport(f"serial://{host.path}?baud=115200")
+        try:
+            await t.write(b"ok")
+            assert await read_exactly(t, 2) == b"OK"
+            host.drop()
+            with pytest.raises(DeviceDisconnected, match=r"I/O error|end of file"):
+                for _ in range(100):  # the first write may still land in the kernel buffer
+                    await t.write(b"x" * 1024)
+                    await asyncio.wait_for(t.read(), 2000 * MS)
+        finally:
+            await t.close()
