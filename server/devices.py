@@ -143,7 +143,7 @@ async def _start_drivers(
     clock = runtime.clock
     d = settings.devices
     if plc_url:
-        plc = PlcDriver(plc_url, rmap, _Plc(), d.plc.poll_hz, clock)
+        plc = PlcDriver(plc_url, rmap, _Plc(), d.plc.poll_hz, clock, timeout_s=d.plc.timeout_s)
         await stack.enter_async_context(plc)
         runtime.attach_plc(plc)
         stack.callback(runtime.attach_plc, None)

@@ -71,6 +71,8 @@ class PlcSettings:
 
     url: str | None = None
     poll_hz: float = 50.0
+    #: Per-request answer timeout; a missed answer is a PLC fault (the tracks stop).
+    timeout_s: float = 0.25
     registers: dict[str, Any] = field(default_factory=dict)
 
 

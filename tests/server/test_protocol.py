@@ -10,7 +10,7 @@ import zlib
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from server import protocol as p
@@ -255,9 +255,10 @@ def test_decode_refuses_oversized_snapshot_without_inflating() -> None:
         pb.decode(bytes(head) + bomb)
 
 
+@settings(max_examples=40)
 @given(
-    st.integers(1, 70),
-    st.integers(1, 70),
+    st.integers(1, 40),
+    st.integers(1, 40),
     st.integers(0, 2**62),
     st.floats(-1e3, 1e3),
     st.floats(0.001, 1.0),

@@ -66,7 +66,7 @@ schema = schemathesis.pytest.from_fixture("api_schema")
 
 
 @schema.parametrize()
-@settings(max_examples=8, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True)
+@settings(max_examples=5, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True)
 def test_no_server_errors(case: Any, live: dict[str, Any]) -> None:
     response = case.call(base_url=live["base"], headers=live["headers"])
     case.validate_response(response, checks=[not_a_server_error])

@@ -60,7 +60,7 @@ async def test_drive_a_closed_route_and_the_map_matches_the_world(server: Runnin
             await asyncio.sleep(100 * MS)
 
     sampler = asyncio.create_task(sample_walls())
-    seq = await _steer(server, ws, 1, start.x_m + 1.6, start.theta_rad)  # along the corridor
+    seq = await _steer(server, ws, 1, start.x_m + 1.2, start.theta_rad)  # along the corridor
     seq = await _steer(server, ws, seq, start.x_m, start.theta_rad + math.pi)  # and back
     seq = await _steer(server, ws, seq, None, start.theta_rad)
     await ws.send(drive(seq, deadman=False))

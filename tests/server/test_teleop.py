@@ -153,11 +153,12 @@ async def test_estop_latches_any_client_operator_resets_never_restarts(server: R
     await viewer.send({"type": "EStop", "reason": "viewer saw a person"})
     state = await op.wait_for(lambda c: [s for s in c.of("SafetyState") if s["estop"]], 2000, "estop state")
     assert "e-stop latched" in state[0]["reasons"]
-    await asyncio.sleep(2 * PLC_POLL_S + 0.02)
-    assert left(server) == 0.0 and server.runtime.sim.plc_commands().enabled is False
+    await op.wait_for(lambda c: left(server) == 0.0, 1000, "tracks zero at the PLC")
+    assert server.runtime.sim.plc_commands().enabled is False
+    mark = len(op.of("Error"))
     await op.send(drive(seq))
     seq += 1
-    err = await op.wait_for(lambda c: [e for e in c.of("Error") if e["msg_type"] == "Drive"], 2000)
+    err = await op.wait_for(lambda c: [e for e in c.of("Error")[mark:] if e["msg_type"] == "Drive"], 2000)
     assert "e-stop" in err[0]["reason"]
     await viewer.send({"type": "EStopReset"})
     verr = await viewer.wait_for(lambda c: [e for e in c.of("Error") if e["msg_type"] == "EStopReset"], 2000)
