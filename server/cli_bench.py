@@ -16,6 +16,7 @@ from typing import Any
 SECTIONS = {
     "mapping": "mapping.bench",
     "laser": "drivers.bench",
+    "bus": "drivers.bench_bus",
     "scanmatch": "mapping.scanmatch.bench",
     "server": "server.bench_server",
 }
