@@ -123,8 +123,10 @@ def test_timestamp_mapper_unwraps_and_keeps_the_smallest_delay() -> None:
     assert m.map(0, received_ns=7, latency_ns=2) == 5
 
 
-async def test_fault_pty_closed_under_the_driver_and_reopened(tmp_path: Path) -> None:
-    emu = LaserEmulator(Recording())
+@pytest.mark.parametrize("scip1", [False, True])
+async def test_fault_pty_closed_under_the_driver_and_reopened(tmp_path: Path, scip1: bool) -> None:
+    # restore() power-cycles the emulator: with scip1 it comes back in SCIP 1.1 as well
+    emu = LaserEmulator(Recording(), boot_scip1=scip1)
     got = Collector()
     async with PtyHost(emu, link=tmp_path / "ttyLASER") as host:
         driver = LaserDriver(host.path, got, mode="MD", backoff_s=0.02, max_backoff_s=0.05)
@@ -140,6 +142,7 @@ async def test_fault_pty_closed_under_the_driver_and_reopened(tmp_path: Path) ->
             await got.until(lambda: len(got.scans) >= before + 3)
             assert driver.reconnects == 1 and driver.state.link == LinkState.CONNECTED
             assert driver.state.last_error is None
+    assert list(emu.commands_seen).count("SCIP2.0") == (2 if scip1 else 0)
 
 
 class Noisy:
