@@ -109,7 +109,15 @@ def create_app(
         runtime.recordings_dir = state_dir / "recordings"
         app.state.hub, app.state.runtime = hub, runtime
         app.state.revisions, app.state.autosaver = revisions, autosaver
+        app.state.viz = None
         async with contextlib.AsyncExitStack() as stack:
+            if settings.server.viz3d:
+                from server.viz3d import Viz3D
+
+                viz = Viz3D()
+                await asyncio.to_thread(viz.start)
+                stack.push_async_callback(asyncio.to_thread, viz.stop)
+                app.state.viz = runtime.viz = viz
             if start_devices is None:
                 from server.devices import start_devices as default_devices
 
@@ -151,8 +159,33 @@ def create_app(
 
         app.include_router(routes_revisions.router)
     app.include_router(ws.router)
+    app.include_router(_viser_router(app))
     app.include_router(routes_pages.router)
     return app
+
+
+def _viser_router(app: FastAPI) -> Any:
+    """``/viser/``: the 3D view behind the console's session and Origin checks."""
+    from fastapi import Request, WebSocket
+
+    from server.auth import COOKIE_NAME
+    from server.viser_proxy import make_viser_router
+
+    def http_ok(request: Request) -> bool:
+        auth: Auth = request.app.state.auth
+        return auth.principal(request.cookies.get(COOKIE_NAME)) is not None
+
+    def ws_ok(websocket: WebSocket) -> bool:
+        auth: Auth = websocket.app.state.auth
+        return auth.origin_ok(websocket.headers.get("origin")) and (
+            auth.principal(websocket.cookies.get(COOKIE_NAME)) is not None
+        )
+
+    def get_port() -> int | None:
+        viz = getattr(app.state, "viz", None)
+        return None if viz is None else int(viz.port)
+
+    return make_viser_router(get_port, http_ok, ws_ok)
 
 
 def _revision_store(path: Path) -> Any:

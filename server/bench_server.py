@@ -67,7 +67,7 @@ def _serve(state: Path, feed: str, poll_hz: float = 20.0) -> Iterator[_Server]:
         s.bind(("127.0.0.1", 0))
         port = int(s.getsockname()[1])
     settings = Settings(
-        server=ServerSettings(port=port, state_dir=str(state), sim=True),
+        server=ServerSettings(port=port, state_dir=str(state), sim=True, viz3d=False),
         sim=SimSettings(feed=feed),  # type: ignore[arg-type]
         devices=DeviceSettings(plc=PlcSettings(poll_hz=poll_hz)),
     )

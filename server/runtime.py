@@ -144,6 +144,8 @@ class RobotRuntime:
         self.scan_errors = 0
         self.sim: Any = None  # the simulated robot in sim mode (fault hooks, ground truth)
         self.recorder: Any = None  # a server.recorder.Recorder while recording
+        self.viz: Any = None  # server.viz3d.Viz3D when the 3D view runs
+        self._viz_map_ns = 0
 
     # ------------------------------------------------------------------ lifecycle
     async def start(self) -> None:
@@ -247,8 +249,23 @@ class RobotRuntime:
         scan = pb.scan_from_points(update.stamp_ns, (pose.x_m, pose.y_m, pose.theta_rad), robot_pts)
         self.hub.publish("Scan", pb.encode(scan))
         self._publish_pose()
+        if self.viz is not None:
+            self._feed_viz(pose, robot_pts)
         for cb in self.scan_listeners:
             cb(update.stamp_ns)
+
+    def _feed_viz(self, pose: Pose2D, robot_pts: Any) -> None:
+        from server.viz3d import MapFrame
+
+        self.viz.update_pose(pose)
+        self.viz.update_scan(np.asarray(robot_pts, dtype=np.float32))
+        now = self._clock()
+        if now - self._viz_map_ns >= 1_000_000_000:  # a whole-map copy at most once a second
+            self._viz_map_ns = now
+            g = self.mapper.grid
+            self.viz.update_map(
+                MapFrame(self.hub.stream.occupancy(), g.origin_x_m, g.origin_y_m, g.resolution_m)
+            )
 
     def on_compass(self, msg: Any) -> None:
         """A ``CompassMsg``: feed the mapper (heading) and the tip guard (pitch, roll)."""

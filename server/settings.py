@@ -6,7 +6,7 @@ name the dotted key (``SettingsError("auth.allowed_origins: expected an array ..
 
 TOML layout (every key optional; see ``docs/http-api.md`` for an example)::
 
-    [server]       host, port, state_dir, sim (bool), pose_source, record (MCAP path)
+    [server]       host, port, state_dir, sim (bool), pose_source, record (MCAP path), viz3d
     [devices.laser]   url, mode ("GD"|"MD"), first_step, last_step, cluster
     [devices.compass] url, format ("nmea"|"hmr3000"|"xsens-mtdata"|"xsens-mtdata2")
     [devices.plc]     url, poll_hz, [devices.plc.registers] (the register map table)
@@ -142,6 +142,8 @@ class ServerSettings:
     sim: bool = False
     pose_source: PoseSourceName | None = None
     record: str | None = None
+    #: The 3D view (viser on loopback, reached through the authenticated ``/viser/`` proxy).
+    viz3d: bool = True
 
 
 @dataclass(frozen=True)

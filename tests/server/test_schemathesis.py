@@ -35,7 +35,7 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
     state.mkdir()
     make_users(state)
     port = free_port()
-    app = create_app(Settings(server=ServerSettings(port=port, state_dir=str(state), sim=True)))
+    app = create_app(Settings(server=ServerSettings(port=port, state_dir=str(state), sim=True, viz3d=False)))
     server = uvicorn.Server(
         uvicorn.Config(app, host="127.0.0.1", port=port, ws_max_size=WS_MAX_FRAME_BYTES, log_level="warning")
     )
