@@ -416,7 +416,8 @@ def test_edit_persists_downloads_and_undo_redo_revert(
         page.click("#redo")
         page.wait_for_function(f"{probe} === 100", timeout=WAIT_MS)
         rev = page.get_attribute("#revisions li[data-revision]", "data-revision")
-        page.click(f"#revisions li[data-revision='{rev}'] button")  # revert from the history
+        # the list re-renders after the redo; its button says "revert" once it has
+        page.click(f"#revisions li[data-revision='{rev}']:not(.reverted) button:text('revert')")
         page.wait_for_function(f"{probe} !== 100", timeout=WAIT_MS)
         page.wait_for_selector(f"#revisions li.reverted[data-revision='{rev}']")
         pgm = page.request.get(f"{console.base}/api/map.pgm").body()
