@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 import time
 from collections import deque
 from collections.abc import Callable
@@ -43,6 +44,8 @@ from drivers.laser_time import TimestampMapper
 from drivers.scip_kernel import warm_up
 from drivers.state import DeviceState, LinkState
 from drivers.transport import Transport, open_transport, parse_url
+
+_log = logging.getLogger(__name__)
 
 STEP_NS = 97_656  # 60 s / (600 rpm * 1024 steps)
 SCAN_PERIOD_NS = 100_000_000
@@ -129,6 +132,7 @@ class LaserDriver:
         self.scans = 0
         self.gaps = 0  # MD scans missing according to the device timer
         self.stale_scans = 0  # scans not of our window or before start-up finished
+        self.listener_errors = 0  # exceptions raised by the listener (logged, not fatal)
         self.reconnects = 0
         self._link = LinkState.STOPPED
         self._last_error: str | None = None
@@ -425,7 +429,12 @@ class LaserDriver:
         self.scans += 1
         self._stamps.append(now)
         self._scan_event.set()
-        self.listener.on_scan(msg)
+        try:
+            self.listener.on_scan(msg)
+        except Exception:
+            # A faulty consumer must not take the laser link down with it.
+            self.listener_errors += 1
+            _log.exception("laser listener on_scan failed")
 
     async def _shutdown(self, transport: Transport) -> None:
         if self._stopping or self._link == LinkState.CONNECTED:
@@ -445,12 +454,19 @@ class LaserDriver:
     def _set_link(self, link: LinkState, force: bool = False) -> None:
         if link != self._link or force:
             self._link = link
+            self._notify_state()
+
+    def _notify_state(self) -> None:
+        try:
             self.listener.on_state(self.state)
+        except Exception:
+            self.listener_errors += 1
+            _log.exception("laser listener on_state failed")
 
     async def _report_periodically(self) -> None:
         while True:
             await asyncio.sleep(1.0)
-            self.listener.on_state(self.state)
+            self._notify_state()
 
 
 __all__ = ["LaserDriver", "LaserListener", "LaserScanMsg", "TimestampMapper"]

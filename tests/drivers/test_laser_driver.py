@@ -307,3 +307,19 @@ def test_scans_of_another_window_or_before_start_up_are_not_delivered() -> None:
     driver._dispatch(ScanReply("MD", 0, 768, 1, 0, 6, np.zeros(769, dtype=np.uint32)))
     driver._dispatch(ours)
     assert len(got.scans) == 1 and driver.stale_scans == 2
+
+
+class Clumsy(Collector):
+    def on_scan(self, scan: LaserScanMsg) -> None:
+        super().on_scan(scan)
+        raise RuntimeError("consumer bug")
+
+
+async def test_a_failing_listener_does_not_take_the_link_down(caplog: pytest.LogCaptureFixture) -> None:
+    got = Clumsy()
+    host = PtyHost(LaserEmulator(Recording()))
+    async with host, LaserDriver(host.path, got, mode="GD", poll_hz=50) as driver:
+        await got.until(lambda: len(got.scans) >= 3)
+        assert driver.state.link == LinkState.CONNECTED and driver.reconnects == 0
+    assert driver.listener_errors >= 3
+    assert "laser listener on_scan failed" in caplog.text
