@@ -97,7 +97,10 @@ class GpsFix:
 
 @dataclass(frozen=True, slots=True)
 class Telemetry:
-    """Robot telemetry (>= 5 Hz). Track speeds: ``*_cmd_mps`` sent to the PLC, ``*_mps`` measured."""
+    """Robot telemetry (>= 5 Hz). Track speeds: ``*_cmd_mps`` sent to the PLC, ``*_mps`` measured.
+
+    ``plc_faults`` names the bits set in the PLC's fault word (``LEFT_MOTOR``, ``PLC4_LINK``...).
+    """
 
     stamp_ns: int
     left_cmd_mps: float
@@ -116,6 +119,7 @@ class Telemetry:
     stair_mode: bool
     tracks_enabled: bool
     heartbeat: bool
+    plc_faults: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True, slots=True)

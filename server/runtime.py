@@ -29,6 +29,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from drivers.infrared import AdcConfig, counts_to_reading
+from drivers.plc_messages import PlcFault
 from drivers.state import DeviceState, LinkState
 from mapping.frames import beams_to_laser_points, laser_to_robot
 from mapping.mapper import Mapper
@@ -49,6 +50,10 @@ ARM_PRESETS: dict[str, tuple[float, float]] = {
     "stairs_up": (math.radians(35.0), math.radians(-10.0)),
     "stairs_down": (math.radians(-20.0), math.radians(30.0)),
 }
+
+
+def _fault_names(word: int) -> tuple[str, ...]:
+    return tuple(f.name or str(f.value) for f in PlcFault if word & f.value)
 
 
 class PlcOutput(Protocol):
@@ -88,6 +93,7 @@ class _Latest:
     roll_rad: float = math.nan
     gps: p.GpsFix | None = None
     camera: int = 1
+    plc_faults: tuple[str, ...] = ()
 
 
 class RobotRuntime:
@@ -303,6 +309,7 @@ class RobotRuntime:
             distances.append(0.0 if reading.status == "too_near" else reading.distance_m)
         lat.ir = tuple(ir)
         self.safety.on_ir(distances, self._ir_bearings)
+        lat.plc_faults = _fault_names(int(getattr(t, "faults", 0)))
         gps = getattr(t, "gps", None)
         if gps is not None and getattr(gps, "valid", False):
             lat.gps = p.GpsFix(gps.latitude_deg, gps.longitude_deg, gps.fix_quality, gps.satellites or 0)
@@ -380,6 +387,7 @@ class RobotRuntime:
             stair_mode=st.stair_mode,
             tracks_enabled=cmd.enabled,
             heartbeat=cmd.heartbeat,
+            plc_faults=lat.plc_faults,
         )
 
     def _publish_telemetry(self) -> None:
