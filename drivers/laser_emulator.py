@@ -306,6 +306,8 @@ class LaserEmulator:
         values = cluster_values(ranges, first, last, cluster)
         if name[1] == "S":
             values = np.where(values > 4095, 0, values).astype(np.uint32)
+        else:
+            values = np.minimum(values, (1 << 18) - 1).astype(np.uint32)  # a source bug must not crash us
         return values
 
     def _gd(self, line: bytes, params: str, tag: str) -> bytes:
