@@ -398,3 +398,5 @@ _HANDLERS = {
     "MD": "_md_start",
     "MS": "_md_start",
 }
+
+__all__ = ["MAX_COMMAND_BYTES", "SCAN_PERIOD_NS", "LaserEmulator", "ScanSource", "cluster_values"]
