@@ -7,13 +7,13 @@ It is pure: no I/O, no asyncio; ``sim.embedded`` and ``sim.evaluate`` drive it.
 
 from __future__ import annotations
 
-import importlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 
+from drivers.infrared import distance_to_volts
 from mapping.types import Pose2D
 from sim.robot import ArmParams, SimRobot, TrackParams
 from sim.sensors import (
@@ -70,7 +70,7 @@ class Simulation:
         self.robot = SimRobot(self.world, config.tracks, config.arms, rngs[0])
         self.laser = SimLaser(self.world, config.laser, rngs[1])
         self.compass = SimCompass(config.compass, rngs[2])
-        self.infrared = SimInfrared(self.world, config.infrared, rngs[3], _gp2y0a02_volts)
+        self.infrared = SimInfrared(self.world, config.infrared, rngs[3], distance_to_volts)
         self.gps = SimGps(config.gps, rngs[4])
         self.dt_ns = round(1e9 / config.step_hz)
         self.now_ns = start_ns
@@ -126,9 +126,3 @@ class Simulation:
 
     def arm_angles_rad(self) -> tuple[float, float]:
         return self.robot.front_arm_rad, self.robot.rear_arm_rad
-
-
-def _gp2y0a02_volts(distance_m: float) -> float:
-    """The Sharp curve from B2's ``drivers.infrared`` (imported on first use)."""
-    module = importlib.import_module("drivers.infrared")
-    return float(module.distance_to_volts(distance_m))
