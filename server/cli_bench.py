@@ -19,6 +19,7 @@ SECTIONS = {
     "bus": "drivers.bench_bus",
     "scanmatch": "mapping.scanmatch.bench",
     "server": "server.bench_server",
+    "sim": "sim.bench",
 }
 
 
