@@ -560,6 +560,10 @@ def test_map_upload_takes_a_downloaded_zip_and_explains_a_bad_file(
     assert not errors
 
 
+def _viser_page(r: Any) -> bool:
+    return bool(r.request.resource_type == "document" and "/viser/?" in r.url)
+
+
 def test_3d_view_is_embedded_through_the_authenticated_proxy(
     browser: Any, console: Console, errors: list[str]
 ) -> None:
@@ -575,9 +579,14 @@ def test_3d_view_is_embedded_through_the_authenticated_proxy(
             pytest.skip("this server has no /viser/ proxy mounted")
         assert httpx.get(f"{console.base}/viser/", timeout=5).status_code in (401, 403)  # no session
         assert page.get_attribute("#viser", "src") is None  # not loaded until opened
-        with page.expect_response(lambda r: r.url.endswith("/viser/"), timeout=WAIT_MS) as resp:
+        with (
+            page.expect_websocket(lambda ws: "/viser" in ws.url, timeout=WAIT_MS) as sock,
+            page.expect_response(_viser_page) as resp,
+        ):
             page.click("#view3d summary")
         assert resp.value.status == 200
-        shot(page, "view3d")
+        # viser's own client talks to it through the proxied websocket
+        sock.value.wait_for_event("framereceived", timeout=WAIT_MS)
+        page.locator("#viser").screenshot(path=str(SHOTS / "view3d.png"))
     finally:
         page.context.close()

@@ -86,7 +86,13 @@ export function installControls(send, { toast, onMapUploaded }) {
     if (!ev.target.open || viser.src) return;
     const res = await fetch(viser.dataset.src, { credentials: "same-origin" }).catch(() => null);
     if (res && res.ok) {
-      viser.src = viser.dataset.src;
+      // viser's client drops the trailing slash of its page path when it picks the socket
+      // URL; name the proxied socket explicitly (its documented ?websocket= parameter).
+      const ws = `${location.protocol === "https:" ? "wss:" : "ws:"}//${location.host}${viser.dataset.src}`;
+      viser.src = `${viser.dataset.src}?websocket=${encodeURIComponent(ws)}`;
+      $("viser-tab").href = viser.src;
+      $("viser-tab").hidden = false;
+      viser.scrollIntoView({ block: "nearest" });
     } else {
       $("viser-status").textContent = `The 3D view is not available on this server (${res ? res.status : "no answer"}).`;
     }
