@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import socket
 
 import pytest
 from websockets.exceptions import InvalidStatus
@@ -138,17 +139,24 @@ async def test_twenty_viewers_at_once(server: Running) -> None:
 
 
 async def test_slow_client_does_not_delay_others(server: Running) -> None:
-    """A client that never reads gets coalesced values; a reading client keeps its rate."""
-    slow = await server.ws(await server.login(VIEWER), max_queue=1)
+    """A client that stops reading gets coalesced values; others and the mapper keep their rate."""
+    sock = socket.socket()
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # a slow link: tiny window
+    sock.connect(("127.0.0.1", server.port))
+    slow = await server.ws(await server.login(VIEWER), max_queue=1, sock=sock)
+    slow_id = (await slow.wait_type("Hello"))["session_id"]
     fast = await server.ws(await server.login(VIEWER))
-    slow._task.cancel()  # type: ignore[union-attr]  # stop reading: TCP buffers fill
     await fast.wait_type("MapSnapshot")
+    slow._task.cancel()  # type: ignore[union-attr]  # stop reading: the TCP buffers fill up
+    scans0 = server.runtime.scans_integrated
     mark = len(fast.received)
-    await asyncio.sleep(1500 * MS)
+    await asyncio.sleep(2000 * MS)
     poses = [m for _, m in fast.received[mark:] if m["type"] == "Pose"]
-    assert len(poses) >= 14
-    ch = next(c for c in server.runtime.hub.clients.values() if c is not None)
-    assert ch is not None
+    assert len(poses) >= 18
+    assert server.runtime.scans_integrated - scans0 >= 15  # the mapper is not held up
+    ch = server.runtime.hub.clients[slow_id]
+    # what waits for the slow client stays bounded: one value per state topic
+    assert len(ch._state) <= len(p.MESSAGE_TYPES) and len(ch._events) <= server.runtime.hub.max_events
     await fast.close()
 
 
