@@ -22,22 +22,33 @@ SUBCOMMAND_MODULES = (
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Build the top-level parser with every subcommand registered."""
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """Build the top-level parser with every subcommand registered.
+
+    ``command`` is the subcommand about to run, if known: the device CLIs (which import
+    the drivers and their numba kernels) then add their detailed arguments only when
+    ``emulate`` or ``probe`` runs, so other commands start fast.
+    """
     parser = argparse.ArgumentParser(
         prog="amr-console",
         description="Onboard server and browser console of a tracked indoor mobile robot.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    detailed = command is None or command in ("emulate", "probe") or command.startswith("-")
     for name in SUBCOMMAND_MODULES:
-        importlib.import_module(name).register(sub)
+        module = importlib.import_module(name)
+        if name == "server.cli_drivers":
+            module.register(sub, detailed=detailed)
+        else:
+            module.register(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(args_list[0] if args_list else None)
+    args = parser.parse_args(args_list)
     try:
         return int(args.func(args))
     except KeyboardInterrupt:

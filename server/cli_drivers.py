@@ -25,8 +25,9 @@ def _run(action: str, args: argparse.Namespace) -> int:
     return int(getattr(module, action)(args))
 
 
-def register(sub: argparse._SubParsersAction[Any]) -> None:
-    """Register ``emulate`` and ``probe``."""
+def register(sub: argparse._SubParsersAction[Any], *, detailed: bool = True) -> None:
+    """Register ``emulate`` and ``probe``; ``detailed`` adds each device's own arguments
+    (importing its driver modules)."""
     emulate = sub.add_parser("emulate", help="run a byte-level device emulator")
     emulate_devices = emulate.add_subparsers(dest="device", required=True, metavar="DEVICE")
     probe = sub.add_parser("probe", help="connect to a device, print identity and one reading")
@@ -41,6 +42,8 @@ def register(sub: argparse._SubParsersAction[Any]) -> None:
         p.add_argument("--port", required=True, metavar="URL", help="device path or socket://host:port")
         p.add_argument("--json", action="store_true", help="print one JSON object")
         p.set_defaults(func=lambda a: _run("probe", a))
+        if not detailed:
+            continue
         try:
             module = importlib.import_module(f"drivers.{device}_cli")
         except ImportError:
