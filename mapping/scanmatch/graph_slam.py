@@ -19,7 +19,7 @@ import numpy as np
 
 from mapping.scanmatch.config import ScanMatchConfig
 from mapping.scanmatch.field import LikelihoodField
-from mapping.scanmatch.matcher import MatchResult, ScanMatcher
+from mapping.scanmatch.matcher import ScanMatcher
 from mapping.scanmatch.motion import motion_covariance, rotate_covariance
 from mapping.scanmatch.posegraph import Edge, PoseGraph
 from mapping.types import BoolArray, FloatArray, Pose2D
@@ -103,7 +103,7 @@ class GraphSlam:
         if self._last_odom is None:
             self._pose = odometry_pose
             self._last_odom = odometry_pose
-            self._add_keyframe(stamp_ns, odometry_pose, points, None)
+            self._add_keyframe(stamp_ns, odometry_pose, points)
             return SlamStep(stamp_ns, odometry_pose, np.diag([1e-6, 1e-6, 1e-8]), False, True, False)
         delta = odometry_pose.relative_to(self._last_odom)
         prior = self._pose.compose(delta)
@@ -126,7 +126,7 @@ class GraphSlam:
         ) and points.shape[0] >= cfg.min_points
         closed = False
         if is_kf:
-            closed = self._add_keyframe(stamp_ns, result.pose, points, result)
+            closed = self._add_keyframe(stamp_ns, result.pose, points)
         else:
             self._scans.append((stamp_ns, last_kf, rel))
         return SlamStep(stamp_ns, self._pose, self._cov, result.matched, is_kf, closed)
@@ -153,9 +153,9 @@ class GraphSlam:
         inside: BoolArray = np.any(d2 < np.maximum(radius, 0.0)[None, :] ** 2, axis=1)
         return inside
 
-    def _add_keyframe(
-        self, stamp_ns: int, pose: Pose2D, points: FloatArray, result: MatchResult | None
-    ) -> bool:
+    def _add_keyframe(self, stamp_ns: int, pose: Pose2D, points: FloatArray) -> bool:
+        """Add a graph node (and its edge from the previous one), try a loop closure,
+        refresh the local map; True if a closure was added."""
         cfg = self.config
         k = self.graph.add_node(pose)
         self._kf_points.append(np.ascontiguousarray(points, dtype=np.float64))
