@@ -142,12 +142,18 @@ def create_app(
         # Devices are closed; save last so the file holds everything integrated.
         await autosaver.save_now()
 
+    # No /docs or /redoc: they load Swagger/ReDoc from a CDN the robot cannot reach, and
+    # without a login there is nothing but the login page; /openapi.json needs a session.
     app = FastAPI(
         title="amr-console",
         version="0.1.0",
         summary="Onboard server of a tracked mobile robot: live map, teleop, safety.",
         lifespan=lifespan,
+        docs_url=None,
+        redoc_url=None,
+        openapi_url=None,
     )
+    _add_openapi_route(app)
     app.add_middleware(TrustedHostMiddleware, allowed_hosts=list(settings.hosts()))
 
     from server import routes_api, routes_map, routes_pages, ws
@@ -162,6 +168,17 @@ def create_app(
     app.include_router(_viser_router(app))
     app.include_router(routes_pages.router)
     return app
+
+
+def _add_openapi_route(app: FastAPI) -> None:
+    from fastapi import Depends
+    from fastapi.responses import JSONResponse
+
+    from server.auth import require_user
+
+    @app.get("/openapi.json", include_in_schema=False, dependencies=[Depends(require_user)])
+    async def openapi() -> JSONResponse:
+        return JSONResponse(app.openapi())
 
 
 def _viser_router(app: FastAPI) -> Any:

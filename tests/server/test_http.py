@@ -117,12 +117,23 @@ async def test_without_login_only_the_login_page(server: Running) -> None:
         assert (await c.get("/console.css")).status_code == 200
         assert (await c.get("/js/main.js")).status_code == 401
         assert (await c.get("/index.html")).status_code == 401
-        for path in ("/api/status", "/api/map.pgm", "/api/map.npz", "/api/revisions", "/api/session"):
+        for path in (
+            "/api/status",
+            "/api/map.pgm",
+            "/api/map.npz",
+            "/api/revisions",
+            "/api/session",
+            "/openapi.json",
+        ):
             assert (await c.get(path)).status_code == 401, path
         assert (await c.get("/api/health")).json() == {"status": "ok"}
     async with server.http(cookies={COOKIE_NAME: await server.login(VIEWER)}) as c:
         r = await c.get("/")
         assert r.status_code == 200 and "<html" in r.text.lower()
+        schema = (await c.get("/openapi.json")).json()
+        assert {"/api/login", "/api/status", "/api/map.pgm", "/api/map", "/api/revisions"} <= set(
+            schema["paths"]
+        )
         js = await c.get("/js/main.js")
         assert js.status_code == 200 and "javascript" in js.headers["content-type"]
         assert (await c.get("/../server/auth.py")).status_code == 404

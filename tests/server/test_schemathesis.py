@@ -59,7 +59,8 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
 
 @pytest.fixture(scope="module")
 def api_schema(live: dict[str, Any]) -> Any:
-    return schemathesis.openapi.from_url(f"{live['base']}/openapi.json").exclude(path="/api/logout")
+    schema = httpx.get(f"{live['base']}/openapi.json", headers=live["headers"]).json()
+    return schemathesis.openapi.from_dict(schema).exclude(path="/api/logout")
 
 
 schema = schemathesis.pytest.from_fixture("api_schema")
