@@ -221,28 +221,22 @@ def test_keyboard_drive_maps_and_release_stops(browser: Any, console: Console, e
         assert "this tab" in page.text_content("#lease")
         start = pose(page)
         page.evaluate("window.__cells0 = Int8Array.from(window.amr.view.grid.cells)")
+        # Drive until the pose has moved and the map pixels changed as the simulated robot maps.
         drive_until(
             page,
-            "([x, y]) => Math.hypot(window.amr.state.pose.x_m - x, window.amr.state.pose.y_m - y) > 0.15",
+            "([x, y]) => { const a = window.amr.view.grid.cells, b = window.__cells0;"
+            " const moved = Math.hypot(window.amr.state.pose.x_m - x, window.amr.state.pose.y_m - y) > 0.15;"
+            " return moved && (a.length !== b.length || a.some((v, i) => v !== b[i])); }",
             [start["x_m"], start["y_m"]],
-        )
-        # the map pixels change as the simulated robot maps
-        page.wait_for_function(
-            "(() => { const a = window.amr.view.grid.cells, b = window.__cells0;"
-            " return a.length !== b.length || a.some((v, i) => v !== b[i]); })()",
-            timeout=WAIT_MS,
         )
         shot(page, "driving")
         page.keyboard.up("Space")
         tracks_stopped(page)
         assert "stopped" in page.text_content("#teleop-state")
-        moved = pose(page)
-        page.wait_for_function("window.amr.teleop.ticks > 0")
         release(page)
     finally:
         page.context.close()
     assert not errors
-    assert moved != start
 
 
 def test_hidden_tab_stops_the_tracks(browser: Any, console: Console, errors: list[str]) -> None:
@@ -587,6 +581,5 @@ def test_3d_view_is_embedded_through_the_authenticated_proxy(
         assert resp.value.status == 200
         # viser's own client talks to it through the proxied websocket
         sock.value.wait_for_event("framereceived", timeout=WAIT_MS)
-        page.locator("#viser").screenshot(path=str(SHOTS / "view3d.png"))
     finally:
         page.context.close()
