@@ -9,6 +9,7 @@ gamepad). The end-to-end console tests against ``serve --sim`` are in test_conso
 from __future__ import annotations
 
 import base64
+import json
 import re
 from collections.abc import Iterator
 from typing import Any
@@ -570,3 +571,71 @@ def test_corrupted_frames_decode_or_fail_cleanly(
         assert m["type"] in ("MapSnapshot", "MapTiles", "Scan")
     else:
         assert m["error"].split(":")[0] in ("FrameError", "TypeError", "RangeError")
+
+
+# --- every command the console sends is one the server's parser accepts -------------------
+
+
+def test_every_console_command_parses_on_the_server(browser: Any, static_site: str) -> None:
+    """Drive the real index page (no robot behind it) and capture what it would send."""
+    from server.protocol import CLIENT_TYPES, parse_client
+
+    ctx = browser.new_context(viewport={"width": 1400, "height": 900})
+    page = ctx.new_page()
+    try:
+        page.goto(f"{static_site}/index.html")
+        page.wait_for_function("window.amr !== undefined")
+        # No robot here: stop the real socket's reconnect loop, then play the server's part.
+        page.evaluate("window.amr.conn.stop()")
+        page.wait_for_function("window.amr.conn.state === 'closed' && window.amr.conn.ws === null")
+        page.evaluate(
+            """() => {
+          const a = window.amr;
+          window.sent = [];
+          a.conn.send = (m) => { window.sent.push(JSON.parse(JSON.stringify(m))); return true; };
+          a.handle({ type: 'MapSnapshot', map_version: 5, origin_x_m: 0, origin_y_m: 0, resolution_m: 0.1,
+                     width: 2, height: 2, cells: new Int8Array(4) });
+          a.handle({ type: 'Hello', user: 'olga', role: 'operator', session_id: 's1', map_version: 5 });
+          a.state.connected = true;
+          a.handle({ type: 'LeaseState', holder_user: 'olga', holder_session: 's1' });
+        }"""
+        )
+        page.wait_for_selector("#drive-panel", state="visible")
+        page.click("#estop")
+        page.evaluate(
+            "window.amr.handle({type: 'SafetyState', estop: true, reasons: ['e-stop'], stair_mode: false,"
+            " max_linear_mps: 0.5, max_angular_radps: 1, watchdog_s: 0.3, ir_stop_distance_m: 0.3,"
+            " pitch_limit_rad: 0.35, roll_limit_rad: 0.44})"
+        )
+        for sel in ("#estop-reset", "[data-preset='stairs_up']", "[data-camera='3']", "#record-toggle"):
+            page.click(sel)
+        page.fill("#front-target", "12")
+        page.click("[data-target='front']")
+        jog = page.locator("[data-arm='rear'][data-jog='-1']").bounding_box()
+        page.mouse.move(jog["x"] + 5, jog["y"] + 5)
+        page.mouse.down()
+        page.mouse.up()
+        page.click("#stair-mode")
+        page.keyboard.down("Space")
+        page.keyboard.down("KeyD")
+        page.wait_for_function("window.sent.some((m) => m.type === 'Drive' && m.deadman)", timeout=WAIT_MS)
+        page.keyboard.up("KeyD")
+        page.keyboard.up("Space")
+        page.evaluate(
+            "Object.defineProperty(document, 'hidden', {value: true, configurable: true});"
+            "document.dispatchEvent(new Event('visibilitychange'))"
+        )
+        page.click("#release-lease")
+        page.evaluate("window.amr.handle({ type: 'LeaseState', holder_user: null, holder_session: null })")
+        page.click("#take-lease")
+        sent = page.evaluate("window.sent")
+    finally:
+        ctx.close()
+    for m in sent:
+        parse_client(json.dumps(m))  # raises ProtocolError on anything the server would refuse
+    kinds = {m["type"] for m in sent}
+    # SaveMap goes over HTTP (POST /api/map/save) so the console can show where it went.
+    assert kinds == set(CLIENT_TYPES) - {"SaveMap"}, set(CLIENT_TYPES) - kinds
+    assert {"front_target_rad": pytest.approx(12 * 3.14159265 / 180)}.items() <= next(
+        m for m in sent if "front_target_rad" in m
+    ).items()

@@ -211,5 +211,5 @@ function handle(msg) {
 }
 
 // Diagnostics for people (and the browser tests) poking at a live console.
-window.amr = { state, view, teleop, conn, editor };
+window.amr = { state, view, teleop, conn, editor, handle };
 conn.start();
