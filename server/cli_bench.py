@@ -20,6 +20,7 @@ SECTIONS = {
     "scanmatch": "mapping.scanmatch.bench",
     "server": "server.bench_server",
     "sim": "sim.bench",
+    "revisions": "server.bench_revisions",
 }
 
 

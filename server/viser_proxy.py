@@ -88,6 +88,8 @@ def make_viser_router(
         headers = {k: v for k, v in upstream.headers.items() if k.lower() not in _HOP_HEADERS}
         return Response(upstream.content, status_code=upstream.status_code, headers=headers)
 
+    # viser's client derives its websocket URL from the page URL, with or without the slash.
+    @router.websocket("/viser")
     @router.websocket("/viser/")
     async def viser_ws(websocket: WebSocket) -> None:
         if not authorize_ws(websocket):

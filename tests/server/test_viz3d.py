@@ -92,7 +92,8 @@ async def test_websocket_needs_a_session(served: tuple[str, Viz3D]) -> None:
     assert exc.value.response.status_code == 403
 
 
-async def test_websocket_relays_the_scene(served: tuple[str, Viz3D]) -> None:
+@pytest.mark.parametrize("path", ["/viser/", "/viser"])
+async def test_websocket_relays_the_scene(served: tuple[str, Viz3D], path: str) -> None:
     addr, viz = served
     import viser
 
@@ -100,7 +101,7 @@ async def test_websocket_relays_the_scene(served: tuple[str, Viz3D]) -> None:
     occ = np.zeros((40, 60), dtype=np.int8)
     viz.update_map(MapFrame(occ, -3.0, -2.0, 0.1))
     async with websockets.connect(
-        f"ws://{addr}/viser/",
+        f"ws://{addr}{path}",
         subprotocols=[websockets.Subprotocol(f"viser-v{viser.__version__}")],
         additional_headers={"Cookie": "session=ok"},
         max_size=None,
