@@ -37,19 +37,13 @@ from mapping.preprocess import preprocess_urg
 from mapping.types import CompassSample, EncoderSample, Pose2D
 from server import protocol as p
 from server import protocol_binary as pb
+from server.commands import handle_command
 from server.hub import ClientChannel, Hub
 from server.lease import ControlLease
 from server.safety import SafetyConfig, SafetyEvent, SafetySupervisor, TrackCommand
 from server.settings import InfraredSettings
 
 log = logging.getLogger("amr.runtime")
-
-#: Arm presets (front, rear) in radians: flat on the ground, raised to climb, lowered to descend.
-ARM_PRESETS: dict[str, tuple[float, float]] = {
-    "flat": (0.0, 0.0),
-    "stairs_up": (math.radians(35.0), math.radians(-10.0)),
-    "stairs_down": (math.radians(-20.0), math.radians(30.0)),
-}
 
 
 def _fault_names(word: int) -> tuple[str, ...]:
@@ -156,8 +150,8 @@ class RobotRuntime:
     # ------------------------------------------------------------------ lifecycle
     async def start(self) -> None:
         """Start the control and publishing loops."""
-        self._publish_lease()
-        self._publish_safety(force=True)
+        self.publish_lease()
+        self.publish_safety(force=True)
         self._publish_health()
         self.hub.publish("RecordingState", p.encode_json(self.recording))
         control, pose, telemetry = self._periods
@@ -179,7 +173,7 @@ class RobotRuntime:
                 await t
         self._tasks = []
         self.safety.estop(None, "server shutting down")
-        self._apply(self.safety.tick())
+        self.apply_tracks(self.safety.tick())
 
     async def _every(self, period_s: float, step: Callable[[], None]) -> None:
         loop = asyncio.get_running_loop()
@@ -204,7 +198,7 @@ class RobotRuntime:
         """The A/D converter the PLC reads the infrared ring with."""
         self._adc = adc
 
-    def _apply(self, cmd: TrackCommand) -> None:
+    def apply_tracks(self, cmd: TrackCommand) -> None:
         now = self._clock()
         if not cmd.heartbeat:
             self._heartbeat_since_ns = None
@@ -225,8 +219,8 @@ class RobotRuntime:
             cb(cmd)
 
     def _control_step(self) -> None:
-        self._apply(self.safety.tick())
-        self._publish_safety()
+        self.apply_tracks(self.safety.tick())
+        self.publish_safety()
 
     # ------------------------------------------------------------------ driver listener
     def on_scan(self, msg: Any) -> None:
@@ -325,7 +319,7 @@ class RobotRuntime:
                 state.link != LinkState.CONNECTED and state.name in self._ever_connected
             )
             self.safety.on_device_fault(state.name, faulted)
-            self._publish_safety()
+            self.publish_safety()
         if previous is None or previous.link != state.link or previous.last_error != state.last_error:
             self._publish_health()
 
@@ -361,7 +355,7 @@ class RobotRuntime:
             roll_limit_rad=st.roll_limit_rad,
         )
 
-    def _publish_safety(self, force: bool = False) -> None:
+    def publish_safety(self, force: bool = False) -> None:
         msg = self.safety_message()
         if force or msg != self._last_safety:
             self._last_safety = msg
@@ -407,8 +401,12 @@ class RobotRuntime:
     def lease_message(self) -> p.LeaseState:
         return p.LeaseState(self.lease.holder_user, self.lease.holder)
 
-    def _publish_lease(self) -> None:
+    def publish_lease(self) -> None:
         self.hub.publish("LeaseState", p.encode_json(self.lease_message()))
+
+    def show_camera(self, n: int) -> None:
+        """The camera just selected (telemetry confirms it at the next PLC poll)."""
+        self._latest.camera = n
 
     def set_recording(self, state: p.RecordingState) -> None:
         self.recording = state
@@ -455,87 +453,11 @@ class RobotRuntime:
         """A websocket closed: if it held the lease, the tracks stop now."""
         if self.lease.drop_client(ch.id):
             self.safety.on_operator_lost(ch.user)
-            self._apply(self.safety.tick())
-            self._publish_lease()
+            self.apply_tracks(self.safety.tick())
+            self.publish_lease()
 
     def handle(self, ch: ClientChannel, msg: p.ClientMessage) -> str | None:
         """Execute one validated client message; returns a refusal reason or None."""
         if self.recorder is not None:
             self.recorder.record_command(self._clock(), {"user": ch.user, **p.client_to_dict(msg)})
-        holder = self.lease.holds(ch.id)
-        operator = ch.role == "operator"
-        if isinstance(msg, p.Drive):
-            if not operator:
-                return "viewers cannot drive"
-            reason = self.safety.drive(
-                holder, msg.seq, msg.deadman, msg.linear_mps, msg.angular_radps, ch.user
-            )
-            self._apply(self.safety.tick())
-            self._publish_safety()
-            return reason
-        if isinstance(msg, p.EStop):
-            self.safety.estop(ch.user, msg.reason)
-            self._apply(self.safety.tick())
-            self._publish_safety()
-            return None
-        if isinstance(msg, p.EStopReset):
-            reason = self.safety.reset_estop(ch.user, ch.role)
-            self._apply(self.safety.tick())
-            self._publish_safety()
-            return reason
-        if isinstance(msg, p.Resume):
-            ch.resume(self.hub.stream.tiles_since(msg.map_version))
-            return None
-        if isinstance(msg, p.Visibility):
-            if not msg.visible and holder:
-                self.safety.on_operator_lost(ch.user)
-                self._apply(self.safety.tick())
-            return None
-        if isinstance(msg, p.TakeLease):
-            previous = self.lease.holder_user
-            reason = self.lease.take(ch.id, ch.user, ch.role)
-            if reason is None and previous is not None and not holder:
-                self.safety.on_operator_lost(previous)  # motion never carries over
-                self._apply(self.safety.tick())
-            self._publish_lease()
-            return reason
-        if isinstance(msg, p.ReleaseLease):
-            if holder:
-                self.lease.release(ch.id)
-                self.safety.on_operator_lost(ch.user)
-                self._apply(self.safety.tick())
-                self._publish_lease()
-            return None
-        if not operator:
-            return f"viewers cannot send {type(msg).__name__}"
-        if isinstance(msg, p.SaveMap):
-            if self.on_save_map is None:
-                return "map saving is not configured"
-            self.on_save_map()
-            return None
-        if isinstance(msg, p.Recording):
-            return self.recording_action(msg.action)
-        if not holder:
-            return "take the control lease first"
-        return self._handle_holder(ch, msg)
-
-    def _handle_holder(self, ch: ClientChannel, msg: p.ClientMessage) -> str | None:
-        if isinstance(msg, p.StairMode):
-            self.safety.set_stair_mode(msg.on, ch.user)
-            self._publish_safety()
-            return None
-        if self.safety.state.estop:
-            return "e-stop latched"
-        if self.plc is None:
-            return "the PLC is not connected"
-        if isinstance(msg, p.Arms):
-            front, rear = msg.front_target_rad, msg.rear_target_rad
-            if msg.preset is not None:
-                front, rear = ARM_PRESETS[msg.preset]
-            self.plc.set_arms(front, rear, msg.front_jog, msg.rear_jog)
-            return None
-        if isinstance(msg, p.Camera):
-            self.plc.set_camera(msg.n)
-            self._latest.camera = msg.n
-            return None
-        return f"unsupported message {type(msg).__name__}"  # pragma: no cover - all types handled
+        return handle_command(self, ch, msg)
