@@ -31,6 +31,8 @@ RESUME_WINDOW_S = 0.25
 #: Per-client message rate limit (token bucket): sustained rate and burst.
 MAX_MESSAGES_PER_S = 100.0
 MAX_BURST = 200.0
+#: A refused ``Drive`` with the same reason is answered again only after this long.
+DRIVE_REFUSAL_REPEAT_S = 1.0
 
 
 class _Bucket:
@@ -91,6 +93,8 @@ async def websocket_endpoint(ws: WebSocket) -> None:
     # Hello goes first: queue it ahead of the state topics the channel already holds.
     ch.push_event(p.encode_json(hello))
     bucket = _Bucket(MAX_MESSAGES_PER_S, MAX_BURST)
+    # Drive commands come at 10-20 Hz: repeat a refusal of the same reason once a second only.
+    last_refusal: tuple[str, float] = ("", 0.0)
     try:
         while not ch.closed:
             message = await ws.receive()
@@ -114,6 +118,11 @@ async def websocket_endpoint(ws: WebSocket) -> None:
             reason = runtime.handle(ch, msg)
             if reason is not None:
                 seq = msg.seq if isinstance(msg, p.Drive) else None
+                if seq is not None:
+                    now = time.monotonic()
+                    if reason == last_refusal[0] and now - last_refusal[1] < DRIVE_REFUSAL_REPEAT_S:
+                        continue
+                    last_refusal = (reason, now)
                 ch.push_event(p.encode_json(p.Error(reason, type(msg).__name__, seq)))
     except WebSocketDisconnect:
         pass
