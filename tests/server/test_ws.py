@@ -166,3 +166,17 @@ def test_every_binary_kind_is_listed() -> None:
 
 
 _ = WsClient
+
+
+async def test_repeated_drive_refusals_are_not_flooded(server: Running) -> None:
+    viewer = await server.ws(await server.login(VIEWER))
+    await viewer.wait_type("Hello")
+    for seq in range(1, 11):  # 10 Hz of refused drives for half a second
+        msg = p.Drive(seq, True, 0.2, 0.0)
+        await viewer.send(p.client_to_dict(msg))
+        await asyncio.sleep(50 * MS)
+    await viewer.send({"type": "Camera", "n": 4})  # a different refusal still gets through
+    await viewer.wait_for(lambda c: [e for e in c.of("Error") if e["msg_type"] == "Camera"], 2000)
+    drives = [e for e in viewer.of("Error") if e["msg_type"] == "Drive"]
+    assert len(drives) == 1 and drives[0]["seq"] == 1
+    await viewer.close()
