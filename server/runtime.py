@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
 import math
 import time
@@ -44,6 +45,21 @@ from server.safety import SafetyConfig, SafetyEvent, SafetySupervisor, TrackComm
 from server.settings import InfraredSettings
 
 log = logging.getLogger("amr.runtime")
+
+
+def _guarded(method: Callable[..., None]) -> Callable[..., None]:
+    """Driver callbacks must never raise into the driver's loop (it would stop reading the
+    device); a failure is logged and counted instead."""
+
+    @functools.wraps(method)
+    def wrapper(self: RobotRuntime, *args: Any) -> None:
+        try:
+            method(self, *args)
+        except Exception:
+            self.callback_errors += 1
+            log.exception("runtime %s failed", method.__name__)
+
+    return wrapper
 
 
 def _fault_names(word: int) -> tuple[str, ...]:
@@ -142,6 +158,7 @@ class RobotRuntime:
         self.plc_write_listeners: list[Callable[[TrackCommand], None]] = []
         self.scans_integrated = 0
         self.scan_errors = 0
+        self.callback_errors = 0
         self.sim: Any = None  # the simulated robot in sim mode (fault hooks, ground truth)
         self.recorder: Any = None  # a server.recorder.Recorder while recording
         self.viz: Any = None  # server.viz3d.Viz3D when the 3D view runs
@@ -223,6 +240,7 @@ class RobotRuntime:
         self.publish_safety()
 
     # ------------------------------------------------------------------ driver listener
+    @_guarded
     def on_scan(self, msg: Any) -> None:
         """A ``LaserScanMsg``: preprocess, integrate, stream map tiles, pose and scan."""
         try:
@@ -267,6 +285,7 @@ class RobotRuntime:
                 MapFrame(self.hub.stream.occupancy(), g.origin_x_m, g.origin_y_m, g.resolution_m)
             )
 
+    @_guarded
     def on_compass(self, msg: Any) -> None:
         """A ``CompassMsg``: feed the mapper (heading) and the tip guard (pitch, roll)."""
         self.mapper.on_compass(CompassSample(msg.host_stamp_ns, msg.yaw_rad, msg.pitch_rad, msg.roll_rad))
@@ -276,6 +295,7 @@ class RobotRuntime:
         self._latest.roll_rad = msg.roll_rad
         self.safety.on_attitude(msg.pitch_rad, msg.roll_rad)
 
+    @_guarded
     def on_telemetry(self, t: Any) -> None:
         """A ``PlcTelemetry``: encoders to the mapper, infrared to the guard, the rest shown."""
         self.mapper.on_encoders(EncoderSample(t.host_stamp_ns, t.left_count, t.right_count))
@@ -308,6 +328,7 @@ class RobotRuntime:
         if gps is not None and getattr(gps, "valid", False):
             lat.gps = p.GpsFix(gps.latitude_deg, gps.longitude_deg, gps.fix_quality, gps.satellites or 0)
 
+    @_guarded
     def on_state(self, state: DeviceState) -> None:
         """A driver's health: shown in the console; a laser or PLC fault stops the tracks."""
         previous = self.devices.get(state.name)

@@ -226,3 +226,17 @@ def test_serve_refuses_bad_config(tmp_path: Path, capsys: pytest.CaptureFixture[
     f.write_text("[server]\nport = 'x'\n")
     assert main(["serve", "--config", str(f)]) == 2
     assert "server.port" in capsys.readouterr().err
+
+
+def test_driver_callbacks_never_raise_into_the_driver() -> None:
+    from mapping.config import RobotConfig
+    from mapping.mapper import Mapper
+    from server.runtime import RobotRuntime
+    from server.safety import SafetyConfig
+    from server.settings import InfraredSettings
+
+    mapper = Mapper(RobotConfig())
+    rt = RobotRuntime(mapper, Hub(MapStream(lambda: mapper.grid)), SafetyConfig(), InfraredSettings())
+    rt.on_scan(object())  # no fields at all: a bug upstream, not a crash of the laser driver
+    rt.on_telemetry(None)
+    assert rt.callback_errors == 2
