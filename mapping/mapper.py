@@ -91,7 +91,21 @@ class Mapper:
             the pose, the grid's ``ChangeSet`` (changed tiles, new version) and the pose
             covariance when the source gives one.
         """
-        pose, covariance = self.pose_source.on_scan(beams, self.grid, self.config.laser_mount)
+        pose, covariance = self.estimate(beams)
+        return self.integrate(beams, pose, covariance)
+
+    def estimate(self, beams: Beams) -> tuple[Pose2D, Covariance | None]:
+        """First half of :meth:`on_scan`: the pose (and covariance) at the scan's stamp.
+
+        It touches only the pose source, never the grid, so a caller may run it on a worker
+        thread (scan matching can take tens of milliseconds) provided every pose-source input
+        (``on_encoders``, ``on_compass``, ``estimate``) goes through that same thread in order.
+        Follow it with :meth:`integrate` for the same beams.
+        """
+        return self.pose_source.on_scan(beams, self.grid, self.config.laser_mount)
+
+    def integrate(self, beams: Beams, pose: Pose2D, covariance: Covariance | None = None) -> MapUpdate:
+        """Second half of :meth:`on_scan`: integrate the beams seen from ``pose`` into the grid."""
         change = self.grid.integrate(sensor_pose(pose, self.config.laser_mount), beams)
         self.scans += 1
         if self.trajectory is not None:

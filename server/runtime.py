@@ -33,14 +33,15 @@ from drivers.infrared import AdcConfig, counts_to_reading
 from drivers.plc_messages import PlcFault
 from drivers.state import DeviceState, LinkState
 from mapping.frames import beams_to_laser_points, laser_to_robot
-from mapping.mapper import Mapper
+from mapping.mapper import Mapper, MapUpdate
 from mapping.preprocess import preprocess_urg
-from mapping.types import CompassSample, EncoderSample, Pose2D
+from mapping.types import Beams, CompassSample, EncoderSample, Pose2D
 from server import protocol as p
 from server import protocol_binary as pb
 from server.commands import handle_command
 from server.hub import ClientChannel, Hub
 from server.lease import ControlLease
+from server.pose_worker import PoseWorker
 from server.safety import SafetyConfig, SafetyEvent, SafetySupervisor, TrackCommand
 from server.settings import InfraredSettings
 
@@ -131,6 +132,8 @@ class RobotRuntime:
         telemetry_hz: float = 10.0,
     ) -> None:
         self.mapper = mapper
+        # Scan matching runs off the event loop; the cheap pose sources run inline.
+        self.pose_worker = PoseWorker(mapper, threaded=mapper.config.pose_source == "scanmatch")
         self.hub = hub
         self.safety = SafetySupervisor(safety_config, clock, self)
         self.lease = ControlLease(clock, self)
@@ -189,6 +192,7 @@ class RobotRuntime:
             with contextlib.suppress(asyncio.CancelledError):
                 await t
         self._tasks = []
+        self.pose_worker.close()
         self.safety.estop(None, "server shutting down")
         self.apply_tracks(self.safety.tick())
 
@@ -242,20 +246,27 @@ class RobotRuntime:
     # ------------------------------------------------------------------ driver listener
     @_guarded
     def on_scan(self, msg: Any) -> None:
-        """A ``LaserScanMsg``: preprocess, integrate, stream map tiles, pose and scan."""
+        """A ``LaserScanMsg``: preprocess, estimate the pose, integrate, stream tiles, pose, scan.
+
+        With scan matching the estimate runs on the pose worker's thread and the rest follows
+        on the loop when it is ready (see :mod:`server.pose_worker`).
+        """
+        if self.recorder is not None:
+            self.recorder.record_scan(msg)
         try:
             beams = preprocess_urg(
                 msg.ranges_mm, msg.first_step, msg.cluster, msg.host_stamp_ns, self.mapper.config.preprocess
             )
-            update = self.mapper.on_scan(beams)
+            self.pose_worker.scan(beams, lambda update: self._scan_integrated(beams, update))
         except ValueError as exc:
             self.scan_errors += 1
             log.warning("scan refused: %s", exc)
-            return
+
+    @_guarded
+    def _scan_integrated(self, beams: Beams, update: MapUpdate) -> None:
         self.scans_integrated += 1
         rec = self.recorder
         if rec is not None:
-            rec.record_scan(msg)
             rec.record_pose(update.stamp_ns, update.pose)
             rec.record_grid(update.stamp_ns, self.mapper.grid)
         change = update.change
@@ -288,7 +299,7 @@ class RobotRuntime:
     @_guarded
     def on_compass(self, msg: Any) -> None:
         """A ``CompassMsg``: feed the mapper (heading) and the tip guard (pitch, roll)."""
-        self.mapper.on_compass(CompassSample(msg.host_stamp_ns, msg.yaw_rad, msg.pitch_rad, msg.roll_rad))
+        self.pose_worker.compass(CompassSample(msg.host_stamp_ns, msg.yaw_rad, msg.pitch_rad, msg.roll_rad))
         if self.recorder is not None:
             self.recorder.record_compass(msg.host_stamp_ns, msg.yaw_rad, msg.pitch_rad, msg.roll_rad)
         self._latest.pitch_rad = msg.pitch_rad
@@ -298,7 +309,7 @@ class RobotRuntime:
     @_guarded
     def on_telemetry(self, t: Any) -> None:
         """A ``PlcTelemetry``: encoders to the mapper, infrared to the guard, the rest shown."""
-        self.mapper.on_encoders(EncoderSample(t.host_stamp_ns, t.left_count, t.right_count))
+        self.pose_worker.encoders(EncoderSample(t.host_stamp_ns, t.left_count, t.right_count))
         if self.recorder is not None:
             self.recorder.record_encoders(t.host_stamp_ns, t.left_count, t.right_count)
             self.recorder.record_telemetry(t.host_stamp_ns, t)

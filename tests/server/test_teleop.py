@@ -76,8 +76,11 @@ async def test_lease_roles_and_take_over(server: Running) -> None:
     oscar = await server.ws(await server.login(OPERATOR2))
     await oscar.wait_type("Hello")
     driving = asyncio.create_task(drive_for(olga, 1.5))
-    await asyncio.sleep(700 * MS)
     history = server.runtime.sim.track_history
+    for _ in range(1000):  # wait (bounded) until the tracks move, however loaded the machine
+        if left(server) > 0:
+            break
+        await asyncio.sleep(MS)
     assert left(server) > 0
     t_takeover = time.monotonic_ns()
     await oscar.send({"type": "TakeLease"})  # explicit take-over while olga drives
