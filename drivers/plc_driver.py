@@ -166,8 +166,13 @@ class PlcDriver:
         self._client: Any = None
         self._task: asyncio.Task[None] | None = None
         self._delay_s = backoff_min_s
+        # Set when a command changes: the poll loop writes it at once instead of waiting
+        # for the next poll tick (drive command -> register within a bus transaction).
+        self._urgent = asyncio.Event()
+        #: write-only transactions sent between polls because a command changed
+        self.immediate_writes = 0
 
-    # --- commands (take effect at the next poll) ----------------------------------------
+    # --- commands (written at once between polls, and re-sent by every poll) -------------
 
     @property
     def commands(self) -> PlcCommands:
@@ -176,6 +181,8 @@ class PlcDriver:
 
     def _set(self, cmds: PlcCommands) -> None:
         cmds.check()
+        if cmds != self._commands:
+            self._urgent.set()
         self._commands = cmds
 
     def set_tracks(self, left_mps: float, right_mps: float) -> None:
@@ -317,8 +324,32 @@ class PlcDriver:
                 if delay < -self.period_s:  # fell behind (slow bus): restart the schedule
                     next_tick = loop.time()
                     delay = 0.0
-                await asyncio.sleep(max(0.0, delay))
+                await self._wait_writing_changes(loop.time() + max(0.0, delay))
             await self._backoff()
+
+    async def _wait_writing_changes(self, deadline: float) -> None:
+        """Sleep until ``deadline`` (loop time), writing changed commands as they come."""
+        loop = asyncio.get_running_loop()
+        while self._client is not None:
+            delay = deadline - loop.time()
+            if delay <= 0:
+                return
+            if not self._urgent.is_set():
+                try:
+                    async with asyncio.timeout(delay):
+                        await self._urgent.wait()
+                except TimeoutError:
+                    return
+            self._urgent.clear()
+            if self.read_only:
+                continue
+            try:
+                await self._write_due(self._client)
+            except (LinkError, ModbusExceptionError) as exc:
+                # The next poll retries (and reopens the port if it keeps failing).
+                self.health.set_link(LinkState.FAULTED, str(exc))
+                return
+            self.immediate_writes += 1
 
     async def _backoff(self) -> None:
         await asyncio.sleep(self._delay_s)
@@ -353,6 +384,42 @@ class PlcDriver:
             raise ModbusExceptionError(f"{what}: Modbus exception {code} ({meaning})")
         return result
 
+    async def _write_due(self, client: Any, include_always: bool = False) -> list[str]:
+        """Write the command registers that changed (plus, on a poll, the ones always sent).
+
+        Returns the refusals (exception replies) so a poll can finish before reporting them;
+        raises LinkError for a lost link, and ModbusExceptionError between polls.
+        """
+        image = encode_commands(self.map, self._commands)
+        always = (
+            {
+                (self.map.commands[n].unit, self.map.commands[n].address + i)
+                for n in ALWAYS_WRITTEN
+                for i in range(self.map.words(n))
+            }
+            if include_always
+            else set()
+        )
+        due: dict[int, dict[int, int]] = {}
+        for key, value in image.items():
+            if key in always or self._written.get(key) != value:
+                due.setdefault(key[0], {})[key[1]] = value
+        # A PLC that rejects one command (exception reply) must not stop the telemetry or the
+        # other commands: collect the refusals, finish the poll, then report them.
+        refused: list[str] = []
+        for unit, regs in sorted(due.items()):
+            for start, values in _runs(regs):
+                what = f"unit {unit} write registers {start}..{start + len(values) - 1}"
+                try:
+                    await self._call(what, client.write_registers(start, values, device_id=unit))
+                except ModbusExceptionError as exc:
+                    refused.append(str(exc))
+                    continue
+                self._written.update({(unit, start + i): v for i, v in enumerate(values)})
+        if refused and not include_always:
+            raise ModbusExceptionError("; ".join(refused))
+        return refused
+
     async def poll_once(self) -> PlcTelemetry:
         """Write due commands, read telemetry, deliver it (the driver's own loop calls this).
 
@@ -367,28 +434,8 @@ class PlcDriver:
             raise LinkError(f"{self.url} is not open", port_failed=True)
         if self._heartbeat_running:
             self._commands = replace(self._commands, heartbeat=(self._commands.heartbeat + 1) & 0xFFFF)
-        image = encode_commands(self.map, self._commands)
-        always = {
-            (self.map.commands[n].unit, self.map.commands[n].address + i)
-            for n in ALWAYS_WRITTEN
-            for i in range(self.map.words(n))
-        }
-        due: dict[int, dict[int, int]] = {}
-        for key, value in image.items():
-            if key in always or self._written.get(key) != value:
-                due.setdefault(key[0], {})[key[1]] = value
-        # A PLC that rejects one command (exception reply) must not stop the telemetry or the
-        # other commands: collect the refusals, finish the poll, then report them.
-        refused: list[str] = []
-        for unit, regs in sorted(due.items()) if not self.read_only else ():
-            for start, values in _runs(regs):
-                what = f"unit {unit} write registers {start}..{start + len(values) - 1}"
-                try:
-                    await self._call(what, client.write_registers(start, values, device_id=unit))
-                except ModbusExceptionError as exc:
-                    refused.append(str(exc))
-                    continue
-                self._written.update({(unit, start + i): v for i, v in enumerate(values)})
+        self._urgent.clear()  # this poll writes everything that is due
+        refused = [] if self.read_only else await self._write_due(client, include_always=True)
 
         with_gps = self.map.gps != "none" and self.polls % self.map.gps_poll_divider == 0
         fields = self.map.telemetry_fields(include_gps=with_gps)

@@ -65,12 +65,12 @@ class CompassSettings:
 class PlcSettings:
     """The PLC bus (Modbus RTU via PLC1); ``registers`` overrides the default register map.
 
-    ``poll_hz`` 50: the driver writes commands on its poll, so the poll period bounds the
-    command -> register latency (p99 <= 20 ms needs 50 Hz; 20 Hz gives ~50 ms).
+    ``poll_hz`` 20: telemetry rate. A changed command is written between polls at once (the
+    driver wakes its poll loop), so the poll period does not bound the command latency.
     """
 
     url: str | None = None
-    poll_hz: float = 50.0
+    poll_hz: float = 20.0
     #: Per-request answer timeout; a missed answer is a PLC fault (the tracks stop).
     timeout_s: float = 0.25
     registers: dict[str, Any] = field(default_factory=dict)

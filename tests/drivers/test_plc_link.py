@@ -81,6 +81,26 @@ async def test_a_command_goes_out_with_the_next_poll() -> None:
         await drv.close()
 
 
+async def test_a_changed_command_is_written_between_polls() -> None:
+    rmap = PlcRegisterMap()
+    async with PlcEmulator(rmap) as emu, PlcDriver(emu.url, rmap, Recorder(), poll_hz=2.0) as drv:
+        drv.set_enabled(True)
+        for _ in range(3000):
+            if drv.polls >= 1:
+                break
+            await asyncio.sleep(MS)
+        polls = drv.polls
+        drv.set_tracks(0.2, 0.1)
+        for _ in range(3000):
+            cmds = await emu.read_holding_commands()
+            if cmds.left_speed_mps == 0.2:
+                break
+            await asyncio.sleep(MS)
+        # The setpoint reached the PLC's registers before the next poll tick (2 Hz here).
+        assert (cmds.left_speed_mps, cmds.right_speed_mps) == (0.2, 0.1)
+        assert drv.polls == polls and drv.immediate_writes >= 1
+
+
 async def test_telemetry_is_read_and_decoded_over_tcp() -> None:
     rmap = PlcRegisterMap(ir_count=4)
     fix = GpsFix(0, 48.1173, 11.5167, True, 1, satellites=7, altitude_m=545.4, source="registers")

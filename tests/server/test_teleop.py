@@ -22,7 +22,7 @@ from server.simfeed import SimTelemetry
 from tests.server.harness import OPERATOR, OPERATOR2, VIEWER, Running, WsClient, running_server
 from tests.util import MS
 
-PLC_POLL_S = 0.02  # the PLC driver polls at 50 Hz (settings default)
+PLC_POLL_S = 0.05  # the PLC driver polls at 20 Hz (settings default); changed commands go out at once
 
 
 def drive(seq: int, lin: float = 0.3, ang: float = 0.0, deadman: bool = True) -> dict[str, Any]:
