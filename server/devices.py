@@ -104,7 +104,7 @@ async def start_devices(settings: Settings, runtime: RobotRuntime, stack: contex
         )
         laser_url, compass_url, plc_url = sim.laser_url, sim.compass_url, sim.plc_url
         history: deque[tuple[int, float, float]] = deque(maxlen=8192)
-        emulator = sim.faults._plc  # the PlcEmulator: its registers are the ground truth
+        emulator = sim.faults.plc_emulator  # its registers are the ground truth
         task = asyncio.create_task(_sample_registers(emulator, history, clock), name="plc registers")
         stack.push_async_callback(_cancel, task)
         runtime.sim = SimHandle(sim.faults, sim.true_pose, sim.simulation, history, emulator.commands)
