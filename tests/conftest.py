@@ -1,12 +1,20 @@
-"""Suite-wide fixtures."""
+"""Suite-wide fixtures and the Hypothesis profile."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, settings
 
 from tests.util import shared_data_dir
+
+# Example generation and test bodies share two cores with servers, browsers and emulators:
+# timing-based health checks and per-example deadlines would fail on load, not on bugs.
+settings.register_profile(
+    "amr", deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.differing_executors]
+)
+settings.load_profile("amr")
 
 
 @pytest.fixture
