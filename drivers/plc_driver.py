@@ -10,13 +10,15 @@ Each poll tick (a fixed-rate schedule):
    ``gps_poll_divider``-th tick;
 4. deliver one :class:`PlcTelemetry` via ``listener.on_telemetry``.
 
-So a command goes out at the latest one poll period after the ``set_*`` call. The
+A changed command is written at once between polls (the poll loop wakes up for it), and
+every poll re-sends what is due. The
 heartbeat is stopped at start: the tracks only move once the safety supervisor starts it,
 and the PLC stops them when it stalls (watchdog, docs/plc-registers.md).
 
 Failures: a Modbus exception response faults the link with its code and meaning but keeps
-polling (the bus works, the map or a PLC is wrong); a timeout faults the link and the next
-tick tries again, and after ``reconnect_after`` silent polls in a row (or at once on an I/O
+polling (the bus works, the map or a PLC is wrong); one lost or corrupt reply (line noise, a
+busy PLC) is counted and retried on the next tick, ``fault_after`` failed polls in a row fault
+the link, and after ``reconnect_after`` silent polls in a row (or at once on an I/O
 error) the port is closed and reopened with exponential backoff; a port that cannot be
 opened faults the link and is retried with backoff.
 """
@@ -121,6 +123,8 @@ class PlcDriver:
         backoff_min_s, backoff_max_s: reconnect delay range (doubling).
         read_only: never write commands (the probe uses this on a live bus).
         reconnect_after: consecutive polls without an answer before the port is reopened.
+        fault_after: consecutive failed polls before the link is reported faulted (a port
+            failure faults at once).
     """
 
     def __init__(
@@ -136,6 +140,7 @@ class PlcDriver:
         backoff_max_s: float = 2.0,
         read_only: bool = False,
         reconnect_after: int = 3,
+        fault_after: int = 2,
     ) -> None:
         if not (math.isfinite(poll_hz) and 0 < poll_hz <= 200):
             raise ValueError(f"poll_hz must be in (0, 200], got {poll_hz}")
@@ -150,6 +155,7 @@ class PlcDriver:
         self.backoff_max_s = backoff_max_s
         self.read_only = read_only
         self.reconnect_after = reconnect_after
+        self.fault_after = max(1, fault_after)
         self._failed_polls = 0
         self._rx = b""
         #: replies that arrived but failed the CRC or framing check
@@ -171,6 +177,8 @@ class PlcDriver:
         self._urgent = asyncio.Event()
         #: write-only transactions sent between polls because a command changed
         self.immediate_writes = 0
+        #: single failed polls that were retried without faulting the link
+        self.lost_replies = 0
 
     # --- commands (written at once between polls, and re-sent by every poll) -------------
 
@@ -309,8 +317,11 @@ class PlcDriver:
                     self.health.set_counters(
                         self.crc_errors + self.gps_reader.checksum_errors, self.gps_reader.bad_lines
                     )
-                    self.health.set_link(LinkState.FAULTED, str(exc))
                     self._failed_polls += 1
+                    if exc.port_failed or self._failed_polls >= self.fault_after:
+                        self.health.set_link(LinkState.FAULTED, str(exc))
+                    else:
+                        self.lost_replies += 1
                     # One lost or corrupted reply (line noise) is retried on the next tick;
                     # a dead port, or several silent polls in a row, reopen the port.
                     if exc.port_failed or self._failed_polls >= self.reconnect_after:

@@ -322,3 +322,24 @@ async def test_model_output_the_registers_cannot_carry_is_reported() -> None:
             await rec.wait_for(lambda: emu.last_error is not None and len(rec.telemetry) >= 3)
     assert "left_speed_mm_s" in (emu.last_error or "")
     assert all(t.left_speed_mps == 0.0 for t in rec.telemetry)  # the last good values stay
+
+
+async def test_one_lost_reply_is_retried_without_faulting_the_link() -> None:
+    rmap = PlcRegisterMap()
+    replies = 0
+
+    def drop_one(direction: str, data: bytes) -> bytes | None:
+        nonlocal replies
+        if direction == "from_device":
+            replies += 1
+            if replies == 6:  # swallow one reply once the link is up
+                return b""
+        return None
+
+    rec = Recorder()
+    async with PlcEmulator(rmap) as emu:
+        emu.set_tap(drop_one)
+        async with PlcDriver(emu.url, rmap, rec, 50.0, timeout_s=0.05) as drv:
+            await rec.wait_for(lambda: drv.lost_replies == 1 and len(rec.telemetry) >= 8)
+            assert all(s.link != LinkState.FAULTED for s in rec.states)
+            assert drv.state.link == LinkState.CONNECTED
