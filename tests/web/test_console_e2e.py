@@ -220,6 +220,7 @@ def test_keyboard_drive_maps_and_release_stops(browser: Any, console: Console, e
         take_lease(page)
         assert "this tab" in page.text_content("#lease")
         start = pose(page)
+        meta0 = page.text_content("#map-meta") or ""
         page.evaluate("window.__cells0 = Int8Array.from(window.amr.view.grid.cells)")
         # Drive until the pose has moved and the map pixels changed as the simulated robot maps.
         drive_until(
@@ -230,6 +231,11 @@ def test_keyboard_drive_maps_and_release_stops(browser: Any, console: Console, e
             [start["x_m"], start["y_m"]],
         )
         shot(page, "driving")
+        # The toolbar's map version follows the deltas (read both in one JS task: no race).
+        meta, version = page.evaluate(
+            "[document.getElementById('map-meta').textContent, window.amr.view.grid.version]"
+        )
+        assert meta.endswith(f"v{version}") and meta != meta0
         page.keyboard.up("Space")
         tracks_stopped(page)
         assert "stopped" in page.text_content("#teleop-state")

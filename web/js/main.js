@@ -26,6 +26,12 @@ const state = {
 };
 
 let toastTimer = null;
+
+/** The map toolbar's size/resolution/version line (version follows every delta). */
+function showMapMeta(width, height, resolutionM, version) {
+  $("map-meta").textContent = `${width}x${height} @ ${resolutionM} m, v${version}`;
+}
+
 function toast(text) {
   const t = $("toast");
   t.textContent = text;
@@ -193,14 +199,16 @@ function handle(msg) {
       break;
     case "MapInfo":
       state.mapInfo = msg;
-      $("map-meta").textContent = `${msg.width}x${msg.height} @ ${msg.resolution_m} m, v${msg.version}`;
+      showMapMeta(msg.width, msg.height, msg.resolution_m, msg.version);
       break;
     case "MapSnapshot":
       view.setSnapshot(msg);
+      if (view.grid) showMapMeta(view.grid.width, view.grid.height, view.grid.resolution_m, view.grid.version);
       break;
     case "MapTiles":
       // A mismatch means the grid grew or a map was uploaded: a snapshot follows.
       view.applyTiles(msg);
+      if (view.grid) showMapMeta(view.grid.width, view.grid.height, view.grid.resolution_m, view.grid.version);
       break;
     case "Scan":
       view.setScan(msg);
