@@ -23,11 +23,11 @@ from typing import Any
 import numpy as np
 
 from mapping.logs.events import LogFormatError, seconds_text_to_ns
+from mapping.trajectory import text_rows
 from mapping.types import Pose2D, wrap_angle
 
 #: Default stamp tolerance: the benchmark's endpoints equal scan stamps to within a few us.
 DEFAULT_TOLERANCE_NS = 1_000_000
-MAX_LINE_CHARS = 4096
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,28 +65,16 @@ def read_relations(path: str | Path) -> list[Relation]:
     Raises:
         LogFormatError: a malformed line (names the file and the line).
     """
-    path = Path(path)
     relations: list[Relation] = []
-    with path.open("r", encoding="utf-8", errors="replace") as f:
-        for lineno, line in enumerate(f, start=1):
-            where = f"{path}:{lineno}"
-            if len(line) > MAX_LINE_CHARS:
-                raise LogFormatError(f"{where}: line longer than {MAX_LINE_CHARS} characters")
-            tokens = line.split()
-            if not tokens or tokens[0].startswith("#"):
-                continue
-            if len(tokens) != 8:
-                raise LogFormatError(
-                    f"{where}: expected 8 fields (t1 t2 x y z roll pitch yaw), got {len(tokens)}"
-                )
-            try:
-                t1, t2 = seconds_text_to_ns(tokens[0]), seconds_text_to_ns(tokens[1])
-                x, y, _, _, _, yaw = (float(t) for t in tokens[2:])
-            except ValueError as exc:
-                raise LogFormatError(f"{where}: not a number ({exc})") from exc
-            if not all(math.isfinite(v) for v in (x, y, yaw)):
-                raise LogFormatError(f"{where}: non-finite value")
-            relations.append(Relation(t1, t2, Pose2D(x, y, yaw)))
+    for where, tokens in text_rows(path, 8, "t1 t2 x y z roll pitch yaw"):
+        try:
+            t1, t2 = seconds_text_to_ns(tokens[0]), seconds_text_to_ns(tokens[1])
+            x, y, _, _, _, yaw = (float(t) for t in tokens[2:])
+        except ValueError as exc:
+            raise LogFormatError(f"{where}: not a number ({exc})") from exc
+        if not all(math.isfinite(v) for v in (x, y, yaw)):
+            raise LogFormatError(f"{where}: non-finite value")
+        relations.append(Relation(t1, t2, Pose2D(x, y, yaw)))
     return relations
 
 

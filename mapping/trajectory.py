@@ -7,7 +7,7 @@ rounding), positions with full float precision, planar headings as a quaternion 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import TextIO
 
@@ -36,16 +36,16 @@ def write_tum(out: TextIO, trajectory: Iterable[tuple[int, Pose2D]]) -> int:
     return count
 
 
-def read_tum(path: str | Path) -> list[tuple[int, Pose2D]]:
-    """Read a TUM file (``#`` comments allowed) into ``(stamp_ns, Pose2D)`` pairs.
+def text_rows(path: str | Path, n_fields: int, layout: str) -> Iterator[tuple[str, list[str]]]:
+    """Yield ``(where, tokens)`` for each data line of a whitespace-separated text file.
 
-    The heading is the rotation about z of the quaternion (3-D poses are projected).
+    Blank lines and ``#`` comments are skipped; ``where`` is ``file:line`` for error messages.
 
     Raises:
-        LogFormatError: a malformed line (names the file and the line).
+        LogFormatError: a line that is too long or has another number of fields than
+            ``n_fields`` (``layout`` names them in the message).
     """
     path = Path(path)
-    poses: list[tuple[int, Pose2D]] = []
     with path.open("r", encoding="utf-8", errors="replace") as f:
         for lineno, line in enumerate(f, start=1):
             where = f"{path}:{lineno}"
@@ -54,17 +54,30 @@ def read_tum(path: str | Path) -> list[tuple[int, Pose2D]]:
             tokens = line.split()
             if not tokens or tokens[0].startswith("#"):
                 continue
-            if len(tokens) != 8:
-                raise LogFormatError(f"{where}: expected 8 fields (t x y z qx qy qz qw), got {len(tokens)}")
-            try:
-                stamp_ns = seconds_text_to_ns(tokens[0])
-                x, y, _, qx, qy, qz, qw = (float(t) for t in tokens[1:])
-            except ValueError as exc:
-                raise LogFormatError(f"{where}: not a number ({exc})") from exc
-            if not all(math.isfinite(v) for v in (x, y, qx, qy, qz, qw)):
-                raise LogFormatError(f"{where}: non-finite value")
-            if qx == qy == qz == qw == 0.0:
-                raise LogFormatError(f"{where}: zero quaternion")
-            yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-            poses.append((stamp_ns, Pose2D(x, y, yaw)))
+            if len(tokens) != n_fields:
+                raise LogFormatError(f"{where}: expected {n_fields} fields ({layout}), got {len(tokens)}")
+            yield where, tokens
+
+
+def read_tum(path: str | Path) -> list[tuple[int, Pose2D]]:
+    """Read a TUM file (``#`` comments allowed) into ``(stamp_ns, Pose2D)`` pairs.
+
+    The heading is the rotation about z of the quaternion (3-D poses are projected).
+
+    Raises:
+        LogFormatError: a malformed line (names the file and the line).
+    """
+    poses: list[tuple[int, Pose2D]] = []
+    for where, tokens in text_rows(path, 8, "t x y z qx qy qz qw"):
+        try:
+            stamp_ns = seconds_text_to_ns(tokens[0])
+            x, y, _, qx, qy, qz, qw = (float(t) for t in tokens[1:])
+        except ValueError as exc:
+            raise LogFormatError(f"{where}: not a number ({exc})") from exc
+        if not all(math.isfinite(v) for v in (x, y, qx, qy, qz, qw)):
+            raise LogFormatError(f"{where}: non-finite value")
+        if qx == qy == qz == qw == 0.0:
+            raise LogFormatError(f"{where}: zero quaternion")
+        yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        poses.append((stamp_ns, Pose2D(x, y, yaw)))
     return poses
