@@ -20,17 +20,14 @@ import asyncio
 import contextlib
 import functools
 import logging
-import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 
-from drivers.infrared import AdcConfig, counts_to_reading
-from drivers.plc_messages import PlcFault
+from drivers.infrared import AdcConfig
 from drivers.state import DeviceState, LinkState
 from mapping.frames import beams_to_laser_points, laser_to_robot
 from mapping.mapper import Mapper, MapUpdate
@@ -44,6 +41,7 @@ from server.lease import ControlLease
 from server.pose_worker import PoseWorker
 from server.safety import SafetyConfig, SafetyEvent, SafetySupervisor, TrackCommand
 from server.settings import InfraredSettings
+from server.telemetry import LatestTelemetry, fault_names, infrared_ring, telemetry_message
 
 log = logging.getLogger("amr.runtime")
 
@@ -61,10 +59,6 @@ def _guarded(method: Callable[..., None]) -> Callable[..., None]:
             log.exception("runtime %s failed", method.__name__)
 
     return wrapper
-
-
-def _fault_names(word: int) -> tuple[str, ...]:
-    return tuple(f.name or str(f.value) for f in PlcFault if word & f.value)
 
 
 class PlcOutput(Protocol):
@@ -91,20 +85,6 @@ class Recorder(Protocol):
     """What the runtime needs of ``server.recorder.Recorder`` (optional)."""
 
     def stop(self) -> None: ...
-
-
-@dataclass(slots=True)
-class _Latest:
-    left_mps: float = math.nan
-    right_mps: float = math.nan
-    front_arm_rad: float = math.nan
-    rear_arm_rad: float = math.nan
-    ir: tuple[p.IrDistance, ...] = ()
-    pitch_rad: float = math.nan
-    roll_rad: float = math.nan
-    gps: p.GpsFix | None = None
-    camera: int = 1
-    plc_faults: tuple[str, ...] = ()
 
 
 class RobotRuntime:
@@ -149,7 +129,7 @@ class RobotRuntime:
         self.plc: PlcOutput | None = None
         self.devices: dict[str, DeviceState] = {}
         self._ever_connected: set[str] = set()
-        self._latest = _Latest()
+        self._latest = LatestTelemetry()
         self._last_cmd = TrackCommand(0.0, 0.0, False, True)
         self._last_safety: p.SafetyState | None = None
         self._pose_stamp_ns = 0
@@ -317,24 +297,10 @@ class RobotRuntime:
         lat.left_mps, lat.right_mps = t.left_speed_mps, t.right_speed_mps
         lat.front_arm_rad, lat.rear_arm_rad = t.front_arm_rad, t.rear_arm_rad
         lat.camera = int(t.camera) if 1 <= int(t.camera) <= 3 else lat.camera
-        ir: list[p.IrDistance] = []
-        distances: list[float | None] = []
-        for i, bearing in enumerate(self._ir_bearings):
-            counts = t.ir_counts[i] if i < len(t.ir_counts) else None
-            try:
-                reading = counts_to_reading(int(counts), self._adc) if counts is not None else None
-            except ValueError:
-                reading = None
-            if reading is None:
-                ir.append(p.IrDistance(bearing, None, "unknown"))
-                distances.append(None)
-                continue
-            ir.append(p.IrDistance(bearing, reading.distance_m, reading.status))
-            # "too near" is an obstacle closer than the sensor can measure: treat it as 0 m.
-            distances.append(0.0 if reading.status == "too_near" else reading.distance_m)
-        lat.ir = tuple(ir)
+        ir, distances = infrared_ring(t.ir_counts, self._ir_bearings, self._adc)
+        lat.ir = ir
         self.safety.on_ir(distances, self._ir_bearings)
-        lat.plc_faults = _fault_names(int(getattr(t, "faults", 0)))
+        lat.plc_faults = fault_names(int(getattr(t, "faults", 0)))
         gps = getattr(t, "gps", None)
         if gps is not None and getattr(gps, "valid", False):
             lat.gps = p.GpsFix(gps.latitude_deg, gps.longitude_deg, gps.fix_quality, gps.satellites or 0)
@@ -394,27 +360,7 @@ class RobotRuntime:
             self.hub.publish("SafetyState", p.encode_json(msg))
 
     def telemetry_message(self) -> p.Telemetry:
-        lat, cmd, st = self._latest, self._last_cmd, self.safety.state
-        return p.Telemetry(
-            stamp_ns=self._clock(),
-            left_cmd_mps=cmd.left_mps,
-            right_cmd_mps=cmd.right_mps,
-            left_mps=lat.left_mps,
-            right_mps=lat.right_mps,
-            front_arm_rad=lat.front_arm_rad,
-            rear_arm_rad=lat.rear_arm_rad,
-            ir=lat.ir,
-            pitch_rad=lat.pitch_rad,
-            roll_rad=lat.roll_rad,
-            pitch_limit_rad=st.pitch_limit_rad,
-            roll_limit_rad=st.roll_limit_rad,
-            gps=lat.gps,
-            camera=lat.camera,
-            stair_mode=st.stair_mode,
-            tracks_enabled=cmd.enabled,
-            heartbeat=cmd.heartbeat,
-            plc_faults=lat.plc_faults,
-        )
+        return telemetry_message(self._clock(), self._latest, self._last_cmd, self.safety.state)
 
     def _publish_telemetry(self) -> None:
         self.hub.publish("Telemetry", p.encode_json(self.telemetry_message()))
