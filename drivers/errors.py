@@ -5,7 +5,9 @@
     DriverError
     ├── ProtocolError            bytes that violate a device protocol (bad checksum, bad field)
     │   ├── FrameTooLong         a line or frame exceeded the parser's configured limit
-    │   └── DeviceStatusError    the device answered with an error status (code + meaning)
+    │   ├── DeviceStatusError    the device answered with an error status (code + meaning)
+    │   └── plc_link.ModbusExceptionError   a PLC answered with a Modbus exception
+    ├── plc_link.LinkError       a PLC did not answer, or its port failed
     ├── DeviceDisconnected       the port went away (OSError from the transport), with a cause
     ├── DeviceTimeout            no answer within the configured time
     └── DeviceMismatch           something answered, but it is not the expected device

@@ -32,10 +32,17 @@ from collections.abc import Callable
 from dataclasses import replace
 from types import TracebackType
 from typing import Any
-from urllib.parse import parse_qs, urlsplit
 
 from drivers.gps import GpsFix, NmeaGpsReader
 from drivers.link_health import LinkHealth, stop_task
+from drivers.plc_link import (
+    DEFAULT_BAUD,
+    MODBUS_EXCEPTIONS,
+    LinkError,
+    ModbusExceptionError,
+    register_runs,
+    split_url,
+)
 from drivers.plc_messages import (
     PlcCommands,
     PlcTelemetry,
@@ -48,19 +55,10 @@ from drivers.plc_messages import (
 from drivers.plc_registers import GPS_NMEA_FIELDS, GPS_REGISTER_FIELDS, PlcRegisterMap
 from drivers.state import DeviceState, LinkState
 
-#: Modbus exception codes and their meanings.
-MODBUS_EXCEPTIONS = {
-    1: "illegal function",
-    2: "illegal data address",
-    3: "illegal data value",
-    4: "server device failure",
-    5: "acknowledge",
-    6: "server device busy",
-    10: "gateway path unavailable",
-    11: "gateway target device failed to respond",
-}
 ALWAYS_WRITTEN = ("heartbeat", "left_speed_mm_s", "right_speed_mm_s")
-DEFAULT_BAUD = 19200
+
+
+__all__ = ["DEFAULT_BAUD", "LinkError", "ModbusExceptionError", "PlcDriver", "PlcListener", "split_url"]
 
 
 class PlcListener:
@@ -71,43 +69,6 @@ class PlcListener:
 
     def on_state(self, state: DeviceState) -> None:
         """Link health changed (and about once per second)."""
-
-
-class ModbusExceptionError(Exception):
-    """A PLC answered with a Modbus exception response."""
-
-
-class LinkError(Exception):
-    """No answer (``port_failed`` False) or a failed port (True: reconnect at once)."""
-
-    def __init__(self, message: str, port_failed: bool = False) -> None:
-        super().__init__(message)
-        self.port_failed = port_failed
-
-
-def split_url(url: str) -> tuple[str, int]:
-    """``/dev/ttyUSB0?baud=19200`` -> (port for pymodbus, baud); sockets pass through."""
-    if url.startswith("socket://"):
-        return url, DEFAULT_BAUD
-    if url.startswith("serial://"):
-        url = url[len("serial://") :]
-    parts = urlsplit(url)
-    query = parse_qs(parts.query)
-    baud_text = query.get("baud", [str(DEFAULT_BAUD)])[0]
-    if not baud_text.isdigit():
-        raise ValueError(f"baud must be an integer in {url!r}")
-    return parts.path, int(baud_text)
-
-
-def _runs(regs: dict[int, int]) -> list[tuple[int, list[int]]]:
-    """Contiguous ``(start, values)`` runs of an address -> value dict."""
-    runs: list[tuple[int, list[int]]] = []
-    for address in sorted(regs):
-        if runs and runs[-1][0] + len(runs[-1][1]) == address:
-            runs[-1][1].append(regs[address])
-        else:
-            runs.append((address, [regs[address]]))
-    return runs
 
 
 class PlcDriver:
@@ -419,7 +380,7 @@ class PlcDriver:
         # other commands: collect the refusals, finish the poll, then report them.
         refused: list[str] = []
         for unit, regs in sorted(due.items()):
-            for start, values in _runs(regs):
+            for start, values in register_runs(regs):
                 what = f"unit {unit} write registers {start}..{start + len(values) - 1}"
                 try:
                     await self._call(what, client.write_registers(start, values, device_id=unit))
