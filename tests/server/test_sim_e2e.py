@@ -28,6 +28,7 @@ async def _steer(server: Running, ws: WsClient, seq: int, goal_x: float | None, 
     """Drive like an operator watching the robot: turn to ``heading_rad``, then (if given)
     go straight until the true x reaches ``goal_x``. Re-arms after a refusal."""
     deadline = time.monotonic() + 20.0
+    handled = len(ws.of("Error"))
     while time.monotonic() < deadline:
         pose = server.runtime.sim.true_pose()
         err = math.atan2(math.sin(heading_rad - pose.theta_rad), math.cos(heading_rad - pose.theta_rad))
@@ -35,9 +36,11 @@ async def _steer(server: Running, ws: WsClient, seq: int, goal_x: float | None, 
         if abs(err) < math.radians(3) and ahead < 0.05:
             return seq
         errors = ws.of("Error")
-        if errors and "release the deadman" in errors[-1]["reason"]:
+        # Re-arm once per new refusal (a stale one would keep zeroing the target).
+        if len(errors) > handled and any("release the deadman" in e["reason"] for e in errors[handled:]):
             await ws.send(drive(seq, deadman=False))
             seq += 1
+        handled = len(errors)
         lin = 0.45 if abs(err) < math.radians(10) and ahead > 0 else 0.0
         await ws.send(drive(seq, lin, max(-0.8, min(0.8, 2.0 * err))))
         seq += 1
