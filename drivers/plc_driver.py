@@ -413,6 +413,12 @@ class PlcDriver:
         fields = self.map.telemetry_fields(include_gps=with_gps)
         telemetry_image: RegisterImage = {}
         for unit, start, count in self.map.read_spans(fields):
+            if self._urgent.is_set() and not self.read_only:
+                # A command changed during this poll: send it before the next read, so its
+                # latency is one bus transaction, not the rest of the poll.
+                self._urgent.clear()
+                refused += await self._write_due(client, include_always=True)
+                self.immediate_writes += 1
             what = f"unit {unit} read input registers {start}..{start + count - 1}"
             result = await self._call(what, client.read_input_registers(start, count=count, device_id=unit))
             regs = result.registers
