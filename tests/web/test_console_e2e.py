@@ -569,14 +569,7 @@ def test_3d_view_is_embedded_through_the_authenticated_proxy(
 ) -> None:
     page = open_console(browser, console, OPERATOR, errors)
     try:
-        if page.request.get(f"{console.base}/viser/").status == 404:
-            page.click("#view3d summary")  # the panel says so instead of showing a 404 page
-            page.wait_for_function(
-                "document.getElementById('viser-status').textContent.includes('not available')",
-                timeout=WAIT_MS,
-            )
-            assert page.get_attribute("#viser", "src") is None
-            pytest.skip("this server has no /viser/ proxy mounted")
+        assert page.request.get(f"{console.base}/viser/").status == 200  # with the session
         assert httpx.get(f"{console.base}/viser/", timeout=5).status_code in (401, 403)  # no session
         assert page.get_attribute("#viser", "src") is None  # not loaded until opened
         with (
