@@ -118,6 +118,14 @@ def create_app(
                 await asyncio.to_thread(viz.start)
                 stack.push_async_callback(asyncio.to_thread, viz.stop)
                 app.state.viz = runtime.viz = viz
+            if settings.server.foxglove_port is not None:
+                from server.foxglove_bridge import FoxgloveBridge
+
+                bridge = FoxgloveBridge(port=settings.server.foxglove_port, laser_mount=_mount_pose(config))
+                await asyncio.to_thread(bridge.start)
+                stack.push_async_callback(asyncio.to_thread, bridge.stop)
+                app.state.foxglove = runtime.foxglove = bridge
+                log.info("foxglove websocket: %s", bridge.url)
             if start_devices is None:
                 from server.devices import start_devices as default_devices
 
@@ -203,6 +211,13 @@ def _viser_router(app: FastAPI) -> Any:
         return None if viz is None else int(viz.port)
 
     return make_viser_router(get_port, http_ok, ws_ok)
+
+
+def _mount_pose(config: RobotConfig) -> Any:
+    from mapping.types import Pose2D
+
+    m = config.laser_mount
+    return Pose2D(m.x_m, m.y_m, m.yaw_rad)
 
 
 def _revision_store(path: Path) -> Any:

@@ -31,7 +31,7 @@ def _load(args: argparse.Namespace) -> Any:
         return None
     server = settings.server
     changes: dict[str, Any] = {}
-    for name in ("host", "port", "record"):
+    for name in ("host", "port", "record", "foxglove_port"):
         value = getattr(args, name, None)
         if value is not None:
             changes[name] = value
@@ -133,6 +133,12 @@ def register(sub: argparse._SubParsersAction[Any]) -> None:
     p.add_argument("--state-dir", help="users, session key, autosaved map (default ./state)")
     p.add_argument("--pose", choices=["odometry", "fused", "scanmatch"], help="pose source")
     p.add_argument("--record", help="record the run to this MCAP file from the start")
+    p.add_argument(
+        "--foxglove-port",
+        type=int,
+        metavar="PORT",
+        help="also serve a live Foxglove websocket (scan, pose, grid) on 127.0.0.1:PORT (no auth)",
+    )
     p.set_defaults(func=_serve)
 
     q = sub.add_parser("passwd", help="set a user's password (stdin when not a terminal)")

@@ -145,6 +145,7 @@ class RobotRuntime:
         self.sim: Any = None  # the simulated robot in sim mode (fault hooks, ground truth)
         self.recorder: Any = None  # a server.recorder.Recorder while recording
         self.viz: Any = None  # server.viz3d.Viz3D when the 3D view runs
+        self.foxglove: Any = None  # server.foxglove_bridge.FoxgloveBridge when enabled
         self._viz_map_ns = 0
 
     # ------------------------------------------------------------------ lifecycle
@@ -233,6 +234,8 @@ class RobotRuntime:
         """
         if self.recorder is not None:
             self.recorder.record_scan(msg)
+        if self.foxglove is not None:
+            self.foxglove.publish_scan(msg)
         try:
             beams = preprocess_urg(
                 msg.ranges_mm, msg.first_step, msg.cluster, msg.host_stamp_ns, self.mapper.config.preprocess
@@ -260,6 +263,9 @@ class RobotRuntime:
         self._publish_pose()
         if self.viz is not None:
             self._feed_viz(pose, robot_pts)
+        if self.foxglove is not None:
+            self.foxglove.publish_pose(update.stamp_ns, pose)
+            self.foxglove.publish_grid(update.stamp_ns, self.mapper.grid)
         for cb in self.scan_listeners:
             cb(update.stamp_ns)
 

@@ -6,7 +6,8 @@ name the dotted key (``SettingsError("auth.allowed_origins: expected an array ..
 
 TOML layout (every key optional; see ``docs/http-api.md`` for an example)::
 
-    [server]       host, port, state_dir, sim (bool), pose_source, record (MCAP path), viz3d
+    [server]       host, port, state_dir, sim (bool), pose_source, record (MCAP path), viz3d,
+                   foxglove_port
     [devices.laser]   url, mode ("GD"|"MD"), first_step, last_step, cluster
     [devices.compass] url, format ("nmea"|"hmr3000"|"xsens-mtdata"|"xsens-mtdata2")
     [devices.plc]     url, poll_hz, [devices.plc.registers] (the register map table)
@@ -144,6 +145,9 @@ class ServerSettings:
     record: str | None = None
     #: The 3D view (viser on loopback, reached through the authenticated ``/viser/`` proxy).
     viz3d: bool = True
+    #: Optional live Foxglove websocket server (scan, pose, grid) on 127.0.0.1 at this port
+    #: (0 picks a free one); None = off. It has no authentication: keep it on loopback.
+    foxglove_port: int | None = None
 
 
 @dataclass(frozen=True)

@@ -93,3 +93,32 @@ def test_grid_publishing_is_rate_limited() -> None:
         assert bridge.publish_grid(2_000_000_000, _Grid())
     finally:
         bridge.stop()
+
+
+async def test_serve_streams_the_live_pose_and_map_to_foxglove(tmp_path: Any) -> None:
+    from dataclasses import replace
+
+    from server.settings import ServerSettings, Settings
+    from tests.server.harness import running_server
+
+    settings = Settings(server=replace(ServerSettings(), foxglove_port=0))
+    async with running_server(tmp_path / "state", settings) as server:
+        bridge = server.app.state.foxglove
+        assert bridge.host == "127.0.0.1" and bridge.running
+        async with websockets.connect(bridge.url, subprotocols=["foxglove.sdk.v1"]) as ws:  # type: ignore[list-item]
+            advertised: dict[str, dict[str, Any]] = {}
+            while set(advertised) < {"/laser/scan", "/pose", "/map"}:
+                for ch in (await _json_until(ws, "advertise"))["channels"]:
+                    advertised[ch["topic"]] = ch
+            subs = [
+                {"id": i, "channelId": advertised[t]["id"]} for i, t in enumerate(("/laser/scan", "/pose"))
+            ]
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+            seen: set[int] = set()
+            for _ in range(200):  # the sim's scans (10 Hz) arrive without the test publishing
+                msg = await asyncio.wait_for(ws.recv(), 3000 * MS)
+                if isinstance(msg, bytes):
+                    seen.add(struct.unpack_from("<BI", msg)[1])
+                if seen == {0, 1}:
+                    break
+            assert seen == {0, 1}
