@@ -70,4 +70,5 @@ schema = schemathesis.pytest.from_fixture("api_schema")
 @settings(max_examples=5, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True)
 def test_no_server_errors(case: Any, live: dict[str, Any]) -> None:
     response = case.call(base_url=live["base"], headers=live["headers"])
-    case.validate_response(response, checks=[not_a_server_error])
+    case.validate_response(response, checks=[not_a_server_error])  # raises with the failing case
+    assert response.status_code < 500, (case.method, case.path, response.status_code, response.text[:200])
