@@ -18,14 +18,13 @@ import asyncio
 import contextlib
 import time
 from collections.abc import Callable
-from types import TracebackType
 
 from drivers.compass_codec import NmeaAttitudeTracker, NmeaCompassParser, NmeaQuery
 from drivers.compass_types import COMPASS_FORMATS, CompassAttitude, CompassFormat, CompassMsg
 from drivers.compass_xsens import Mid, XsensFrame, XsensParser, attitude_from_euler
 from drivers.compass_xsens_data import LegacyOutputConfig, MtData, MtData2
 from drivers.errors import DeviceDisconnected, ProtocolError
-from drivers.link_health import LinkHealth, stop_task
+from drivers.link_health import BackgroundDriver, LinkHealth
 from drivers.state import DeviceState, LinkState
 from drivers.transport import Transport, open_transport
 
@@ -132,7 +131,7 @@ class CompassDecoder:
         return None
 
 
-class CompassDriver:
+class CompassDriver(BackgroundDriver):
     """Reads one compass; reconnects after unplug or power loss with exponential backoff.
 
     Args:
@@ -147,6 +146,8 @@ class CompassDriver:
             itself when frames come back).
         backoff_min_s, backoff_max_s: reconnect delay range (doubling).
     """
+
+    task_name = "compass"
 
     def __init__(
         self,
@@ -180,27 +181,8 @@ class CompassDriver:
         """Current health snapshot."""
         return self.health.snapshot()
 
-    async def start(self) -> None:
-        """Start the background task (idempotent)."""
-        if self._task is None or self._task.done():
-            self._task = asyncio.create_task(self.run(), name=f"compass {self.url}")
-
-    async def close(self) -> None:
-        """Stop and release the port."""
-        if self._task is not None:
-            await stop_task(self._task)
-            self._task = None
+    async def _release(self) -> None:
         await self._close_transport()
-        self.health.set_link(LinkState.STOPPED)
-
-    async def __aenter__(self) -> CompassDriver:
-        await self.start()
-        return self
-
-    async def __aexit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        await self.close()
 
     async def run(self) -> None:
         """Connect, read, reconnect; returns only when cancelled."""

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import abc
 import asyncio
 import contextlib
 from collections import deque
 from collections.abc import Callable
+from types import TracebackType
+from typing import Self
 
 from drivers.state import DeviceState, LinkState, StateListener
 
@@ -111,3 +114,47 @@ async def stop_task(task: asyncio.Task[None]) -> None:
         await asyncio.wait({task}, timeout=0.05)
     with contextlib.suppress(asyncio.CancelledError):
         await task
+
+
+class BackgroundDriver(abc.ABC):
+    """The lifecycle shared by the polling/streaming drivers: a background ``run()`` task.
+
+    Subclasses set ``health`` (a :class:`LinkHealth`), ``url`` and ``_task = None`` in their
+    constructor, and implement ``run()`` (returns only when cancelled) and ``_release()``
+    (close the port). Use ``async with driver:`` or ``await start()`` / ``await close()``.
+    """
+
+    task_name = "driver"
+    health: LinkHealth
+    url: str
+    _task: asyncio.Task[None] | None
+
+    @abc.abstractmethod
+    async def run(self) -> None:
+        """Connect, exchange data and reconnect until cancelled."""
+
+    @abc.abstractmethod
+    async def _release(self) -> None:
+        """Close the port (called after the task has stopped)."""
+
+    async def start(self) -> None:
+        """Start the background task (idempotent)."""
+        if self._task is None or self._task.done():
+            self._task = asyncio.create_task(self.run(), name=f"{self.task_name} {self.url}")
+
+    async def close(self) -> None:
+        """Stop the task, release the port and report STOPPED."""
+        if self._task is not None:
+            await stop_task(self._task)
+            self._task = None
+        await self._release()
+        self.health.set_link(LinkState.STOPPED)
+
+    async def __aenter__(self) -> Self:
+        await self.start()
+        return self
+
+    async def __aexit__(
+        self, et: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        await self.close()

@@ -30,11 +30,10 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import replace
-from types import TracebackType
 from typing import Any
 
 from drivers.gps import GpsFix, NmeaGpsReader
-from drivers.link_health import LinkHealth, stop_task
+from drivers.link_health import BackgroundDriver, LinkHealth
 from drivers.plc_link import (
     DEFAULT_BAUD,
     MODBUS_EXCEPTIONS,
@@ -71,7 +70,7 @@ class PlcListener:
         """Link health changed (and about once per second)."""
 
 
-class PlcDriver:
+class PlcDriver(BackgroundDriver):
     """Polls the PLC bus and forwards commands.
 
     Args:
@@ -87,6 +86,8 @@ class PlcDriver:
         fault_after: consecutive failed polls before the link is reported faulted (a port
             failure faults at once).
     """
+
+    task_name = "plc"
 
     def __init__(
         self,
@@ -208,27 +209,8 @@ class PlcDriver:
         """Current health snapshot."""
         return self.health.snapshot()
 
-    async def start(self) -> None:
-        """Start polling in the background (idempotent)."""
-        if self._task is None or self._task.done():
-            self._task = asyncio.create_task(self.run(), name=f"plc {self.url}")
-
-    async def close(self) -> None:
-        """Stop polling and release the port."""
-        if self._task is not None:
-            await stop_task(self._task)
-            self._task = None
+    async def _release(self) -> None:
         self._close_client()
-        self.health.set_link(LinkState.STOPPED)
-
-    async def __aenter__(self) -> PlcDriver:
-        await self.start()
-        return self
-
-    async def __aexit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        await self.close()
 
     def _close_client(self) -> None:
         client, self._client = self._client, None
