@@ -168,6 +168,22 @@ def _build(cls: type[Any], table: Mapping[str, Any], prefix: str) -> Any:
     return obj
 
 
+def robot_config_to_dict(config: RobotConfig) -> dict[str, Any]:
+    """The configuration as plain tables (None values left out, as TOML has no null), such
+    that ``robot_config_from_dict(robot_config_to_dict(c)) == c``; recordings store it."""
+
+    def clean(value: Any) -> Any:
+        if isinstance(value, dict):
+            return {k: clean(v) for k, v in value.items() if v is not None}
+        if isinstance(value, list | tuple):
+            return [clean(v) for v in value]
+        if isinstance(value, enum.Enum):
+            return value.value
+        return value
+
+    return typing.cast(dict[str, Any], clean(dataclasses.asdict(config)))
+
+
 def robot_config_from_dict(data: Mapping[str, Any], *, preset: str | None = None) -> RobotConfig:
     """Build a :class:`RobotConfig` from nested mappings (the shape of the TOML file).
 

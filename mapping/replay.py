@@ -13,6 +13,7 @@ pass their stamp (odometry-pose logs).
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import shutil
@@ -108,9 +109,25 @@ class ReplaySummary:
         ]
 
 
-def resolve_config(log_format: str, config_path: str | Path | None) -> RobotConfig:
-    """The format's preset, with the user's TOML file (if any) merged on top."""
+def resolve_config(
+    log_format: str, config_path: str | Path | None, log_path: str | Path | None = None
+) -> RobotConfig:
+    """The format's preset, with the user's TOML file (if any) merged on top.
+
+    Without a TOML file, one of our MCAP recordings replays with the robot configuration it
+    was recorded with (stored in its metadata), so the map comes from the raw data alone.
+    """
     preset = FORMAT_PRESETS.get(log_format, "paper")
+    if config_path is None and log_format == "mcap" and log_path is not None:
+        from mapping.logs.mcap_log import read_metadata
+
+        recorded = read_metadata(log_path).get("robot_config")
+        if recorded:
+            try:
+                table = json.loads(recorded)
+            except json.JSONDecodeError as exc:
+                raise LogFormatError(f"{log_path}: damaged robot_config metadata: {exc}") from exc
+            return robot_config_from_dict(table)
     if config_path is None:
         return robot_config_from_dict({}, preset=preset)
     return load_robot_config(config_path, preset=preset)
@@ -236,7 +253,7 @@ def replay_log(
     """
     started = clock()
     log = open_log(log_path)
-    cfg = config if config is not None else resolve_config(log.format, config_path)
+    cfg = config if config is not None else resolve_config(log.format, config_path, log_path)
     source_name = pose_source or cfg.pose_source
     source = make_pose_source(cfg, source_name)
     grid = None

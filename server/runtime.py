@@ -19,6 +19,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import functools
+import json
 import logging
 import time
 from collections.abc import Callable
@@ -29,6 +30,7 @@ import numpy as np
 
 from drivers.infrared import AdcConfig
 from drivers.state import DeviceState, LinkState
+from mapping.config import robot_config_to_dict
 from mapping.frames import beams_to_laser_points, laser_to_robot
 from mapping.mapper import Mapper, MapUpdate
 from mapping.preprocess import preprocess_urg
@@ -417,7 +419,9 @@ class RobotRuntime:
         from server.recorder import Recorder, RecorderError
 
         mount = self.mapper.config.laser_mount
-        rec = Recorder(path, laser_mount=Pose2D(mount.x_m, mount.y_m, mount.yaw_rad))
+        # The robot configuration goes into the file, so replay rebuilds the map from it alone.
+        recorded = {"robot_config": json.dumps(robot_config_to_dict(self.mapper.config))}
+        rec = Recorder(path, laser_mount=Pose2D(mount.x_m, mount.y_m, mount.yaw_rad), metadata=recorded)
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             rec.start()

@@ -127,3 +127,14 @@ def test_presets_are_valid_and_a_file_overrides_them(tmp_path: Path) -> None:
     assert merged.kinematics.tread_m == 0.33
     with pytest.raises(ConfigError, match="unknown preset"):
         robot_config_from_dict({}, preset="nope")
+
+
+@pytest.mark.parametrize("preset", ["paper", "breezyslam", "freiburg"])
+def test_config_round_trips_through_plain_tables(preset: str) -> None:
+    import json
+
+    from mapping.config import robot_config_to_dict
+
+    config = robot_config_from_dict({"pose_source": "scanmatch"}, preset=preset)
+    tables = json.loads(json.dumps(robot_config_to_dict(config)))
+    assert robot_config_from_dict(tables) == config

@@ -202,6 +202,7 @@ def test_sim_run_recorded_then_replayed_gives_the_same_map_cell_for_cell(
     tmp_path: Path, source: str, through_bytes: bool
 ) -> None:
     from mapping import mapfiles
+    from mapping.config import robot_config_to_dict
     from mapping.replay import replay_log
     from sim.evaluate import robot_config_for, run_eval
     from sim.links import direct_links
@@ -209,7 +210,9 @@ def test_sim_run_recorded_then_replayed_gives_the_same_map_cell_for_cell(
 
     config = SimConfig(seed=4)
     path = tmp_path / "sim.mcap"
-    with Recorder(path) as rec:
+    robot = robot_config_for(config, source)
+    recorded = {"robot_config": json.dumps(robot_config_to_dict(robot))}
+    with Recorder(path, metadata=recorded) as rec:
 
         def on_event(kind: str, sample: Any) -> None:
             if kind == "scan":
@@ -226,10 +229,12 @@ def test_sim_run_recorded_then_replayed_gives_the_same_map_cell_for_cell(
     live = mappers[source].grid
     assert result.scans == 250 and count_scans(path) == 250
     assert (live.occupancy() > 50).sum() > 100  # a real map, not an empty one
-    robot = robot_config_for(config, source)
     np.testing.assert_array_equal(_replay_grid(path, robot), live.logodds)
     # The CLI's replay pipeline writes the same map file the live grid gives.
     summary = replay_log(path, tmp_path / "replayed", config=robot, pose_source=source)
     assert summary.scans == 250
     mapfiles.save_pgm_yaml(live, tmp_path / "live.pgm")
     assert (tmp_path / "replayed" / "map.pgm").read_bytes() == (tmp_path / "live.pgm").read_bytes()
+    # Without a config, replay uses the one stored in the recording: the same map again.
+    replay_log(path, tmp_path / "replayed2", pose_source=source)
+    assert (tmp_path / "replayed2" / "map.pgm").read_bytes() == (tmp_path / "live.pgm").read_bytes()
