@@ -34,7 +34,6 @@ import time
 import tty
 from collections.abc import Callable
 from pathlib import Path
-from types import TracebackType
 
 from drivers.host_core import (
     DEFAULT_MAX_PENDING,
@@ -194,18 +193,9 @@ class PtyHost(HostBase):
         self._task = asyncio.create_task(self.run())
         return self
 
-    async def __aexit__(
-        self, et: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        await self.close()
-
     async def close(self) -> None:
         """Stop serving, close the pty and remove the link."""
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-            self._task = None
+        await self._stop_run_task()
         self._close_pty()
         if self._link is not None:
             with contextlib.suppress(FileNotFoundError):

@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import abc
 import asyncio
+import contextlib
 from collections.abc import Callable
+from types import TracebackType
 from typing import Protocol, runtime_checkable
 
 #: Longest wait between two ``poll`` calls when the emulator gives no deadline.
@@ -56,6 +58,23 @@ class HostBase(abc.ABC):
         self._waiter: asyncio.Future[None] | None = None
         self._task: asyncio.Task[None] | None = None
         self.dropped_bytes = 0
+
+    async def _stop_run_task(self) -> None:
+        """Cancel the serving task started by ``__aenter__`` (if any) and wait for it."""
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+            self._task = None
+
+    @abc.abstractmethod
+    async def close(self) -> None:
+        """Stop serving and release the pty or socket."""
+
+    async def __aexit__(
+        self, et: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        await self.close()
 
     def _timeout_s(self) -> float:
         if isinstance(self.emulator, HasDeadline):

@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import time
 from collections.abc import Callable
-from types import TracebackType
 
 from drivers.host_core import DEFAULT_MAX_PENDING, DEFAULT_TICK_S, EmulatorProtocol, HostBase
 
@@ -124,18 +122,9 @@ class TcpHost(HostBase):
         self._task = asyncio.create_task(self.run())
         return self
 
-    async def __aexit__(
-        self, et: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        await self.close()
-
     async def close(self) -> None:
         """Stop serving and close every connection."""
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-            self._task = None
+        await self._stop_run_task()
         server = self._server
         self.drop()
         if server is not None:
