@@ -162,6 +162,14 @@ def _change(store: RevisionStore, r: Revision) -> RevisionChange:
     )
 
 
+def _history_step(store: RevisionStore, step: Callable[[], Revision]) -> RevisionChange:
+    """Run one undo/redo/revert/restore and answer with the store's new state (4xx on refusal)."""
+    try:
+        return _change(store, step())
+    except RevisionError as exc:
+        raise _refusal(exc) from exc
+
+
 def _refusal(exc: RevisionError) -> HTTPException:
     if isinstance(exc, RevisionNotFound):
         return HTTPException(status.HTTP_404_NOT_FOUND, str(exc))
@@ -214,18 +222,12 @@ async def commit_revision(body: RevisionIn, store: StoreDep, user: OperatorDep) 
 
 @router.post("/undo", response_model=RevisionChange, dependencies=_changing, summary="Undo (operators)")
 async def undo_revision(store: StoreDep, user: OperatorDep) -> RevisionChange:
-    try:
-        return _change(store, store.undo(user.username))
-    except RevisionError as exc:
-        raise _refusal(exc) from exc
+    return _history_step(store, lambda: store.undo(user.username))
 
 
 @router.post("/redo", response_model=RevisionChange, dependencies=_changing, summary="Redo (operators)")
 async def redo_revision(store: StoreDep, user: OperatorDep) -> RevisionChange:
-    try:
-        return _change(store, store.redo(user.username))
-    except RevisionError as exc:
-        raise _refusal(exc) from exc
+    return _history_step(store, lambda: store.redo(user.username))
 
 
 @router.post(
@@ -235,10 +237,7 @@ async def redo_revision(store: StoreDep, user: OperatorDep) -> RevisionChange:
     summary="Take back one revision (operators)",
 )
 async def revert_revision(revision_id: int, store: StoreDep, user: OperatorDep) -> RevisionChange:
-    try:
-        return _change(store, store.revert(revision_id, user.username))
-    except RevisionError as exc:
-        raise _refusal(exc) from exc
+    return _history_step(store, lambda: store.revert(revision_id, user.username))
 
 
 @router.post(
@@ -248,7 +247,4 @@ async def revert_revision(revision_id: int, store: StoreDep, user: OperatorDep) 
     summary="Bring back a reverted revision (operators)",
 )
 async def restore_revision(revision_id: int, store: StoreDep, user: OperatorDep) -> RevisionChange:
-    try:
-        return _change(store, store.restore(revision_id, user.username))
-    except RevisionError as exc:
-        raise _refusal(exc) from exc
+    return _history_step(store, lambda: store.restore(revision_id, user.username))
