@@ -316,8 +316,9 @@ def test_a_stubbed_gamepad_drives(browser: Any, console: Console, errors: list[s
         take_lease(page)
         start = pose(page)
         page.evaluate("window.__pad.axes[0] = -0.8")  # stick right: turn clockwise
-        turned = f"Math.abs(window.amr.state.pose.theta_rad - {start['theta_rad']}) > 0.1"
-        for _ in range(5):
+        d = f"window.amr.state.pose.theta_rad - {start['theta_rad']}"
+        turned = f"Math.abs(Math.atan2(Math.sin({d}), Math.cos({d}))) > 0.1"  # wrap-safe
+        for _ in range(8):
             page.evaluate("window.__pad.pressed.add(4)")  # deadman
             try:
                 page.wait_for_function(turned, timeout=WAIT_MS / 5)
@@ -325,7 +326,7 @@ def test_a_stubbed_gamepad_drives(browser: Any, console: Console, errors: list[s
             except Exception:  # refused after a fault: let go once, like an operator would
                 page.evaluate("window.__pad.pressed.delete(4)")
                 page.wait_for_function("!window.amr.teleop.last.deadman", timeout=WAIT_MS)
-        page.wait_for_function(turned, timeout=WAIT_MS / 5)
+        assert page.evaluate(turned), "the gamepad never turned the robot"
         assert page.evaluate("window.amr.teleop.last.source") == "gamepad"
         page.evaluate("window.__pad.pressed.delete(4)")
         tracks_stopped(page)
