@@ -24,12 +24,12 @@ from starlette.middleware.trustedhost import TrustedHostMiddleware
 
 from mapping.config import RobotConfig, robot_config_from_dict
 from mapping.mapper import Mapper
-from server.auth import Auth, UserStore, load_or_create_secret
-from server.hub import Hub
-from server.mapstream import MapStream
-from server.persistence import MAP_FILE, Autosaver, load_map
-from server.runtime import RobotRuntime
+from server.control.runtime import RobotRuntime
+from server.http.auth import Auth, UserStore, load_or_create_secret
+from server.maps.persistence import MAP_FILE, Autosaver, load_map
 from server.settings import Settings
+from server.stream.hub import Hub
+from server.stream.mapstream import MapStream
 
 log = logging.getLogger("amr.app")
 
@@ -37,7 +37,7 @@ USERS_FILE = "users.json"
 SECRET_FILE = "session.key"
 REVISIONS_FILE = "revisions.json"
 
-#: Starts the devices feeding a runtime inside an exit stack (see ``server.devices``).
+#: Starts the devices feeding a runtime inside an exit stack (see ``server.devices.wiring``).
 DeviceStarter = Callable[[Settings, RobotRuntime, contextlib.AsyncExitStack], Any]
 
 
@@ -70,7 +70,7 @@ def create_app(
     Args:
         settings: everything configurable.
         clock: monotonic ns clock for safety, sessions and rate limits.
-        start_devices: overrides ``server.devices.start_devices`` (benchmarks and tests
+        start_devices: overrides ``server.devices.wiring.start_devices`` (benchmarks and tests
             that feed the runtime directly).
     """
 
@@ -112,14 +112,14 @@ def create_app(
         app.state.viz = None
         async with contextlib.AsyncExitStack() as stack:
             if settings.server.viz3d:
-                from server.viz3d import Viz3D
+                from server.sinks.viz3d import Viz3D
 
                 viz = Viz3D()
                 await asyncio.to_thread(viz.start)
                 stack.push_async_callback(asyncio.to_thread, viz.stop)
                 app.state.viz = runtime.viz = viz
             if settings.server.foxglove_port is not None:
-                from server.foxglove_bridge import FoxgloveBridge
+                from server.sinks.foxglove_bridge import FoxgloveBridge
 
                 bridge = FoxgloveBridge(port=settings.server.foxglove_port, laser_mount=_mount_pose(config))
                 await asyncio.to_thread(bridge.start)
@@ -127,7 +127,7 @@ def create_app(
                 app.state.foxglove = runtime.foxglove = bridge
                 log.info("foxglove websocket: %s", bridge.url)
             if start_devices is None:
-                from server.devices import start_devices as default_devices
+                from server.devices.wiring import start_devices as default_devices
 
                 await default_devices(settings, runtime, stack)
             else:
@@ -164,17 +164,16 @@ def create_app(
     _add_openapi_route(app)
     app.add_middleware(TrustedHostMiddleware, allowed_hosts=list(settings.hosts()))
 
-    from server import routes_api, routes_map, routes_pages, ws
+    from server.http import api, pages, revisions
+    from server.http import map as map_routes
+    from server.stream import ws
 
-    app.include_router(routes_api.router)
-    app.include_router(routes_map.router)
-    with contextlib.suppress(ImportError):
-        from server import routes_revisions
-
-        app.include_router(routes_revisions.router)
+    app.include_router(api.router)
+    app.include_router(map_routes.router)
+    app.include_router(revisions.router)
     app.include_router(ws.router)
     app.include_router(_viser_router(app))
-    app.include_router(routes_pages.router)
+    app.include_router(pages.router)
     return app
 
 
@@ -182,7 +181,7 @@ def _add_openapi_route(app: FastAPI) -> None:
     from fastapi import Depends
     from fastapi.responses import JSONResponse
 
-    from server.auth import require_user
+    from server.http.auth import require_user
 
     @app.get("/openapi.json", include_in_schema=False, dependencies=[Depends(require_user)])
     async def openapi() -> JSONResponse:
@@ -193,8 +192,8 @@ def _viser_router(app: FastAPI) -> Any:
     """``/viser/``: the 3D view behind the console's session and Origin checks."""
     from fastapi import Request, WebSocket
 
-    from server.auth import COOKIE_NAME
-    from server.viser_proxy import make_viser_router
+    from server.http.auth import COOKIE_NAME
+    from server.sinks.viser_proxy import make_viser_router
 
     def http_ok(request: Request) -> bool:
         auth: Auth = request.app.state.auth
@@ -222,7 +221,7 @@ def _mount_pose(config: RobotConfig) -> Any:
 
 def _revision_store(path: Path) -> Any:
     try:
-        from server.revisions import RevisionStore
+        from server.maps.revisions import RevisionStore
     except ImportError:  # the revisions backend is optional
         return None
     return RevisionStore(path)

@@ -12,7 +12,7 @@ TOML layout (every key optional; see ``docs/http-api.md`` for an example)::
     [devices.compass] url, format ("nmea"|"hmr3000"|"xsens-mtdata"|"xsens-mtdata2")
     [devices.plc]     url, poll_hz, [devices.plc.registers] (the register map table)
     [devices.infrared] bearings_rad (one per sensor, A/D register order), adc_bits, adc_vref_v
-    [safety]       the fields of server.safety.SafetyConfig
+    [safety]       the fields of server.control.safety.SafetyConfig
     [auth]         allowed_origins, trusted_hosts, tls_cert, tls_key, session_max_age_s,
                    login_attempts_per_minute
     [persistence]  autosave_period_s
@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from server.safety import SafetyConfig
+from server.control.safety import SafetyConfig
 
 PoseSourceName = Literal["odometry", "fused", "scanmatch"]
 CompassFormat = Literal["nmea", "hmr3000", "xsens-mtdata", "xsens-mtdata2"]
@@ -131,7 +131,7 @@ class SimSettings:
     seed: int = 1
     world: str | None = None
     #: ``pty``: the real drivers read the emulators over ptys (``sim.embedded``);
-    #: ``direct``: typed samples straight into the runtime (``server.simfeed``; benchmarks).
+    #: ``direct``: typed samples straight into the runtime (``server.devices.simfeed``; benchmarks).
     feed: Literal["pty", "direct"] = "pty"
 
 

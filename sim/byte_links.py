@@ -2,14 +2,14 @@
 
 Each sample takes the path it takes on the robot, minus the serial line:
 
-* laser: ``GD0044072503`` into the URG emulator (``drivers.laser_emulator``), its SCIP 2.0
-  reply through the driver's parser (``drivers.laser_codec.ScipParser``);
+* laser: ``GD0044072503`` into the URG emulator (``drivers.laser.emulator``), its SCIP 2.0
+  reply through the driver's parser (``drivers.laser.codec.ScipParser``);
 * compass: the compass emulator's streamed frames (``compass_format``) through the driver's
-  decoder (``drivers.compass_driver.CompassDecoder``);
+  decoder (``drivers.compass.driver.CompassDecoder``);
 * PLC: at each poll (the ``encoders`` call, 20 Hz) the latest track command is encoded
   into holding registers and decoded as the PLC reads them, and the simulated machine's
   telemetry encoded into input registers and decoded as the driver reads them
-  (``drivers.plc_messages``), with the documented register map.
+  (``drivers.plc.messages``), with the documented register map.
 
 All emulators run on the simulation's virtual clock, so a run is as deterministic and as
 fast as with ``sim.links.direct_links``.
@@ -17,20 +17,20 @@ fast as with ``sim.links.direct_links``.
 
 from __future__ import annotations
 
-from drivers.compass_driver import CompassDecoder
-from drivers.compass_emulator import CompassEmulator
-from drivers.compass_types import CompassFormat
-from drivers.laser_codec import ScipParser
-from drivers.laser_emulator import LaserEmulator
-from drivers.laser_messages import ScanReply
-from drivers.plc_messages import (
+from drivers.compass.driver import CompassDecoder
+from drivers.compass.emulator import CompassEmulator
+from drivers.compass.types import CompassFormat
+from drivers.laser.codec import ScipParser
+from drivers.laser.emulator import LaserEmulator
+from drivers.laser.messages import ScanReply
+from drivers.plc.messages import (
     PlcCommands,
     decode_commands,
     decode_telemetry,
     encode_commands,
     encode_telemetry,
 )
-from drivers.plc_registers import PlcRegisterMap
+from drivers.plc.registers import PlcRegisterMap
 from mapping.types import CompassSample, EncoderSample
 from sim.links import SCAN_CLUSTER, SCAN_FIRST_STEP, SCAN_LAST_STEP, SensorLinks, SimScan
 from sim.plc_model import SimPlcModel

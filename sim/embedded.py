@@ -4,10 +4,10 @@
 rate on the asyncio loop, and three emulators speak the devices' protocols from it, each on
 its own pty, so the real drivers open them like hardware:
 
-* laser: ``drivers.laser_emulator.LaserEmulator`` (SCIP 2.0) fed by the simulated raycast;
-* compass: ``drivers.compass_emulator.CompassEmulator`` (``compass_format``, 12 Hz) fed by
+* laser: ``drivers.laser.emulator.LaserEmulator`` (SCIP 2.0) fed by the simulated raycast;
+* compass: ``drivers.compass.emulator.CompassEmulator`` (``compass_format``, 12 Hz) fed by
   the simulated compass (yaw with noise and disturbance, terrain pitch/roll);
-* PLC: ``drivers.plc_emulator.PlcEmulator`` (Modbus RTU, the PLC watchdog and e-stop) whose
+* PLC: ``drivers.plc.emulator.PlcEmulator`` (Modbus RTU, the PLC watchdog and e-stop) whose
   model (``sim.plc_model.SimPlcModel``) passes the track and arm commands to the robot.
 
 Usage::
@@ -86,7 +86,7 @@ class SimFaults:
 
     @property
     def plc_emulator(self) -> Any:
-        """The running ``drivers.plc_emulator.PlcEmulator`` (its registers, ``commands()``)."""
+        """The running ``drivers.plc.emulator.PlcEmulator`` (its registers, ``commands()``)."""
         return self._plc
 
     def active(self) -> list[str]:
@@ -107,8 +107,8 @@ class EmbeddedSim:
     Args:
         config: the simulated robot and world.
         clock: monotonic ns clock shared with the drivers (the sim runs at its real time).
-        compass_format: one of ``drivers.compass_types.COMPASS_FORMATS``.
-        register_map: the PLC register map (``drivers.plc_registers.PlcRegisterMap``);
+        compass_format: one of ``drivers.compass.types.COMPASS_FORMATS``.
+        register_map: the PLC register map (``drivers.plc.registers.PlcRegisterMap``);
             default map when None.
 
     Attributes (valid inside the ``async with``): ``laser_url``, ``compass_url``,
@@ -123,8 +123,8 @@ class EmbeddedSim:
         compass_format: str = "hmr3000",
         register_map: Any = None,
     ) -> None:
-        from drivers.compass_types import COMPASS_FORMATS
-        from drivers.plc_registers import PlcRegisterMap
+        from drivers.compass.types import COMPASS_FORMATS
+        from drivers.plc.registers import PlcRegisterMap
 
         if compass_format not in COMPASS_FORMATS:
             raise ValueError(
@@ -168,10 +168,10 @@ class EmbeddedSim:
         return map_scores(grid, self.simulation.world, self.seen_walls.points(), t)
 
     async def __aenter__(self) -> EmbeddedSim:
-        from drivers.compass_emulator import CompassEmulator
-        from drivers.emulator_host import PtyHost
-        from drivers.laser_emulator import LaserEmulator
-        from drivers.plc_emulator import PlcEmulator
+        from drivers.compass.emulator import CompassEmulator
+        from drivers.io.emulator_host import PtyHost
+        from drivers.laser.emulator import LaserEmulator
+        from drivers.plc.emulator import PlcEmulator
         from sim.plc_model import SimPlcModel
 
         sim, clock = self.simulation, self.clock

@@ -14,7 +14,7 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
-from drivers.laser_emulator import cluster_values
+from drivers.laser.emulator import cluster_values
 from mapping.types import CompassSample, EncoderSample
 from sim.sensors import URG_FIRST_VALID, URG_LAST_VALID
 from sim.simulation import Simulation
@@ -27,7 +27,7 @@ SCAN_CLUSTER = 3
 
 @dataclass(frozen=True, slots=True)
 class SimScan:
-    """A laser reply with the fields of ``drivers.laser_driver.LaserScanMsg``."""
+    """A laser reply with the fields of ``drivers.laser.driver.LaserScanMsg``."""
 
     host_stamp_ns: int
     device_stamp_ms: int

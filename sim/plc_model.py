@@ -1,4 +1,4 @@
-"""The simulated machine behind the PLCs: ``drivers.plc_emulator.PlcModel`` over a Simulation.
+"""The simulated machine behind the PLCs: ``drivers.plc.emulator.PlcModel`` over a Simulation.
 
 The PLC emulator calls ``step(commands, dt_s)`` from its own scan cycle with commands already
 gated by the PLC's watchdog and e-stop logic. This model passes them to the simulated robot
@@ -11,9 +11,9 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-from drivers.gps import GpsFix
-from drivers.infrared import AdcConfig
-from drivers.plc_messages import PlcCommands, PlcStatus, PlcTelemetry
+from drivers.plc.gps import GpsFix
+from drivers.plc.infrared import AdcConfig
+from drivers.plc.messages import PlcCommands, PlcStatus, PlcTelemetry
 from sim.simulation import Simulation
 
 #: Arm targets within this of the angle count as reached (status ARMS_AT_TARGET).

@@ -169,7 +169,7 @@ class SimInfrared:
     """True distances along each sensor's axis turned into volts through the datasheet curve.
 
     ``distance_to_volts`` maps metres to the sensor's output voltage (the simulation passes
-    ``drivers.infrared.distance_to_volts``, the GP2Y0A02YK curve).
+    ``drivers.plc.infrared.distance_to_volts``, the GP2Y0A02YK curve).
     """
 
     def __init__(

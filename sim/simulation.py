@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from drivers.infrared import distance_to_volts
+from drivers.plc.infrared import distance_to_volts
 from mapping.types import Pose2D
 from sim.robot import ArmParams, SimRobot, TrackParams
 from sim.sensors import (

@@ -1,7 +1,7 @@
 """Adapters that let the drivers' emulators read the simulation.
 
-``ScanFromSim`` is a ``drivers.laser_scenes.ScanSource`` and ``AttitudeFromSim`` a
-``drivers.compass_types.AttitudeSource``; both sample the simulation's latest physics step
+``ScanFromSim`` is a ``drivers.laser.scenes.ScanSource`` and ``AttitudeFromSim`` a
+``drivers.compass.types.AttitudeSource``; both sample the simulation's latest physics step
 (at most one step old), whatever ``now_ns`` the emulator passes.
 """
 

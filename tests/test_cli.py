@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from server.cli import build_parser, main
+from server.cli.main import build_parser, main
 
 
 def test_unknown_command_exits_with_usage_error(capsys: pytest.CaptureFixture[str]) -> None:

@@ -1,4 +1,4 @@
-"""Reads amr-console MCAP recordings (``server/recorder.py``) back as typed log events.
+"""Reads amr-console MCAP recordings (``server/sinks/recorder.py``) back as typed log events.
 
 Only the raw device topics are read: ``/laser/raw`` (URG replies in mm, with error codes),
 ``/encoders`` and ``/compass``, all JSON. Messages come in MCAP log-time order, which is the

@@ -15,7 +15,7 @@ from mapping.evaluate import Relation, evaluate_relations, read_relations
 from mapping.logs import LogFormatError
 from mapping.trajectory import read_tum, write_tum
 from mapping.types import Pose2D
-from server.cli import main
+from server.cli.main import main
 
 S = 1_000_000_000
 

@@ -10,10 +10,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mapping import bench
 from mapping.grid import GridConfig, OccupancyGrid
 from mapping.preprocess import PreprocessConfig, preprocess_scan, preprocess_urg, urg_steps_to_angles
 from mapping.types import Beams, RangeScan
+from server.bench import mapping as bench
 
 STEP_RAD = 2 * math.pi / 1024
 RAW = PreprocessConfig(noise_rules=False)

@@ -15,7 +15,7 @@ from mapping.logs import ScanEvent, open_log
 from mapping.logs.events import seconds_text_to_ns
 from mapping.replay import replay_log
 from mapping.trajectory import read_tum
-from server.cli import main
+from server.cli.main import main
 from tests.mapping.test_logs import CLF, write_bag
 from tests.util import FIXTURES
 

@@ -17,12 +17,12 @@ import uvicorn
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.typing import Origin
 
-from server import protocol_binary as pb
 from server.app import USERS_FILE, create_app
-from server.auth import COOKIE_NAME, UserStore
-from server.cli_serve import WS_MAX_FRAME_BYTES
-from server.runtime import RobotRuntime
+from server.cli.serve import WS_MAX_FRAME_BYTES
+from server.control.runtime import RobotRuntime
+from server.http.auth import COOKIE_NAME, UserStore
 from server.settings import PersistenceSettings, Settings
+from server.stream import protocol_binary as pb
 from tests.util import MS, free_port
 
 OPERATOR = ("olga", "operator-pass-1")

@@ -10,8 +10,8 @@ from typing import Any
 import numpy as np
 
 from sim.evaluate import map_scores
+from tests.server.control.test_teleop import drive, holder
 from tests.server.harness import OPERATOR, VIEWER, Running, WsClient
-from tests.server.test_teleop import drive, holder
 from tests.util import MS
 
 

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 from mapping.grid import GridConfig, OccupancyGrid
-from server.auth import Auth, AuthError, RateLimiter, UserStore, hash_password, verify_password
-from server.cli import main
-from server.cli_serve import _ensure_admin
-from server.hub import Hub
-from server.mapstream import MapStream
+from server.cli.main import main
+from server.cli.serve import _ensure_admin
+from server.http.auth import Auth, AuthError, RateLimiter, UserStore, hash_password, verify_password
 from server.settings import Settings, SettingsError, load_settings, settings_from_dict
+from server.stream.hub import Hub
+from server.stream.mapstream import MapStream
 
 # ---------------------------------------------------------------- settings
 
@@ -170,7 +170,7 @@ def test_map_snapshot_then_merged_tiles_and_resume() -> None:
     hub.map_changed([(0, 0)])
     hub.map_changed([(1, 0), (0, 0)])  # a slow client gets one frame with both tiles
     (frame,) = ch.take_batch()
-    from server import protocol_binary as pb
+    from server.stream import protocol_binary as pb
 
     tiles = pb.decode(frame)  # type: ignore[arg-type]
     assert isinstance(tiles, pb.MapTiles) and tiles.map_version == v0 + 2
@@ -231,8 +231,8 @@ def test_serve_refuses_bad_config(tmp_path: Path, capsys: pytest.CaptureFixture[
 def test_driver_callbacks_never_raise_into_the_driver() -> None:
     from mapping.config import RobotConfig
     from mapping.mapper import Mapper
-    from server.runtime import RobotRuntime
-    from server.safety import SafetyConfig
+    from server.control.runtime import RobotRuntime
+    from server.control.safety import SafetyConfig
     from server.settings import InfraredSettings
 
     mapper = Mapper(RobotConfig())

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from drivers.laser_emulator import cluster_values
+from drivers.laser.emulator import cluster_values
 from sim.byte_links import byte_links
 from sim.links import SCAN_CLUSTER, SCAN_FIRST_STEP, SCAN_LAST_STEP, direct_links
 from sim.sensors import CompassParams, LaserParams

@@ -7,12 +7,12 @@ import math
 from collections.abc import Callable
 from pathlib import Path
 
-from drivers.compass_driver import CompassDriver
-from drivers.compass_types import CompassMsg
-from drivers.laser_driver import LaserDriver
-from drivers.laser_messages import LaserScanMsg
-from drivers.plc_driver import PlcDriver
-from drivers.plc_messages import PlcStatus, PlcTelemetry
+from drivers.compass.driver import CompassDriver
+from drivers.compass.types import CompassMsg
+from drivers.laser.driver import LaserDriver
+from drivers.laser.messages import LaserScanMsg
+from drivers.plc.driver import PlcDriver
+from drivers.plc.messages import PlcStatus, PlcTelemetry
 from drivers.state import DeviceState, LinkState
 from sim.embedded import EmbeddedSim
 from sim.simulation import SimConfig

@@ -8,7 +8,7 @@ import math
 import pytest
 
 from mapping.types import Pose2D
-from server.cli import main
+from server.cli.main import main
 from sim.evaluate import run_eval
 from sim.links import direct_links
 from sim.robot import TrackParams

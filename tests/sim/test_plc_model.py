@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import math
 
-from drivers.infrared import AdcConfig, counts_to_reading
-from drivers.plc_messages import PlcCommands, PlcStatus, decode_telemetry, encode_telemetry
-from drivers.plc_registers import PlcRegisterMap
+from drivers.plc.infrared import AdcConfig, counts_to_reading
+from drivers.plc.messages import PlcCommands, PlcStatus, decode_telemetry, encode_telemetry
+from drivers.plc.registers import PlcRegisterMap
 from mapping.types import Pose2D
 from sim.plc_model import SimPlcModel
 from sim.simulation import SimConfig, Simulation

@@ -24,7 +24,7 @@ import pytest
 from websockets.sync.client import connect
 from websockets.typing import Origin
 
-from server.auth import COOKIE_NAME
+from server.http.auth import COOKIE_NAME
 from tests.util import MS, REPO_ROOT, free_port
 
 pytestmark = pytest.mark.browser

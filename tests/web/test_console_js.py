@@ -1,7 +1,7 @@
 """The console's JS modules in real headless Chromium against golden bytes and stubs.
 
 These run against a static copy of ``web/`` (no robot): the binary frame decoder against
-frames from ``server.protocol_binary.encode``, the map canvas' palette and in-place tile
+frames from ``server.stream.protocol_binary.encode``, the map canvas' palette and in-place tile
 updates, and the teleop rules (deadman, fixed rate, stop on release/blur, no resume,
 gamepad). The end-to-end console tests against ``serve --sim`` are in test_console_e2e.py.
 """
@@ -19,8 +19,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from server import protocol
-from server.protocol_binary import MapSnapshot, MapTiles, Tile, encode, scan_from_points
+from server.stream import protocol
+from server.stream.protocol_binary import MapSnapshot, MapTiles, Tile, encode, scan_from_points
 from tests.util import MS, REPO_ROOT
 
 pytestmark = pytest.mark.browser
@@ -578,7 +578,7 @@ def test_corrupted_frames_decode_or_fail_cleanly(
 
 def test_every_console_command_parses_on_the_server(browser: Any, static_site: str) -> None:
     """Drive the real index page (no robot behind it) and capture what it would send."""
-    from server.protocol import CLIENT_TYPES, parse_client
+    from server.stream.protocol import CLIENT_TYPES, parse_client
 
     ctx = browser.new_context(viewport={"width": 1400, "height": 900})
     page = ctx.new_page()

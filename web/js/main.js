@@ -1,6 +1,6 @@
 // The console page: wires the socket to the panels. One switch dispatches every server
 // message type (docs/websocket.md); its default throws so a new type cannot go unnoticed
-// (tests/web checks there is a case for each type in server/protocol.py MESSAGE_TYPES).
+// (tests/web checks there is a case for each type in server/stream/protocol.py MESSAGE_TYPES).
 import { Connection } from "./socket.js";
 import { MapView } from "./mapview.js";
 import { Teleop } from "./teleop.js";

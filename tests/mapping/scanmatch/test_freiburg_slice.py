@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from mapping.evaluate import evaluate_relations, read_relations
-from mapping.scanmatch.bench import run_source
+from server.bench.scanmatch import run_source
 
 pytestmark = pytest.mark.data
 

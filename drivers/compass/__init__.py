@@ -1,0 +1,1 @@
+"""Compass/AHRS: NMEA, HMR3000 and Xsens codecs, driver, emulator, CLI."""

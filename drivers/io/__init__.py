@@ -1,0 +1,1 @@
+"""Byte transports, the null-modem pair and the emulator hosts."""

@@ -1,0 +1,1 @@
+"""The Hokuyo URG-04LX (SCIP 2.0): codec, driver, emulator, CLI."""

@@ -1,0 +1,1 @@
+"""The PLC bus (Modbus RTU): registers, link, driver, emulator, GPS, infrared, CLI."""

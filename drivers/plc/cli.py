@@ -1,0 +1,130 @@
+"""``amr-console emulate plc`` and ``amr-console probe plc`` (see server/cli/devices.py)."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import math
+import sys
+from typing import Any
+
+from drivers.plc.driver import LinkError, ModbusExceptionError, PlcDriver, PlcListener
+from drivers.plc.infrared import counts_to_reading
+from drivers.plc.messages import PlcFault, PlcStatus
+from drivers.plc.registers import PlcRegisterMap, RegisterMapError, load_register_map
+
+
+def _map_arg(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--map", metavar="TOML", help="register map file with a [plc] table (default map if omitted)"
+    )
+
+
+def _load_map(args: argparse.Namespace) -> PlcRegisterMap:
+    path = getattr(args, "map", None)
+    return load_register_map(path) if path else PlcRegisterMap()
+
+
+def add_emulate_args(parser: argparse.ArgumentParser) -> None:
+    """``--map``."""
+    _map_arg(parser)
+
+
+async def _emulate(rmap: PlcRegisterMap, pty: bool, listen: str | None) -> None:
+    from drivers.plc.emulator import PlcEmulator
+
+    emulator = PlcEmulator(rmap)
+    where = await emulator.start(pty=pty or listen is None, listen=None if pty else listen)
+    print(f"listening on {where}", flush=True)
+    try:
+        await asyncio.Event().wait()  # serve until interrupted
+    finally:
+        await emulator.close()
+
+
+def emulate(args: argparse.Namespace) -> int:
+    """Serve an emulated PLC bus (a real pymodbus RTU server) until interrupted."""
+    try:
+        rmap = _load_map(args)
+        asyncio.run(_emulate(rmap, bool(args.pty), args.listen))
+    except KeyboardInterrupt:
+        return 0
+    except (OSError, ValueError, RegisterMapError) as exc:
+        print(f"emulate plc: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def add_probe_args(parser: argparse.ArgumentParser) -> None:
+    """``--map`` and ``--timeout``."""
+    _map_arg(parser)
+    parser.add_argument("--timeout", type=float, default=0.5, help="seconds to wait for each answer")
+
+
+def _flags(value: int, names: type[PlcStatus] | type[PlcFault]) -> list[str]:
+    return [str(flag.name) for flag in names if value & flag]
+
+
+async def probe_once(url: str, rmap: PlcRegisterMap, timeout_s: float = 0.5) -> dict[str, Any]:
+    """Read every telemetry unit once, writing nothing.
+
+    Raises:
+        RuntimeError: absent port, no Modbus answer, or an exception reply (message says which).
+    """
+    driver = PlcDriver(url, rmap, PlcListener(), timeout_s=timeout_s, read_only=True)
+    if not await driver.connect():
+        raise RuntimeError(driver.state.last_error or f"cannot open {url}")
+    try:
+        t = await driver.poll_once()
+    except LinkError as exc:
+        raise RuntimeError(f"{exc}: nothing speaking Modbus RTU with this map at {url}?") from exc
+    except ModbusExceptionError as exc:
+        raise RuntimeError(f"{exc}: the PLCs do not match the register map") from exc
+    finally:
+        with contextlib.suppress(Exception):
+            await driver.close()
+    units = sorted({unit for unit, _, _ in rmap.read_spans(rmap.telemetry_fields())})
+    return {
+        "port": url,
+        "units": units,
+        "status": t.status,
+        "status_flags": _flags(t.status, PlcStatus),
+        "faults": t.faults,
+        "fault_flags": _flags(t.faults, PlcFault),
+        "left_count": t.left_count,
+        "right_count": t.right_count,
+        "left_speed_mps": t.left_speed_mps,
+        "right_speed_mps": t.right_speed_mps,
+        "front_arm_deg": math.degrees(t.front_arm_rad),
+        "rear_arm_deg": math.degrees(t.rear_arm_rad),
+        "camera": t.camera,
+        "ir_counts": list(t.ir_counts),
+        "ir_distance_m": [counts_to_reading(c, rmap.adc).distance_m for c in t.ir_counts],
+        "gps": None
+        if t.gps is None
+        else {"latitude_deg": t.gps.latitude_deg, "longitude_deg": t.gps.longitude_deg, "valid": t.gps.valid},
+    }
+
+
+def probe(args: argparse.Namespace) -> int:
+    """Print one telemetry read of the PLC bus; exit 1 when absent or foreign."""
+    try:
+        rmap = _load_map(args)
+        result = asyncio.run(probe_once(args.port, rmap, getattr(args, "timeout", 0.5)))
+    except (RuntimeError, RegisterMapError, OSError, ValueError) as exc:
+        print(f"probe plc: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    print(f"PLC bus at {result['port']}: units {result['units']} answered")
+    print(f"status {result['status']:#06x} {result['status_flags']}, faults {result['faults']:#06x}")
+    print(
+        f"encoders L {result['left_count']} R {result['right_count']}, speeds "
+        f"{result['left_speed_mps']:+.3f}/{result['right_speed_mps']:+.3f} m/s, arms "
+        f"{result['front_arm_deg']:.1f}/{result['rear_arm_deg']:.1f} deg, camera {result['camera']}"
+    )
+    print(f"infrared counts {result['ir_counts']}, GPS {result['gps']}")
+    return 0

@@ -1,0 +1,1 @@
+"""Benchmarks behind ``amr-console bench``: one module per section."""

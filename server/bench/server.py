@@ -1,0 +1,286 @@
+"""Section ``server`` of ``amr-console bench``: streaming latency, bandwidth, command latency.
+
+* ``server_scan_to_delta_ms``: a scan integrated (the runtime's scan hook, right after the
+  hub was told about the changed tiles) -> the ``MapTiles`` frame carrying that map version
+  received by a websocket client; p50/p99 over every (frame, client) with 1 and with 20
+  viewers, 10 Hz scans from the in-process simulated robot turning in place.
+* ``server_stream_bytes_per_s`` vs ``server_full_map_bytes_per_s``: bytes one viewer
+  receives per second while mapping, against a compressed full snapshot on every scan;
+  ``server_stream_ratio`` is their quotient (target <= 0.05).
+* ``server_drive_to_register_ms``: a drive command (deadman released) received by the
+  server -> the PLC emulator's track-speed holding register reads zero, through the real
+  PLC driver over a pty (``serve --sim``); p50/p99 at the default 20 Hz poll.
+
+The server, the simulated robot and the clients share this process (the server on its own
+thread and event loop), so the figures include the clients' own decoding cost.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import json
+import struct
+import tempfile
+import threading
+import time
+from collections.abc import AsyncIterator, Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+
+_TILES_VERSION = struct.Struct("<q")
+USER, PASSWORD = "bench", "bench-password"
+
+
+@dataclasses.dataclass
+class _Server:
+    base: str
+    port: int
+    app: Any
+    loop: asyncio.AbstractEventLoop
+
+    def call(self, fn: Any) -> Any:
+        """Run ``fn()`` on the server's loop and return its result."""
+        fut: Any = asyncio.run_coroutine_threadsafe(_call(fn), self.loop)
+        return fut.result(10)
+
+
+async def _call(fn: Any) -> Any:
+    return fn()
+
+
+@contextlib.contextmanager
+def _serve(state: Path, feed: str, poll_hz: float = 20.0) -> Iterator[_Server]:
+    import uvicorn
+
+    from server.app import USERS_FILE, create_app
+    from server.http.auth import UserStore
+    from server.settings import DeviceSettings, PlcSettings, ServerSettings, Settings, SimSettings
+
+    state.mkdir(parents=True)
+    UserStore(state / USERS_FILE).set_user(USER, PASSWORD, "operator")
+    with __import__("socket").socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = int(s.getsockname()[1])
+    settings = Settings(
+        server=ServerSettings(port=port, state_dir=str(state), sim=True, viz3d=False),
+        sim=SimSettings(feed=feed),  # type: ignore[arg-type]
+        devices=DeviceSettings(plc=PlcSettings(poll_hz=poll_hz)),
+    )
+    app = create_app(settings)
+    config = uvicorn.Config(
+        app, host="127.0.0.1", port=port, log_level="warning", ws_per_message_deflate=False
+    )
+    server = uvicorn.Server(config)
+    loop = asyncio.new_event_loop()
+    thread = threading.Thread(target=loop.run_until_complete, args=(server.serve(),), daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 30
+    while not server.started:
+        if not thread.is_alive() or time.monotonic() > deadline:
+            raise RuntimeError("bench server did not start")
+        time.sleep(0.01)
+    try:
+        yield _Server(f"http://127.0.0.1:{port}", port, app, loop)
+    finally:
+        server.should_exit = True
+        thread.join(30)
+        loop.close()
+
+
+def _cookie(srv: _Server) -> str:
+    r = httpx.post(
+        f"{srv.base}/api/login", json={"username": USER, "password": PASSWORD}, headers={"Origin": srv.base}
+    )
+    r.raise_for_status()
+    return str(r.cookies["amr_session"])
+
+
+@contextlib.asynccontextmanager
+async def _clients(srv: _Server, n: int) -> AsyncIterator[list[Any]]:
+    from websockets.asyncio.client import connect
+    from websockets.typing import Origin
+
+    cookie = _cookie(srv)
+    conns = [
+        await connect(
+            f"ws://127.0.0.1:{srv.port}/ws",
+            origin=Origin(srv.base),
+            additional_headers={"Cookie": f"amr_session={cookie}"},
+            max_size=2**24,
+        )
+        for _ in range(n)
+    ]
+    try:
+        yield conns
+    finally:
+        for c in conns:
+            await c.close()
+
+
+def _pct(values: list[float]) -> dict[str, float]:
+    if not values:
+        return {"p50": float("nan"), "p99": float("nan"), "n": 0}
+    a = np.asarray(values)
+    return {
+        "p50": round(float(np.percentile(a, 50)), 2),
+        "p99": round(float(np.percentile(a, 99)), 2),
+        "n": len(a),
+    }
+
+
+async def _operator_turning(conn: Any, stop: asyncio.Event) -> None:
+    seq = 1
+    await conn.send(json.dumps({"type": "TakeLease"}))
+    while not stop.is_set():
+        msg = {"type": "Drive", "seq": seq, "deadman": True, "linear_mps": 0.0, "angular_radps": 0.4}
+        await conn.send(json.dumps(msg))
+        seq += 1
+        await asyncio.sleep(0.05)
+    await conn.send(
+        json.dumps({"type": "Drive", "seq": seq, "deadman": False, "linear_mps": 0, "angular_radps": 0})
+    )
+
+
+async def _scan_to_delta(srv: _Server, viewers: int, seconds: float) -> tuple[list[float], list[int], int]:
+    """Latencies (ms) over all viewers; bytes received by viewer 0 (all, map frames only);
+    scans integrated."""
+    integrated: dict[int, int] = {}
+    runtime = srv.app.state.runtime
+
+    def hook(_stamp: int) -> None:
+        integrated[runtime.hub.stream.version] = time.monotonic_ns()
+
+    srv.call(lambda: runtime.scan_listeners.append(hook))
+    latencies: list[float] = []
+    received = [0, 0]
+    scans0 = runtime.scans_integrated
+    stop = asyncio.Event()
+    async with _clients(srv, viewers + 1) as conns:
+        operator, views = conns[0], conns[1:]
+
+        async def read(i: int, conn: Any) -> None:
+            with contextlib.suppress(Exception):
+                async for frame in conn:
+                    now = time.monotonic_ns()
+                    if i == 0:
+                        received[0] += len(frame)
+                        if isinstance(frame, bytes) and frame[0] in (1, 2):
+                            received[1] += len(frame)
+                    if isinstance(frame, bytes) and frame[0] == 2:
+                        (version,) = _TILES_VERSION.unpack_from(frame, 4)
+                        t = integrated.get(version)
+                        if t is not None and not stop.is_set():
+                            latencies.append((now - t) / 1e6)
+
+        async def drain(conn: Any) -> None:
+            with contextlib.suppress(Exception):
+                async for _ in conn:
+                    pass
+
+        readers = [asyncio.create_task(read(i, c)) for i, c in enumerate(views)]
+        readers.append(asyncio.create_task(drain(operator)))
+        driver = asyncio.create_task(_operator_turning(operator, stop))
+        await asyncio.sleep(1.0)  # snapshots sent, mapping under way
+        latencies.clear()
+        received[0] = received[1] = 0
+        scans0 = runtime.scans_integrated
+        await asyncio.sleep(seconds)
+        stop.set()
+        scans = runtime.scans_integrated - scans0
+        total = list(received)
+        await driver
+        for r in readers:
+            r.cancel()
+    srv.call(lambda: runtime.scan_listeners.remove(hook))
+    return latencies, total, scans
+
+
+async def _drive_to_register(srv: _Server, cycles: int) -> list[float]:
+    runtime = srv.app.state.runtime
+    emulator = runtime.sim.plc_emulator
+    received: dict[int, int] = {}
+    original = runtime.handle
+
+    def timed(ch: Any, msg: Any) -> Any:
+        if getattr(msg, "deadman", True) is False:
+            received[msg.seq] = time.monotonic_ns()
+        return original(ch, msg)
+
+    srv.call(lambda: setattr(runtime, "handle", timed))
+    out: list[float] = []
+
+    async def register_zero_after(t0: int) -> int:
+        while True:
+            cmds = await emulator.read_holding_commands()
+            if cmds.left_speed_mps == 0.0:
+                return time.monotonic_ns()
+            await asyncio.sleep(0.0005)
+
+    async with _clients(srv, 1) as (conn,):
+        drain = asyncio.create_task(_drain(conn))
+        await conn.send(json.dumps({"type": "TakeLease"}))
+        seq = 1
+        for _ in range(cycles):
+            for _ in range(8):  # hold the deadman 0.4 s: the tracks move
+                msg = {"type": "Drive", "seq": seq, "deadman": True, "linear_mps": 0.3, "angular_radps": 0.0}
+                await conn.send(json.dumps(msg))
+                seq += 1
+                await asyncio.sleep(0.05)
+            cmds = asyncio.run_coroutine_threadsafe(emulator.read_holding_commands(), srv.loop).result(5)
+            if cmds.left_speed_mps == 0.0:
+                continue  # not moving (e.g. the first cycle's re-arm): nothing to time
+            release = seq
+            await conn.send(
+                json.dumps(
+                    {"type": "Drive", "seq": seq, "deadman": False, "linear_mps": 0, "angular_radps": 0}
+                )
+            )
+            seq += 1
+            # The register reads zero only after the server has handled the release.
+            t_zero = asyncio.run_coroutine_threadsafe(register_zero_after(0), srv.loop).result(5)
+            if release in received:
+                out.append((t_zero - received[release]) / 1e6)
+            await asyncio.sleep(0.1)
+        drain.cancel()
+    return out
+
+
+async def _drain(conn: Any) -> None:
+    with contextlib.suppress(Exception):
+        async for _ in conn:
+            pass
+
+
+def run(quick: bool) -> dict[str, Any]:
+    """The server figures (see the module docstring); ``quick`` shortens every run."""
+    seconds = 3.0 if quick else 15.0
+    cycles = 5 if quick else 40
+    out: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory(prefix="amr-bench-") as tmp:
+        with _serve(Path(tmp) / "direct", "direct") as srv:
+            lat1, (all1, map1), scans = asyncio.run(_scan_to_delta(srv, 1, seconds))
+            lat20, _, _ = asyncio.run(_scan_to_delta(srv, 20, seconds))
+            snapshot = len(srv.call(lambda: srv.app.state.hub.stream.snapshot_frame()))
+            grid = srv.app.state.runtime.mapper.grid
+            raw = grid.width * grid.height
+        out["server_scan_to_delta_ms"] = {"1_viewer": _pct(lat1), "20_viewers": _pct(lat20)}
+        map_bps = map1 / seconds
+        full_z_bps = snapshot * scans / seconds
+        full_raw_bps = raw * scans / seconds
+        out["server_stream_bytes_per_s"] = {"all_frames": round(all1 / seconds), "map_frames": round(map_bps)}
+        out["server_full_map_bytes_per_s"] = {"raw_int8": round(full_raw_bps), "zlib": round(full_z_bps)}
+        out["server_stream_ratio"] = {
+            "map_vs_raw": round(map_bps / full_raw_bps, 4) if full_raw_bps else float("nan"),
+            "map_vs_zlib": round(map_bps / full_z_bps, 4) if full_z_bps else float("nan"),
+        }
+        drive: dict[str, Any] = {}
+        for hz in (20.0, 50.0):
+            with _serve(Path(tmp) / f"pty{hz:.0f}", "pty", poll_hz=hz) as srv:
+                drive[f"plc_poll_{hz:.0f}hz"] = _pct(asyncio.run(_drive_to_register(srv, cycles)))
+        out["server_drive_to_register_ms"] = drive
+    return out

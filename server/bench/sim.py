@@ -1,0 +1,112 @@
+"""Benchmark figures of the simulator (``run(quick) -> dict``, a section of ``amr-console bench``).
+
+* ``sim_eval_*``: one ``sim-eval`` run (the full scripted route; 60 simulated seconds when
+  quick): speed against real time per wall second and per CPU second of the process (the
+  machine is shared, so the CPU figure is the stable one), ATE per pose source, map
+  precision/recall.
+* ``sim_embedded_cpu_percent``: CPU of the ``EmbeddedSim`` (physics, the three emulators,
+  their pty hosts and the pymodbus server) at real time, as a percentage of one core,
+  while the real drivers read it from another process (so their cost is not counted):
+  the laser in MD mode, the compass streaming, the PLC polled at 20 Hz and driven.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import subprocess
+import sys
+import time
+from typing import Any
+
+#: Run by a child process: the drivers that read the EmbeddedSim (argv: laser compass plc seconds).
+_DRIVERS_SCRIPT = """
+import asyncio, sys
+from drivers.compass.driver import CompassDriver
+from drivers.laser.driver import LaserDriver
+from drivers.plc.driver import PlcDriver
+from drivers.plc.registers import PlcRegisterMap
+
+class Ears:
+    scans = 0
+    def on_scan(self, s): self.scans += 1
+    def on_compass(self, m): pass
+    def on_telemetry(self, t): pass
+    def on_state(self, s): pass
+
+async def main(laser_url, compass_url, plc_url, seconds):
+    ears = Ears()
+    laser = LaserDriver(laser_url, ears, mode="MD", cluster=3)
+    compass = CompassDriver(compass_url, "hmr3000", ears)
+    plc = PlcDriver(plc_url, PlcRegisterMap(), ears)
+    for d in (laser, compass, plc):
+        await d.start()
+    plc.set_enabled(True)
+    plc.set_heartbeat(True)
+    await asyncio.sleep(0.5)
+    plc.set_tracks(0.2, 0.25)
+    await asyncio.sleep(seconds)
+    print(ears.scans, flush=True)
+    await plc.close(); await compass.close(); await laser.stop()
+
+asyncio.run(main(sys.argv[1], sys.argv[2], sys.argv[3], float(sys.argv[4])))
+"""
+
+
+def _sim_eval(quick: bool) -> dict[str, Any]:
+    from sim.evaluate import run_eval
+    from sim.simulation import SimConfig
+
+    result, _ = run_eval(SimConfig(seed=0), max_sim_s=60.0 if quick else 600.0)
+    out: dict[str, Any] = {
+        "sim_eval_sim_s": round(result.sim_s, 1),
+        "sim_eval_speedup_x": round(result.speedup, 1),
+        "sim_eval_cpu_speedup_x": round(result.cpu_speedup, 1),
+        "sim_eval_map_precision": round(result.precision, 3),
+        "sim_eval_map_recall": round(result.recall, 3),
+    }
+    for name, value in result.ate_m.items():
+        out[f"sim_eval_ate_{name.replace('+', '_')}_m"] = round(value, 3)
+    return out
+
+
+async def _embedded_cpu(seconds: float) -> dict[str, Any]:
+    from sim.embedded import EmbeddedSim
+
+    async with EmbeddedSim() as sim:
+        env = dict(os.environ)
+        child = await asyncio.create_subprocess_exec(
+            sys.executable,
+            "-c",
+            _DRIVERS_SCRIPT,
+            sim.laser_url,
+            sim.compass_url,
+            sim.plc_url,
+            str(seconds),
+            stdout=subprocess.PIPE,
+            env=env,
+        )
+        try:
+            await asyncio.sleep(1.5)  # let the drivers connect and the child finish importing
+            cpu0, wall0, steps0 = time.process_time(), time.perf_counter(), sim.simulation.steps
+            await asyncio.sleep(seconds - 1.5)
+            cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+            steps = sim.simulation.steps - steps0
+            out, _ = await asyncio.wait_for(child.communicate(), 30.0)
+        finally:
+            if child.returncode is None:
+                child.kill()
+                await child.wait()
+    scans = int(out.decode().strip() or 0)
+    return {
+        "sim_embedded_cpu_percent": round(100.0 * cpu / wall, 1),
+        "sim_embedded_physics_hz": round(steps / wall, 1),
+        "sim_embedded_driver_scans": scans,
+    }
+
+
+def run(quick: bool) -> dict[str, Any]:
+    """The simulator's benchmark figures (see the module docstring)."""
+    results = _sim_eval(quick)
+    results.update(asyncio.run(_embedded_cpu(5.0 if quick else 30.0)))
+    return results

@@ -1,0 +1,1 @@
+"""The ``amr-console`` command line, one module per command group."""

@@ -1,0 +1,148 @@
+"""``amr-console serve`` and ``amr-console passwd``.
+
+``serve [--config FILE] [--sim] [--host HOST] [--port PORT] [--state-dir DIR]
+[--pose odometry|fused|scanmatch] [--record PATH]`` runs the onboard server (uvicorn) with
+the simulated robot unless the config names hardware. On first start without users it
+creates the operator ``admin`` with a random password and prints it once.
+
+``passwd USER [--role operator|viewer] [--state-dir DIR]`` sets a password; it is read from
+stdin when stdin is not a terminal (one line), else prompted for twice.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+from typing import Any
+
+#: A websocket frame larger than this closes that one connection (1009).
+WS_MAX_FRAME_BYTES = 64 * 1024
+
+
+def _load(args: argparse.Namespace) -> Any:
+    from server.settings import Settings, SettingsError, load_settings
+
+    try:
+        settings = load_settings(Path(args.config)) if args.config else Settings()
+    except SettingsError as exc:
+        print(f"amr-console: {exc}", file=sys.stderr)
+        return None
+    server = settings.server
+    changes: dict[str, Any] = {}
+    for name in ("host", "port", "record", "foxglove_port"):
+        value = getattr(args, name, None)
+        if value is not None:
+            changes[name] = value
+    if getattr(args, "state_dir", None) is not None:
+        changes["state_dir"] = args.state_dir
+    if getattr(args, "sim", False):
+        changes["sim"] = True
+    if getattr(args, "pose", None) is not None:
+        changes["pose_source"] = args.pose
+    return dataclasses.replace(settings, server=dataclasses.replace(server, **changes))
+
+
+def _ensure_admin(state_dir: Path) -> None:
+    import secrets
+
+    from server.app import USERS_FILE
+    from server.http.auth import UserStore
+
+    users = UserStore(state_dir / USERS_FILE)
+    if len(users) == 0:
+        password = secrets.token_urlsafe(12)
+        users.set_user("admin", password, "operator")
+        print(f"created operator 'admin' with password: {password}", flush=True)
+        print("(shown once; change it with: amr-console passwd admin)", flush=True)
+
+
+def _serve(args: argparse.Namespace) -> int:
+    settings = _load(args)
+    if settings is None:
+        return 2
+    import logging
+
+    import uvicorn
+
+    from server.app import create_app
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    state_dir = settings.state_dir
+    state_dir.mkdir(parents=True, exist_ok=True)
+    _ensure_admin(state_dir)
+    app = create_app(settings)
+    scheme = "https" if settings.tls else "http"
+    host = settings.server.host
+    shown = "127.0.0.1" if host in ("0.0.0.0", "") else host
+    print(f"console: {scheme}://{shown}:{settings.server.port}/", flush=True)
+    config = uvicorn.Config(
+        app,
+        host=host,
+        port=settings.server.port,
+        ws_max_size=WS_MAX_FRAME_BYTES,
+        # Map and scan frames are zlib/float32 already; per-message deflate per client
+        # would cost CPU on every fan-out for little gain.
+        ws_per_message_deflate=False,
+        ssl_certfile=settings.auth.tls_cert,
+        ssl_keyfile=settings.auth.tls_key,
+        proxy_headers=False,
+        log_level="info",
+    )
+    uvicorn.Server(config).run()
+    return 0
+
+
+def _passwd(args: argparse.Namespace) -> int:
+    import getpass
+
+    from server.app import USERS_FILE
+    from server.http.auth import AuthError, UserStore
+
+    if sys.stdin.isatty():
+        password = getpass.getpass(f"new password for {args.user}: ")
+        if getpass.getpass("again: ") != password:
+            print("amr-console: the passwords differ", file=sys.stderr)
+            return 1
+    else:
+        password = sys.stdin.readline().rstrip("\r\n")
+    state_dir = Path(args.state_dir)
+    try:
+        users = UserStore(state_dir / USERS_FILE)
+        existing = users.get(args.user)
+        role = args.role or (existing.role if existing is not None else "operator")
+        users.set_user(args.user, password, role)
+    except AuthError as exc:
+        print(f"amr-console: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:
+        print(f"amr-console: cannot write {state_dir / USERS_FILE}: {exc.strerror}", file=sys.stderr)
+        return 1
+    print(f"password set for {args.user} ({role})")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction[Any]) -> None:
+    """Register ``serve`` and ``passwd``."""
+    p = sub.add_parser("serve", help="run the onboard server and console")
+    p.add_argument("--config", help="settings TOML file (hardware URLs, limits, auth)")
+    p.add_argument("--sim", action="store_true", help="drive the simulated robot")
+    p.add_argument("--host", help="bind address (default 127.0.0.1)")
+    p.add_argument("--port", type=int, help="port (default 8000)")
+    p.add_argument("--state-dir", help="users, session key, autosaved map (default ./state)")
+    p.add_argument("--pose", choices=["odometry", "fused", "scanmatch"], help="pose source")
+    p.add_argument("--record", help="record the run to this MCAP file from the start")
+    p.add_argument(
+        "--foxglove-port",
+        type=int,
+        metavar="PORT",
+        help="also serve a live Foxglove websocket (scan, pose, grid) on 127.0.0.1:PORT (no auth)",
+    )
+    p.set_defaults(func=_serve)
+
+    q = sub.add_parser("passwd", help="set a user's password (stdin when not a terminal)")
+    q.add_argument("user")
+    q.add_argument("--role", choices=["operator", "viewer"], help="role (new users: operator)")
+    q.add_argument("--state-dir", default="state", help="the server's state dir (default ./state)")
+    q.set_defaults(func=_passwd)

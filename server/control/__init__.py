@@ -1,0 +1,1 @@
+"""Everything that can move the robot: safety supervisor, lease, commands, runtime."""

@@ -1,0 +1,106 @@
+"""What each client message does: lease, drive, e-stop, arms, camera, map, recording.
+
+Called by ``RobotRuntime.handle`` on the event loop thread for every validated message.
+Who may do what: anyone may e-stop, resume the map stream and report tab visibility;
+operators may take the lease, reset the e-stop, save the map and record; only the lease
+holder drives, moves the arms, switches cameras and stair mode. A refusal is returned as
+a reason string, which the websocket answers with an ``Error``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+from server.stream import protocol as p
+
+if TYPE_CHECKING:
+    from server.control.runtime import RobotRuntime
+    from server.stream.hub import ClientChannel
+
+#: Arm presets (front, rear) in radians: flat on the ground, raised to climb, lowered to descend.
+ARM_PRESETS: dict[str, tuple[float, float]] = {
+    "flat": (0.0, 0.0),
+    "stairs_up": (math.radians(35.0), math.radians(-10.0)),
+    "stairs_down": (math.radians(-20.0), math.radians(30.0)),
+}
+
+
+def handle_command(rt: RobotRuntime, ch: ClientChannel, msg: p.ClientMessage) -> str | None:
+    """Execute one validated client message for ``ch``; returns a refusal reason or None."""
+    holder = rt.lease.holds(ch.id)
+    operator = ch.role == "operator"
+    if isinstance(msg, p.Drive):
+        if not operator:
+            return "viewers cannot drive"
+        reason = rt.safety.drive(holder, msg.seq, msg.deadman, msg.linear_mps, msg.angular_radps, ch.user)
+        rt.apply_tracks(rt.safety.tick())
+        rt.publish_safety()
+        return reason
+    if isinstance(msg, p.EStop):
+        rt.safety.estop(ch.user, msg.reason)
+        rt.apply_tracks(rt.safety.tick())
+        rt.publish_safety()
+        return None
+    if isinstance(msg, p.EStopReset):
+        reason = rt.safety.reset_estop(ch.user, ch.role)
+        rt.apply_tracks(rt.safety.tick())
+        rt.publish_safety()
+        return reason
+    if isinstance(msg, p.Resume):
+        ch.resume(rt.hub.stream.tiles_since(msg.map_version))
+        return None
+    if isinstance(msg, p.Visibility):
+        if not msg.visible and holder:
+            rt.safety.on_operator_lost(ch.user)
+            rt.apply_tracks(rt.safety.tick())
+        return None
+    if isinstance(msg, p.TakeLease):
+        previous = rt.lease.holder_user
+        reason = rt.lease.take(ch.id, ch.user, ch.role)
+        if reason is None and previous is not None and not holder:
+            rt.safety.on_operator_lost(previous)  # motion never carries over
+            rt.apply_tracks(rt.safety.tick())
+        rt.publish_lease()
+        return reason
+    if isinstance(msg, p.ReleaseLease):
+        if holder:
+            rt.lease.release(ch.id)
+            rt.safety.on_operator_lost(ch.user)
+            rt.apply_tracks(rt.safety.tick())
+            rt.publish_lease()
+        return None
+    if not operator:
+        return f"viewers cannot send {type(msg).__name__}"
+    if isinstance(msg, p.SaveMap):
+        if rt.on_save_map is None:
+            return "map saving is not configured"
+        rt.on_save_map()
+        return None
+    if isinstance(msg, p.Recording):
+        return rt.recording_action(msg.action)
+    if not holder:
+        return "take the control lease first"
+    return _holder_command(rt, ch, msg)
+
+
+def _holder_command(rt: RobotRuntime, ch: ClientChannel, msg: p.ClientMessage) -> str | None:
+    if isinstance(msg, p.StairMode):
+        rt.safety.set_stair_mode(msg.on, ch.user)
+        rt.publish_safety()
+        return None
+    if rt.safety.state.estop:
+        return "e-stop latched"
+    if rt.plc is None:
+        return "the PLC is not connected"
+    if isinstance(msg, p.Arms):
+        front, rear = msg.front_target_rad, msg.rear_target_rad
+        if msg.preset is not None:
+            front, rear = ARM_PRESETS[msg.preset]
+        rt.plc.set_arms(front, rear, msg.front_jog, msg.rear_jog)
+        return None
+    if isinstance(msg, p.Camera):
+        rt.plc.set_camera(msg.n)
+        rt.show_camera(msg.n)
+        return None
+    return f"unsupported message {type(msg).__name__}"  # pragma: no cover - all types handled

@@ -1,0 +1,451 @@
+"""The robot runtime: sensor data -> pose -> mapper -> hub, and commands -> safety -> PLC.
+
+:class:`RobotRuntime` is the drivers' listener (``on_scan``, ``on_compass``,
+``on_telemetry``, ``on_state``) and the safety supervisor's listener. Everything runs on the
+event loop thread: drivers call back on it, websocket handlers call :meth:`handle` on it.
+
+Timing: a control loop calls ``SafetySupervisor.tick`` at ``control_hz`` (50 Hz) and writes
+the result to the PLC; an accepted drive command is ticked and written at once (the PLC
+driver sends it immediately when it can, so command -> register does not wait for a poll).
+State topics are published at fixed rates (pose 20 Hz, telemetry 10 Hz, health 1 Hz and on
+change), the map and scan as each scan is integrated.
+
+Which devices feed it (real hardware or the simulator's emulators) is decided in
+``server.devices.wiring``; the runtime never knows.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import functools
+import json
+import logging
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from drivers.plc.infrared import AdcConfig
+from drivers.state import DeviceState, LinkState
+from mapping.config import robot_config_to_dict
+from mapping.frames import beams_to_laser_points, laser_to_robot
+from mapping.mapper import Mapper, MapUpdate
+from mapping.preprocess import preprocess_urg
+from mapping.types import Beams, CompassSample, EncoderSample, Pose2D
+from server.control.commands import handle_command
+from server.control.lease import ControlLease
+from server.control.pose_worker import PoseWorker
+from server.control.safety import SafetyConfig, SafetyEvent, SafetySupervisor, TrackCommand
+from server.control.telemetry import LatestTelemetry, fault_names, infrared_ring, telemetry_message
+from server.settings import InfraredSettings
+from server.stream import protocol as p
+from server.stream import protocol_binary as pb
+from server.stream.hub import ClientChannel, Hub
+
+log = logging.getLogger("amr.runtime")
+
+
+def _guarded(method: Callable[..., None]) -> Callable[..., None]:
+    """Driver callbacks must never raise into the driver's loop (it would stop reading the
+    device); a failure is logged and counted instead."""
+
+    @functools.wraps(method)
+    def wrapper(self: RobotRuntime, *args: Any) -> None:
+        try:
+            method(self, *args)
+        except Exception:
+            self.callback_errors += 1
+            log.exception("runtime %s failed", method.__name__)
+
+    return wrapper
+
+
+class PlcOutput(Protocol):
+    """The command side of ``drivers.plc.driver.PlcDriver`` the runtime uses."""
+
+    def set_tracks(self, left_mps: float, right_mps: float) -> None: ...
+
+    def set_heartbeat(self, running: bool) -> None: ...
+
+    def set_enabled(self, enabled: bool) -> None: ...
+
+    def set_arms(
+        self,
+        front_target_rad: float | None,
+        rear_target_rad: float | None,
+        front_jog: int = 0,
+        rear_jog: int = 0,
+    ) -> None: ...
+
+    def set_camera(self, n: int) -> None: ...
+
+
+class Recorder(Protocol):
+    """What the runtime needs of ``server.sinks.recorder.Recorder`` (optional)."""
+
+    def stop(self) -> None: ...
+
+
+class RobotRuntime:
+    """Wires mapper, hub, safety and the PLC together. Create, ``await start()``, ``await stop()``.
+
+    Args:
+        mapper: the live mapper (possibly continuing a restored map).
+        hub: the websocket fan-out.
+        safety_config: limits for the safety supervisor this runtime owns (``.safety``;
+            the control lease is ``.lease``); both report their events to this runtime.
+        infrared: IR bearings and A/D config.
+        clock: monotonic ns clock (the supervisor must use the same one).
+        control_hz: safety tick rate.
+    """
+
+    def __init__(
+        self,
+        mapper: Mapper,
+        hub: Hub,
+        safety_config: SafetyConfig,
+        infrared: InfraredSettings,
+        clock: Callable[[], int] = time.monotonic_ns,
+        control_hz: float = 50.0,
+        pose_hz: float = 20.0,
+        telemetry_hz: float = 10.0,
+    ) -> None:
+        self.mapper = mapper
+        # Scan matching runs off the event loop; the cheap pose sources run inline.
+        self.pose_worker = PoseWorker(mapper, threaded=mapper.config.pose_source == "scanmatch")
+        self.hub = hub
+        self.safety = SafetySupervisor(safety_config, clock, self)
+        self.lease = ControlLease(clock, self)
+        self._ir_bearings = infrared.bearings_rad
+        self._adc = AdcConfig(infrared.adc_bits, infrared.adc_vref_v)
+        self._clock = clock
+        self.clock = clock
+        # The PLC re-arms its watchdog only on a live heartbeat at standstill, so after the
+        # heartbeat (re)starts the setpoints stay zero for two PLC poll periods.
+        self.rearm_hold_ns = 100_000_000
+        self._heartbeat_since_ns: int | None = None
+        self._periods = (1.0 / control_hz, 1.0 / pose_hz, 1.0 / telemetry_hz)
+        self.plc: PlcOutput | None = None
+        self.devices: dict[str, DeviceState] = {}
+        self._ever_connected: set[str] = set()
+        self._latest = LatestTelemetry()
+        self._last_cmd = TrackCommand(0.0, 0.0, False, True)
+        self._last_safety: p.SafetyState | None = None
+        self._pose_stamp_ns = 0
+        self._tasks: list[asyncio.Task[None]] = []
+        self.recording: p.RecordingState = p.RecordingState(False, None)
+        self.on_save_map: Callable[[], Any] | None = None
+        self.recordings_dir: Path | None = None
+        self.scan_listeners: list[Callable[[int], None]] = []  # benchmarks: called after each scan
+        self.plc_write_listeners: list[Callable[[TrackCommand], None]] = []
+        self.scans_integrated = 0
+        self.scan_errors = 0
+        self.callback_errors = 0
+        self.sim: Any = None  # the simulated robot in sim mode (fault hooks, ground truth)
+        self.recorder: Any = None  # a server.sinks.recorder.Recorder while recording
+        self.viz: Any = None  # server.sinks.viz3d.Viz3D when the 3D view runs
+        self.foxglove: Any = None  # server.sinks.foxglove_bridge.FoxgloveBridge when enabled
+        self._viz_map_ns = 0
+
+    # ------------------------------------------------------------------ lifecycle
+    async def start(self) -> None:
+        """Start the control and publishing loops."""
+        self.publish_lease()
+        self.publish_safety(force=True)
+        self._publish_health()
+        self.hub.publish("RecordingState", p.encode_json(self.recording))
+        control, pose, telemetry = self._periods
+        self._tasks = [
+            asyncio.create_task(self._every(control, self._control_step), name="control"),
+            asyncio.create_task(self._every(pose, self._publish_pose), name="pose"),
+            asyncio.create_task(self._every(telemetry, self._publish_telemetry), name="telemetry"),
+            asyncio.create_task(self._every(1.0, self._publish_health), name="health"),
+        ]
+
+    async def stop(self) -> None:
+        """Stop the loops and command the tracks to zero with the heartbeat stopped."""
+        if self.recorder is not None:
+            self.recording_action("stop")
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await t
+        self._tasks = []
+        self.pose_worker.close()
+        self.safety.estop(None, "server shutting down")
+        self.apply_tracks(self.safety.tick())
+
+    async def _every(self, period_s: float, step: Callable[[], None]) -> None:
+        loop = asyncio.get_running_loop()
+        next_t = loop.time()
+        while True:
+            try:
+                step()
+            except Exception:  # a bug in one step must not stop the control loop
+                log.exception("runtime step %s failed", getattr(step, "__name__", step))
+            next_t += period_s
+            delay = next_t - loop.time()
+            if delay < -period_s:  # fell behind (loop was busy): do not burst to catch up
+                next_t = loop.time()
+                delay = 0.0
+            await asyncio.sleep(max(0.0, delay))
+
+    # ------------------------------------------------------------------ PLC side
+    def attach_plc(self, plc: PlcOutput | None) -> None:
+        self.plc = plc
+
+    def set_adc(self, adc: AdcConfig) -> None:
+        """The A/D converter the PLC reads the infrared ring with."""
+        self._adc = adc
+
+    def apply_tracks(self, cmd: TrackCommand) -> None:
+        now = self._clock()
+        if not cmd.heartbeat:
+            self._heartbeat_since_ns = None
+        elif self._heartbeat_since_ns is None:
+            self._heartbeat_since_ns = now
+        if self._heartbeat_since_ns is not None and now - self._heartbeat_since_ns < self.rearm_hold_ns:
+            cmd = TrackCommand(0.0, 0.0, cmd.heartbeat, cmd.enabled)
+        self._last_cmd = cmd
+        if self.plc is not None:
+            self.plc.set_enabled(cmd.enabled)
+            self.plc.set_heartbeat(cmd.heartbeat)
+            try:
+                self.plc.set_tracks(cmd.left_mps, cmd.right_mps)
+            except ValueError as exc:  # beyond what the PLC registers carry: stop instead
+                log.error("track command refused by the PLC driver: %s", exc)
+                self.plc.set_tracks(0.0, 0.0)
+        for cb in self.plc_write_listeners:
+            cb(cmd)
+
+    def _control_step(self) -> None:
+        self.apply_tracks(self.safety.tick())
+        self.publish_safety()
+
+    # ------------------------------------------------------------------ driver listener
+    @_guarded
+    def on_scan(self, msg: Any) -> None:
+        """A ``LaserScanMsg``: preprocess, estimate the pose, integrate, stream tiles, pose, scan.
+
+        With scan matching the estimate runs on the pose worker's thread and the rest follows
+        on the loop when it is ready (see :mod:`server.control.pose_worker`).
+        """
+        if self.recorder is not None:
+            self.recorder.record_scan(msg)
+        if self.foxglove is not None:
+            self.foxglove.publish_scan(msg)
+        try:
+            beams = preprocess_urg(
+                msg.ranges_mm, msg.first_step, msg.cluster, msg.host_stamp_ns, self.mapper.config.preprocess
+            )
+            self.pose_worker.scan(beams, lambda update: self._scan_integrated(beams, update))
+        except ValueError as exc:
+            self.scan_errors += 1
+            log.warning("scan refused: %s", exc)
+
+    @_guarded
+    def _scan_integrated(self, beams: Beams, update: MapUpdate) -> None:
+        self.scans_integrated += 1
+        rec = self.recorder
+        if rec is not None:
+            rec.record_pose(update.stamp_ns, update.pose)
+            rec.record_grid(update.stamp_ns, self.mapper.grid)
+        change = update.change
+        self.hub.map_changed(change.tiles, change.grew)
+        pose = update.pose
+        self._pose_stamp_ns = update.stamp_ns
+        pts = beams_to_laser_points(beams)[np.asarray(beams.hit, dtype=bool)]
+        robot_pts = laser_to_robot(pts, self.mapper.config.laser_mount) if len(pts) else pts
+        scan = pb.scan_from_points(update.stamp_ns, (pose.x_m, pose.y_m, pose.theta_rad), robot_pts)
+        self.hub.publish("Scan", pb.encode(scan))
+        self._publish_pose()
+        if self.viz is not None:
+            self._feed_viz(pose, robot_pts)
+        if self.foxglove is not None:
+            self.foxglove.publish_pose(update.stamp_ns, pose)
+            self.foxglove.publish_grid(update.stamp_ns, self.mapper.grid)
+        for cb in self.scan_listeners:
+            cb(update.stamp_ns)
+
+    def _feed_viz(self, pose: Pose2D, robot_pts: Any) -> None:
+        from server.sinks.viz3d import MapFrame
+
+        self.viz.update_pose(pose)
+        self.viz.update_scan(np.asarray(robot_pts, dtype=np.float32))
+        now = self._clock()
+        if now - self._viz_map_ns >= 1_000_000_000:  # a whole-map copy at most once a second
+            self._viz_map_ns = now
+            g = self.mapper.grid
+            self.viz.update_map(
+                MapFrame(self.hub.stream.occupancy(), g.origin_x_m, g.origin_y_m, g.resolution_m)
+            )
+
+    @_guarded
+    def on_compass(self, msg: Any) -> None:
+        """A ``CompassMsg``: feed the mapper (heading) and the tip guard (pitch, roll)."""
+        self.pose_worker.compass(CompassSample(msg.host_stamp_ns, msg.yaw_rad, msg.pitch_rad, msg.roll_rad))
+        if self.recorder is not None:
+            self.recorder.record_compass(msg.host_stamp_ns, msg.yaw_rad, msg.pitch_rad, msg.roll_rad)
+        self._latest.pitch_rad = msg.pitch_rad
+        self._latest.roll_rad = msg.roll_rad
+        self.safety.on_attitude(msg.pitch_rad, msg.roll_rad)
+
+    @_guarded
+    def on_telemetry(self, t: Any) -> None:
+        """A ``PlcTelemetry``: encoders to the mapper, infrared to the guard, the rest shown."""
+        self.pose_worker.encoders(EncoderSample(t.host_stamp_ns, t.left_count, t.right_count))
+        if self.recorder is not None:
+            self.recorder.record_encoders(t.host_stamp_ns, t.left_count, t.right_count)
+            self.recorder.record_telemetry(t.host_stamp_ns, t)
+        lat = self._latest
+        lat.left_mps, lat.right_mps = t.left_speed_mps, t.right_speed_mps
+        lat.front_arm_rad, lat.rear_arm_rad = t.front_arm_rad, t.rear_arm_rad
+        lat.camera = int(t.camera) if 1 <= int(t.camera) <= 3 else lat.camera
+        ir, distances = infrared_ring(t.ir_counts, self._ir_bearings, self._adc)
+        lat.ir = ir
+        self.safety.on_ir(distances, self._ir_bearings)
+        lat.plc_faults = fault_names(int(getattr(t, "faults", 0)))
+        gps = getattr(t, "gps", None)
+        if gps is not None and getattr(gps, "valid", False):
+            lat.gps = p.GpsFix(gps.latitude_deg, gps.longitude_deg, gps.fix_quality, gps.satellites or 0)
+
+    @_guarded
+    def on_state(self, state: DeviceState) -> None:
+        """A driver's health: shown in the console; a laser or PLC fault stops the tracks."""
+        previous = self.devices.get(state.name)
+        self.devices[state.name] = state
+        if state.link == LinkState.CONNECTED:
+            self._ever_connected.add(state.name)
+        if state.name in ("laser", "plc"):
+            faulted = state.link == LinkState.FAULTED or (
+                state.link != LinkState.CONNECTED and state.name in self._ever_connected
+            )
+            self.safety.on_device_fault(state.name, faulted)
+            self.publish_safety()
+        if previous is None or previous.link != state.link or previous.last_error != state.last_error:
+            self._publish_health()
+
+    def on_safety_event(self, event: SafetyEvent) -> None:
+        """Every safety event is logged and streamed (queued in full)."""
+        log.info("safety %s: %s (user %s)", event.kind, event.message, event.user)
+        self.hub.publish_event(
+            p.encode_json(p.SafetyEvent(event.stamp_ns, event.kind, event.message, event.user))
+        )
+
+    # ------------------------------------------------------------------ publishing
+    @property
+    def pose(self) -> Pose2D:
+        return self.mapper.pose
+
+    def _publish_pose(self) -> None:
+        pose = self.mapper.pose
+        stamp = self._pose_stamp_ns or self._clock()
+        self.hub.publish("Pose", p.encode_json(p.Pose(pose.x_m, pose.y_m, pose.theta_rad, stamp)))
+
+    def safety_message(self) -> p.SafetyState:
+        st = self.safety.state
+        cfg = self.safety.config
+        return p.SafetyState(
+            estop=st.estop,
+            reasons=st.reasons,
+            stair_mode=st.stair_mode,
+            max_linear_mps=st.max_linear_mps,
+            max_angular_radps=st.max_angular_radps,
+            watchdog_s=cfg.watchdog_s,
+            ir_stop_distance_m=cfg.ir_stop_distance_m,
+            pitch_limit_rad=st.pitch_limit_rad,
+            roll_limit_rad=st.roll_limit_rad,
+        )
+
+    def publish_safety(self, force: bool = False) -> None:
+        msg = self.safety_message()
+        if force or msg != self._last_safety:
+            self._last_safety = msg
+            self.hub.publish("SafetyState", p.encode_json(msg))
+
+    def telemetry_message(self) -> p.Telemetry:
+        return telemetry_message(self._clock(), self._latest, self._last_cmd, self.safety.state)
+
+    def _publish_telemetry(self) -> None:
+        self.hub.publish("Telemetry", p.encode_json(self.telemetry_message()))
+
+    def health_message(self) -> p.DeviceHealth:
+        return p.DeviceHealth(
+            {
+                name: p.DeviceStatus(s.link.value, s.last_error, s.message_rate_hz)  # type: ignore[arg-type]
+                for name, s in sorted(self.devices.items())
+            }
+        )
+
+    def _publish_health(self) -> None:
+        self.hub.publish("DeviceHealth", p.encode_json(self.health_message()))
+
+    def lease_message(self) -> p.LeaseState:
+        return p.LeaseState(self.lease.holder_user, self.lease.holder)
+
+    def publish_lease(self) -> None:
+        self.hub.publish("LeaseState", p.encode_json(self.lease_message()))
+
+    def show_camera(self, n: int) -> None:
+        """The camera just selected (telemetry confirms it at the next PLC poll)."""
+        self._latest.camera = n
+
+    def set_recording(self, state: p.RecordingState) -> None:
+        self.recording = state
+        self.hub.publish("RecordingState", p.encode_json(state))
+
+    def recording_action(self, action: str) -> str | None:
+        """Start or stop the MCAP recording; returns a refusal reason or None."""
+        if action == "stop":
+            if self.recorder is None:
+                return "not recording"
+            rec, self.recorder = self.recorder, None
+            rec.stop()
+            self.set_recording(p.RecordingState(False, str(rec.path)))
+            return None
+        if self.recorder is not None:
+            return f"already recording to {self.recorder.path}"
+        if self.recordings_dir is None:
+            return "recording is not configured"
+        name = time.strftime("run-%Y%m%d-%H%M%S.mcap", time.gmtime())
+        return self.start_recording(self.recordings_dir / name)
+
+    def start_recording(self, path: Path) -> str | None:
+        """Record to ``path`` (MCAP, ``server.sinks.recorder``); returns a refusal reason or None."""
+        from server.sinks.recorder import Recorder, RecorderError
+
+        mount = self.mapper.config.laser_mount
+        # The robot configuration goes into the file, so replay rebuilds the map from it alone.
+        recorded = {"robot_config": json.dumps(robot_config_to_dict(self.mapper.config))}
+        rec = Recorder(path, laser_mount=Pose2D(mount.x_m, mount.y_m, mount.yaw_rad), metadata=recorded)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            rec.start()
+        except (RecorderError, OSError) as exc:
+            return str(exc)
+        self.recorder = rec
+        self.set_recording(p.RecordingState(True, str(path)))
+        return None
+
+    def replace_grid(self, grid: Any) -> None:
+        """Continue mapping on another grid (an uploaded map); clients get a snapshot."""
+        self.mapper.grid = grid
+        self.hub.map_changed((), grew=True)
+
+    # ------------------------------------------------------------------ clients
+    def client_gone(self, ch: ClientChannel) -> None:
+        """A websocket closed: if it held the lease, the tracks stop now."""
+        if self.lease.drop_client(ch.id):
+            self.safety.on_operator_lost(ch.user)
+            self.apply_tracks(self.safety.tick())
+            self.publish_lease()
+
+    def handle(self, ch: ClientChannel, msg: p.ClientMessage) -> str | None:
+        """Execute one validated client message; returns a refusal reason or None."""
+        if self.recorder is not None:
+            self.recorder.record_command(self._clock(), {"user": ch.user, **p.client_to_dict(msg)})
+        return handle_command(self, ch, msg)

@@ -1,0 +1,1 @@
+"""HTTP: auth, the API, map files, pages and revision routes."""

@@ -1,0 +1,184 @@
+"""HTTP API: login/logout, status, health, recording (docs/http-api.md).
+
+Every state-changing route depends on ``check_origin`` (403 for a foreign or missing
+Origin); reading routes need a session (401). Errors are JSON ``{"detail": reason}``.
+Map downloads and upload live in ``server.http.map``.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Depends, HTTPException, Request, Response, status
+from pydantic import BaseModel, ConfigDict, Field
+
+from server.control.runtime import RobotRuntime
+from server.http.auth import COOKIE_NAME, Auth, Principal, check_origin, require_operator, require_user
+
+router = APIRouter(prefix="/api", tags=["api"])
+
+
+class _In(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class LoginIn(_In):
+    username: Annotated[str, Field(min_length=1, max_length=64)]
+    password: Annotated[str, Field(min_length=1, max_length=1024)]
+
+
+class SessionOut(BaseModel):
+    username: str
+    role: Literal["operator", "viewer"]
+
+
+class PoseOut(BaseModel):
+    x_m: float
+    y_m: float
+    theta_rad: float
+
+
+class LeaseOut(BaseModel):
+    user: str
+    session: str
+
+
+class DeviceOut(BaseModel):
+    link: str
+    last_error: str | None
+    message_rate_hz: float
+
+
+class StatusOut(BaseModel):
+    pose: PoseOut
+    map_version: int
+    lease: LeaseOut | None
+    estop: bool
+    safety_reasons: list[str]
+    devices: dict[str, DeviceOut]
+    recording: bool
+
+
+class HealthOut(BaseModel):
+    status: Literal["ok"]
+
+
+class RecordingIn(_In):
+    action: Literal["start", "stop"]
+
+
+class RecordingOut(BaseModel):
+    active: bool
+    path: str | None
+
+
+def _auth(request: Request) -> Auth:
+    auth: Auth = request.app.state.auth
+    return auth
+
+
+def _runtime(request: Request) -> RobotRuntime:
+    runtime: RobotRuntime = request.app.state.runtime
+    return runtime
+
+
+UserDep = Annotated[Principal, Depends(require_user)]
+OperatorDep = Annotated[Principal, Depends(require_operator)]
+_changing = [Depends(check_origin)]
+
+
+@router.post(
+    "/login",
+    response_model=SessionOut,
+    dependencies=_changing,
+    summary="Log in; sets the session cookie",
+    responses={
+        401: {"description": "wrong user name or password"},
+        429: {"description": "too many attempts"},
+    },
+)
+async def login(body: LoginIn, request: Request, response: Response) -> SessionOut:
+    auth = _auth(request)
+    client = request.client.host if request.client else "unknown"
+    keys, ip_keys = (f"user:{body.username}",), (f"ip:{client}",)
+    checks = (auth.limiter.retry_after_s(keys), auth.ip_limiter.retry_after_s(ip_keys))
+    waits = [w for w in checks if w is not None]
+    if waits:
+        wait = max(waits)
+        raise HTTPException(
+            status.HTTP_429_TOO_MANY_REQUESTS,
+            "too many failed logins; try again later",
+            headers={"Retry-After": str(max(1, round(wait)))},
+        )
+    user = auth.users.authenticate(body.username, body.password)
+    if user is None:
+        auth.limiter.fail(keys)
+        auth.ip_limiter.fail(ip_keys)
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "wrong user name or password")
+    auth.limiter.succeed(keys)
+    _, cookie = auth.create_session(user.username)
+    response.set_cookie(
+        COOKIE_NAME,
+        cookie,
+        max_age=int(auth.session_max_age_s),
+        httponly=True,
+        samesite="strict",
+        secure=auth.secure_cookies,
+        path="/",
+    )
+    return SessionOut(username=user.username, role=user.role)
+
+
+@router.post("/logout", status_code=status.HTTP_204_NO_CONTENT, dependencies=_changing, summary="Log out")
+async def logout(request: Request) -> Response:
+    _auth(request).end_session(request.cookies.get(COOKIE_NAME))
+    response = Response(status_code=status.HTTP_204_NO_CONTENT)
+    response.delete_cookie(COOKIE_NAME, path="/", httponly=True, samesite="strict")
+    return response
+
+
+@router.get("/session", response_model=SessionOut, summary="Who is logged in")
+async def session(user: UserDep) -> SessionOut:
+    return SessionOut(username=user.username, role=user.role)
+
+
+@router.get("/health", response_model=HealthOut, summary="Liveness (no login; for the container healthcheck)")
+async def health() -> HealthOut:
+    return HealthOut(status="ok")
+
+
+@router.get("/status", response_model=StatusOut, summary="Robot status")
+async def robot_status(request: Request, user: UserDep) -> StatusOut:
+    del user
+    rt = _runtime(request)
+    pose = rt.pose
+    st = rt.safety.state
+    holder = rt.lease.holder
+    return StatusOut(
+        pose=PoseOut(x_m=pose.x_m, y_m=pose.y_m, theta_rad=pose.theta_rad),
+        map_version=rt.hub.stream.version,
+        lease=None if holder is None else LeaseOut(user=rt.lease.holder_user or "", session=holder),
+        estop=st.estop,
+        safety_reasons=list(st.reasons),
+        devices={
+            name: DeviceOut(link=s.link.value, last_error=s.last_error, message_rate_hz=s.message_rate_hz)
+            for name, s in sorted(rt.devices.items())
+        },
+        recording=rt.recording.active,
+    )
+
+
+@router.post(
+    "/recording",
+    response_model=RecordingOut,
+    dependencies=_changing,
+    summary="Start or stop the MCAP recording (operators)",
+    responses={409: {"description": "cannot start or stop now"}},
+)
+async def recording(body: RecordingIn, request: Request, user: OperatorDep) -> RecordingOut:
+    del user
+    rt = _runtime(request)
+    reason = rt.recording_action(body.action)
+    if reason is not None:
+        raise HTTPException(status.HTTP_409_CONFLICT, reason)
+    return RecordingOut(active=rt.recording.active, path=rt.recording.path)

@@ -1,0 +1,168 @@
+"""Map downloads and upload: ``/api/map.{pgm,yaml,png,zip,npz}``, ``POST /api/map``.
+
+Downloads show the live map with the map revisions applied (what the console shows).
+``POST /api/map`` (operators) replaces the live map with an uploaded PGM+YAML zip, so
+mapping continues on a known map; anything else gets a 4xx naming the problem.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Annotated, Any
+
+import numpy as np
+from fastapi import APIRouter, Depends, File, HTTPException, Request, Response, UploadFile, status
+from pydantic import BaseModel
+
+from mapping import mapfiles
+from mapping.grid import OccupancyGrid
+from server.control.runtime import RobotRuntime
+from server.http.auth import Principal, check_origin, require_operator, require_user
+from server.maps.persistence import Autosaver, npz_bytes
+
+#: Largest accepted upload (bytes).
+MAX_UPLOAD_BYTES = 32 * 1024 * 1024
+
+router = APIRouter(prefix="/api", tags=["map"])
+UserDep = Annotated[Principal, Depends(require_user)]
+OperatorDep = Annotated[Principal, Depends(require_operator)]
+_changing = [Depends(check_origin)]
+
+
+class MapOut(BaseModel):
+    map_version: int
+    width: int
+    height: int
+    resolution_m: float
+    origin_x_m: float
+    origin_y_m: float
+
+
+class SavedOut(BaseModel):
+    saved: bool
+    path: str
+
+
+def _runtime(request: Request) -> RobotRuntime:
+    rt: RobotRuntime = request.app.state.runtime
+    return rt
+
+
+def _view(request: Request) -> OccupancyGrid:
+    """The map as the console shows it: the live grid with the revisions applied.
+
+    A new grid (raw log-odds kept where nothing was edited; edited cells as certain as the
+    grid allows, or unknown), so every file format written from it carries the edits.
+    """
+    rt = _runtime(request)
+    live = rt.mapper.grid
+    shown = rt.hub.stream.occupancy()
+    logodds = np.array(live.logodds, dtype=np.float32, copy=True)
+    known = np.array(live.known_mask(), dtype=np.bool_, copy=True)
+    edited = shown != live.occupancy()
+    if edited.any():
+        cfg = live.config
+        p = np.clip(shown[edited].astype(np.float64) / 100.0, cfg.p_clamp_min, cfg.p_clamp_max)
+        logodds[edited] = np.log(p / (1.0 - p)).astype(np.float32)
+        known[edited] = shown[edited] >= 0
+    return OccupancyGrid.from_logodds(
+        logodds, known, live.resolution_m, live.origin_x_m, live.origin_y_m, live.config
+    )
+
+
+def _download(content: bytes, media: str, name: str) -> Response:
+    return Response(
+        content,
+        media_type=media,
+        headers={"Content-Disposition": f'attachment; filename="{name}"', "Cache-Control": "no-store"},
+    )
+
+
+_BINARY: dict[int | str, dict[str, Any]] = {
+    200: {"content": {"application/octet-stream": {}}, "description": "the file"}
+}
+
+
+@router.get("/map.pgm", response_class=Response, responses=_BINARY, summary="Map image (PGM P5)")
+async def map_pgm(request: Request, user: UserDep) -> Response:
+    del user
+    pgm, _ = mapfiles.pgm_yaml_bytes(await asyncio.to_thread(_view, request), "map.pgm")
+    return _download(pgm, "image/x-portable-graymap", "map.pgm")
+
+
+@router.get("/map.yaml", response_class=Response, responses=_BINARY, summary="Map metadata (map_server YAML)")
+async def map_yaml(request: Request, user: UserDep) -> Response:
+    del user
+    _, body = mapfiles.pgm_yaml_bytes(_runtime(request).mapper.grid, "map.pgm")
+    return _download(body, "application/yaml", "map.yaml")
+
+
+@router.get("/map.png", response_class=Response, responses=_BINARY, summary="Map image (PNG)")
+async def map_png(request: Request, user: UserDep) -> Response:
+    del user
+    grid = _view(request)
+    return _download(await asyncio.to_thread(mapfiles.png_bytes, grid), "image/png", "map.png")
+
+
+@router.get("/map.zip", response_class=Response, responses=_BINARY, summary="PGM + YAML in a zip")
+async def map_zip(request: Request, user: UserDep) -> Response:
+    del user
+    grid = _view(request)
+    return _download(await asyncio.to_thread(mapfiles.map_zip_bytes, grid), "application/zip", "map.zip")
+
+
+@router.get("/map.npz", response_class=Response, responses=_BINARY, summary="Raw log-odds (numpy npz)")
+async def map_npz(request: Request, user: UserDep) -> Response:
+    del user
+    grid = _view(request)
+    body = await asyncio.to_thread(npz_bytes, grid)
+    return _download(body, "application/octet-stream", "map.npz")
+
+
+@router.get("/map", response_model=MapOut, summary="Current map geometry and version")
+async def map_info(request: Request, user: UserDep) -> MapOut:
+    del user
+    info = _runtime(request).hub.stream.info()
+    return MapOut(
+        map_version=info.version,
+        width=info.width,
+        height=info.height,
+        resolution_m=info.resolution_m,
+        origin_x_m=info.origin_x_m,
+        origin_y_m=info.origin_y_m,
+    )
+
+
+@router.post(
+    "/map",
+    response_model=MapOut,
+    dependencies=_changing,
+    summary="Upload a PGM+YAML zip and continue mapping on it (operators)",
+    responses={413: {"description": "too large"}, 422: {"description": "not a usable map zip"}},
+)
+async def upload_map(
+    request: Request, user: OperatorDep, file: Annotated[UploadFile, File(description="PGM+YAML zip")]
+) -> MapOut:
+    del user
+    payload = await file.read(MAX_UPLOAD_BYTES + 1)
+    if len(payload) > MAX_UPLOAD_BYTES:
+        raise HTTPException(status.HTTP_413_CONTENT_TOO_LARGE, f"upload exceeds {MAX_UPLOAD_BYTES} bytes")
+    rt = _runtime(request)
+    try:
+        grid = await asyncio.to_thread(mapfiles.load_zip_bytes, payload, rt.mapper.config.grid)
+    except ValueError as exc:  # MapFileError, and a grid the config refuses
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from exc
+    rt.replace_grid(grid)
+    return await map_info(request, None)  # type: ignore[arg-type]
+
+
+@router.post(
+    "/map/save", response_model=SavedOut, dependencies=_changing, summary="Save the map now (operators)"
+)
+async def save_map(request: Request, user: OperatorDep) -> SavedOut:
+    del user
+    saver: Autosaver = request.app.state.autosaver
+    saved = await saver.save_now()
+    if saver.last_error is not None:
+        raise HTTPException(status.HTTP_507_INSUFFICIENT_STORAGE, saver.last_error)
+    return SavedOut(saved=saved, path=str(saver.path))

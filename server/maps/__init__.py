@@ -1,0 +1,1 @@
+"""Map persistence and the hand-revision layer."""

@@ -1,0 +1,185 @@
+"""Fan-out to websocket clients: one latest-value buffer per client and topic.
+
+Each connected client gets a :class:`ClientChannel`. Publishing never waits for a client:
+
+* state topics (``Pose``, ``Telemetry``, ``Scan``, ...) keep only the newest unsent payload
+  per topic, so a slow client skips values instead of queueing them;
+* event topics (``SafetyEvent``, ``Error``) queue in full up to ``max_events``; beyond that
+  the oldest are dropped and counted, and the client is told how many it missed;
+* the map is a set of dirty tiles (or "needs a snapshot") per client; the frame is built
+  from the map stream's cached tiles when the client's sender is ready, so it always
+  carries the newest content.
+
+Each client's sender task (``server.stream.ws``) awaits :meth:`ClientChannel.next_batch` and writes
+the frames; a slow socket only delays its own task. Everything runs on the event loop thread.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import secrets
+from collections import deque
+from collections.abc import Iterable
+
+from server.stream.mapstream import MapStream, TileKey
+from server.stream.protocol import SafetyEvent, encode_json
+
+Frame = str | bytes
+
+
+class ClientChannel:
+    """The outgoing buffer of one websocket client."""
+
+    def __init__(self, client_id: str, user: str, role: str, stream: MapStream, max_events: int) -> None:
+        self.id = client_id
+        self.user = user
+        self.role = role
+        self._stream = stream
+        self._state: dict[str, Frame] = {}
+        self._events: deque[Frame] = deque()
+        self._max_events = max_events
+        self._dropped = 0
+        self._dirty: set[TileKey] = set()
+        self._needs_snapshot = False
+        self._map_held = True  # until Resume arrives or the resume window ends
+        self._force_tiles = False
+        self._wake = asyncio.Event()
+        self.closed = False
+        self.frames_sent = 0
+        self.bytes_sent = 0
+
+    # -- producers
+    def put(self, topic: str, frame: Frame) -> None:
+        """Replace the unsent value of a state topic."""
+        self._state[topic] = frame
+        self._wake.set()
+
+    def push_event(self, frame: Frame) -> None:
+        """Queue an event (bounded; the oldest are dropped and counted)."""
+        if len(self._events) >= self._max_events:
+            self._events.popleft()
+            self._dropped += 1
+        self._events.append(frame)
+        self._wake.set()
+
+    def mark_tiles(self, tiles: Iterable[TileKey]) -> None:
+        if not self._needs_snapshot:
+            self._dirty.update(tiles)
+            if self._dirty and not self._map_held:
+                self._wake.set()
+
+    def mark_snapshot(self) -> None:
+        self._needs_snapshot = True
+        self._dirty.clear()
+        if not self._map_held:
+            self._wake.set()
+
+    def resume(self, tiles: set[TileKey] | None) -> None:
+        """The client holds an older map: send ``tiles`` only, or a snapshot when None."""
+        if tiles is None:
+            self._needs_snapshot = True
+            self._dirty.clear()
+        else:
+            self._needs_snapshot = False
+            self._dirty = set(tiles)
+            self._force_tiles = True  # even an empty frame tells the client its version is current
+        self.release_map()
+
+    def release_map(self) -> None:
+        """Start streaming the map (called after the resume window)."""
+        if self._map_held:
+            self._map_held = False
+        self._wake.set()
+
+    def close(self) -> None:
+        self.closed = True
+        self._wake.set()
+
+    # -- consumer
+    def pending(self) -> bool:
+        return bool(
+            self._events or self._state or (not self._map_held and (self._needs_snapshot or self._dirty))
+        )
+
+    def take_batch(self) -> list[Frame]:
+        """Everything due now, events first, then the map, then state topics."""
+        out: list[Frame] = []
+        if self._dropped:
+            note = SafetyEvent(0, "dropped", f"{self._dropped} events dropped for a slow client", None)
+            out.append(encode_json(note))
+            self._dropped = 0
+        out.extend(self._events)
+        self._events.clear()
+        if not self._map_held:
+            if self._needs_snapshot:
+                out.append(encode_json(self._stream.info()))
+                out.append(self._stream.snapshot_frame())
+                self._needs_snapshot = False
+                self._dirty.clear()
+            elif self._dirty or self._force_tiles:
+                out.append(self._stream.tiles_frame(self._dirty))
+                self._dirty.clear()
+            self._force_tiles = False
+        out.extend(self._state.values())
+        self._state.clear()
+        self._wake.clear()
+        return out
+
+    async def next_batch(self) -> list[Frame]:
+        """Wait until something is due (or the channel closes) and take it."""
+        while not self.pending():
+            if self.closed:
+                return []
+            self._wake.clear()
+            await self._wake.wait()
+        return self.take_batch()
+
+
+class Hub:
+    """All connected clients. Owned by the app's lifespan (``app.state.hub``)."""
+
+    def __init__(self, stream: MapStream, max_events: int = 256, max_clients: int = 64) -> None:
+        self.stream = stream
+        self.max_events = max_events
+        self.max_clients = max_clients
+        self.clients: dict[str, ClientChannel] = {}
+        self._last: dict[str, Frame] = {}  # latest value per state topic, for new clients
+
+    def connect(self, user: str, role: str) -> ClientChannel:
+        """Register a client; it starts with the latest value of every state topic and a
+        pending snapshot (held until :meth:`ClientChannel.resume` or ``release_map``)."""
+        if len(self.clients) >= self.max_clients:
+            raise OverflowError(f"too many clients (limit {self.max_clients})")
+        cid = secrets.token_urlsafe(9)
+        ch = ClientChannel(cid, user, role, self.stream, self.max_events)
+        ch.mark_snapshot()
+        for topic, frame in self._last.items():
+            ch.put(topic, frame)
+        self.clients[cid] = ch
+        return ch
+
+    def disconnect(self, client_id: str) -> None:
+        ch = self.clients.pop(client_id, None)
+        if ch is not None:
+            ch.close()
+
+    def publish(self, topic: str, frame: Frame) -> None:
+        """Publish the latest value of a state topic to every client."""
+        self._last[topic] = frame
+        for ch in self.clients.values():
+            ch.put(topic, frame)
+
+    def publish_event(self, frame: Frame) -> None:
+        """Queue an event for every client."""
+        for ch in self.clients.values():
+            ch.push_event(frame)
+
+    def map_changed(self, tiles: Iterable[TileKey], grew: bool = False) -> None:
+        """Tell every client about changed tiles (or a snapshot when the geometry changed)."""
+        tiles = list(tiles)
+        if self.stream.changed(tiles, grew):
+            for ch in self.clients.values():
+                ch.mark_snapshot()  # the snapshot is preceded by a MapInfo
+        elif tiles:
+            for ch in self.clients.values():
+                ch.mark_tiles(tiles)

@@ -1,0 +1,206 @@
+"""The streamed map: a version counter, per-tile change versions and cached compressed tiles.
+
+The stream version (``MapStream.version``) is the map version clients see: it increases by
+one for every batch of changed tiles (a scan integrated, a revision edited, a map uploaded).
+Each tile remembers the version that last changed it, so a reconnecting client that holds
+version ``v`` needs exactly the tiles changed after ``v`` (:meth:`MapStream.tiles_since`),
+unless the geometry changed since (growth, upload): then it needs a snapshot.
+
+Tiles are compressed once per change, whatever the number of clients; a frame for a client
+is assembled from the cached payloads at send time, so a slow client gets the newest
+content of every tile it missed. The map revisions overlay (``server.maps.revisions``) is applied
+to every streamed cell. Everything here runs on the event loop thread.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import zlib
+from collections.abc import Callable, Iterable
+from typing import Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from server.stream import protocol_binary as pb
+from server.stream.protocol import MapInfo
+
+Int8Grid = npt.NDArray[np.int8]
+TileKey = tuple[int, int]
+
+
+class GridLike(Protocol):
+    """What the stream reads from ``mapping.grid.OccupancyGrid``."""
+
+    resolution_m: float
+    origin_x_m: float
+    origin_y_m: float
+    width: int
+    height: int
+    tile_size: int
+
+    def occupancy(self) -> Int8Grid: ...
+
+    def tile_occupancy(self, tc: int, tr: int) -> Int8Grid: ...
+
+    def tile_bounds(self, tc: int, tr: int) -> tuple[int, int, int, int]: ...
+
+
+class Overlay(Protocol):
+    """What the stream needs of ``server.maps.revisions.RevisionStore``."""
+
+    def overlay(
+        self, occ: Int8Grid, origin_x_m: float, origin_y_m: float, resolution_m: float
+    ) -> Int8Grid: ...
+
+    def overlay_region(
+        self,
+        occ_tile: Int8Grid,
+        col0: int,
+        row0: int,
+        origin_x_m: float,
+        origin_y_m: float,
+        resolution_m: float,
+    ) -> Int8Grid: ...
+
+
+_TILE = struct.Struct("<HHIIHHI")
+_HEAD = struct.Struct("<BBHqdddIII")
+
+
+class MapStream:
+    """Versioned, cached view of the live grid for the websocket hub and the downloads.
+
+    Args:
+        grid: returns the current grid (it may be replaced by an upload).
+        overlay: the revisions store, or None.
+        zlib_level: compression level for tiles and snapshots.
+    """
+
+    def __init__(
+        self, grid: Callable[[], GridLike], overlay: Overlay | None = None, zlib_level: int = 6
+    ) -> None:
+        self._grid = grid
+        self._overlay = overlay
+        self._level = zlib_level
+        self.version = 1
+        self._epoch = 1  # version of the last geometry change
+        self._tile_versions: dict[TileKey, int] = {}
+        self._cache: dict[TileKey, bytes] = {}
+        self._snapshot: tuple[int, bytes] | None = None
+        g = grid()
+        self._geometry = self._geom(g)
+
+    @staticmethod
+    def _geom(g: GridLike) -> tuple[float, float, float, int, int]:
+        return (g.origin_x_m, g.origin_y_m, g.resolution_m, g.width, g.height)
+
+    # -- changes
+    def changed(self, tiles: Iterable[TileKey], grew: bool = False) -> bool:
+        """Record a batch of changed tiles; returns True if the geometry changed (snapshot)."""
+        g = self._grid()
+        geom = self._geom(g)
+        if grew or geom != self._geometry:
+            self.version += 1
+            self._epoch = self.version
+            self._geometry = geom
+            self._tile_versions.clear()
+            self._cache.clear()
+            return True
+        tiles = list(tiles)
+        if not tiles:
+            return False
+        self.version += 1
+        for t in tiles:
+            self._tile_versions[t] = self.version
+            self._cache.pop(t, None)
+        return False
+
+    def tiles_in_bounds(self, bounds: tuple[float, float, float, float]) -> list[TileKey]:
+        """Tiles overlapping world bounds ``(x0, y0, x1, y1)`` (clipped to the grid)."""
+        g = self._grid()
+        x0, y0, x1, y1 = bounds
+        ts, res = g.tile_size, g.resolution_m
+        c0 = max(0, math.floor((min(x0, x1) - g.origin_x_m) / res))
+        c1 = min(g.width - 1, math.floor((max(x0, x1) - g.origin_x_m) / res))
+        r0 = max(0, math.floor((min(y0, y1) - g.origin_y_m) / res))
+        r1 = min(g.height - 1, math.floor((max(y0, y1) - g.origin_y_m) / res))
+        if c1 < c0 or r1 < r0:
+            return []
+        return [(tc, tr) for tr in range(r0 // ts, r1 // ts + 1) for tc in range(c0 // ts, c1 // ts + 1)]
+
+    def all_tiles(self) -> list[TileKey]:
+        g = self._grid()
+        ts = g.tile_size
+        return [(tc, tr) for tr in range(-(-g.height // ts)) for tc in range(-(-g.width // ts))]
+
+    def tiles_since(self, version: int) -> set[TileKey] | None:
+        """Tiles changed after ``version``, or None if a snapshot is needed."""
+        if version < self._epoch or version > self.version:
+            return None
+        return {t for t, v in self._tile_versions.items() if v > version}
+
+    # -- content
+    def info(self) -> MapInfo:
+        g = self._grid()
+        return MapInfo(
+            self.version, g.width, g.height, g.resolution_m, g.origin_x_m, g.origin_y_m, g.tile_size
+        )
+
+    def occupancy(self) -> Int8Grid:
+        """The whole map with the revisions applied (int8 [h, w], row 0 = lowest y)."""
+        g = self._grid()
+        occ = g.occupancy()
+        if self._overlay is not None:
+            occ = self._overlay.overlay(occ, g.origin_x_m, g.origin_y_m, g.resolution_m)
+        return np.ascontiguousarray(occ, dtype=np.int8)
+
+    def _tile_payload(self, key: TileKey) -> bytes:
+        cached = self._cache.get(key)
+        if cached is not None:
+            return cached
+        g = self._grid()
+        tc, tr = key
+        c0, r0, w, h = g.tile_bounds(tc, tr)
+        cells = g.tile_occupancy(tc, tr)
+        if self._overlay is not None:
+            cells = self._overlay.overlay_region(cells, c0, r0, g.origin_x_m, g.origin_y_m, g.resolution_m)
+        z = zlib.compress(np.ascontiguousarray(cells, dtype=np.int8).tobytes(), self._level)
+        payload = _TILE.pack(tc, tr, c0, r0, w, h, len(z)) + z
+        self._cache[key] = payload
+        return payload
+
+    def tiles_frame(self, tiles: Iterable[TileKey]) -> bytes:
+        """A MapTiles frame (``server.stream.protocol_binary``) with the current content of ``tiles``."""
+        g = self._grid()
+        ntx, nty = -(-g.width // g.tile_size), -(-g.height // g.tile_size)
+        keys = sorted(t for t in set(tiles) if 0 <= t[0] < ntx and 0 <= t[1] < nty)
+        head = _HEAD.pack(
+            pb.FrameKind.MAP_TILES,
+            pb.FORMAT,
+            0,
+            self.version,
+            g.origin_x_m,
+            g.origin_y_m,
+            g.resolution_m,
+            g.width,
+            g.height,
+            len(keys),
+        )
+        return head + b"".join(self._tile_payload(k) for k in keys)
+
+    def snapshot_frame(self) -> bytes:
+        """A MapSnapshot frame of the current map (cached per version)."""
+        if self._snapshot is not None and self._snapshot[0] == self.version:
+            return self._snapshot[1]
+        g = self._grid()
+        occ = self.occupancy()
+        frame = pb.encode(
+            pb.MapSnapshot(
+                self.version, g.origin_x_m, g.origin_y_m, g.resolution_m, g.width, g.height, occ.tobytes()
+            ),
+            self._level,
+        )
+        self._snapshot = (self.version, frame)
+        return frame

@@ -1,0 +1,291 @@
+"""The websocket wire protocol of ``/ws``, defined once (documented in ``docs/websocket.md``).
+
+Text frames carry one JSON object ``{"type": <ClassName>, ...fields}``. Each message is a
+frozen dataclass: server -> client ones below, client -> server ones in
+``server.stream.protocol_client`` (re-exported here). ``encode_json`` serialises a server message
+and ``parse_client`` validates a client message (unknown types, unknown or missing fields,
+wrong JSON types, non-finite numbers and oversized frames all raise ``ProtocolError``).
+
+Binary frames carry the map and the laser scan (see ``server.stream.protocol_binary``): a 4-byte
+common header ``kind u8, format u8, reserved u16`` then a kind-specific little-endian header.
+
+Units: SI, radians, integer ns timestamps, REP-103 frames (x forward, y left, CCW positive).
+Poses are T_world_robot in the map frame.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from server.stream.protocol_client import (
+    CLIENT_TYPES,
+    MAX_CLIENT_MESSAGE_BYTES,
+    Arms,
+    Camera,
+    ClientMessage,
+    Drive,
+    EStop,
+    EStopReset,
+    ProtocolError,
+    Recording,
+    ReleaseLease,
+    Resume,
+    SaveMap,
+    StairMode,
+    TakeLease,
+    Visibility,
+    client_to_dict,
+    parse_client,
+)
+
+#: Bump when a message changes incompatibly; sent in ``Hello``.
+PROTOCOL_VERSION = 1
+
+
+# --------------------------------------------------------------------------- server -> client
+
+
+@dataclass(frozen=True, slots=True)
+class Hello:
+    """First message on every connection. ``session_id`` identifies this socket (lease holder id)."""
+
+    user: str
+    role: Literal["operator", "viewer"]
+    session_id: str
+    map_version: int
+    protocol_version: int = PROTOCOL_VERSION
+
+
+@dataclass(frozen=True, slots=True)
+class LeaseState:
+    """Who holds the control lease. ``holder_session`` is compared with ``Hello.session_id``."""
+
+    holder_user: str | None
+    holder_session: str | None
+
+
+@dataclass(frozen=True, slots=True)
+class Pose:
+    """The robot pose T_world_robot in the map frame (>= 10 Hz)."""
+
+    x_m: float
+    y_m: float
+    theta_rad: float
+    stamp_ns: int
+
+
+@dataclass(frozen=True, slots=True)
+class IrDistance:
+    """One infrared sensor: bearing in the robot frame, distance or None when out of range."""
+
+    bearing_rad: float
+    distance_m: float | None
+    status: Literal["in_range", "too_near", "too_far", "unknown"]
+
+
+@dataclass(frozen=True, slots=True)
+class GpsFix:
+    """A GPS fix (WGS84 degrees). ``fix_quality`` 0 = no fix (GGA convention)."""
+
+    latitude_deg: float
+    longitude_deg: float
+    fix_quality: int
+    satellites: int
+
+
+@dataclass(frozen=True, slots=True)
+class Telemetry:
+    """Robot telemetry (>= 5 Hz). Track speeds: ``*_cmd_mps`` sent to the PLC, ``*_mps`` measured.
+
+    ``plc_faults`` names the bits set in the PLC's fault word (``LEFT_MOTOR``, ``PLC4_LINK``...).
+    """
+
+    stamp_ns: int
+    left_cmd_mps: float
+    right_cmd_mps: float
+    left_mps: float
+    right_mps: float
+    front_arm_rad: float
+    rear_arm_rad: float
+    ir: tuple[IrDistance, ...]
+    pitch_rad: float
+    roll_rad: float
+    pitch_limit_rad: float
+    roll_limit_rad: float
+    gps: GpsFix | None
+    camera: int
+    stair_mode: bool
+    tracks_enabled: bool
+    heartbeat: bool
+    plc_faults: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class DeviceStatus:
+    """Health of one device link (see ``drivers.state.DeviceState``)."""
+
+    link: Literal["connecting", "connected", "faulted", "stopped"]
+    last_error: str | None
+    message_rate_hz: float
+
+
+@dataclass(frozen=True, slots=True)
+class DeviceHealth:
+    """Every device's health, keyed by name (``laser``, ``compass``, ``plc``)."""
+
+    devices: dict[str, DeviceStatus]
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyState:
+    """The safety supervisor's state. ``reasons``: why motion is currently stopped or limited."""
+
+    estop: bool
+    reasons: tuple[str, ...]
+    stair_mode: bool
+    max_linear_mps: float
+    max_angular_radps: float
+    watchdog_s: float
+    ir_stop_distance_m: float
+    pitch_limit_rad: float
+    roll_limit_rad: float
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyEvent:
+    """One logged safety event (e-stop, watchdog, guard, take-over...). Never coalesced."""
+
+    stamp_ns: int
+    kind: str
+    message: str
+    user: str | None
+
+
+@dataclass(frozen=True, slots=True)
+class Error:
+    """A refused client message: ``msg_type``/``seq`` name the offending message when known."""
+
+    reason: str
+    msg_type: str | None = None
+    seq: int | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class RecordingState:
+    """Whether an MCAP recording is running and where it goes."""
+
+    active: bool
+    path: str | None
+
+
+@dataclass(frozen=True, slots=True)
+class MapInfo:
+    """Geometry of the current map; sent on connect and whenever it changes (growth, upload)."""
+
+    version: int
+    width: int
+    height: int
+    resolution_m: float
+    origin_x_m: float
+    origin_y_m: float
+    tile_size: int
+
+
+ServerMessage = (
+    Hello
+    | LeaseState
+    | Pose
+    | Telemetry
+    | DeviceHealth
+    | SafetyState
+    | SafetyEvent
+    | Error
+    | RecordingState
+    | MapInfo
+)
+
+#: Every server -> client message type name: JSON ones here, binary ones decoded by the client
+#: into an object with the same ``type`` name. ``web/`` must handle each (a test checks).
+MESSAGE_TYPES: tuple[str, ...] = (
+    "Hello",
+    "LeaseState",
+    "Pose",
+    "Telemetry",
+    "DeviceHealth",
+    "SafetyState",
+    "SafetyEvent",
+    "Error",
+    "RecordingState",
+    "MapInfo",
+    "MapSnapshot",
+    "MapTiles",
+    "Scan",
+)
+
+
+def _plain(value: Any) -> Any:
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, tuple | list):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, float) and not math.isfinite(value):
+        return None  # JSON has no NaN; the console shows "unknown"
+    return value
+
+
+def to_dict(msg: ServerMessage) -> dict[str, Any]:
+    """The JSON envelope of a server message: ``{"type": <ClassName>, ...fields}``."""
+    out: dict[str, Any] = {"type": type(msg).__name__}
+    out.update(_plain(msg))
+    return out
+
+
+def encode_json(msg: ServerMessage) -> str:
+    """Serialise a server message to a text frame."""
+    return json.dumps(to_dict(msg), separators=(",", ":"), allow_nan=False)
+
+
+__all__ = [
+    "CLIENT_TYPES",
+    "MAX_CLIENT_MESSAGE_BYTES",
+    "MESSAGE_TYPES",
+    "PROTOCOL_VERSION",
+    "Arms",
+    "Camera",
+    "ClientMessage",
+    "DeviceHealth",
+    "DeviceStatus",
+    "Drive",
+    "EStop",
+    "EStopReset",
+    "Error",
+    "GpsFix",
+    "Hello",
+    "IrDistance",
+    "LeaseState",
+    "MapInfo",
+    "Pose",
+    "ProtocolError",
+    "Recording",
+    "RecordingState",
+    "ReleaseLease",
+    "Resume",
+    "SafetyEvent",
+    "SafetyState",
+    "SaveMap",
+    "ServerMessage",
+    "StairMode",
+    "TakeLease",
+    "Telemetry",
+    "Visibility",
+    "client_to_dict",
+    "encode_json",
+    "parse_client",
+    "to_dict",
+]

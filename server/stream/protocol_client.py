@@ -1,0 +1,263 @@
+"""Client -> server messages of the ``/ws`` protocol and their validation.
+
+Part of the protocol defined in ``server.stream.protocol`` (which re-exports everything here);
+documented in ``docs/websocket.md``. ``parse_client`` validates a text frame strictly:
+unknown types, unknown or missing fields, wrong JSON types (``true`` is not a number, ``1``
+is not a boolean), non-finite numbers, long strings and oversized frames all raise
+``ProtocolError`` with a reason the server sends back in an ``Error`` message.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import types
+import typing
+from dataclasses import dataclass
+from typing import Any, Literal, Union, get_args, get_origin
+
+#: Largest client text frame accepted (bytes). The server also caps frames at the socket.
+MAX_CLIENT_MESSAGE_BYTES = 4096
+
+
+class ProtocolError(Exception):
+    """A client message that cannot be accepted.
+
+    Attributes:
+        reason: human-readable reason, sent back in an ``Error`` message.
+        msg_type: the offending message's ``type`` if it could be read, else None.
+        seq: the offending message's ``seq`` if it had a valid one, else None.
+    """
+
+    def __init__(self, reason: str, msg_type: str | None = None, seq: int | None = None) -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.msg_type = msg_type
+        self.seq = seq
+
+
+@dataclass(frozen=True, slots=True)
+class Drive:
+    """Drive request (send at 10-20 Hz while held). ``deadman`` False means stop.
+
+    ``seq`` must increase per connection; stale or repeated sequence numbers are refused.
+    """
+
+    seq: int
+    deadman: bool
+    linear_mps: float
+    angular_radps: float
+
+
+@dataclass(frozen=True, slots=True)
+class Arms:
+    """Track-arm command: targets (radians), jog (-1/0/1) or a preset; any combination."""
+
+    front_target_rad: float | None = None
+    rear_target_rad: float | None = None
+    front_jog: Literal[-1, 0, 1] = 0
+    rear_jog: Literal[-1, 0, 1] = 0
+    preset: Literal["flat", "stairs_up", "stairs_down"] | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Camera:
+    """Select the active camera (1..3)."""
+
+    n: Literal[1, 2, 3]
+
+
+@dataclass(frozen=True, slots=True)
+class EStop:
+    """Emergency stop: latches; any client may send it."""
+
+    reason: str = "operator e-stop"
+
+
+@dataclass(frozen=True, slots=True)
+class EStopReset:
+    """Clear the e-stop latch (operators only). Never restarts motion."""
+
+
+@dataclass(frozen=True, slots=True)
+class StairMode:
+    """Stair mode raises the pitch limit (lease holder only)."""
+
+    on: bool
+
+
+@dataclass(frozen=True, slots=True)
+class SaveMap:
+    """Save the map to the state dir now (operators only)."""
+
+
+@dataclass(frozen=True, slots=True)
+class TakeLease:
+    """Take the control lease (explicit take-over; operators only, logged)."""
+
+
+@dataclass(frozen=True, slots=True)
+class ReleaseLease:
+    """Give the control lease back."""
+
+
+@dataclass(frozen=True, slots=True)
+class Resume:
+    """After a reconnect: the map version the client holds; it gets the tiles changed since."""
+
+    map_version: int
+
+
+@dataclass(frozen=True, slots=True)
+class Recording:
+    """Start or stop the MCAP recording (operators only)."""
+
+    action: Literal["start", "stop"]
+
+
+@dataclass(frozen=True, slots=True)
+class Visibility:
+    """The console tab became hidden or visible; hidden counts as operator loss (tracks stop)."""
+
+    visible: bool
+
+
+ClientMessage = (
+    Drive
+    | Arms
+    | Camera
+    | EStop
+    | EStopReset
+    | StairMode
+    | SaveMap
+    | TakeLease
+    | ReleaseLease
+    | Resume
+    | Recording
+    | Visibility
+)
+
+CLIENT_TYPES: dict[str, type[Any]] = {
+    cls.__name__: cls
+    for cls in (
+        Drive,
+        Arms,
+        Camera,
+        EStop,
+        EStopReset,
+        StairMode,
+        SaveMap,
+        TakeLease,
+        ReleaseLease,
+        Resume,
+        Recording,
+        Visibility,
+    )
+}
+
+_MAX_STR = 200
+_MAX_INT = 2**53  # what a JS number carries exactly
+
+
+def _check_value(name: str, hint: Any, value: Any) -> Any:
+    """Validate ``value`` against a field type hint; return it (ints widened to float)."""
+    origin = get_origin(hint)
+    if origin is Union or origin is types.UnionType:
+        options = get_args(hint)
+        if value is None and type(None) in options:
+            return None
+        errors = []
+        for opt in options:
+            if opt is type(None):
+                continue
+            try:
+                return _check_value(name, opt, value)
+            except ProtocolError as exc:
+                errors.append(exc.reason)
+        raise ProtocolError(errors[0] if errors else f"{name}: must not be null")
+    if origin is Literal:
+        allowed = get_args(hint)
+        # bool is an int in Python: refuse true for 1
+        if isinstance(value, bool) and not all(isinstance(a, bool) for a in allowed):
+            raise ProtocolError(f"{name}: expected one of {list(allowed)}, got {value!r}")
+        if value not in allowed:
+            raise ProtocolError(f"{name}: expected one of {list(allowed)}, got {value!r}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ProtocolError(f"{name}: expected a boolean, got {type(value).__name__}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ProtocolError(f"{name}: expected an integer, got {type(value).__name__}")
+        if not -_MAX_INT <= value <= _MAX_INT:
+            raise ProtocolError(f"{name}: integer out of range")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ProtocolError(f"{name}: expected a number, got {type(value).__name__}")
+        f = float(value)
+        if not math.isfinite(f):
+            raise ProtocolError(f"{name}: must be finite")
+        return f
+    if hint is str:
+        if not isinstance(value, str):
+            raise ProtocolError(f"{name}: expected a string, got {type(value).__name__}")
+        if len(value) > _MAX_STR:
+            raise ProtocolError(f"{name}: longer than {_MAX_STR} characters")
+        return value
+    raise ProtocolError(f"{name}: unsupported field type")  # pragma: no cover - schema bug
+
+
+_HINTS: dict[str, dict[str, Any]] = {name: typing.get_type_hints(cls) for name, cls in CLIENT_TYPES.items()}
+
+
+def parse_client(text: str | bytes, max_bytes: int = MAX_CLIENT_MESSAGE_BYTES) -> ClientMessage:
+    """Validate one client text frame and return its message.
+
+    Raises:
+        ProtocolError: oversized, not JSON, not an object, unknown ``type``, unknown or
+            missing fields, or a field of the wrong type or range. ``msg_type``/``seq`` are
+            filled in when they could be read.
+    """
+    raw = text.encode() if isinstance(text, str) else text
+    if len(raw) > max_bytes:
+        raise ProtocolError(f"message of {len(raw)} bytes exceeds the {max_bytes}-byte limit")
+    try:
+        obj = json.loads(raw)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ProtocolError(f"not valid JSON: {exc}") from exc
+    if not isinstance(obj, dict):
+        raise ProtocolError("a message must be a JSON object with a 'type' field")
+    msg_type = obj.get("type")
+    if not isinstance(msg_type, str):
+        raise ProtocolError("missing or non-string 'type' field")
+    seq_raw = obj.get("seq")
+    seq = seq_raw if isinstance(seq_raw, int) and not isinstance(seq_raw, bool) else None
+    cls = CLIENT_TYPES.get(msg_type)
+    if cls is None:
+        shown = msg_type[:40]
+        raise ProtocolError(f"unknown message type {shown!r}", shown, seq)
+    hints = _HINTS[msg_type]
+    kwargs: dict[str, Any] = {}
+    extra = sorted(set(obj) - set(hints) - {"type"})
+    if extra:
+        raise ProtocolError(f"unknown field(s) {extra[:5]}", msg_type, seq)
+    for f in dataclasses.fields(cls):
+        if f.name in obj:
+            try:
+                kwargs[f.name] = _check_value(f.name, hints[f.name], obj[f.name])
+            except ProtocolError as exc:
+                raise ProtocolError(exc.reason, msg_type, seq) from None
+        elif f.default is dataclasses.MISSING:
+            raise ProtocolError(f"missing field {f.name!r}", msg_type, seq)
+    msg: ClientMessage = cls(**kwargs)
+    return msg
+
+
+def client_to_dict(msg: ClientMessage) -> dict[str, Any]:
+    """The JSON envelope of a client message (used by tests and the benchmark client)."""
+    out: dict[str, Any] = {"type": type(msg).__name__}
+    out.update(dataclasses.asdict(msg))
+    return out

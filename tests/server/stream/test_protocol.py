@@ -1,0 +1,281 @@
+"""The wire protocol: JSON envelopes, client validation, binary frames (golden bytes)."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import struct
+import zlib
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from server.stream import protocol as p
+from server.stream import protocol_binary as pb
+
+# ---------------------------------------------------------------- JSON, server -> client
+
+
+def test_pose_envelope_golden() -> None:
+    text = p.encode_json(p.Pose(x_m=1.5, y_m=-2.0, theta_rad=0.25, stamp_ns=42))
+    assert text == '{"type":"Pose","x_m":1.5,"y_m":-2.0,"theta_rad":0.25,"stamp_ns":42}'
+
+
+def test_nested_and_nan_fields() -> None:
+    msg = p.Telemetry(
+        stamp_ns=1,
+        left_cmd_mps=0.1,
+        right_cmd_mps=0.2,
+        left_mps=float("nan"),
+        right_mps=0.0,
+        front_arm_rad=0.0,
+        rear_arm_rad=0.0,
+        ir=(p.IrDistance(0.0, None, "too_far"), p.IrDistance(1.0, 0.5, "in_range")),
+        pitch_rad=0.0,
+        roll_rad=0.0,
+        pitch_limit_rad=0.3,
+        roll_limit_rad=0.3,
+        gps=p.GpsFix(48.1, 11.5, 1, 7),
+        camera=2,
+        stair_mode=False,
+        tracks_enabled=True,
+        heartbeat=True,
+    )
+    d = json.loads(p.encode_json(msg))
+    assert d["type"] == "Telemetry"
+    assert d["left_mps"] is None
+    assert d["ir"][1] == {"bearing_rad": 1.0, "distance_m": 0.5, "status": "in_range"}
+    assert d["gps"]["satellites"] == 7
+    health = p.DeviceHealth({"laser": p.DeviceStatus("faulted", "pty gone", 0.0)})
+    assert json.loads(p.encode_json(health))["devices"]["laser"]["link"] == "faulted"
+
+
+def test_message_types_lists_every_server_message() -> None:
+    json_types = {t.__name__ for t in p.ServerMessage.__args__}  # type: ignore[attr-defined]
+    binary_types = {t.__name__ for t in pb.BinaryMessage.__args__}  # type: ignore[attr-defined]
+    assert set(p.MESSAGE_TYPES) == json_types | binary_types
+    assert len(p.MESSAGE_TYPES) == len(set(p.MESSAGE_TYPES))
+
+
+# ---------------------------------------------------------------- JSON, client -> server
+
+
+def test_parse_drive_golden() -> None:
+    msg = p.parse_client('{"type":"Drive","seq":17,"deadman":true,"linear_mps":0.3,"angular_radps":0}')
+    assert msg == p.Drive(seq=17, deadman=True, linear_mps=0.3, angular_radps=0.0)
+    assert isinstance(msg, p.Drive) and isinstance(msg.angular_radps, float)
+    assert p.client_to_dict(msg) == {
+        "type": "Drive",
+        "seq": 17,
+        "deadman": True,
+        "linear_mps": 0.3,
+        "angular_radps": 0.0,
+    }
+
+
+def test_parse_optional_and_literal_fields() -> None:
+    assert p.parse_client('{"type":"Arms","preset":"stairs_up"}') == p.Arms(preset="stairs_up")
+    assert p.parse_client('{"type":"Arms","front_target_rad":null,"rear_jog":-1}') == p.Arms(rear_jog=-1)
+    assert p.parse_client('{"type":"Camera","n":3}') == p.Camera(3)
+    assert p.parse_client('{"type":"EStopReset"}') == p.EStopReset()
+    assert p.parse_client(b'{"type":"Resume","map_version":5}') == p.Resume(5)
+
+
+@pytest.mark.parametrize(
+    ("text", "reason", "msg_type", "seq"),
+    [
+        ("not json", "not valid JSON", None, None),
+        ("[1,2]", "JSON object", None, None),
+        ('{"seq":1}', "'type'", None, None),
+        ('{"type":"Fly","seq":3}', "unknown message type", "Fly", 3),
+        (
+            '{"type":"Drive","seq":1,"deadman":true,"linear_mps":0.1}',
+            "missing field 'angular_radps'",
+            "Drive",
+            1,
+        ),
+        ('{"type":"Drive","seq":2,"deadman":1,"linear_mps":0,"angular_radps":0}', "deadman", "Drive", 2),
+        (
+            '{"type":"Drive","seq":2,"deadman":true,"linear_mps":true,"angular_radps":0}',
+            "linear_mps",
+            "Drive",
+            2,
+        ),
+        (
+            '{"type":"Drive","seq":2,"deadman":true,"linear_mps":1e999,"angular_radps":0}',
+            "finite",
+            "Drive",
+            2,
+        ),
+        ('{"type":"Drive","seq":"x","deadman":true,"linear_mps":0,"angular_radps":0}', "seq", "Drive", None),
+        ('{"type":"Camera","n":4}', "expected one of", "Camera", None),
+        ('{"type":"Camera","n":true}', "expected one of", "Camera", None),
+        ('{"type":"StairMode","on":true,"extra":1}', "unknown field", "StairMode", None),
+        ('{"type":"Recording","action":"pause"}', "action", "Recording", None),
+        ('{"type":"EStop","reason":"' + "x" * 300 + '"}', "longer than", "EStop", None),
+    ],
+)
+def test_parse_refuses_with_reason(text: str, reason: str, msg_type: str | None, seq: int | None) -> None:
+    with pytest.raises(p.ProtocolError) as info:
+        p.parse_client(text)
+    assert reason in info.value.reason
+    assert info.value.msg_type == msg_type
+    assert info.value.seq == seq
+
+
+def test_parse_refuses_oversized() -> None:
+    text = '{"type":"EStop","reason":"' + " " * p.MAX_CLIENT_MESSAGE_BYTES + '"}'
+    with pytest.raises(p.ProtocolError, match="exceeds"):
+        p.parse_client(text)
+
+
+@given(st.binary(max_size=300) | st.text(max_size=300))
+def test_parse_random_input_only_raises_protocol_error(data: bytes | str) -> None:
+    try:
+        p.parse_client(data)
+    except p.ProtocolError as exc:
+        assert exc.reason
+
+
+@given(
+    st.integers(0, 2**53),
+    st.booleans(),
+    st.floats(allow_nan=False, allow_infinity=False, width=64),
+    st.floats(allow_nan=False, allow_infinity=False, width=64),
+)
+def test_drive_round_trip(seq: int, deadman: bool, lin: float, ang: float) -> None:
+    msg = p.Drive(seq, deadman, lin, ang)
+    assert p.parse_client(json.dumps(p.client_to_dict(msg))) == msg
+
+
+# ---------------------------------------------------------------- binary frames
+
+SNAPSHOT_HEAD = bytes.fromhex(
+    "01"
+    "01"
+    "0000"  # kind 1, format 1, reserved
+    "0700000000000000"  # map_version 7
+    "000000000000f8bf"  # origin_x_m -1.5
+    "0000000000000040"  # origin_y_m 2.0
+    "9a9999999999a93f"  # resolution_m 0.05
+    "02000000"
+    "02000000"  # width 2, height 2
+)
+TILES_HEAD = bytes.fromhex(
+    "02"
+    "01"
+    "0000"
+    "0900000000000000"  # map_version 9
+    "0000000000000000"
+    "0000000000000000"  # origin 0, 0
+    "9a9999999999b93f"  # resolution 0.1
+    "80000000"
+    "40000000"  # width 128, height 64
+    "01000000"  # one tile
+    "0100"
+    "0000"
+    "40000000"
+    "00000000"
+    "0200"
+    "0100"  # tile (1,0) at col 64 row 0, 2x1
+)
+SCAN_FRAME = bytes.fromhex(
+    "03"
+    "01"
+    "0000"
+    "7b00000000000000"  # stamp_ns 123
+    "000000000000f03f"
+    "00000000000000c0"
+    "000000000000e03f"  # pose 1.0, -2.0, 0.5
+    "02000000"  # two points
+    "0000803f"
+    "00000000"
+    "00000000"
+    "00000040"  # (1, 0), (0, 2)
+)
+
+
+def test_snapshot_golden_both_directions() -> None:
+    cells = bytes([0xFF, 0, 100, 50])
+    msg = pb.MapSnapshot(7, -1.5, 2.0, 0.05, 2, 2, cells)
+    frame = pb.encode(msg)
+    assert frame[: len(SNAPSHOT_HEAD)] == SNAPSHOT_HEAD
+    assert zlib.decompress(frame[len(SNAPSHOT_HEAD) :]) == cells
+    assert pb.decode(SNAPSHOT_HEAD + zlib.compress(cells)) == msg
+    grid = pb.cells_array(cells, 2, 2)
+    assert grid[0, 0] == -1 and grid[1, 0] == 100
+
+
+def test_tiles_golden_both_directions() -> None:
+    tile = pb.Tile(1, 0, 64, 0, 2, 1, bytes([0, 100]))
+    msg = pb.MapTiles(9, 0.0, 0.0, 0.1, 128, 64, (tile,))
+    frame = pb.encode(msg)
+    nbytes = struct.unpack_from("<I", frame, len(TILES_HEAD))[0]
+    assert frame[: len(TILES_HEAD)] == TILES_HEAD
+    assert zlib.decompress(frame[len(TILES_HEAD) + 4 :]) == bytes([0, 100])
+    assert len(frame) == len(TILES_HEAD) + 4 + nbytes
+    z = zlib.compress(bytes([0, 100]))
+    assert pb.decode(TILES_HEAD + struct.pack("<I", len(z)) + z) == msg
+
+
+def test_scan_golden_both_directions() -> None:
+    msg = pb.scan_from_points(123, (1.0, -2.0, 0.5), np.array([[1.0, 0.0], [0.0, 2.0]]))
+    assert pb.encode(msg) == SCAN_FRAME
+    assert pb.decode(SCAN_FRAME) == msg
+    assert msg.count == 2
+    assert len(SCAN_FRAME) - 8 * msg.count == 40  # points start 4-byte aligned
+
+
+@pytest.mark.parametrize(
+    ("frame", "match"),
+    [
+        (b"\x01", "shorter"),
+        (b"\x09\x01\x00\x00", "unknown binary frame kind"),
+        (b"\x01\x02\x00\x00", "unknown binary format"),
+        (SNAPSHOT_HEAD[:20], "truncated"),
+        (SNAPSHOT_HEAD + zlib.compress(b"\x00" * 5), "expected 4"),
+        (SNAPSHOT_HEAD + b"garbage", "bad zlib"),
+        (SCAN_FRAME[:-1], "does not match"),
+        (TILES_HEAD + b"\xff\xff\x00\x00", "truncated tile data"),
+    ],
+)
+def test_decode_refuses_bad_frames(frame: bytes, match: str) -> None:
+    with pytest.raises(pb.BinaryFrameError, match=match):
+        pb.decode(frame)
+
+
+def test_decode_refuses_oversized_snapshot_without_inflating() -> None:
+    head = bytearray(SNAPSHOT_HEAD)
+    struct.pack_into("<II", head, 36, 100_000, 100_000)
+    bomb = zlib.compress(b"\x00" * 1_000_000)
+    with pytest.raises(pb.BinaryFrameError, match="exceeds"):
+        pb.decode(bytes(head) + bomb)
+
+
+@settings(max_examples=40)
+@given(
+    st.integers(1, 40),
+    st.integers(1, 40),
+    st.integers(0, 2**62),
+    st.floats(-1e3, 1e3),
+    st.floats(0.001, 1.0),
+    st.data(),
+)
+def test_snapshot_round_trip(w: int, h: int, ver: int, ox: float, res: float, data: st.DataObject) -> None:
+    cells = bytes(data.draw(st.lists(st.sampled_from([0xFF, 0, 50, 100]), min_size=w * h, max_size=w * h)))
+    msg = pb.MapSnapshot(ver, ox, -ox, res, w, h, cells)
+    assert pb.decode(pb.encode(msg)) == msg
+
+
+@given(st.binary(max_size=200))
+def test_decode_random_only_raises_frame_error(data: bytes) -> None:
+    with contextlib.suppress(pb.BinaryFrameError):
+        pb.decode(data)
+
+
+def test_scan_points_are_float32() -> None:
+    msg = pb.scan_from_points(0, (0.0, 0.0, math.pi), np.array([[0.1, 0.2]]))
+    assert np.frombuffer(msg.points_xy, "<f4").tolist() == pytest.approx([0.1, 0.2])
