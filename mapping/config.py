@@ -2,9 +2,10 @@
 
 One :class:`RobotConfig` holds every robot parameter the mapping core uses. Each section is
 a frozen dataclass owned by the module that uses it; this module only aggregates them and
-turns a TOML document (or a dict) into them, strictly: a value of the wrong type, a value
-out of range, or a key nobody knows raises :class:`ConfigError` whose message starts with
-the dotted key (``kinematics.wheel_radius_m: expected a positive number, got -1``).
+turns a TOML document (or a dict) into them through ``mapping.config_schema`` (pydantic),
+strictly: a value of the wrong type, a value out of range, or a key nobody knows raises
+:class:`ConfigError` whose message starts with the dotted key
+(``kinematics.wheel_radius_m: expected a positive number, got -1``).
 Missing keys take the paper's defaults where it gives them (grid 480 x 360 at 0.2 m,
 p_init 0.5, laser 0.3 m ahead of the centre). ``docs/robot.example.toml`` documents every key.
 
@@ -17,13 +18,13 @@ from __future__ import annotations
 import dataclasses
 import enum
 import tomllib
-import types
 import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from mapping.config_schema import build, quote
 from mapping.frames import LaserMount
 from mapping.fusion import FusionConfig
 from mapping.grid_config import GridConfig
@@ -56,116 +57,14 @@ class RobotConfig:
 
 
 # Fields of the aggregated sections that must be strictly positive. The sections' own
-# ``check()`` methods cover their invariants; this covers sections without one.
-_POSITIVE_FIELDS = frozenset(
-    {"resolution_m", "width_cells", "height_cells", "tile_size", "d_th_mm", "max_range_mm"}
-)
+# checks (``__post_init__``) cover their invariants; this covers sections without one.
+_POSITIVE_FIELDS = ("resolution_m", "width_cells", "height_cells", "tile_size", "d_th_mm", "max_range_mm")
 
 
-def _describe(value: Any) -> str:
-    return repr(value) if isinstance(value, str) else str(value)
+def _field_metadata() -> dict[str, tuple[Any, ...]]:
+    from pydantic import Field
 
-
-def _coerce(tp: Any, value: Any, key: str) -> Any:
-    """Check ``value`` against the annotation ``tp`` and convert it (lists -> tuples)."""
-    origin = typing.get_origin(tp)
-    if origin is Literal:
-        choices = typing.get_args(tp)
-        if value not in choices:
-            allowed = ", ".join(repr(c) for c in choices)
-            raise ConfigError(f"{key}: expected one of {allowed}, got {_describe(value)}")
-        return value
-    if origin in (typing.Union, types.UnionType):
-        options = [a for a in typing.get_args(tp) if a is not type(None)]
-        errors = []
-        for option in options:
-            try:
-                return _coerce(option, value, key)
-            except ConfigError as exc:
-                errors.append(str(exc))
-        raise ConfigError(errors[0] if len(errors) == 1 else f"{key}: invalid value {_describe(value)}")
-    if origin is tuple:
-        if not isinstance(value, list | tuple):
-            raise ConfigError(f"{key}: expected an array, got {_describe(value)}")
-        args = typing.get_args(tp)
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_coerce(args[0], v, f"{key}[{i}]") for i, v in enumerate(value))
-        if len(args) != len(value):
-            raise ConfigError(f"{key}: expected an array of {len(args)} values, got {len(value)}")
-        return tuple(_coerce(a, v, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True)))
-    if origin is dict or tp is dict:
-        if not isinstance(value, dict):
-            raise ConfigError(f"{key}: expected a table, got {_describe(value)}")
-        return dict(value)
-    if tp is Any:
-        return value
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{key}: expected true or false, got {_describe(value)}")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{key}: expected an integer, got {_describe(value)}")
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{key}: expected a number, got {_describe(value)}")
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{key}: expected a string, got {_describe(value)}")
-        return value
-    if isinstance(tp, type) and issubclass(tp, enum.Enum):
-        for member in tp:
-            if value in (member.value, member.name):
-                return member
-        allowed = ", ".join(repr(m.value) for m in tp)
-        raise ConfigError(f"{key}: expected one of {allowed}, got {_describe(value)}")
-    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
-        if not isinstance(value, dict):
-            raise ConfigError(f"{key}: expected a table, got {_describe(value)}")
-        return _build(tp, value, key)
-    raise ConfigError(f"{key}: unsupported setting type {tp!r}")
-
-
-def _build(cls: type[Any], table: Mapping[str, Any], prefix: str) -> Any:
-    """Build the dataclass ``cls`` from ``table``; keys are reported as ``prefix.name``."""
-    hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls) if f.init]
-    dotted = (lambda name: f"{prefix}.{name}") if prefix else (lambda name: name)
-    for key in table:
-        if key not in names:
-            raise ConfigError(f"{dotted(key)}: unknown key (known: {', '.join(names)})")
-    kwargs: dict[str, Any] = {}
-    for f in dataclasses.fields(cls):
-        if not f.init:
-            continue
-        if f.name not in table:
-            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-                raise ConfigError(f"{dotted(f.name)}: missing (no default)")
-            continue
-        raw = table[f.name]
-        value = _coerce(hints[f.name], raw, dotted(f.name))
-        if (
-            f.name in _POSITIVE_FIELDS
-            and isinstance(value, int | float)
-            and not isinstance(value, bool)
-            and not value > 0
-        ):
-            raise ConfigError(f"{dotted(f.name)}: expected a positive number, got {raw}")
-        kwargs[f.name] = value
-    try:
-        obj = cls(**kwargs)
-        check = getattr(obj, "check", None)
-        if callable(check):
-            check()
-    except ConfigError:
-        raise
-    except (ValueError, TypeError) as exc:
-        message = str(exc)
-        # The sections' own checks name the field; put the section in front.
-        raise ConfigError(f"{prefix}.{message}" if prefix else message) from exc
-    return obj
+    return {name: (Field(gt=0),) for name in _POSITIVE_FIELDS}
 
 
 def robot_config_to_dict(config: RobotConfig) -> dict[str, Any]:
@@ -194,12 +93,14 @@ def robot_config_from_dict(data: Mapping[str, Any], *, preset: str | None = None
     Raises:
         ConfigError: naming the first offending key.
     """
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"(top level): expected a table, got {quote(data)}")
     base: dict[str, Any] = {}
     if preset is not None:
         if preset not in PRESETS:
-            raise ConfigError(f"preset: unknown preset {preset!r} (known: {', '.join(sorted(PRESETS))})")
+            raise ConfigError(f"preset: unknown preset {quote(preset)} (known: {', '.join(sorted(PRESETS))})")
         base = PRESETS[preset]
-    return typing.cast(RobotConfig, _build(RobotConfig, merge_tables(base, data), ""))
+    return build(RobotConfig, merge_tables(base, data), ConfigError, field_metadata=_field_metadata())
 
 
 def load_robot_config(path: str | Path, *, preset: str | None = None) -> RobotConfig:

@@ -1,8 +1,10 @@
 """The server's settings: one typed, frozen object built from a TOML file.
 
 Only the CLI decides where the file is (and may read the environment); everything else gets
-a :class:`Settings` passed down. Unknown keys and values of the wrong type are errors that
-name the dotted key (``SettingsError("auth.allowed_origins: expected an array ...")``).
+a :class:`Settings` passed down. The table is validated by ``mapping.config_schema`` (pydantic,
+the project's one settings mechanism; ``server`` may import ``mapping``): unknown keys and
+values of the wrong type are errors that name the dotted key
+(``SettingsError("auth.allowed_origins: expected an array ...")``).
 
 TOML layout (every key optional; see ``docs/http-api.md`` for an example)::
 
@@ -24,15 +26,13 @@ Without any device URL the server runs the simulated robot.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import tomllib
-import types
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from mapping.config_schema import build, quote, shorten
 from server.control.safety import SafetyConfig
 
 PoseSourceName = Literal["odometry", "fused", "scanmatch"]
@@ -198,77 +198,15 @@ class Settings:
         return tuple(sorted(hosts))
 
 
-def _coerce(tp: Any, value: Any, key: str) -> Any:
-    origin = typing.get_origin(tp)
-    if dataclasses.is_dataclass(tp) and isinstance(tp, type):
-        if not isinstance(value, dict):
-            raise SettingsError(f"{key}: expected a table, got {value!r}")
-        return _build(tp, value, key)
-    if origin is Literal:
-        if value not in typing.get_args(tp):
-            raise SettingsError(f"{key}: expected one of {list(typing.get_args(tp))}, got {value!r}")
-        return value
-    if origin in (typing.Union, types.UnionType):
-        opts = [a for a in typing.get_args(tp) if a is not type(None)]
-        last: SettingsError | None = None
-        for opt in opts:
-            try:
-                return _coerce(opt, value, key)
-            except SettingsError as exc:
-                last = exc
-        assert last is not None
-        raise last
-    if origin is tuple:
-        if not isinstance(value, list):
-            raise SettingsError(f"{key}: expected an array, got {value!r}")
-        (inner, _) = typing.get_args(tp)
-        return tuple(_coerce(inner, v, f"{key}[{i}]") for i, v in enumerate(value))
-    if origin is dict:
-        if not isinstance(value, dict):
-            raise SettingsError(f"{key}: expected a table, got {value!r}")
-        return dict(value)
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise SettingsError(f"{key}: expected true or false, got {value!r}")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise SettingsError(f"{key}: expected an integer, got {value!r}")
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-            raise SettingsError(f"{key}: expected a number, got {value!r}")
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise SettingsError(f"{key}: expected a string, got {value!r}")
-        return value
-    raise SettingsError(f"{key}: unsupported setting type")  # pragma: no cover
-
-
-def _build(cls: type[Any], table: dict[str, Any], prefix: str) -> Any:
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls) if f.init}
-    unknown = sorted(set(table) - names)
-    if unknown:
-        where = f"{prefix}." if prefix else ""
-        raise SettingsError(f"{where}{unknown[0]}: unknown key")
-    kwargs = {k: _coerce(hints[k], v, f"{prefix}.{k}" if prefix else k) for k, v in table.items()}
-    try:
-        return cls(**kwargs)
-    except (TypeError, ValueError) as exc:
-        raise SettingsError(f"{prefix}: {exc}") from exc
-
-
 def settings_from_dict(table: dict[str, Any]) -> Settings:
     """Build and check settings from a parsed TOML document."""
-    s: Settings = _build(Settings, table, "")
+    s = build(Settings, table, SettingsError, finite=True)
     try:
         s.safety.check()
     except ValueError as exc:
-        raise SettingsError(str(exc)) from exc
+        raise SettingsError(shorten(str(exc))) from exc
     if not 1 <= s.server.port <= 65535:
-        raise SettingsError(f"server.port: expected 1..65535, got {s.server.port}")
+        raise SettingsError(f"server.port: expected 1..65535, got {quote(s.server.port)}")
     if s.persistence.autosave_period_s <= 0:
         raise SettingsError("persistence.autosave_period_s: expected a positive number")
     if s.auth.login_attempts_per_minute < 1:
@@ -290,6 +228,6 @@ def load_settings(path: Path) -> Settings:
         table = tomllib.loads(Path(path).read_text(encoding="utf-8"))
     except OSError as exc:
         raise SettingsError(f"cannot read settings file {path}: {exc.strerror}") from exc
-    except tomllib.TOMLDecodeError as exc:
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise SettingsError(f"{path}: not valid TOML: {exc}") from exc
     return settings_from_dict(table)

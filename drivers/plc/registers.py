@@ -5,7 +5,8 @@ live in holding registers (function 16 writes), telemetry in input registers (fu
 reads). Every field is a named :class:`RegisterRef` (unit, address); its width and
 signedness are fixed by its meaning (``COMMAND_FIELDS`` / ``TELEMETRY_FIELDS``), so a map
 only moves fields around. Build one with :func:`register_map_from_dict` (errors name the
-key) or :func:`load_register_map` (a TOML file with a ``[plc]`` table).
+key; the table is validated by ``drivers.config_schema``, pydantic) or
+:func:`load_register_map` (a TOML file with a ``[plc]`` table).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from drivers.config_schema import build, key_name
 from drivers.plc.infrared import AdcConfig
 
 WordOrder = Literal["high_first", "low_first"]
@@ -192,13 +194,42 @@ class PlcRegisterMap:
         return [(unit, lo[unit], hi[unit] - lo[unit]) for unit in sorted(lo)]
 
 
-def _ref(value: Any, key: str) -> RegisterRef:
-    if not isinstance(value, Mapping) or set(value) - {"unit", "address"} or not set(value) >= {"address"}:
-        raise RegisterMapError(f"{key}: expected a table {{unit = N, address = N}}, got {value!r}")
-    unit, address = value.get("unit"), value["address"]
-    if not isinstance(address, int) or (unit is not None and not isinstance(unit, int)):
-        raise RegisterMapError(f"{key}: unit and address must be integers, got {value!r}")
-    return RegisterRef(unit if unit is not None else -1, address)
+@dataclass(frozen=True, slots=True)
+class RefTable:
+    """``{unit = N, address = N}`` in a file; ``unit`` omitted keeps the field's default unit."""
+
+    address: int
+    unit: int | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class PlcTable:
+    """The ``[plc]`` table as written in a file (None: keep the map's default).
+
+    Validated by ``drivers.config_schema`` (pydantic), then turned into a
+    :class:`PlcRegisterMap` by :func:`register_map_from_dict`.
+    """
+
+    commands: dict[str, RefTable] | None = None
+    telemetry: dict[str, RefTable] | None = None
+    word_order: WordOrder | None = None
+    ir_count: int | None = None
+    adc_bits: int | None = None
+    adc_vref_v: float | None = None
+    gps: GpsMode | None = None
+    gps_poll_divider: int | None = None
+    watchdog_timeout_ms: int | None = None
+    max_track_speed_mm_s: int | None = None
+
+
+_MAP_KEYS = (
+    "word_order",
+    "ir_count",
+    "gps",
+    "gps_poll_divider",
+    "watchdog_timeout_ms",
+    "max_track_speed_mm_s",
+)
 
 
 def register_map_from_dict(d: Mapping[str, Any]) -> PlcRegisterMap:
@@ -210,54 +241,29 @@ def register_map_from_dict(d: Mapping[str, Any]) -> PlcRegisterMap:
     Raises:
         RegisterMapError: unknown key, wrong type or inconsistent map (message names the key).
     """
-    known = {
-        "commands",
-        "telemetry",
-        "word_order",
-        "ir_count",
-        "adc_bits",
-        "adc_vref_v",
-        "gps",
-        "gps_poll_divider",
-        "watchdog_timeout_ms",
-        "max_track_speed_mm_s",
-    }
-    unknown = set(d) - known
-    if unknown:
-        raise RegisterMapError(f"plc: unknown keys {sorted(unknown)} (known: {sorted(known)})")
+    t = build(PlcTable, d, RegisterMapError, prefix="plc")
     tables: dict[str, dict[str, RegisterRef]] = {}
-    for table, specs in (("commands", COMMAND_FIELDS), ("telemetry", TELEMETRY_FIELDS)):
+    for table, specs, overrides in (
+        ("commands", COMMAND_FIELDS, t.commands),
+        ("telemetry", TELEMETRY_FIELDS, t.telemetry),
+    ):
         refs = _defaults(specs)
-        overrides = d.get(table, {})
-        if not isinstance(overrides, Mapping):
-            raise RegisterMapError(f"plc.{table}: expected a table, got {overrides!r}")
-        for name, value in overrides.items():
+        for name, ref in (overrides or {}).items():
             if name not in specs:
-                raise RegisterMapError(f"plc.{table}.{name}: unknown field (known: {sorted(specs)})")
-            ref = _ref(value, f"plc.{table}.{name}")
-            refs[name] = ref if ref.unit != -1 else RegisterRef(specs[name].default.unit, ref.address)
+                known = ", ".join(sorted(specs))
+                raise RegisterMapError(f"plc.{table}.{key_name(name)}: unknown field (known: {known})")
+            refs[name] = RegisterRef(specs[name].default.unit if ref.unit is None else ref.unit, ref.address)
         tables[table] = refs
-    ints = {}
-    for key in ("ir_count", "adc_bits", "gps_poll_divider", "watchdog_timeout_ms", "max_track_speed_mm_s"):
-        if key in d:
-            if not isinstance(d[key], int) or isinstance(d[key], bool):
-                raise RegisterMapError(f"plc.{key}: expected an integer, got {d[key]!r}")
-            ints[key] = d[key]
-    vref = d.get("adc_vref_v", 5.0)
-    if not isinstance(vref, int | float) or isinstance(vref, bool):
-        raise RegisterMapError(f"plc.adc_vref_v: expected a number, got {vref!r}")
+    default_adc = AdcConfig()
     try:
-        adc = AdcConfig(ints.pop("adc_bits", 10), float(vref))
+        adc = AdcConfig(
+            default_adc.bits if t.adc_bits is None else t.adc_bits,
+            default_adc.vref_v if t.adc_vref_v is None else t.adc_vref_v,
+        )
     except ValueError as exc:
         raise RegisterMapError(f"plc.adc: {exc}") from exc
-    return PlcRegisterMap(
-        commands=tables["commands"],
-        telemetry=tables["telemetry"],
-        word_order=d.get("word_order", "high_first"),
-        adc=adc,
-        gps=d.get("gps", "registers"),
-        **ints,
-    )
+    given = {key: value for key in _MAP_KEYS if (value := getattr(t, key)) is not None}
+    return PlcRegisterMap(commands=tables["commands"], telemetry=tables["telemetry"], adc=adc, **given)
 
 
 def load_register_map(path: str | Path) -> PlcRegisterMap:

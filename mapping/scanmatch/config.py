@@ -1,10 +1,16 @@
-"""Scan matcher settings: one frozen dataclass, built from the config's ``scanmatch`` dict."""
+"""Scan matcher settings: one frozen dataclass, built from the config's ``scanmatch`` dict.
+
+The table is validated by ``mapping.config_schema`` (pydantic, the project's one settings
+mechanism); :meth:`ScanMatchConfig.__post_init__` adds the ranges.
+"""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
 from typing import Any
+
+from mapping.config_schema import build
 
 
 class ScanMatchConfigError(ValueError):
@@ -133,17 +139,13 @@ class ScanMatchConfig:
 
 
 def scanmatch_config_from_dict(d: dict[str, Any] | None) -> ScanMatchConfig:
-    """Build a ``ScanMatchConfig``; unknown keys are an error naming the key."""
-    if not d:
+    """Build a ``ScanMatchConfig``; unknown keys are an error naming the key.
+
+    An integer setting also takes a whole float (``local_keyframes = 20.0``), as it always has.
+    """
+    if d is None:
         return ScanMatchConfig()
-    known = {f.name: f for f in fields(ScanMatchConfig)}
-    kwargs: dict[str, Any] = {}
-    for key, value in d.items():
-        if key not in known:
-            raise ScanMatchConfigError(f"scanmatch.{key}: unknown setting")
-        if known[key].type == "int" and isinstance(value, float):
-            if not value.is_integer():
-                raise ScanMatchConfigError(f"scanmatch.{key}: expected an integer, got {value!r}")
-            value = int(value)
-        kwargs[key] = value
-    return ScanMatchConfig(**kwargs)
+    if isinstance(d, dict):
+        ints = {f.name for f in fields(ScanMatchConfig) if f.type == "int"}
+        d = {k: int(v) if k in ints and isinstance(v, float) and v.is_integer() else v for k, v in d.items()}
+    return build(ScanMatchConfig, d, ScanMatchConfigError, prefix="scanmatch")

@@ -71,7 +71,7 @@ def test_map_from_dict_overrides_and_names_bad_keys() -> None:
     assert m.word_order == "low_first" and m.ir_count == 12 and m.adc.bits == 12 and m.adc.vref_v == 3.3
     assert m.commands["camera_select"] == RegisterRef(1, 7)
     assert m.telemetry["gps_lat_e7"] == RegisterRef(5, 100)
-    with pytest.raises(RegisterMapError, match=r"plc: unknown keys \['colour'\]"):
+    with pytest.raises(RegisterMapError, match=r"plc\.colour: unknown key"):
         register_map_from_dict({"colour": 1})
     with pytest.raises(RegisterMapError, match=r"plc\.commands\.speed: unknown field"):
         register_map_from_dict({"commands": {"speed": {"address": 1}}})
