@@ -43,6 +43,7 @@ _T = TypeVar("_T")
 QUOTE_MAX = 40
 #: Unknown-key errors list the known keys when there are at most this many.
 _LIST_KNOWN_MAX = 12
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
 _LONG_RUN = re.compile(rf"\S{{{QUOTE_MAX + 1},}}")
 
 
@@ -63,7 +64,7 @@ def build(
     error: type[ValueError],
     *,
     prefix: str = "",
-    finite: bool = False,
+    finite: bool = True,
     field_metadata: Mapping[str, tuple[Any, ...]] | None = None,
 ) -> _T:
     """Validate ``table`` against the dataclass ``cls`` and build it.
@@ -73,7 +74,8 @@ def build(
         table: the parsed TOML (any value: a non-table is an error too).
         error: the exception raised (a ``ValueError`` subclass of the caller's package).
         prefix: dotted path of ``table`` in the file (``"scanmatch"``), for the messages.
-        finite: refuse NaN and infinities in every float field.
+        finite: refuse NaN and infinities in every float field (a settings file that says
+            ``nan`` is a mistake; the free-form ``dict[str, Any]`` tables are not checked).
         field_metadata: extra pydantic constraints by field name, applied in every section
             (``{"resolution_m": (Field(gt=0),)}``).
 
@@ -170,8 +172,10 @@ def _join(prefix: str, name: str) -> str:
 
 
 def key_name(name: object) -> str:
-    """A key as shown in a message, cut like a quoted value."""
+    """A key as shown in a message: bare when TOML allows it bare, else quoted; cut like a value."""
     text = str(name)
+    if not _BARE_KEY.fullmatch(text):
+        text = repr(text)
     return text if len(text) <= QUOTE_MAX else text[: QUOTE_MAX - 3] + "..."
 
 
@@ -238,8 +242,8 @@ def _describe_error(err: Any, model: Any, prefix: str) -> str:
             return f"{key}: unknown key (known: {', '.join(known)})"
         close = difflib.get_close_matches(str(loc[-1]), known, n=1)
         return f"{key}: unknown key" + (f" (did you mean {close[0]}?)" if close else "")
-    if loc and loc[-1] == "[key]":
-        return f"{_dotted(prefix, loc[:-1])}: keys must be strings"
+    if len(loc) >= 2 and loc[-1] == "[key]":  # a key of a free-form table (loc[-2])
+        return f"{_dotted(prefix, loc[:-2]) or '(top level)'}: keys must be strings, got {quote(loc[-2])}"
     key = _dotted(prefix, loc) or "(top level)"
     if kind in _EXPECTED:
         return f"{key}: expected {_EXPECTED[kind]}{got}"

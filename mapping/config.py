@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import functools
 import tomllib
 import typing
 from collections.abc import Mapping
@@ -61,6 +62,7 @@ class RobotConfig:
 _POSITIVE_FIELDS = ("resolution_m", "width_cells", "height_cells", "tile_size", "d_th_mm", "max_range_mm")
 
 
+@functools.cache  # the same constraint objects each call: config_schema caches its models by them
 def _field_metadata() -> dict[str, tuple[Any, ...]]:
     from pydantic import Field
 

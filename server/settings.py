@@ -200,7 +200,7 @@ class Settings:
 
 def settings_from_dict(table: dict[str, Any]) -> Settings:
     """Build and check settings from a parsed TOML document."""
-    s = build(Settings, table, SettingsError, finite=True)
+    s = build(Settings, table, SettingsError)
     try:
         s.safety.check()
     except ValueError as exc:

@@ -7,6 +7,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mapping.config import (
     FORMAT_PRESETS,
@@ -15,6 +17,7 @@ from mapping.config import (
     RobotConfig,
     load_robot_config,
     robot_config_from_dict,
+    robot_config_to_dict,
 )
 from tests.util import REPO_ROOT
 
@@ -85,6 +88,12 @@ def test_toml_values_are_read(tmp_path: Path) -> None:
         ({"pose_source": "gps"}, "pose_source: expected one of 'odometry', 'fused', 'scanmatch'"),
         ({"wheels": {}}, "wheels: unknown key"),
         ({"scanmatch": 5}, "scanmatch: expected a table"),
+        ({"kinematics": {"tread_m": float("nan")}}, "kinematics.tread_m: expected a finite number, got nan"),
+        ({"laser_mount": {"x_m": float("inf")}}, "laser_mount.x_m: expected a finite number, got inf"),
+        (
+            {"kinematics": {"encoder_ticks_per_rev": True}},
+            "kinematics.encoder_ticks_per_rev: expected an integer",
+        ),
     ],
 )
 def test_bad_values_name_the_key(data: dict[str, Any], message: str) -> None:
@@ -133,8 +142,90 @@ def test_presets_are_valid_and_a_file_overrides_them(tmp_path: Path) -> None:
 def test_config_round_trips_through_plain_tables(preset: str) -> None:
     import json
 
-    from mapping.config import robot_config_to_dict
-
     config = robot_config_from_dict({"pose_source": "scanmatch"}, preset=preset)
     tables = json.loads(json.dumps(robot_config_to_dict(config)))
     assert robot_config_from_dict(tables) == config
+
+
+# ---------------------------------------------------------------- random tables
+
+_ANY = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=6),
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=6), inner, max_size=3),
+    max_leaves=8,
+)
+
+
+def _section_tables(section: type[Any]) -> st.SearchStrategy[dict[str, Any]]:
+    """Tables with the section's real keys and any values (small numbers are likely valid)."""
+    leaf = _ANY | st.floats(-1.0, 2.0) | st.integers(-2, 2000) | st.sampled_from(["grow", "fixed", "free"])
+    return st.fixed_dictionaries({}, optional={f.name: leaf for f in dataclasses.fields(section)})
+
+
+_SECTIONS = {f.name: type(getattr(RobotConfig(), f.name)) for f in dataclasses.fields(RobotConfig)}
+_ROBOT_TABLES = st.fixed_dictionaries(
+    {},
+    optional={
+        name: (_section_tables(cls) if dataclasses.is_dataclass(cls) else _ANY) | _ANY
+        for name, cls in _SECTIONS.items()
+    },
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(table=_ROBOT_TABLES | _ANY)
+def test_random_tables_raise_only_config_errors(table: Any) -> None:
+    try:
+        cfg = robot_config_from_dict(table)
+    except ConfigError as exc:
+        message = str(exc)
+        assert isinstance(table, dict) or message.startswith("(top level): ")
+        assert len(message) < 400
+        return
+    # The typed sections round-trip; ``scanmatch`` is a free-form table checked by its user.
+    back = robot_config_from_dict(robot_config_to_dict(cfg))
+    assert dataclasses.replace(back, scanmatch=cfg.scanmatch) == cfg
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    wheel_radius_m=st.floats(0.01, 1.0),
+    ticks=st.integers(1, 100_000),
+    p_hit=st.floats(0.51, 0.99),
+    width=st.integers(1, 2000),
+    growth=st.sampled_from(["fixed", "grow"]),
+    origin=st.none() | st.floats(-1e3, 1e3) | st.integers(-100, 100),
+    pose_source=st.sampled_from(["odometry", "fused", "scanmatch"]),
+)
+def test_valid_tables_round_trip(
+    wheel_radius_m: float, ticks: int, p_hit: float, width: int, growth: str, origin: Any, pose_source: str
+) -> None:
+    grid: dict[str, Any] = {"p_hit": p_hit, "width_cells": width, "growth": growth}
+    if origin is not None:
+        grid["origin_x_m"] = origin
+    table = {
+        "kinematics": {"wheel_radius_m": wheel_radius_m, "encoder_ticks_per_rev": ticks},
+        "grid": grid,
+        "pose_source": pose_source,
+    }
+    cfg = robot_config_from_dict(table)
+    assert (cfg.kinematics.wheel_radius_m, cfg.kinematics.encoder_ticks_per_rev) == (wheel_radius_m, ticks)
+    assert (cfg.grid.p_hit, cfg.grid.width_cells, cfg.grid.growth) == (p_hit, width, growth)
+    assert cfg.grid.origin_x_m == origin and cfg.pose_source == pose_source
+    assert robot_config_from_dict(robot_config_to_dict(cfg)) == cfg
+
+
+def test_quoted_values_are_cut() -> None:
+    huge = "z" * 100_000
+    for table in (
+        {"grid": {"growth": huge}},
+        {"grid": {huge: 1}},
+        {"pose_source": [huge]},
+        {"grid": {"width_cells": 10**400}},
+    ):
+        with pytest.raises(ConfigError) as exc:
+            robot_config_from_dict(table)
+        assert len(str(exc.value)) < 250 and "..." in str(exc.value)
+    with pytest.raises(ConfigError) as exc:
+        robot_config_from_dict({}, preset=huge)
+    assert len(str(exc.value)) < 250

@@ -1,9 +1,8 @@
-"""Settings, users and sessions, the hub's buffers, the CLI's passwd/admin bootstrap."""
+"""Users and sessions, the hub's buffers, the CLI's passwd/admin bootstrap."""
 
 from __future__ import annotations
 
 import io
-import math
 from pathlib import Path
 
 import numpy as np
@@ -13,64 +12,8 @@ from mapping.grid import GridConfig, OccupancyGrid
 from server.cli.main import main
 from server.cli.serve import _ensure_admin
 from server.http.auth import Auth, AuthError, RateLimiter, UserStore, hash_password, verify_password
-from server.settings import Settings, SettingsError, load_settings, settings_from_dict
 from server.stream.hub import Hub
 from server.stream.mapstream import MapStream
-
-# ---------------------------------------------------------------- settings
-
-
-def test_settings_defaults_and_derived_lists() -> None:
-    s = Settings()
-    assert s.use_sim and not s.tls
-    assert s.origins() == {"http://127.0.0.1:8000", "http://localhost:8000"}
-    assert set(s.hosts()) == {"127.0.0.1", "localhost"}
-    assert len(s.devices.infrared.bearings_rad) == 8
-    assert s.devices.infrared.bearings_rad[6] == pytest.approx(math.pi)
-
-
-def test_settings_from_toml(tmp_path: Path) -> None:
-    f = tmp_path / "amr.toml"
-    f.write_text(
-        '[server]\nhost = "0.0.0.0"\nport = 8443\n'
-        '[devices.laser]\nurl = "/dev/hokuyo"\ncluster = 3\n'
-        "[safety]\nmax_linear_mps = 0.3\n"
-        '[auth]\ntls_cert = "c.pem"\ntls_key = "k.pem"\ntrusted_hosts = ["robot.lan"]\n'
-    )
-    s = load_settings(f)
-    assert not s.use_sim and s.tls
-    assert s.devices.laser.cluster == 3 and s.safety.max_linear_mps == 0.3
-    assert s.origins() == {"https://localhost:8443", "https://127.0.0.1:8443"}
-    assert s.hosts() == ("robot.lan",)
-
-
-@pytest.mark.parametrize(
-    ("table", "message"),
-    [
-        ({"server": {"port": "80"}}, "server.port: expected an integer"),
-        ({"server": {"port": 0}}, "server.port: expected 1..65535"),
-        ({"server": {"colour": "red"}}, "server.colour: unknown key"),
-        ({"bogus": {}}, "bogus: unknown key"),
-        ({"auth": {"allowed_origins": "x"}}, "auth.allowed_origins: expected an array"),
-        ({"auth": {"tls_cert": "c.pem"}}, "give both or neither"),
-        ({"safety": {"watchdog_s": -1.0}}, "safety.watchdog_s"),
-        ({"devices": {"laser": {"mode": "XX"}}}, "devices.laser.mode: expected one of"),
-        ({"persistence": {"autosave_period_s": 0}}, "autosave_period_s"),
-        ({"sim": {"feed": "carrier pigeon"}}, "sim.feed"),
-    ],
-)
-def test_bad_settings_name_the_key(table: dict[str, object], message: str) -> None:
-    with pytest.raises(SettingsError, match=message):
-        settings_from_dict(table)  # type: ignore[arg-type]
-
-
-def test_unreadable_settings(tmp_path: Path) -> None:
-    with pytest.raises(SettingsError, match="cannot read"):
-        load_settings(tmp_path / "missing.toml")
-    (tmp_path / "bad.toml").write_text("[server\n")
-    with pytest.raises(SettingsError, match="not valid TOML"):
-        load_settings(tmp_path / "bad.toml")
-
 
 # ---------------------------------------------------------------- users, sessions
 

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -76,3 +78,39 @@ def test_defaults_are_valid_and_dict_overrides_apply() -> None:
 def test_bad_settings_name_the_key(table: dict[str, object], key: str) -> None:
     with pytest.raises(ScanMatchConfigError, match=key):
         scanmatch_config_from_dict(table)
+
+
+_ANY = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=6),
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=6), inner, max_size=3),
+    max_leaves=8,
+)
+_NAMES = [f.name for f in dataclasses.fields(ScanMatchConfig)]
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    table=st.dictionaries(
+        st.sampled_from(_NAMES) | st.text(max_size=8),
+        _ANY | st.floats(0.0, 1.0) | st.integers(0, 50),
+        max_size=4,
+    )
+    | _ANY
+)
+def test_random_tables_raise_only_scanmatch_errors(table: Any) -> None:
+    try:
+        cfg = scanmatch_config_from_dict(table)
+    except ScanMatchConfigError as exc:
+        assert str(exc).startswith("scanmatch") and len(str(exc)) < 400
+        return
+    assert scanmatch_config_from_dict(dataclasses.asdict(cfg)) == cfg  # valid tables round-trip
+
+
+def test_strict_types_and_cut_values() -> None:
+    with pytest.raises(ScanMatchConfigError, match=r"scanmatch\.sigma_m: expected a number, got '0\.1'"):
+        scanmatch_config_from_dict({"sigma_m": "0.1"})
+    with pytest.raises(ScanMatchConfigError, match=r"scanmatch\.sigma_m: expected a finite number, got inf"):
+        scanmatch_config_from_dict({"sigma_m": math.inf})
+    with pytest.raises(ScanMatchConfigError) as exc:
+        scanmatch_config_from_dict({"w" * 10_000: 1})
+    assert len(str(exc.value)) < 120
