@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from drivers.config_schema import build, key_name
+from drivers.config_schema import build, key_name, quote, shorten
 from drivers.plc.infrared import AdcConfig
 
 WordOrder = Literal["high_first", "low_first"]
@@ -138,9 +138,9 @@ class PlcRegisterMap:
     def check(self) -> None:
         """Raise :class:`RegisterMapError` naming the key when the map is inconsistent."""
         if self.word_order not in ("high_first", "low_first"):
-            raise RegisterMapError(f"plc.word_order: {self.word_order!r} is not high_first or low_first")
+            raise RegisterMapError(f"plc.word_order: {quote(self.word_order)} is not high_first or low_first")
         if self.gps not in ("registers", "nmea", "none"):
-            raise RegisterMapError(f"plc.gps: {self.gps!r} is not registers, nmea or none")
+            raise RegisterMapError(f"plc.gps: {quote(self.gps)} is not registers, nmea or none")
         if not 0 <= self.ir_count <= 64:
             raise RegisterMapError(f"plc.ir_count: {self.ir_count} outside 0..64")
         if self.gps_poll_divider < 1:
@@ -261,9 +261,12 @@ def register_map_from_dict(d: Mapping[str, Any]) -> PlcRegisterMap:
             default_adc.vref_v if t.adc_vref_v is None else t.adc_vref_v,
         )
     except ValueError as exc:
-        raise RegisterMapError(f"plc.adc: {exc}") from exc
+        raise RegisterMapError(shorten(f"plc.adc: {exc}")) from exc
     given = {key: value for key in _MAP_KEYS if (value := getattr(t, key)) is not None}
-    return PlcRegisterMap(commands=tables["commands"], telemetry=tables["telemetry"], adc=adc, **given)
+    try:
+        return PlcRegisterMap(commands=tables["commands"], telemetry=tables["telemetry"], adc=adc, **given)
+    except RegisterMapError as exc:
+        raise RegisterMapError(shorten(str(exc))) from None  # the checks print the values given
 
 
 def load_register_map(path: str | Path) -> PlcRegisterMap:

@@ -215,9 +215,14 @@ def test_register_tables_are_strict_and_cut_values() -> None:
         register_map_from_dict({"commands": {"heartbeat": {"address": 9, "colour": 1}}})
     with pytest.raises(RegisterMapError, match=r"plc\.gps: expected one of 'registers', 'nmea', 'none'"):
         register_map_from_dict({"gps": "y" * 10_000})
-    with pytest.raises(RegisterMapError) as exc:
-        register_map_from_dict({"telemetry": {"q" * 10_000: {"address": 1}}})
-    assert len(str(exc.value)) < 400
+    for table in (
+        {"telemetry": {"q" * 10_000: {"address": 1}}},
+        {"ir_count": 10**400},
+        {"adc_bits": 10**400},
+    ):
+        with pytest.raises(RegisterMapError) as exc:
+            register_map_from_dict(table)
+        assert len(str(exc.value)) < 400 and "..." in str(exc.value)
 
 
 def test_documented_configuration_is_the_default_map(tmp_path: Path) -> None:
