@@ -28,6 +28,7 @@ import numpy as np
 import numpy.typing as npt
 
 from mapping.config import ConfigError, RobotConfig
+from mapping.config_schema import quote
 from mapping.fusion import HeadingFusion
 from mapping.kinematics import arc_step
 from mapping.odometry import EncoderOdometry
@@ -250,4 +251,4 @@ def make_pose_source(config: RobotConfig, pose_source: str | None = None) -> Pos
             ) from exc
         source: PoseSource = factory(config, OdometryPoseSource(config, use_compass=True))
         return source
-    raise ConfigError(f"pose_source: expected one of 'odometry', 'fused', 'scanmatch', got {name!r}")
+    raise ConfigError(f"pose_source: expected one of 'odometry', 'fused', 'scanmatch', got {quote(name)}")
