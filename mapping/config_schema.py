@@ -96,6 +96,7 @@ def build(
 # ---------------------------------------------------------------- models
 
 
+#: The dataclass each derived model stands for; filled by :func:`_model`, part of its cache.
 _DATACLASS_OF: dict[type[Any], type[Any]] = {}
 
 
@@ -146,8 +147,8 @@ def _to_dataclass(cls: type[Any], model: Any, error: type[ValueError], prefix: s
     kwargs = {name: _plain(getattr(model, name), error, _join(prefix, name)) for name in given}
     try:
         return cls(**kwargs)
-    except error:
-        raise
+    except error as exc:  # the section's check uses the caller's error: the key is in it already
+        raise error(shorten(str(exc))) from None
     except (ValueError, TypeError, ArithmeticError) as exc:
         # The sections' own checks start with the field name; put the section in front.
         raise error(shorten(f"{prefix}.{exc}" if prefix else str(exc))) from None

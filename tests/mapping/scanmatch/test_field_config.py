@@ -111,6 +111,7 @@ def test_strict_types_and_cut_values() -> None:
         scanmatch_config_from_dict({"sigma_m": "0.1"})
     with pytest.raises(ScanMatchConfigError, match=r"scanmatch\.sigma_m: expected a finite number, got inf"):
         scanmatch_config_from_dict({"sigma_m": math.inf})
-    with pytest.raises(ScanMatchConfigError) as exc:
-        scanmatch_config_from_dict({"w" * 10_000: 1})
-    assert len(str(exc.value)) < 120
+    for table in ({"w" * 10_000: 1}, {"local_keyframes": -(10**100)}, {"odom_xy_per_m": -(10**400)}):
+        with pytest.raises(ScanMatchConfigError) as exc:
+            scanmatch_config_from_dict(table)
+        assert len(str(exc.value)) < 120 and "..." in str(exc.value)
