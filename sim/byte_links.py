@@ -5,7 +5,7 @@ Each sample takes the path it takes on the robot, minus the serial line:
 * laser: ``GD0044072503`` into the URG emulator (``drivers.laser.emulator``), its SCIP 2.0
   reply through the driver's parser (``drivers.laser.codec.ScipParser``);
 * compass: the compass emulator's streamed frames (``compass_format``) through the driver's
-  decoder (``drivers.compass.driver.CompassDecoder``);
+  decoder (``drivers.compass.decoder.CompassDecoder``);
 * PLC: at each poll (the ``encoders`` call, 20 Hz) the latest track command is encoded
   into holding registers and decoded as the PLC reads them, and the simulated machine's
   telemetry encoded into input registers and decoded as the driver reads them
@@ -17,7 +17,7 @@ fast as with ``sim.links.direct_links``.
 
 from __future__ import annotations
 
-from drivers.compass.driver import CompassDecoder
+from drivers.compass.decoder import CompassDecoder
 from drivers.compass.emulator import CompassEmulator
 from drivers.compass.types import CompassFormat
 from drivers.laser.codec import ScipParser

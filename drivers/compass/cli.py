@@ -12,7 +12,8 @@ import sys
 from typing import Any
 
 from drivers.compass.codec import NmeaQuery
-from drivers.compass.driver import DEFAULT_BAUD, CompassDecoder
+from drivers.compass.decoder import CompassDecoder
+from drivers.compass.driver import DEFAULT_BAUD
 from drivers.compass.emulator import CompassEmulator, FixedAttitude, TurningAttitude
 from drivers.compass.types import COMPASS_FORMATS, CompassAttitude, CompassFormat, yaw_rad_to_heading_deg
 from drivers.compass.xsens import Mid, XsensFrame
@@ -42,28 +43,14 @@ def add_emulate_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--roll-deg", type=float, default=-1.0, help="fixed roll, right side down positive")
 
 
-def emulate(args: argparse.Namespace) -> int:
-    """Serve an emulated compass until interrupted."""
-    from drivers.io.emulator_host import serve
-
+def make_emulator(args: argparse.Namespace) -> CompassEmulator:
+    """An emulated compass for ``emulate`` (run by :func:`drivers.io.emulate.run`)."""
     source = (
         TurningAttitude()
         if getattr(args, "turning", False)
-        else FixedAttitude(
-            *(math.radians(getattr(args, k, 0.0)) for k in ("yaw_deg", "pitch_deg", "roll_deg"))
-        )
+        else FixedAttitude(*(math.radians(getattr(args, k, 0.0)) for k in _ANGLES))
     )
-    try:
-        emulator = CompassEmulator(
-            source, getattr(args, "fmt", "hmr3000"), rate_hz=getattr(args, "rate", 12.0)
-        )
-        asyncio.run(serve(emulator, pty=bool(args.pty), listen=args.listen))
-    except KeyboardInterrupt:
-        return 0
-    except (OSError, ValueError) as exc:
-        print(f"emulate compass: {exc}", file=sys.stderr)
-        return 2
-    return 0
+    return CompassEmulator(source, getattr(args, "fmt", "hmr3000"), rate_hz=getattr(args, "rate", 12.0))
 
 
 def add_probe_args(parser: argparse.ArgumentParser) -> None:

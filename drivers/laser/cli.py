@@ -37,24 +37,10 @@ def _source(scene: list[str]) -> ScanSource:
     raise ValueError(f"--scene wants 'box' or 'log FILE', got {' '.join(scene)!r}")
 
 
-def emulate(args: argparse.Namespace) -> int:
-    """Serve an emulated URG-04LX until interrupted."""
-    from drivers.io.emulator_host import serve
-
-    try:
-        source = _source(list(getattr(args, "scene", ["box"])))
-    except (OSError, ValueError) as exc:
-        print(f"emulate laser: {exc}", file=sys.stderr)
-        return 2
-    emulator = LaserEmulator(source, boot_scip1=bool(getattr(args, "scip1", False)))
-    try:
-        asyncio.run(serve(emulator, pty=bool(args.pty), listen=args.listen))
-    except KeyboardInterrupt:
-        return 0
-    except (OSError, ValueError) as exc:
-        print(f"emulate laser: {exc}", file=sys.stderr)
-        return 2
-    return 0
+def make_emulator(args: argparse.Namespace) -> LaserEmulator:
+    """An emulated URG-04LX for ``emulate`` (run by :func:`drivers.io.emulate.run`)."""
+    source = _source(list(getattr(args, "scene", ["box"])))
+    return LaserEmulator(source, boot_scip1=bool(getattr(args, "scip1", False)))
 
 
 def add_probe_args(parser: argparse.ArgumentParser) -> None:

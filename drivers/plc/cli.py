@@ -8,12 +8,15 @@ import contextlib
 import json
 import math
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from drivers.plc.driver import LinkError, ModbusExceptionError, PlcDriver, PlcListener
 from drivers.plc.infrared import counts_to_reading
 from drivers.plc.messages import PlcFault, PlcStatus
 from drivers.plc.registers import PlcRegisterMap, RegisterMapError, load_register_map
+
+if TYPE_CHECKING:
+    from drivers.plc.emulator import PlcEmulator
 
 
 def _map_arg(parser: argparse.ArgumentParser) -> None:
@@ -32,29 +35,12 @@ def add_emulate_args(parser: argparse.ArgumentParser) -> None:
     _map_arg(parser)
 
 
-async def _emulate(rmap: PlcRegisterMap, pty: bool, listen: str | None) -> None:
+def make_emulator(args: argparse.Namespace) -> PlcEmulator:
+    """An emulated PLC bus (a real pymodbus RTU server) for ``emulate``
+    (run by :func:`drivers.io.emulate.run`; a bad map raises ``RegisterMapError``, a ``ValueError``)."""
     from drivers.plc.emulator import PlcEmulator
 
-    emulator = PlcEmulator(rmap)
-    where = await emulator.start(pty=pty or listen is None, listen=None if pty else listen)
-    print(f"listening on {where}", flush=True)
-    try:
-        await asyncio.Event().wait()  # serve until interrupted
-    finally:
-        await emulator.close()
-
-
-def emulate(args: argparse.Namespace) -> int:
-    """Serve an emulated PLC bus (a real pymodbus RTU server) until interrupted."""
-    try:
-        rmap = _load_map(args)
-        asyncio.run(_emulate(rmap, bool(args.pty), args.listen))
-    except KeyboardInterrupt:
-        return 0
-    except (OSError, ValueError, RegisterMapError) as exc:
-        print(f"emulate plc: {exc}", file=sys.stderr)
-        return 2
-    return 0
+    return PlcEmulator(_load_map(args))
 
 
 def add_probe_args(parser: argparse.ArgumentParser) -> None:

@@ -14,7 +14,7 @@ import statistics
 import time
 from typing import Any
 
-from drivers.compass.driver import CompassDecoder
+from drivers.compass.decoder import CompassDecoder
 from drivers.compass.emulator import CompassEmulator, FixedAttitude
 from drivers.compass.types import COMPASS_FORMATS
 from drivers.plc.driver import PlcDriver, PlcListener

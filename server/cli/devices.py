@@ -1,14 +1,16 @@
 """``amr-console emulate DEVICE`` and ``amr-console probe DEVICE``.
 
-Each device has a module ``drivers.<device>_cli`` exposing::
+Each device has a module ``drivers.<device>.cli`` exposing::
 
     def add_emulate_args(parser: argparse.ArgumentParser) -> None   # optional extra args
-    def emulate(args: argparse.Namespace) -> int
+    def make_emulator(args: argparse.Namespace) -> drivers.io.emulate.Emulator
     def add_probe_args(parser: argparse.ArgumentParser) -> None     # optional extra args
     def probe(args: argparse.Namespace) -> int
 
-``args`` always carries ``pty`` (bool), ``listen`` (str | None) for emulate and ``port``
-(URL), ``json`` (bool) for probe.
+``emulate`` is the same for every device (:func:`drivers.io.emulate.run`: build, serve on
+``--pty`` or ``--listen``, exit 2 with a message when it cannot start). ``args`` always
+carries ``pty`` (bool), ``listen`` (str | None) for emulate and ``port`` (URL), ``json``
+(bool) for probe.
 """
 
 from __future__ import annotations
@@ -20,9 +22,16 @@ from typing import Any
 DEVICES = ("laser", "compass", "plc")
 
 
-def _run(action: str, args: argparse.Namespace) -> int:
+def _emulate(args: argparse.Namespace) -> int:
+    from drivers.io.emulate import run
+
     module = importlib.import_module(f"drivers.{args.device}.cli")
-    return int(getattr(module, action)(args))
+    return run(args.device, module.make_emulator, args)
+
+
+def _probe(args: argparse.Namespace) -> int:
+    module = importlib.import_module(f"drivers.{args.device}.cli")
+    return int(module.probe(args))
 
 
 def register(sub: argparse._SubParsersAction[Any], *, detailed: bool = True) -> None:
@@ -37,11 +46,11 @@ def register(sub: argparse._SubParsersAction[Any], *, detailed: bool = True) -> 
         where = e.add_mutually_exclusive_group()
         where.add_argument("--pty", action="store_true", help="listen on a new pseudo-terminal")
         where.add_argument("--listen", metavar="URL", help="listen on tcp://127.0.0.1:PORT")
-        e.set_defaults(func=lambda a: _run("emulate", a))
+        e.set_defaults(func=_emulate)
         p = probe_devices.add_parser(device, help=f"probe the {device}")
         p.add_argument("--port", required=True, metavar="URL", help="device path or socket://host:port")
         p.add_argument("--json", action="store_true", help="print one JSON object")
-        p.set_defaults(func=lambda a: _run("probe", a))
+        p.set_defaults(func=_probe)
         if not detailed:
             continue
         try:

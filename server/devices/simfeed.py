@@ -6,7 +6,8 @@ time the server alone (scan integrated -> websocket delta) without pty noise.
 
 It steps ``sim.simulation.Simulation`` on the event loop at real time and calls the
 runtime's listener methods at the devices' rates: laser 10 Hz (steps 44..725, cluster 3),
-compass 12 Hz, PLC telemetry 20 Hz. The PLC side (:class:`SimPlc`) implements the PLC's
+compass 12 Hz, PLC telemetry 20 Hz, with the drivers' own message types (``CompassMsg``,
+``PlcTelemetry``). The PLC side (:class:`SimPlc`) implements the PLC's
 own watchdog: if the heartbeat stops advancing for ``plc_watchdog_s`` the tracks go to zero.
 """
 
@@ -20,39 +21,13 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from drivers.compass.types import CompassMsg
 from drivers.plc.infrared import AdcConfig
+from drivers.plc.messages import PlcTelemetry
 from drivers.state import DeviceState, LinkState
 from server.control.runtime import RobotRuntime
 from sim.links import direct_links
 from sim.simulation import SimConfig, Simulation
-
-
-@dataclass(frozen=True, slots=True)
-class SimCompassMsg:
-    """Shaped like ``drivers.compass.driver.CompassMsg``."""
-
-    host_stamp_ns: int
-    yaw_rad: float
-    pitch_rad: float
-    roll_rad: float
-
-
-@dataclass(frozen=True, slots=True)
-class SimTelemetry:
-    """Shaped like ``drivers.plc.messages.PlcTelemetry``."""
-
-    host_stamp_ns: int
-    left_count: int
-    right_count: int
-    left_speed_mps: float
-    right_speed_mps: float
-    front_arm_rad: float
-    rear_arm_rad: float
-    ir_counts: tuple[int, ...]
-    camera: int
-    status: int = 0
-    faults: int = 0
-    gps: object | None = None
 
 
 @dataclass(slots=True)
@@ -197,7 +172,7 @@ class InProcessSim:
             if rel >= next_compass:
                 next_compass = rel + compass_ns
                 yaw, pitch, roll = self.sim.compass_reading()
-                self.runtime.on_compass(SimCompassMsg(now, yaw, pitch, roll))
+                self.runtime.on_compass(CompassMsg(now, yaw, pitch, roll))
             if rel >= next_laser:
                 next_laser = rel + self._laser_period_ns
                 scan = self.links.scan(now)
@@ -206,13 +181,13 @@ class InProcessSim:
             wake = min(next_laser, next_compass, next_plc, rel + 10_000_000)
             await asyncio.sleep(max(0.0, (wake - (self.clock() - t0_ns)) / 1e9))
 
-    def _telemetry(self, now: int) -> SimTelemetry:
+    def _telemetry(self, now: int) -> PlcTelemetry:
         enc = self.links.encoders(now)
         volts = self.sim.infrared_volts()
         counts = tuple(self._adc.volts_to_counts(v) for v in volts)
         front, rear = self.sim.arm_angles_rad()
         robot = self.sim.robot
-        return SimTelemetry(
+        return PlcTelemetry(
             now,
             enc.left_count,
             enc.right_count,
@@ -222,4 +197,6 @@ class InProcessSim:
             rear,
             counts,
             self.plc.camera,
+            status=0,
+            faults=0,
         )

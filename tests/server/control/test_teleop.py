@@ -13,9 +13,9 @@ from typing import Any
 import pytest
 
 from drivers.plc.infrared import AdcConfig, distance_to_volts
+from drivers.plc.messages import PlcTelemetry
 from drivers.state import DeviceState, LinkState
 from server.control.runtime import RobotRuntime
-from server.devices.simfeed import SimTelemetry
 from server.devices.wiring import REGISTER_SAMPLE_S
 from server.settings import Settings
 from server.stream import protocol as p
@@ -225,12 +225,12 @@ async def fed(tmp_path: Path) -> AsyncIterator[tuple[Running, FedDevices]]:
         yield running, devices
 
 
-def ir_telemetry(front_m: float | None) -> SimTelemetry:
+def ir_telemetry(front_m: float | None) -> PlcTelemetry:
     adc = AdcConfig()
     far = adc.volts_to_counts(distance_to_volts(1.4))
     near = far if front_m is None else adc.volts_to_counts(distance_to_volts(front_m))
     counts = (far, near, far, far, far, far, far, far)  # sensor 1 looks straight ahead
-    return SimTelemetry(time.monotonic_ns(), 0, 0, 0.0, 0.0, 0.0, 0.0, counts, 1)
+    return PlcTelemetry(time.monotonic_ns(), 0, 0, 0.0, 0.0, 0.0, 0.0, counts, 1, status=0, faults=0)
 
 
 async def test_infrared_guard_refuses_motion_toward_obstacle(fed: tuple[Running, FedDevices]) -> None:
