@@ -6,11 +6,18 @@
     ├── ProtocolError            bytes that violate a device protocol (bad checksum, bad field)
     │   ├── FrameTooLong         a line or frame exceeded the parser's configured limit
     │   ├── DeviceStatusError    the device answered with an error status (code + meaning)
-    │   └── plc_link.ModbusExceptionError   a PLC answered with a Modbus exception
-    ├── plc_link.LinkError       a PLC did not answer, or its port failed
+    │   ├── laser.scip_encoding.BlockError   a SCIP data block that does not decode
+    │   └── plc.link.ModbusExceptionError    a PLC answered with a Modbus exception
+    ├── plc.link.LinkError       a PLC did not answer, or its port failed
     ├── DeviceDisconnected       the port went away (OSError from the transport), with a cause
     ├── DeviceTimeout            no answer within the configured time
     └── DeviceMismatch           something answered, but it is not the expected device
+
+    plc.registers.RegisterMapError   an invalid register map (a ``ValueError`` naming the key;
+                                     kept beside the register-map settings it validates)
+
+This ``ProtocolError`` is the devices' wire protocol only; a bad websocket client message
+is ``server.errors.ClientMessageError``.
 
 Parsers raise ``ProtocolError``/``FrameTooLong`` only for conditions a caller must see;
 routine garbage in a stream is skipped, counted and reported through the driver state.

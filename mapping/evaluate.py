@@ -22,7 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from mapping.logs.events import LogFormatError, seconds_text_to_ns
+from mapping.errors import LogFormatError
+from mapping.logs.events import seconds_text_to_ns
 from mapping.trajectory import text_rows
 from mapping.types import Pose2D, wrap_angle
 

@@ -17,6 +17,8 @@ import numpy as np
 import numpy.typing as npt
 import yaml
 
+from mapping.errors import MapFileError
+
 FREE_THRESH = 0.196
 OCCUPIED_THRESH = 0.65
 #: Largest map image accepted (pixels), and largest YAML (bytes).
@@ -26,10 +28,6 @@ MAX_YAML_BYTES = 64 * 1024
 MapMode = Literal["trinary", "scale", "raw"]
 UInt8Array = npt.NDArray[np.uint8]
 Int8Array = npt.NDArray[np.int8]
-
-
-class MapFileError(ValueError):
-    """A map file is malformed, truncated, too large or unsupported; the message says which."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -42,13 +42,13 @@ import numpy as np
 import numpy.typing as npt
 from PIL import Image
 
+from mapping.errors import MapFileError
 from mapping.grid import GridConfig, OccupancyGrid
 from mapping.map_codec import (
     FREE_THRESH,
     MAX_PIXELS,
     MAX_YAML_BYTES,
     OCCUPIED_THRESH,
-    MapFileError,
     MapYaml,
     decode_pgm,
     decode_yaml,

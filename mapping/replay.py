@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from mapping.config import FORMAT_PRESETS, RobotConfig, load_robot_config, robot_config_from_dict
+from mapping.errors import ReplayError
 from mapping.logs import (
     CompassEvent,
     EncoderEvent,
@@ -49,10 +50,6 @@ ODOMETRY_POSE_FORMATS = frozenset({"rosbag", "carmen"})
 #: Scans held back waiting for odometry; beyond this the oldest goes with the last pose.
 MAX_HELD_SCANS = 64
 OUTPUT_FILES = ("map.pgm", "map.yaml", "map.png", "trajectory.tum")
-
-
-class ReplayError(RuntimeError):
-    """The output folder cannot be written (exists, or not creatable)."""
 
 
 @dataclass(frozen=True, slots=True)

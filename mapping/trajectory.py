@@ -11,7 +11,8 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import TextIO
 
-from mapping.logs.events import LogFormatError, ns_to_seconds_text, seconds_text_to_ns
+from mapping.errors import LogFormatError
+from mapping.logs.events import ns_to_seconds_text, seconds_text_to_ns
 from mapping.types import Pose2D
 
 MAX_LINE_CHARS = 4096

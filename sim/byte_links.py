@@ -32,16 +32,13 @@ from drivers.plc.messages import (
 )
 from drivers.plc.registers import PlcRegisterMap
 from mapping.types import CompassSample, EncoderSample
+from sim.errors import ByteLinkError
 from sim.links import SCAN_CLUSTER, SCAN_FIRST_STEP, SCAN_LAST_STEP, SensorLinks, SimScan
 from sim.plc_model import SimPlcModel
 from sim.simulation import Simulation
 from sim.sources import COMPASS_RATE_HZ, AttitudeFromSim, ScanFromSim
 
 _GD = f"GD{SCAN_FIRST_STEP:04d}{SCAN_LAST_STEP:04d}{SCAN_CLUSTER:02d}\n".encode("ascii")
-
-
-class ByteLinkError(RuntimeError):
-    """An emulator's bytes did not decode (a codec disagreement, never expected)."""
 
 
 class _ByteLinks:

@@ -19,15 +19,8 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from mapping.logs.events import (
-    CompassEvent,
-    EncoderEvent,
-    LogEvent,
-    LogFormatError,
-    OdometryEvent,
-    ScanEvent,
-    UrgScan,
-)
+from mapping.errors import LogFormatError
+from mapping.logs.events import CompassEvent, EncoderEvent, LogEvent, OdometryEvent, ScanEvent, UrgScan
 
 __all__ = [
     "CompassEvent",

@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from mapping.logs.events import EncoderEvent, LogEvent, LogFormatError, urg_range_scan
+from mapping.errors import LogFormatError
+from mapping.logs.events import EncoderEvent, LogEvent, urg_range_scan
 from mapping.types import EncoderSample
 
 TOKENS_PER_LINE = 707

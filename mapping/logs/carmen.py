@@ -24,13 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mapping.logs.events import (
-    LogEvent,
-    LogFormatError,
-    OdometryEvent,
-    ScanEvent,
-    seconds_text_to_ns,
-)
+from mapping.errors import LogFormatError
+from mapping.logs.events import LogEvent, OdometryEvent, ScanEvent, seconds_text_to_ns
 from mapping.types import OdometryPoseSample, Pose2D, RangeScan
 
 MAX_LINE_BYTES = 1 << 20

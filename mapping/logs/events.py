@@ -22,10 +22,6 @@ URG_STEPS_PER_REV = 1024
 URG_FRONT_STEP = 384
 
 
-class LogFormatError(ValueError):
-    """A log cannot be read: the message names the file and, for text logs, the line."""
-
-
 @dataclass(frozen=True, slots=True)
 class UrgScan:
     """A raw URG reply: ranges in mm (values below 20 are error codes) from ``first_step``."""

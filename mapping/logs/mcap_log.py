@@ -16,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from mapping.logs.events import CompassEvent, EncoderEvent, LogEvent, LogFormatError, urg_range_scan
+from mapping.errors import LogFormatError
+from mapping.logs.events import CompassEvent, EncoderEvent, LogEvent, urg_range_scan
 from mapping.types import CompassSample, EncoderSample
 
 TOPIC_LASER_RAW = "/laser/raw"

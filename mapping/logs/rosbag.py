@@ -15,7 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from mapping.logs.events import LogEvent, LogFormatError, OdometryEvent, ScanEvent
+from mapping.errors import LogFormatError
+from mapping.logs.events import LogEvent, OdometryEvent, ScanEvent
 from mapping.types import OdometryPoseSample, Pose2D, RangeScan
 
 LASER_SCAN = "sensor_msgs/msg/LaserScan"

@@ -42,9 +42,10 @@ def _progress(events: Iterable[Any], total: int | None) -> Iterable[Any]:
 
 def _replay(args: argparse.Namespace) -> int:
     from mapping.config import ConfigError
+    from mapping.errors import ReplayError
     from mapping.logs import LogFormatError
     from mapping.mapfiles import MapFileError
-    from mapping.replay import ReplayError, replay_log
+    from mapping.replay import replay_log
 
     try:
         summary = replay_log(

@@ -98,7 +98,8 @@ def _passwd(args: argparse.Namespace) -> int:
     import getpass
 
     from server.app import USERS_FILE
-    from server.http.auth import AuthError, UserStore
+    from server.errors import AuthError
+    from server.http.auth import UserStore
 
     if sys.stdin.isatty():
         password = getpass.getpass(f"new password for {args.user}: ")

@@ -34,6 +34,8 @@ from fastapi import HTTPException, Request, status
 from itsdangerous import BadSignature, URLSafeTimedSerializer
 from starlette.requests import HTTPConnection
 
+from server.errors import AuthError
+
 Role = Literal["operator", "viewer"]
 ROLES: tuple[Role, ...] = ("operator", "viewer")
 COOKIE_NAME = "amr_session"
@@ -42,10 +44,6 @@ MAX_PASSWORD_BYTES = 1024
 
 # scrypt cost: ~50 ms on the robot PC; interactive logins only.
 _SCRYPT_N, _SCRYPT_R, _SCRYPT_P = 2**14, 8, 1
-
-
-class AuthError(ValueError):
-    """A bad user name, role or password given to the user store."""
 
 
 def hash_password(password: str, n: int = _SCRYPT_N, r: int = _SCRYPT_R, p: int = _SCRYPT_P) -> str:

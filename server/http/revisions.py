@@ -20,8 +20,9 @@ from fastapi.responses import JSONResponse
 from fastapi.routing import APIRoute
 from pydantic import BaseModel, ConfigDict, Field
 
+from server.errors import RevisionError
 from server.http.auth import Principal, check_origin, require_operator, require_user
-from server.maps.revision_shapes import MAX_POINTS_PER_STROKE, MAX_RADIUS_M, RevisionError, shape_from_json
+from server.maps.revision_shapes import MAX_POINTS_PER_STROKE, MAX_RADIUS_M, shape_from_json
 from server.maps.revisions import (
     MAX_NOTE_LEN,
     MAX_SHAPES_PER_REVISION,

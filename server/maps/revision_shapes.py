@@ -18,6 +18,8 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
+from server.errors import RevisionError
+
 Int8Grid = npt.NDArray[np.int8]
 #: World-space bounds (x0_m, y0_m, x1_m, y1_m) with x0 <= x1 and y0 <= y1.
 Bounds = tuple[float, float, float, float]
@@ -27,10 +29,6 @@ MAX_POINTS_PER_STROKE = 4096
 MAX_RADIUS_M = 5.0
 MAX_EXTENT_M = 200.0  # the largest side of any shape's bounding box
 MAX_ABS_COORD_M = 10_000.0
-
-
-class RevisionError(ValueError):
-    """A revision request that breaks a rule; the message says which one."""
 
 
 class CellValue(enum.IntEnum):

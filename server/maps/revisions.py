@@ -35,12 +35,12 @@ from typing import Any
 
 import numpy as np
 
+from server.errors import RevisionConflict, RevisionError, RevisionNotFound
 from server.maps.revision_shapes import (
     Bounds,
     Int8Grid,
     PaintList,
     Rect,
-    RevisionError,
     Shape,
     shape_from_json,
     shape_to_json,
@@ -61,14 +61,6 @@ MAX_REVISIONS = 5000
 MAX_TOTAL_POINTS = 500_000
 MAX_AUTHOR_LEN = 64
 MAX_NOTE_LEN = 200
-
-
-class RevisionNotFound(RevisionError):
-    """No revision with that id."""
-
-
-class RevisionConflict(RevisionError):
-    """The request does not fit the current history (nothing to undo, already reverted, ...)."""
 
 
 @dataclass(frozen=True, slots=True)

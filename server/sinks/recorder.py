@@ -35,6 +35,7 @@ import numpy as np
 
 from mapping.logs.mcap_log import RAW_TOPICS, TOPIC_COMPASS, TOPIC_ENCODERS, TOPIC_LASER_RAW
 from mapping.types import Pose2D
+from server.errors import RecorderError
 from server.sinks import foxglove_msgs as fm
 from server.sinks.foxglove_msgs import GridLike, ScanLike
 
@@ -82,10 +83,6 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         "required": ["stamp_ns", "type"],
     },
 }
-
-
-class RecorderError(RuntimeError):
-    """Recording could not start (the file exists, the folder is missing, ...)."""
 
 
 def _jsonable(value: Any) -> Any:

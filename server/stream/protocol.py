@@ -4,7 +4,7 @@ Text frames carry one JSON object ``{"type": <ClassName>, ...fields}``. Each mes
 frozen dataclass: server -> client ones below, client -> server ones in
 ``server.stream.protocol_client`` (re-exported here). ``encode_json`` serialises a server message
 and ``parse_client`` validates a client message (unknown types, unknown or missing fields,
-wrong JSON types, non-finite numbers and oversized frames all raise ``ProtocolError``).
+wrong JSON types, non-finite numbers and oversized frames all raise ``ClientMessageError``).
 
 Binary frames carry the map and the laser scan (see ``server.stream.protocol_binary``): a 4-byte
 common header ``kind u8, format u8, reserved u16`` then a kind-specific little-endian header.
@@ -21,6 +21,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Literal
 
+from server.errors import ClientMessageError
 from server.stream.protocol_client import (
     CLIENT_TYPES,
     MAX_CLIENT_MESSAGE_BYTES,
@@ -30,7 +31,6 @@ from server.stream.protocol_client import (
     Drive,
     EStop,
     EStopReset,
-    ProtocolError,
     Recording,
     ReleaseLease,
     Resume,
@@ -259,6 +259,7 @@ __all__ = [
     "Arms",
     "Camera",
     "ClientMessage",
+    "ClientMessageError",
     "DeviceHealth",
     "DeviceStatus",
     "Drive",
@@ -271,7 +272,6 @@ __all__ = [
     "LeaseState",
     "MapInfo",
     "Pose",
-    "ProtocolError",
     "Recording",
     "RecordingState",
     "ReleaseLease",

@@ -30,6 +30,8 @@ from enum import IntEnum
 import numpy as np
 import numpy.typing as npt
 
+from server.errors import BinaryFrameError
+
 FORMAT = 1
 #: Decoder limits: cells per snapshot and tile edge (a 100 m x 100 m map at 2 cm is 25 M cells).
 MAX_MAP_CELLS = 64 * 1024 * 1024
@@ -49,10 +51,6 @@ class FrameKind(IntEnum):
     MAP_SNAPSHOT = 1
     MAP_TILES = 2
     SCAN = 3
-
-
-class BinaryFrameError(ValueError):
-    """A binary frame that is truncated, oversized or inconsistent."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -4,7 +4,7 @@ Part of the protocol defined in ``server.stream.protocol`` (which re-exports eve
 documented in ``docs/websocket.md``. ``parse_client`` validates a text frame strictly:
 unknown types, unknown or missing fields, wrong JSON types (``true`` is not a number, ``1``
 is not a boolean), non-finite numbers, long strings and oversized frames all raise
-``ProtocolError`` with a reason the server sends back in an ``Error`` message.
+``ClientMessageError`` with a reason the server sends back in an ``Error`` message.
 """
 
 from __future__ import annotations
@@ -17,24 +17,10 @@ import typing
 from dataclasses import dataclass
 from typing import Any, Literal, Union, get_args, get_origin
 
+from server.errors import ClientMessageError
+
 #: Largest client text frame accepted (bytes). The server also caps frames at the socket.
 MAX_CLIENT_MESSAGE_BYTES = 4096
-
-
-class ProtocolError(Exception):
-    """A client message that cannot be accepted.
-
-    Attributes:
-        reason: human-readable reason, sent back in an ``Error`` message.
-        msg_type: the offending message's ``type`` if it could be read, else None.
-        seq: the offending message's ``seq`` if it had a valid one, else None.
-    """
-
-    def __init__(self, reason: str, msg_type: str | None = None, seq: int | None = None) -> None:
-        super().__init__(reason)
-        self.reason = reason
-        self.msg_type = msg_type
-        self.seq = seq
 
 
 @dataclass(frozen=True, slots=True)
@@ -173,41 +159,41 @@ def _check_value(name: str, hint: Any, value: Any) -> Any:
                 continue
             try:
                 return _check_value(name, opt, value)
-            except ProtocolError as exc:
+            except ClientMessageError as exc:
                 errors.append(exc.reason)
-        raise ProtocolError(errors[0] if errors else f"{name}: must not be null")
+        raise ClientMessageError(errors[0] if errors else f"{name}: must not be null")
     if origin is Literal:
         allowed = get_args(hint)
         # bool is an int in Python: refuse true for 1
         if isinstance(value, bool) and not all(isinstance(a, bool) for a in allowed):
-            raise ProtocolError(f"{name}: expected one of {list(allowed)}, got {value!r}")
+            raise ClientMessageError(f"{name}: expected one of {list(allowed)}, got {value!r}")
         if value not in allowed:
-            raise ProtocolError(f"{name}: expected one of {list(allowed)}, got {value!r}")
+            raise ClientMessageError(f"{name}: expected one of {list(allowed)}, got {value!r}")
         return value
     if hint is bool:
         if not isinstance(value, bool):
-            raise ProtocolError(f"{name}: expected a boolean, got {type(value).__name__}")
+            raise ClientMessageError(f"{name}: expected a boolean, got {type(value).__name__}")
         return value
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ProtocolError(f"{name}: expected an integer, got {type(value).__name__}")
+            raise ClientMessageError(f"{name}: expected an integer, got {type(value).__name__}")
         if not -_MAX_INT <= value <= _MAX_INT:
-            raise ProtocolError(f"{name}: integer out of range")
+            raise ClientMessageError(f"{name}: integer out of range")
         return value
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ProtocolError(f"{name}: expected a number, got {type(value).__name__}")
+            raise ClientMessageError(f"{name}: expected a number, got {type(value).__name__}")
         f = float(value)
         if not math.isfinite(f):
-            raise ProtocolError(f"{name}: must be finite")
+            raise ClientMessageError(f"{name}: must be finite")
         return f
     if hint is str:
         if not isinstance(value, str):
-            raise ProtocolError(f"{name}: expected a string, got {type(value).__name__}")
+            raise ClientMessageError(f"{name}: expected a string, got {type(value).__name__}")
         if len(value) > _MAX_STR:
-            raise ProtocolError(f"{name}: longer than {_MAX_STR} characters")
+            raise ClientMessageError(f"{name}: longer than {_MAX_STR} characters")
         return value
-    raise ProtocolError(f"{name}: unsupported field type")  # pragma: no cover - schema bug
+    raise ClientMessageError(f"{name}: unsupported field type")  # pragma: no cover - schema bug
 
 
 _HINTS: dict[str, dict[str, Any]] = {name: typing.get_type_hints(cls) for name, cls in CLIENT_TYPES.items()}
@@ -217,41 +203,41 @@ def parse_client(text: str | bytes, max_bytes: int = MAX_CLIENT_MESSAGE_BYTES) -
     """Validate one client text frame and return its message.
 
     Raises:
-        ProtocolError: oversized, not JSON, not an object, unknown ``type``, unknown or
+        ClientMessageError: oversized, not JSON, not an object, unknown ``type``, unknown or
             missing fields, or a field of the wrong type or range. ``msg_type``/``seq`` are
             filled in when they could be read.
     """
     raw = text.encode() if isinstance(text, str) else text
     if len(raw) > max_bytes:
-        raise ProtocolError(f"message of {len(raw)} bytes exceeds the {max_bytes}-byte limit")
+        raise ClientMessageError(f"message of {len(raw)} bytes exceeds the {max_bytes}-byte limit")
     try:
         obj = json.loads(raw)
     except (ValueError, UnicodeDecodeError) as exc:
-        raise ProtocolError(f"not valid JSON: {exc}") from exc
+        raise ClientMessageError(f"not valid JSON: {exc}") from exc
     if not isinstance(obj, dict):
-        raise ProtocolError("a message must be a JSON object with a 'type' field")
+        raise ClientMessageError("a message must be a JSON object with a 'type' field")
     msg_type = obj.get("type")
     if not isinstance(msg_type, str):
-        raise ProtocolError("missing or non-string 'type' field")
+        raise ClientMessageError("missing or non-string 'type' field")
     seq_raw = obj.get("seq")
     seq = seq_raw if isinstance(seq_raw, int) and not isinstance(seq_raw, bool) else None
     cls = CLIENT_TYPES.get(msg_type)
     if cls is None:
         shown = msg_type[:40]
-        raise ProtocolError(f"unknown message type {shown!r}", shown, seq)
+        raise ClientMessageError(f"unknown message type {shown!r}", shown, seq)
     hints = _HINTS[msg_type]
     kwargs: dict[str, Any] = {}
     extra = sorted(set(obj) - set(hints) - {"type"})
     if extra:
-        raise ProtocolError(f"unknown field(s) {extra[:5]}", msg_type, seq)
+        raise ClientMessageError(f"unknown field(s) {extra[:5]}", msg_type, seq)
     for f in dataclasses.fields(cls):
         if f.name in obj:
             try:
                 kwargs[f.name] = _check_value(f.name, hints[f.name], obj[f.name])
-            except ProtocolError as exc:
-                raise ProtocolError(exc.reason, msg_type, seq) from None
+            except ClientMessageError as exc:
+                raise ClientMessageError(exc.reason, msg_type, seq) from None
         elif f.default is dataclasses.MISSING:
-            raise ProtocolError(f"missing field {f.name!r}", msg_type, seq)
+            raise ClientMessageError(f"missing field {f.name!r}", msg_type, seq)
     msg: ClientMessage = cls(**kwargs)
     return msg
 

@@ -112,7 +112,7 @@ async def websocket_endpoint(ws: WebSocket) -> None:
                 continue
             try:
                 msg = p.parse_client(text)
-            except p.ProtocolError as exc:
+            except p.ClientMessageError as exc:
                 ch.push_event(p.encode_json(p.Error(exc.reason, exc.msg_type, exc.seq)))
                 continue
             reason = runtime.handle(ch, msg)

@@ -14,8 +14,9 @@ import pytest
 from mcap.reader import make_reader
 
 from mapping.config import RobotConfig
+from mapping.errors import LogFormatError
 from mapping.logs import open_log
-from mapping.logs.events import CompassEvent, EncoderEvent, LogFormatError, ScanEvent
+from mapping.logs.events import CompassEvent, EncoderEvent, ScanEvent
 from mapping.logs.mcap_log import count_scans, read_events, read_metadata
 from mapping.types import Pose2D
 from server.sinks.recorder import Recorder, RecorderError

@@ -119,7 +119,7 @@ def test_parse_optional_and_literal_fields() -> None:
     ],
 )
 def test_parse_refuses_with_reason(text: str, reason: str, msg_type: str | None, seq: int | None) -> None:
-    with pytest.raises(p.ProtocolError) as info:
+    with pytest.raises(p.ClientMessageError) as info:
         p.parse_client(text)
     assert reason in info.value.reason
     assert info.value.msg_type == msg_type
@@ -128,7 +128,7 @@ def test_parse_refuses_with_reason(text: str, reason: str, msg_type: str | None,
 
 def test_parse_refuses_oversized() -> None:
     text = '{"type":"EStop","reason":"' + " " * p.MAX_CLIENT_MESSAGE_BYTES + '"}'
-    with pytest.raises(p.ProtocolError, match="exceeds"):
+    with pytest.raises(p.ClientMessageError, match="exceeds"):
         p.parse_client(text)
 
 
@@ -136,7 +136,7 @@ def test_parse_refuses_oversized() -> None:
 def test_parse_random_input_only_raises_protocol_error(data: bytes | str) -> None:
     try:
         p.parse_client(data)
-    except p.ProtocolError as exc:
+    except p.ClientMessageError as exc:
         assert exc.reason
 
 
