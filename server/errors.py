@@ -10,7 +10,8 @@
     ├── RevisionError          a map-revision request that breaks a rule
     │   ├── RevisionNotFound   no revision with that id              (HTTP 404)
     │   └── RevisionConflict   does not fit the current history      (HTTP 409)
-    └── RecorderError          a recording could not start (file exists, folder missing)
+    ├── RecorderError          a recording could not start (file exists, folder missing)
+    └── BenchError             a benchmark section cannot run (its input is missing, ...)
 
     SettingsError              (``server/settings.py``) a settings file that cannot be used;
                                a ``ValueError`` naming the dotted key, kept in the settings
@@ -69,3 +70,7 @@ class RevisionConflict(RevisionError):
 
 class RecorderError(ServerError, RuntimeError):
     """Recording could not start (the file exists, the folder is missing, ...)."""
+
+
+class BenchError(ServerError, RuntimeError):
+    """A benchmark section cannot run (a real log it measures on is missing, ...)."""

@@ -21,6 +21,10 @@ from drivers.plc.driver import PlcDriver, PlcListener
 from drivers.plc.emulator import PlcEmulator
 from drivers.plc.messages import PlcTelemetry
 from drivers.plc.registers import PlcRegisterMap
+from server.bench.inputs import with_inputs
+
+#: Compass frames per decode run.
+FRAMES = 1000
 
 
 def _decode_rate(fmt: str, frames: int = 1000) -> float:
@@ -58,9 +62,20 @@ async def _plc(seconds: float, poll_hz: float) -> tuple[float, float]:
 
 def run(quick: bool) -> dict[str, Any]:
     """Measure; ``quick`` shortens the PLC run from 10 s to 2 s."""
-    rate_hz, cpu = asyncio.run(_plc(2.0 if quick else 10.0, 20.0))
-    return {
-        "compass_decode_frames_per_s": {fmt: round(_decode_rate(fmt)) for fmt in COMPASS_FORMATS},
+    seconds = 2.0 if quick else 10.0
+    rate_hz, cpu = asyncio.run(_plc(seconds, 20.0))
+    figures = {
+        "compass_decode_frames_per_s": {fmt: round(_decode_rate(fmt, FRAMES)) for fmt in COMPASS_FORMATS},
         "plc_telemetry_hz": round(rate_hz, 2),
         "plc_cpu_percent": round(cpu, 1),
     }
+    plc = f"PlcEmulator (default register map) over a pty, PlcDriver polling at 20 Hz for {seconds:g} s"
+    return with_inputs(
+        "bus",
+        figures,
+        {
+            "compass_decode_frames_per_s": f"{FRAMES} frames per format from CompassEmulator(FixedAttitude"
+            "(0.3, 0.1, -0.05 rad)), median of 5 runs",
+            "plc_*": plc,
+        },
+    )

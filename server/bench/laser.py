@@ -25,6 +25,7 @@ import numpy as np
 from drivers.laser.codec import ScipParser, encode_scan
 from drivers.laser.driver import LaserDriver, LaserListener
 from drivers.laser.messages import LaserScanMsg
+from server.bench.inputs import with_inputs
 
 _REPO = Path(__file__).resolve().parent.parent.parent
 
@@ -121,6 +122,17 @@ def run(quick: bool) -> dict[str, Any]:
         "laser_decode_replies_per_wall_s": round(gd_wall),
         "laser_decode_md_replies_per_wall_s": round(md_wall),
     }
-    out.update(_pty_run(3.0 if quick else 60.0))
+    seconds = 3.0 if quick else 60.0
+    out.update(_pty_run(seconds))
     out["laser_bench_load_average_1min"] = round(os.getloadavg()[0], 2)
-    return out
+    return with_inputs(
+        "laser",
+        out,
+        {
+            "laser_decode_*": f"one 682-step GD and one MD reply (3-char encoding) of seeded random ranges "
+            f"(numpy default_rng(0), 20..5600 mm), {repeats} batches of {batch}",
+            "laser_pty_*": f"amr-console emulate laser --pty (box scene) streaming MD at 10 Hz, "
+            f"read by LaserDriver for {seconds:g} s",
+            "laser_bench_load_average_1min": "os.getloadavg() after the runs",
+        },
+    )

@@ -5,8 +5,9 @@
 preprocessing) at the poses encoder dead reckoning gives them. ``worst_case_scans_per_s``:
 682 beams, all hits at 5.6 m, at the same poses. Each figure is the median over repetitions
 of a full pass over the scans, each on a fresh grid; the time covers ``integrate`` only (the
-Python call included), not parsing or preprocessing. Without the shared data the committed
-head of exp2.dat is used.
+Python call included), not parsing or preprocessing. exp2.dat is read from
+``$AMR_SHARED_DATA`` (:mod:`server.bench.inputs`); without it the section cannot run
+(:class:`~server.errors.BenchError`). ``mapping_inputs`` names the log and its scan count.
 
 On a machine shared with other work the wall-clock figures drop with the load; the
 ``*_per_cpu_s`` twins time the same runs by this thread's CPU time, and the 1-minute load
@@ -31,6 +32,7 @@ from mapping.grid import GridConfig, OccupancyGrid
 from mapping.logs.breezyslam import read_breezyslam
 from mapping.preprocess import PreprocessConfig, preprocess_urg
 from mapping.types import Beams, Pose2D
+from server.bench.inputs import describe_log, shared_file, with_inputs
 
 GRIDS = {
     "480x360@0.2": GridConfig(width_cells=480, height_cells=360, resolution_m=0.2),
@@ -45,16 +47,16 @@ LASER_AHEAD_M = 0.145
 FIRST_STEP = 44
 N_RANGES = 682
 
-_REPO = Path(__file__).resolve().parent.parent.parent
-FIXTURE = _REPO / "tests" / "fixtures" / "exp2_head.dat"
+EXP2 = "breezyslam-mines/exp2.dat"
 
 
 def exp2_path(data_dir: Path | None = None) -> Path:
-    """exp2.dat in ``data_dir`` (default $AMR_SHARED_DATA or ../shared/data), else the fixture."""
-    if data_dir is None:
-        data_dir = Path(os.environ.get("AMR_SHARED_DATA", str(_REPO.parent / "shared" / "data")))
-    path = data_dir / "breezyslam-mines" / "exp2.dat"
-    return path if path.is_file() else FIXTURE
+    """exp2.dat in ``data_dir`` (default ``$AMR_SHARED_DATA`` or ../shared/data).
+
+    Raises:
+        BenchError: it is not there.
+    """
+    return shared_file(EXP2, data_dir)
 
 
 def _records(path: Path) -> Iterator[tuple[int, int, int, npt.NDArray[np.float64]]]:
@@ -116,16 +118,19 @@ def scans_per_s(
     return statistics.median(wall), statistics.median(cpu)
 
 
-def run(quick: bool, data_dir: Path | None = None) -> dict[str, Any]:
-    """The ``mapping`` bench section (see the module docstring)."""
-    poses, beams = load_exp2(exp2_path(data_dir))
+def run(quick: bool, data_dir: Path | None = None, log: Path | None = None) -> dict[str, Any]:
+    """The ``mapping`` bench section (see the module docstring); ``log`` replaces exp2.dat
+    (any BreezySLAM .dat with 682-step scans, e.g. a test fixture)."""
+    path = exp2_path(data_dir) if log is None else log
+    poses, beams = load_exp2(path)
     worst = _worst_case(beams)
     repeats = 3 if quick else 9
     # One untimed pass so page faults of the first grid and the first dispatch do not count.
     scans_per_s(GRIDS["480x360@0.2"], poses[:10], beams[:10], 1)
     real = {k: scans_per_s(c, poses, beams, repeats) for k, c in GRIDS.items()}
     full = {k: scans_per_s(c, poses, worst, repeats) for k, c in GRIDS.items()}
-    return {
+    scans = describe_log(path, len(beams), data_dir=data_dir)
+    figures = {
         "integrate_scans_per_s": {k: round(v[0]) for k, v in real.items()},
         "worst_case_scans_per_s": {k: round(v[0]) for k, v in full.items()},
         # The same runs timed by CPU time, and the load they ran under (2 cores, shared).
@@ -133,3 +138,14 @@ def run(quick: bool, data_dir: Path | None = None) -> dict[str, Any]:
         "worst_case_scans_per_cpu_s": {k: round(v[1]) for k, v in full.items()},
         "mapping_bench_load_avg_1min": round(os.getloadavg()[0], 2),
     }
+    return with_inputs(
+        "mapping",
+        figures,
+        {
+            "integrate_scans_*": f"{scans}, default preprocessing, encoder dead-reckoning poses; "
+            f"grids {', '.join(GRIDS)} (cells@m)",
+            "worst_case_scans_*": f"{N_RANGES} hits at 5.6 m per scan at the poses of {scans}; "
+            f"grids {', '.join(GRIDS)}",
+            "mapping_bench_load_avg_1min": "os.getloadavg() after the runs",
+        },
+    )

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from server.bench.inputs import with_inputs
 from server.maps.revision_shapes import CellValue, Shape, make_rect, make_stroke
 from server.maps.revisions import FILE_FORMAT, Revision, RevisionStore, revision_to_json
 
@@ -58,14 +59,26 @@ def run(quick: bool) -> dict[str, Any]:
     grid = np.full((SIDE, SIDE), -1, dtype=np.int8)
     tile = grid[:64, :64]
     out: dict[str, Any] = {}
+    inputs: dict[str, str] = {}
+    counts = (10, 100) if quick else (10, 1000)
+    tile_repeats, grid_repeats = (20, 2) if quick else (200, 5)
     with tempfile.TemporaryDirectory() as tmp:
-        for n in (10, 100) if quick else (10, 1000):
+        for n in counts:
             store = _store(Path(tmp), n, rng)
             store.overlay(tile, 0.0, 0.0, RES)  # build the cached paint list
             tile_ms = _median_ms(
-                lambda s=store: s.overlay_region(tile, 960, 960, 0.0, 0.0, RES), 20 if quick else 200
+                lambda s=store: s.overlay_region(tile, 960, 960, 0.0, 0.0, RES), tile_repeats
             )
             out[f"revisions_overlay_tile_ms_{n}"] = round(tile_ms, 4)
-            grid_ms = _median_ms(lambda s=store: s.overlay(grid, 0.0, 0.0, RES), 2 if quick else 5)
+            grid_ms = _median_ms(lambda s=store: s.overlay(grid, 0.0, 0.0, RES), grid_repeats)
             out[f"revisions_overlay_grid_ms_{n}"] = round(grid_ms, 2)
-    return out
+    shapes = "seeded random revisions (numpy default_rng(7)), half rectangles, half 20-point strokes"
+    for n in counts:
+        inputs[f"revisions_overlay_tile_ms_{n}"] = (
+            f"{n} {shapes}; the 64x64 tile at cell (960, 960) of a {SIDE}x{SIDE} grid at {RES} m, "
+            f"median of {tile_repeats}"
+        )
+        inputs[f"revisions_overlay_grid_ms_{n}"] = (
+            f"{n} {shapes}; the whole {SIDE}x{SIDE} grid at {RES} m, median of {grid_repeats}"
+        )
+    return with_inputs("revisions", out, inputs)

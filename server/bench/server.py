@@ -32,6 +32,8 @@ from typing import Any
 import httpx
 import numpy as np
 
+from server.bench.inputs import with_inputs
+
 _TILES_VERSION = struct.Struct("<q")
 USER, PASSWORD = "bench", "bench-password"
 
@@ -256,10 +258,11 @@ async def _drain(conn: Any) -> None:
             pass
 
 
-def run(quick: bool) -> dict[str, Any]:
-    """The server figures (see the module docstring); ``quick`` shortens every run."""
-    seconds = 3.0 if quick else 15.0
-    cycles = 5 if quick else 40
+def run(quick: bool, *, seconds: float | None = None, cycles: int | None = None) -> dict[str, Any]:
+    """The server figures (see the module docstring); ``quick`` shortens every run;
+    ``seconds`` (each streaming run) and ``cycles`` (drive commands per poll rate) override it."""
+    seconds = seconds or (3.0 if quick else 15.0)
+    cycles = cycles or (5 if quick else 40)
     out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix="amr-bench-") as tmp:
         with _serve(Path(tmp) / "direct", "direct") as srv:
@@ -283,4 +286,16 @@ def run(quick: bool) -> dict[str, Any]:
             with _serve(Path(tmp) / f"pty{hz:.0f}", "pty", poll_hz=hz) as srv:
                 drive[f"plc_poll_{hz:.0f}hz"] = _pct(asyncio.run(_drive_to_register(srv, cycles)))
         out["server_drive_to_register_ms"] = drive
-    return out
+    return with_inputs(
+        "server",
+        out,
+        {
+            "server_scan_to_delta_ms": f"serve with the in-process simulated robot (sim feed direct, "
+            f"default world) turning in place, 10 Hz scans, {seconds:g} s with 1 and with 20 viewers",
+            "server_stream_*": f"the same 1-viewer run ({scans} scans in {seconds:g} s)",
+            "server_full_map_bytes_per_s": f"a full snapshot of that run's {raw}-cell map "
+            f"on each of its {scans} scans",
+            "server_drive_to_register_ms": f"serve --sim (EmbeddedSim, PLC emulator over a pty), "
+            f"{cycles} deadman-release cycles per PLC poll rate",
+        },
+    )

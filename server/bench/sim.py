@@ -53,11 +53,11 @@ asyncio.run(main(sys.argv[1], sys.argv[2], sys.argv[3], float(sys.argv[4])))
 """
 
 
-def _sim_eval(quick: bool) -> dict[str, Any]:
+def _sim_eval(max_sim_s: float) -> dict[str, Any]:
     from sim.evaluate import run_eval
     from sim.simulation import SimConfig
 
-    result, _ = run_eval(SimConfig(seed=0), max_sim_s=60.0 if quick else 600.0)
+    result, _ = run_eval(SimConfig(seed=0), max_sim_s=max_sim_s)
     out: dict[str, Any] = {
         "sim_eval_sim_s": round(result.sim_s, 1),
         "sim_eval_speedup_x": round(result.speedup, 1),
@@ -105,8 +105,22 @@ async def _embedded_cpu(seconds: float) -> dict[str, Any]:
     }
 
 
-def run(quick: bool) -> dict[str, Any]:
-    """The simulator's benchmark figures (see the module docstring)."""
-    results = _sim_eval(quick)
-    results.update(asyncio.run(_embedded_cpu(5.0 if quick else 30.0)))
-    return results
+def run(quick: bool, *, max_sim_s: float | None = None, seconds: float | None = None) -> dict[str, Any]:
+    """The simulator's benchmark figures (see the module docstring). ``max_sim_s`` (simulated
+    seconds of sim-eval) and ``seconds`` (the EmbeddedSim run, >= 2) override ``quick``'s."""
+    from server.bench.inputs import with_inputs
+
+    max_sim_s = max_sim_s or (60.0 if quick else 600.0)
+    seconds = seconds or (5.0 if quick else 30.0)
+    results = _sim_eval(max_sim_s)
+    results.update(asyncio.run(_embedded_cpu(seconds)))
+    return with_inputs(
+        "sim",
+        results,
+        {
+            "sim_eval_*": f"sim-eval: the scripted route in the default world, SimConfig(seed=0), "
+            f"at most {max_sim_s:g} simulated s",
+            "sim_embedded_*": f"EmbeddedSim (default world) at real time for {seconds:g} s, read by the "
+            "laser (MD), compass (hmr3000) and PLC (20 Hz) drivers in a child process",
+        },
+    )

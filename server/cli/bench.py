@@ -1,8 +1,13 @@
 """``amr-console bench [--json] [--only SECTION]``: the benchmark figures the issues ask for.
 
 Each section is a module exposing ``run(quick: bool) -> dict[str, Any]``; the JSON output
-merges the sections' dicts at the top level (keys must not collide). Sections whose module
-is not there yet are skipped.
+merges the sections' dicts at the top level (keys must not collide). Each section's dict
+carries ``<section>_inputs``, what its figures were measured on (:mod:`server.bench.inputs`).
+
+A section that cannot run (its module does not import, or it raises
+:class:`~server.errors.BenchError`, e.g. a real log missing from ``$AMR_SHARED_DATA``) is an
+error: the other sections still run and print, then ``bench`` names every failed section
+on stderr and exits 1. Nothing is skipped silently.
 """
 
 from __future__ import annotations
@@ -12,6 +17,8 @@ import importlib
 import json
 import sys
 from typing import Any
+
+from server.errors import BenchError
 
 SECTIONS = {
     "mapping": "server.bench.mapping",
@@ -24,22 +31,32 @@ SECTIONS = {
 }
 
 
+#: Exit code when a section could not run.
+EXIT_SECTION_FAILED = 1
+
+
 def _bench(args: argparse.Namespace) -> int:
     results: dict[str, Any] = {}
+    failed: dict[str, str] = {}
     names = [args.only] if args.only else list(SECTIONS)
     for name in names:
+        print(f"[bench] {name} ...", file=sys.stderr, flush=True)
         try:
             module = importlib.import_module(SECTIONS[name])
-        except ModuleNotFoundError:
+            section = module.run(quick=args.quick)
+        except (ImportError, BenchError) as exc:
+            failed[name] = str(exc)
+            print(f"bench: section {name} cannot run: {exc}", file=sys.stderr, flush=True)
             continue
-        print(f"[bench] {name} ...", file=sys.stderr, flush=True)
-        section = module.run(quick=args.quick)
         results.update(section)
         if not args.json:
             for key, value in section.items():
                 print(f"{key}: {json.dumps(value)}")
     if args.json:
         print(json.dumps(results))
+    if failed:
+        print(f"bench: {len(failed)} section(s) could not run: {', '.join(failed)}", file=sys.stderr)
+        return EXIT_SECTION_FAILED
     return 0
 
 
