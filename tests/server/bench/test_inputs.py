@@ -27,7 +27,9 @@ def test_shared_file_found_and_missing(tmp_path: Path) -> None:
     assert isinstance(info.value, ServerError)
 
 
-def test_describe_log_inside_and_outside_the_shared_data(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_describe_log_inside_and_outside_the_shared_data(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     monkeypatch.setenv(inputs.DATA_ENV, str(tmp_path))
     inside = tmp_path / "breezyslam-mines" / "exp2.dat"
     assert inputs.describe_log(inside, 641) == (

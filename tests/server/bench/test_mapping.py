@@ -38,7 +38,7 @@ def test_the_log_in_the_data_folder_is_named_relative_to_it(tmp_path: Path) -> N
     (tmp_path / "breezyslam-mines").mkdir()
     (tmp_path / "breezyslam-mines" / "exp2.dat").write_bytes(EXP2_HEAD.read_bytes())
     assert bench.exp2_path(tmp_path) == tmp_path / "breezyslam-mines" / "exp2.dat"
-    poses, beams = bench.load_exp2(bench.exp2_path(tmp_path))
+    _, beams = bench.load_exp2(bench.exp2_path(tmp_path))
     assert len(beams) == 60
 
 
