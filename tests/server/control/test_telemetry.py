@@ -87,4 +87,5 @@ def test_telemetry_message_combines_latest_values_command_and_safety() -> None:
     assert (msg.tracks_enabled, msg.heartbeat) == (cmd.enabled, cmd.heartbeat)
     assert msg.camera == 2 and msg.plc_faults == ("REAR_ARM",) and msg.gps is None
     wire = json.loads(p.encode_json(msg))
-    assert wire["type"] == "Telemetry" and wire["plc_faults"] == ["REAR_ARM"] and wire["tracks_enabled"]
+    assert wire["type"] == "Telemetry" and wire["plc_faults"] == ["REAR_ARM"]
+    assert (wire["tracks_enabled"], wire["heartbeat"]) == (False, True)
