@@ -48,12 +48,12 @@ async def host(emulator: Emulator, pty: bool, listen: str | None) -> None:
     if not isinstance(emulator, SelfHosted):
         await serve(emulator, pty=pty, listen=listen)
         return
-    where = await emulator.start(pty=pty or listen is None, listen=None if pty else listen)
-    print(f"listening on {where}", flush=True)
     try:
+        where = await emulator.start(pty=pty or listen is None, listen=None if pty else listen)
+        print(f"listening on {where}", flush=True)
         await asyncio.Event().wait()  # serve until interrupted
     finally:
-        await emulator.close()
+        await emulator.close()  # also after a failed start: the server may be half up
 
 
 def run(

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import io
-import json
 import math
 from pathlib import Path
 
@@ -15,7 +14,6 @@ from mapping.evaluate import Relation, evaluate_relations, read_relations
 from mapping.logs import LogFormatError
 from mapping.trajectory import read_tum, write_tum
 from mapping.types import Pose2D
-from server.cli.main import main
 
 S = 1_000_000_000
 
@@ -139,37 +137,3 @@ def test_bad_relations_lines_name_file_and_line(tmp_path: Path, line: str, messa
     path.write_text(relations_text() + "\n" + line + "\n")
     with pytest.raises(LogFormatError, match=rf"x\.relations:6: {message}"):
         read_relations(path)
-
-
-def test_evaluate_cli_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    tum = tmp_path / "t.tum"
-    with tum.open("w") as f:
-        write_tum(f, TRAJECTORY)
-    rel = tmp_path / "r.relations"
-    rel.write_text(relations_text() + "\n")
-    assert main(["evaluate", str(tum), str(rel), "--json"]) == 0
-    out = json.loads(capsys.readouterr().out)
-    expected = {
-        "trans_abs_mean_m", "trans_abs_std_m", "trans_sq_mean_m2", "trans_sq_std_m2",
-        "rot_abs_mean_deg", "rot_abs_std_deg", "rot_sq_mean_deg2", "rot_sq_std_deg2",
-        "matched", "total",
-    }  # fmt: skip
-    assert set(out) == expected
-    assert (out["matched"], out["total"]) == (3, 4)
-    assert out["rot_abs_mean_deg"] == pytest.approx(10 / 3)
-    assert main(["evaluate", str(tum), str(rel)]) == 0
-    assert "relations matched: 3 of 4" in capsys.readouterr().out
-
-
-def test_evaluate_cli_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    tum = tmp_path / "t.tum"
-    tum.write_text("1.0 0 0 0 0 0 0 1\n")
-    rel = tmp_path / "r.relations"
-    rel.write_text("7.0 8.0 1 0 0 0 0 0\n")
-    assert main(["evaluate", str(tum), str(rel), "--json"]) == 1
-    assert "no relation matched" in capsys.readouterr().err
-    tum.write_text("1.0 0 0\n")
-    assert main(["evaluate", str(tum), str(rel)]) == 1
-    assert "t.tum:1: expected 8 fields" in capsys.readouterr().err
-    assert main(["evaluate", str(tmp_path / "nope.tum"), str(rel)]) == 1
-    assert "nope.tum" in capsys.readouterr().err

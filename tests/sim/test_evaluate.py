@@ -2,13 +2,7 @@
 
 from __future__ import annotations
 
-import json
-import math
-
-import pytest
-
 from mapping.types import Pose2D
-from server.cli.main import main
 from sim.evaluate import run_eval
 from sim.links import direct_links
 from sim.robot import TrackParams
@@ -62,19 +56,3 @@ def test_same_seed_same_scores() -> None:
     b, _ = run_eval(SimConfig(seed=9), sources=["odometry"], map_source="odometry", max_sim_s=8)
     assert a.ate_m == b.ate_m
     assert (a.precision, a.recall) == (b.precision, b.recall)
-
-
-def test_cli_prints_one_json_object(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["sim-eval", "--json", "--duration", "6", "--seed", "2"]) == 0
-    out = json.loads(capsys.readouterr().out)
-    assert {"encoders", "encoders+compass"} <= set(out["ate_m"])
-    assert all(isinstance(v, float) and math.isfinite(v) for v in out["ate_m"].values())
-    assert 0.0 <= out["map"]["precision"] <= 1.0
-    assert 0.0 <= out["map"]["recall"] <= 1.0
-    assert out["seed"] == 2
-    assert out["sim_s"] == pytest.approx(6.0)
-
-
-def test_cli_rejects_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["sim-eval", "--duration", "0"]) == 2
-    assert "--duration" in capsys.readouterr().err

@@ -40,3 +40,43 @@ def test_serve_refuses_bad_config(tmp_path: Path, capsys: pytest.CaptureFixture[
     f.write_text("[server]\nport = 'x'\n")
     assert main(["serve", "--config", str(f)]) == 2
     assert "server.port" in capsys.readouterr().err
+
+
+def test_command_line_options_override_the_settings_file(tmp_path: Path) -> None:
+    from server.cli.main import build_parser
+    from server.cli.serve import _load
+
+    f = tmp_path / "amr.toml"
+    f.write_text('[server]\nhost = "0.0.0.0"\nport = 8443\n')
+    args = build_parser("serve").parse_args(
+        [
+            "serve",
+            "--config",
+            str(f),
+            "--port",
+            "9000",
+            "--pose",
+            "odometry",
+            "--state-dir",
+            str(tmp_path / "s"),
+        ]
+    )
+    settings = _load(args)
+    assert settings.server.host == "0.0.0.0"  # from the file
+    assert settings.server.port == 9000  # the flag wins
+    assert settings.server.pose_source == "odometry"
+    assert str(settings.state_dir) == state
+    defaults = _load(build_parser("serve").parse_args(["serve", "--sim"]))
+    assert defaults.server.port == 8000 and defaults.use_sim
+
+
+def test_passwd_keeps_the_role_of_an_existing_user(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setattr("sys.stdin", io.StringIO("first password\n"))
+    assert main(["passwd", "eve", "--role", "viewer", "--state-dir", str(tmp_path)]) == 0
+    monkeypatch.setattr("sys.stdin", io.StringIO("second password\n"))
+    assert main(["passwd", "eve", "--state-dir", str(tmp_path)]) == 0
+    assert "password set for eve (viewer)" in capsys.readouterr().out.splitlines()[-1]
+    user = UserStore(tmp_path / "users.json").authenticate("eve", "second password")
+    assert user is not None and user.role == "viewer"
