@@ -48,19 +48,9 @@ def test_command_line_options_override_the_settings_file(tmp_path: Path) -> None
 
     f = tmp_path / "amr.toml"
     f.write_text('[server]\nhost = "0.0.0.0"\nport = 8443\n')
-    args = build_parser("serve").parse_args(
-        [
-            "serve",
-            "--config",
-            str(f),
-            "--port",
-            "9000",
-            "--pose",
-            "odometry",
-            "--state-dir",
-            str(tmp_path / "s"),
-        ]
-    )
+    state = str(tmp_path / "s")
+    argv = ["serve", "--config", str(f), "--port", "9000", "--pose", "odometry", "--state-dir", state]
+    args = build_parser("serve").parse_args(argv)
     settings = _load(args)
     assert settings.server.host == "0.0.0.0"  # from the file
     assert settings.server.port == 9000  # the flag wins
