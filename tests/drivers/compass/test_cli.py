@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -15,7 +13,7 @@ from drivers.compass.emulator import CompassEmulator, FixedAttitude
 from drivers.compass.types import COMPASS_FORMATS, CompassFormat
 from drivers.io.emulator_host import PtyHost
 from server.cli.main import main
-from tests.util import MS, REPO_ROOT
+from tests.util import MS, emulator_process
 
 
 @pytest.mark.parametrize("fmt", COMPASS_FORMATS)
@@ -41,34 +39,11 @@ def test_cli_probe_of_absent_device_exits_nonzero(tmp_path: Path, capsys: pytest
 
 
 def test_cli_emulate_and_probe_json(capsys: pytest.CaptureFixture[str]) -> None:
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "server",
-            "emulate",
-            "compass",
-            "--pty",
-            "--format",
-            "xsens-mtdata",
-            "--yaw-deg",
-            "45",
-        ],
-        cwd=REPO_ROOT,
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        assert proc.stdout is not None
-        line = proc.stdout.readline()
-        assert line.startswith("listening on /dev/pts/")
-        path = line.split()[-1]
+    with emulator_process("compass", "--pty", "--format", "xsens-mtdata", "--yaw-deg", "45") as (path, _):
+        assert path.startswith("/dev/pts/")
         code = main(["probe", "compass", "--port", path, "--format", "xsens-mtdata", "--json"])
-        out = capsys.readouterr().out
-        assert code == 0
-        result = json.loads(out)
-        assert result["identity"]["device_id"] == "00500123"
-        assert result["yaw_rad"] == pytest.approx(math.radians(45.0), abs=1e-5)
-    finally:
-        proc.terminate()
-        proc.wait(timeout=10)
+    out = capsys.readouterr().out
+    assert code == 0
+    result = json.loads(out)
+    assert result["identity"]["device_id"] == "00500123"
+    assert result["yaw_rad"] == pytest.approx(math.radians(45.0), abs=1e-5)

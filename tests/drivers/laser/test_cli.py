@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import socket
-import subprocess
-import sys
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -14,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from server.cli.main import main
-from tests.util import FIXTURES, MS, REPO_ROOT
+from tests.util import FIXTURES, emulator_process
 
 PROBE_KEYS = {
     "vendor",
@@ -35,24 +33,8 @@ PROBE_KEYS = {
 
 @contextmanager
 def emulator(*args: str) -> Iterator[str]:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "server", "emulate", "laser", *args],
-        cwd=REPO_ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        assert proc.stdout is not None
-        line = proc.stdout.readline()  # blocks until the emulator is listening (or exits)
-        assert line.startswith("listening on "), (line, proc.stderr.read() if proc.stderr else "")
-        yield line.removeprefix("listening on ").strip()
-    finally:
-        proc.terminate()
-        proc.wait(timeout=10_000 * MS)
-        for stream in (proc.stdout, proc.stderr):
-            if stream is not None:
-                stream.close()
+    with emulator_process("laser", *args) as (where, _):
+        yield where
 
 
 def test_probe_json_against_the_pty_emulator(capsys: pytest.CaptureFixture[str]) -> None:

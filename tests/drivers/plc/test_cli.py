@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -15,7 +13,7 @@ from drivers.plc.cli import probe_once
 from drivers.plc.emulator import PlcEmulator
 from drivers.plc.registers import PlcRegisterMap
 from server.cli.main import main
-from tests.util import REPO_ROOT
+from tests.util import emulator_process
 
 
 async def test_probe_reads_without_writing() -> None:
@@ -47,30 +45,8 @@ def test_cli_probe_absent_and_bad_map(tmp_path: Path, capsys: pytest.CaptureFixt
 def test_cli_emulate_and_probe_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     rmap = tmp_path / "map.toml"
     rmap.write_text("[plc]\nir_count = 4\ngps = 'none'\n")
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "server",
-            "emulate",
-            "plc",
-            "--listen",
-            "tcp://127.0.0.1:0",
-            "--map",
-            str(rmap),
-        ],
-        cwd=REPO_ROOT,
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        assert proc.stdout is not None
-        line = proc.stdout.readline()
-        assert line.startswith("listening on socket://127.0.0.1:")
-        url = line.split()[-1]
+    with emulator_process("plc", "--listen", "tcp://127.0.0.1:0", "--map", str(rmap)) as (url, _):
+        assert url.startswith("socket://127.0.0.1:")
         assert main(["probe", "plc", "--port", url, "--map", str(rmap), "--json"]) == 0
-        result = json.loads(capsys.readouterr().out)
-        assert result["units"] == [1, 2, 3] and len(result["ir_counts"]) == 4 and result["gps"] is None
-    finally:
-        proc.terminate()
-        proc.wait(timeout=10)
+    result = json.loads(capsys.readouterr().out)
+    assert result["units"] == [1, 2, 3] and len(result["ir_counts"]) == 4 and result["gps"] is None

@@ -8,15 +8,13 @@ import argparse
 import importlib
 import re
 import signal
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
 from server.cli import devices
 from server.cli.main import main
-from tests.util import MS, REPO_ROOT
+from tests.util import MS, emulator_process
 
 
 def parser(detailed: bool) -> argparse.ArgumentParser:
@@ -55,26 +53,10 @@ def test_probe_requires_a_port() -> None:
 
 @pytest.mark.parametrize("device", devices.DEVICES)
 def test_every_emulator_announces_where_it_listens_and_stops_on_sigint(device: str) -> None:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "server", "emulate", device, "--listen", "tcp://127.0.0.1:0"],
-        cwd=REPO_ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        assert proc.stdout is not None
-        line = proc.stdout.readline()
-        assert re.fullmatch(r"listening on socket://127\.0\.0\.1:\d+\n", line), line
+    with emulator_process(device, "--listen", "tcp://127.0.0.1:0") as (where, proc):
+        assert re.fullmatch(r"socket://127\.0\.0\.1:\d+", where), where
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=10000 * MS) == 0  # Ctrl-C is a clean exit
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        for stream in (proc.stdout, proc.stderr):
-            if stream is not None:
-                stream.close()
+        assert proc.wait(timeout=10_000 * MS) == 0  # Ctrl-C is a clean exit
 
 
 def test_a_bad_register_map_stops_the_plc_emulator_with_exit_2(

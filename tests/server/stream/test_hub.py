@@ -9,13 +9,13 @@ from server.stream.hub import Hub
 from server.stream.mapstream import MapStream
 
 
-def _hub() -> tuple[Hub, OccupancyGrid]:
+def make_hub() -> tuple[Hub, OccupancyGrid]:
     grid = OccupancyGrid(GridConfig(width_cells=130, height_cells=70, resolution_m=0.1))
     return Hub(MapStream(lambda: grid)), grid
 
 
 def test_state_topics_keep_only_the_latest_events_queue_in_full() -> None:
-    hub, _ = _hub()
+    hub, _ = make_hub()
     ch = hub.connect("ada", "viewer")
     for i in range(50):
         hub.publish("Pose", f"pose {i}")
@@ -27,7 +27,7 @@ def test_state_topics_keep_only_the_latest_events_queue_in_full() -> None:
 
 
 def test_event_queue_is_bounded_and_reports_drops() -> None:
-    hub, _ = _hub()
+    hub, _ = make_hub()
     hub.max_events = 4
     ch = hub.connect("ada", "viewer")
     for i in range(10):
@@ -38,7 +38,7 @@ def test_event_queue_is_bounded_and_reports_drops() -> None:
 
 
 def test_too_many_clients_refused() -> None:
-    hub, _ = _hub()
+    hub, _ = make_hub()
     hub.max_clients = 2
     hub.connect("a", "viewer")
     hub.connect("b", "viewer")

@@ -4,19 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from mapping.grid import GridConfig, OccupancyGrid
 from server.stream import protocol_binary as pb
-from server.stream.hub import Hub
-from server.stream.mapstream import MapStream
-
-
-def _hub() -> tuple[Hub, OccupancyGrid]:
-    grid = OccupancyGrid(GridConfig(width_cells=130, height_cells=70, resolution_m=0.1))
-    return Hub(MapStream(lambda: grid)), grid
+from tests.server.stream.test_hub import make_hub
 
 
 def test_map_snapshot_then_merged_tiles_and_resume() -> None:
-    hub, grid = _hub()
+    hub, grid = make_hub()
     ch = hub.connect("ada", "viewer")
     ch.take_batch()
     ch.release_map()
