@@ -94,7 +94,7 @@ async def test_a_self_hosted_emulator_serves_on_tcp_and_closes_when_cancelled(
             telemetry = await driver.poll_once()
         finally:
             await driver.close()
-        assert telemetry.camera in (1, 2, 3)
+        assert len(telemetry.ir_counts) == rmap.ir_count  # every unit answered over the relay
     assert emulator._server is None  # closed by the runner on cancel
 
 
