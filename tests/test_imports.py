@@ -45,6 +45,7 @@ PLC_CALLERS = ("server/control/", "drivers/plc/")
 #: ``PlcDriver`` against the ``PlcEmulator`` they start themselves, never a real bus.
 PLC_CALL_EXCEPTIONS: dict[str, str] = {
     "server/bench/bus.py": "drives a PlcDriver against its own PlcEmulator to time polling",
+    "server/bench/sim_readers.py": "drives the EmbeddedSim's PLC emulator that the sim section starts",
 }
 
 #: Known violations owned by another change, allowed until it lands (then delete the entry).

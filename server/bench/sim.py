@@ -17,40 +17,10 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
-#: Run by a child process: the drivers that read the EmbeddedSim (argv: laser compass plc seconds).
-_DRIVERS_SCRIPT = """
-import asyncio, sys
-from drivers.compass.driver import CompassDriver
-from drivers.laser.driver import LaserDriver
-from drivers.plc.driver import PlcDriver
-from drivers.plc.registers import PlcRegisterMap
-
-class Ears:
-    scans = 0
-    def on_scan(self, s): self.scans += 1
-    def on_compass(self, m): pass
-    def on_telemetry(self, t): pass
-    def on_state(self, s): pass
-
-async def main(laser_url, compass_url, plc_url, seconds):
-    ears = Ears()
-    laser = LaserDriver(laser_url, ears, mode="MD", cluster=3)
-    compass = CompassDriver(compass_url, "hmr3000", ears)
-    plc = PlcDriver(plc_url, PlcRegisterMap(), ears)
-    for d in (laser, compass, plc):
-        await d.start()
-    plc.set_enabled(True)
-    plc.set_heartbeat(True)
-    await asyncio.sleep(0.5)
-    plc.set_tracks(0.2, 0.25)
-    await asyncio.sleep(seconds)
-    print(ears.scans, flush=True)
-    await plc.close(); await compass.close(); await laser.stop()
-
-asyncio.run(main(sys.argv[1], sys.argv[2], sys.argv[3], float(sys.argv[4])))
-"""
+_REPO = Path(__file__).resolve().parents[2]
 
 
 def _sim_eval(max_sim_s: float) -> dict[str, Any]:
@@ -77,14 +47,15 @@ async def _embedded_cpu(seconds: float) -> dict[str, Any]:
         env = dict(os.environ)
         child = await asyncio.create_subprocess_exec(
             sys.executable,
-            "-c",
-            _DRIVERS_SCRIPT,
+            "-m",
+            "server.bench.sim_readers",
             sim.laser_url,
             sim.compass_url,
             sim.plc_url,
             str(seconds),
             stdout=subprocess.PIPE,
             env=env,
+            cwd=_REPO,  # this tree's ``server`` package
         )
         try:
             await asyncio.sleep(1.5)  # let the drivers connect and the child finish importing
