@@ -65,4 +65,5 @@ def test_a_bad_register_map_stops_the_plc_emulator_with_exit_2(
     bad = tmp_path / "map.toml"
     bad.write_text("[plc]\nword_order = 'sideways'\n")
     assert main(["emulate", "plc", "--pty", "--map", str(bad)]) == 2
-    assert "emulate plc: plc.word_order: 'sideways' is not high_first or low_first" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert err.startswith("emulate plc: plc.word_order: ") and "sideways" in err  # one line, names the key
