@@ -17,47 +17,17 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
-#: Run by a child process: the drivers that read the EmbeddedSim (argv: laser compass plc seconds).
-_DRIVERS_SCRIPT = """
-import asyncio, sys
-from drivers.compass.driver import CompassDriver
-from drivers.laser.driver import LaserDriver
-from drivers.plc.driver import PlcDriver
-from drivers.plc.registers import PlcRegisterMap
-
-class Ears:
-    scans = 0
-    def on_scan(self, s): self.scans += 1
-    def on_compass(self, m): pass
-    def on_telemetry(self, t): pass
-    def on_state(self, s): pass
-
-async def main(laser_url, compass_url, plc_url, seconds):
-    ears = Ears()
-    laser = LaserDriver(laser_url, ears, mode="MD", cluster=3)
-    compass = CompassDriver(compass_url, "hmr3000", ears)
-    plc = PlcDriver(plc_url, PlcRegisterMap(), ears)
-    for d in (laser, compass, plc):
-        await d.start()
-    plc.set_enabled(True)
-    plc.set_heartbeat(True)
-    await asyncio.sleep(0.5)
-    plc.set_tracks(0.2, 0.25)
-    await asyncio.sleep(seconds)
-    print(ears.scans, flush=True)
-    await plc.close(); await compass.close(); await laser.stop()
-
-asyncio.run(main(sys.argv[1], sys.argv[2], sys.argv[3], float(sys.argv[4])))
-"""
+_REPO = Path(__file__).resolve().parents[2]
 
 
-def _sim_eval(quick: bool) -> dict[str, Any]:
+def _sim_eval(max_sim_s: float) -> dict[str, Any]:
     from sim.evaluate import run_eval
     from sim.simulation import SimConfig
 
-    result, _ = run_eval(SimConfig(seed=0), max_sim_s=60.0 if quick else 600.0)
+    result, _ = run_eval(SimConfig(seed=0), max_sim_s=max_sim_s)
     out: dict[str, Any] = {
         "sim_eval_sim_s": round(result.sim_s, 1),
         "sim_eval_speedup_x": round(result.speedup, 1),
@@ -77,14 +47,15 @@ async def _embedded_cpu(seconds: float) -> dict[str, Any]:
         env = dict(os.environ)
         child = await asyncio.create_subprocess_exec(
             sys.executable,
-            "-c",
-            _DRIVERS_SCRIPT,
+            "-m",
+            "server.bench.sim_readers",
             sim.laser_url,
             sim.compass_url,
             sim.plc_url,
             str(seconds),
             stdout=subprocess.PIPE,
             env=env,
+            cwd=_REPO,  # this tree's ``server`` package
         )
         try:
             await asyncio.sleep(1.5)  # let the drivers connect and the child finish importing
@@ -105,8 +76,22 @@ async def _embedded_cpu(seconds: float) -> dict[str, Any]:
     }
 
 
-def run(quick: bool) -> dict[str, Any]:
-    """The simulator's benchmark figures (see the module docstring)."""
-    results = _sim_eval(quick)
-    results.update(asyncio.run(_embedded_cpu(5.0 if quick else 30.0)))
-    return results
+def run(quick: bool, *, max_sim_s: float | None = None, seconds: float | None = None) -> dict[str, Any]:
+    """The simulator's benchmark figures (see the module docstring). ``max_sim_s`` (simulated
+    seconds of sim-eval) and ``seconds`` (the EmbeddedSim run, >= 2) override ``quick``'s."""
+    from server.bench.inputs import with_inputs
+
+    max_sim_s = max_sim_s or (60.0 if quick else 600.0)
+    seconds = seconds or (5.0 if quick else 30.0)
+    results = _sim_eval(max_sim_s)
+    results.update(asyncio.run(_embedded_cpu(seconds)))
+    return with_inputs(
+        "sim",
+        results,
+        {
+            "sim_eval_*": f"sim-eval: the scripted route in the default world, SimConfig(seed=0), "
+            f"at most {max_sim_s:g} simulated s",
+            "sim_embedded_*": f"EmbeddedSim (default world) at real time for {seconds:g} s, read by the "
+            "laser (MD), compass (hmr3000) and PLC (20 Hz) drivers in a child process",
+        },
+    )
