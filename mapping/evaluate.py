@@ -10,11 +10,17 @@ rotational ones in degrees, and how many relations matched a pose of the traject
 both stamps (within ``tolerance_ns``).
 
 The ``.relations`` format: ``t1 t2 x y z roll pitch yaw`` per line, ``#`` comments.
+
+:func:`evaluate_by_length` splits the relations by their length, the time between the two
+stamps (``"time"``, seconds) or the path the estimated trajectory drove between them
+(``"distance"``, metres): short relations measure the local matching, long ones (a
+revisit after a loop) how well the loops were closed.
 """
 
 from __future__ import annotations
 
 import bisect
+import itertools
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -100,34 +106,34 @@ class _PoseLookup:
         return self._poses[best]
 
 
+def _matched(
+    trajectory: list[tuple[int, Pose2D]], relations: list[Relation], tolerance_ns: int
+) -> list[tuple[Relation, Pose2D]]:
+    """The relations with a pose at both stamps, each with its error ``delta*^-1 delta``."""
+    lookup = _PoseLookup(trajectory)
+    out: list[tuple[Relation, Pose2D]] = []
+    for rel in relations:
+        a = lookup.find(rel.t1_ns, tolerance_ns)
+        b = lookup.find(rel.t2_ns, tolerance_ns)
+        if a is None or b is None:
+            continue
+        out.append((rel, b.relative_to(a).relative_to(rel.delta)))
+    return out
+
+
 def relation_errors(
     trajectory: list[tuple[int, Pose2D]],
     relations: list[Relation],
     tolerance_ns: int = DEFAULT_TOLERANCE_NS,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per matched relation: translational error (m) and rotational error (rad, absolute)."""
-    lookup = _PoseLookup(trajectory)
-    trans: list[float] = []
-    rot: list[float] = []
-    for rel in relations:
-        a = lookup.find(rel.t1_ns, tolerance_ns)
-        b = lookup.find(rel.t2_ns, tolerance_ns)
-        if a is None or b is None:
-            continue
-        estimate = b.relative_to(a)
-        error = estimate.relative_to(rel.delta)
-        trans.append(math.hypot(error.x_m, error.y_m))
-        rot.append(abs(wrap_angle(error.theta_rad)))
+    matched = _matched(trajectory, relations, tolerance_ns)
+    trans = [math.hypot(e.x_m, e.y_m) for _, e in matched]
+    rot = [abs(wrap_angle(e.theta_rad)) for _, e in matched]
     return np.asarray(trans, dtype=np.float64), np.asarray(rot, dtype=np.float64)
 
 
-def evaluate_relations(
-    trajectory: list[tuple[int, Pose2D]],
-    relations: list[Relation],
-    tolerance_ns: int = DEFAULT_TOLERANCE_NS,
-) -> RelationsMetrics:
-    """Compute the relations metric of ``trajectory`` against ``relations``."""
-    trans, rot_rad = relation_errors(trajectory, relations, tolerance_ns)
+def _metrics(trans: np.ndarray, rot_rad: np.ndarray, total: int) -> RelationsMetrics:
     rot = np.degrees(rot_rad)
 
     def stats(values: np.ndarray) -> tuple[float, float]:
@@ -139,4 +145,90 @@ def evaluate_relations(
     ts, tss = stats(trans**2)
     ra, ras = stats(rot)
     rs, rss = stats(rot**2)
-    return RelationsMetrics(ta, tas, ts, tss, ra, ras, rs, rss, int(trans.size), len(relations))
+    return RelationsMetrics(ta, tas, ts, tss, ra, ras, rs, rss, int(trans.size), total)
+
+
+def evaluate_relations(
+    trajectory: list[tuple[int, Pose2D]],
+    relations: list[Relation],
+    tolerance_ns: int = DEFAULT_TOLERANCE_NS,
+) -> RelationsMetrics:
+    """Compute the relations metric of ``trajectory`` against ``relations``."""
+    trans, rot_rad = relation_errors(trajectory, relations, tolerance_ns)
+    return _metrics(trans, rot_rad, len(relations))
+
+
+#: Default bin edges of :func:`evaluate_by_length`: seconds, or metres driven.
+DEFAULT_TIME_EDGES_S = (2.0, 10.0, 60.0)
+DEFAULT_DISTANCE_EDGES_M = (1.0, 5.0, 20.0)
+
+
+@dataclass(frozen=True, slots=True)
+class LengthBin:
+    """The metric over the relations whose length is in ``[low, high)`` (``high`` may be inf)."""
+
+    low: float
+    high: float
+    metrics: RelationsMetrics
+
+    def to_json_dict(self) -> dict[str, Any]:
+        return {
+            "low": self.low,
+            "high": None if math.isinf(self.high) else self.high,
+            **self.metrics.to_json_dict(),
+        }
+
+
+def _path_lengths_m(trajectory: list[tuple[int, Pose2D]]) -> tuple[list[int], np.ndarray]:
+    """Sorted stamps and the cumulative path length (m) at each."""
+    ordered = sorted(trajectory, key=lambda item: item[0])
+    xy = np.array([[p.x_m, p.y_m] for _, p in ordered], dtype=np.float64).reshape(-1, 2)
+    steps = np.hypot(*np.diff(xy, axis=0).T) if xy.shape[0] > 1 else np.zeros(0)
+    return [s for s, _ in ordered], np.concatenate([[0.0], np.cumsum(steps)])
+
+
+def evaluate_by_length(
+    trajectory: list[tuple[int, Pose2D]],
+    relations: list[Relation],
+    by: str = "time",
+    edges: tuple[float, ...] | None = None,
+    tolerance_ns: int = DEFAULT_TOLERANCE_NS,
+) -> list[LengthBin]:
+    """The relations metric per length bin.
+
+    ``by="time"`` bins by ``t2 - t1`` in seconds; ``by="distance"`` by the path length the
+    trajectory drove between the two stamps, in metres. ``edges`` are the inner bin edges
+    (ascending, positive); the bins are ``[0, e1), [e1, e2), ..., [e_n, inf)``. A bin's
+    ``total`` counts the matched relations in it (relations without poses have no length).
+
+    Raises:
+        ValueError: ``by`` is neither, or the edges are not ascending positive numbers.
+    """
+    if by not in ("time", "distance"):
+        raise ValueError(f"by must be 'time' or 'distance', got {by!r}")
+    if edges is None:
+        edges = DEFAULT_TIME_EDGES_S if by == "time" else DEFAULT_DISTANCE_EDGES_M
+    if not all(math.isfinite(e) and e > 0 for e in edges) or list(edges) != sorted(set(edges)):
+        raise ValueError(f"bin edges must be ascending positive numbers, got {list(edges)}")
+    matched = _matched(trajectory, relations, tolerance_ns)
+    if by == "time":
+        lengths = np.array([(r.t2_ns - r.t1_ns) * 1e-9 for r, _ in matched], dtype=np.float64)
+    else:
+        stamps, path = _path_lengths_m(trajectory)
+
+        def at(stamp_ns: int) -> float:
+            i = min(bisect.bisect_left(stamps, stamp_ns), len(stamps) - 1)
+            if i > 0 and abs(stamps[i - 1] - stamp_ns) < abs(stamps[i] - stamp_ns):
+                i -= 1
+            return float(path[i])
+
+        lengths = np.array([abs(at(r.t2_ns) - at(r.t1_ns)) for r, _ in matched], dtype=np.float64)
+    lengths = np.abs(lengths)
+    trans = np.array([math.hypot(e.x_m, e.y_m) for _, e in matched], dtype=np.float64)
+    rot = np.array([abs(wrap_angle(e.theta_rad)) for _, e in matched], dtype=np.float64)
+    bounds = [0.0, *edges, math.inf]
+    out: list[LengthBin] = []
+    for low, high in itertools.pairwise(bounds):
+        sel = (lengths >= low) & (lengths < high)
+        out.append(LengthBin(low, high, _metrics(trans[sel], rot[sel], int(sel.sum()))))
+    return out

@@ -158,10 +158,17 @@ def _beams(
     no_return_free: float,
     min_hit: float,
     cfg: PreprocessConfig,
+    no_fill: npt.NDArray[np.bool_] | None = None,
 ) -> Beams:
-    """Shared tail of both paths; ``dist`` is 0 where there is no reading (any length unit)."""
+    """Shared tail of both paths; ``dist`` is 0 where there is no reading (any length unit).
+
+    ``no_fill`` marks readings the fill rule must leave empty: a laser's maximum-range
+    reading is a no-return, and a no-return is never a hit.
+    """
     if cfg.noise_rules:
         dist = _noise_rules(dist)
+        if no_fill is not None:
+            dist[no_fill] = 0.0
     ranges = dist.copy()
     hit = dist > 0
     keep = hit.copy()
@@ -228,9 +235,11 @@ def preprocess_scan(scan: RangeScan, cfg: PreprocessConfig | None = None) -> Bea
 
     A beam has no reading when it is not ``valid``, not positive, or at or above
     ``max_range_m`` (SICK lasers report their maximum, e.g. 80 m, for no echo); those are the
-    "no echo" beams of the ``no_return`` policy. The noise rules apply as for the URG; the
-    out-of-range rule only with ``cfg.generic_d_th_m`` (free rays of
-    ``out_of_range_free_mm``).
+    "no echo" beams of the ``no_return`` policy. The noise rules apply as for the URG, except
+    that a beam without a reading is never filled in from its neighbours: on these lasers
+    it is a no-return (the readers mark maximum-range readings invalid), never a hit. The
+    out-of-range rule only with ``cfg.generic_d_th_m``
+    (free rays of ``out_of_range_free_mm``).
 
     Raises:
         ValueError: arrays of different lengths, more than ``MAX_BEAMS`` beams, or
@@ -267,4 +276,5 @@ def preprocess_scan(scan: RangeScan, cfg: PreprocessConfig | None = None) -> Bea
         free_mm,
         cfg.min_hit_mm,
         cfg,
+        no_fill=~good,
     )

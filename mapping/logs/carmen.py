@@ -10,7 +10,10 @@ TRUEPOS, ...) are skipped. Line formats (ranges in metres, angles in radians, ti
     ODOM x y theta tv rv accel ipc_timestamp ipc_hostname logger_timestamp
 
 FLASER carries no angles: its n beams span 180 deg from -90 deg (right) to +90 deg,
-spread evenly (the convention the Freiburg ``.sort.bag`` converter uses too). Every event
+spread evenly (the convention the Freiburg ``.sort.bag`` converter uses too). The start
+angle and the step are taken at float32 precision, as a ``sensor_msgs/LaserScan`` stores
+them, so a ``.clf`` and the bag converted from it give bit-identical beams (and the same
+trajectory): the difference is below 1e-7 rad, far under any laser's accuracy. Every event
 is stamped with the ``ipc_timestamp``, which the Freiburg relations files refer to. FLASER
 and ROBOTLASER1 also yield the robot's odometry pose they carry, just before the scan.
 """
@@ -79,10 +82,10 @@ def _flaser(tok: list[str], where: str, max_range_m: float) -> list[LogEvent]:
     ranges = _floats(tok[2 : 2 + n], where, "the ranges")
     _, _, _, ox, oy, oth = _floats(tok[2 + n : 2 + n + 6], where, "the poses")
     stamp = _stamp(tok[2 + n + 6], where)
-    step = math.pi / (n - 1) if n > 1 else 0.0
+    step = float(np.float32(math.pi / (n - 1))) if n > 1 else 0.0
     return [
         OdometryEvent(OdometryPoseSample(stamp, Pose2D(ox, oy, oth))),
-        _scan(ranges, -0.5 * math.pi, step, max_range_m, stamp),
+        _scan(ranges, float(np.float32(-0.5 * math.pi)), step, max_range_m, stamp),
     ]
 
 

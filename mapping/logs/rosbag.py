@@ -33,8 +33,32 @@ def yaw_from_quaternion(x: float, y: float, z: float, w: float) -> float:
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
+def shortest_decimal_f64(values: Any) -> np.ndarray:
+    """float32 values as float64 of the shortest decimal that rounds to each (up to 9 places).
+
+    A LaserScan stores ranges as float32. A log converted from text (CARMEN's ``1.39``) then
+    holds ``1.3899999856948853``; this gives back 1.39, so the bag and its source text read
+    to the same float64 numbers (and the same map). Values with no such decimal within 9
+    places keep their exact float32 value.
+    """
+    f32 = np.asarray(values, dtype=np.float32)
+    exact = f32.astype(np.float64)
+    out = exact.copy()
+    todo = np.isfinite(exact)
+    for places in range(10):
+        if not todo.any():
+            break
+        cand = np.round(exact, places)
+        with np.errstate(over="ignore", invalid="ignore"):
+            ok = todo & (cand.astype(np.float32) == f32)
+        out[ok] = cand[ok]
+        todo &= ~ok
+    return out
+
+
 def _scan_event(msg: Any, where: str) -> ScanEvent:
-    ranges = np.asarray(msg.ranges, dtype=np.float64)
+    raw = np.asarray(msg.ranges)
+    ranges = shortest_decimal_f64(raw) if raw.dtype == np.float32 else raw.astype(np.float64)
     n = len(ranges)
     if not 0 < n <= MAX_BEAMS:
         raise LogFormatError(f"{where}: LaserScan with {n} ranges")

@@ -29,6 +29,9 @@ class ScanMatchConfig:
         coarse_step_cells / coarse_theta_step_rad: the coarse pass strides.
         fine_theta_step_rad: the fine pass heading step.
         gn_iterations: Gauss-Newton refinement iterations.
+        second_prior_margin: when the odometry increment and the constant-velocity one
+            disagree by more than half the window, both are matched; the velocity one wins
+            if its mean field score is higher by more than this.
     Points:
         min_range_m / max_range_m: hits outside are not used for matching.
         min_points: fewer usable hits than this: no match, the prior is returned.
@@ -71,6 +74,7 @@ class ScanMatchConfig:
     coarse_theta_step_rad: float = math.radians(1.0)
     fine_theta_step_rad: float = math.radians(0.25)
     gn_iterations: int = 10
+    second_prior_margin: float = 0.0
     min_range_m: float = 0.1
     max_range_m: float = 30.0
     min_points: int = 20

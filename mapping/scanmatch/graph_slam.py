@@ -19,10 +19,10 @@ import numpy as np
 
 from mapping.scanmatch.config import ScanMatchConfig
 from mapping.scanmatch.field import LikelihoodField
-from mapping.scanmatch.matcher import ScanMatcher
+from mapping.scanmatch.matcher import MatchResult, ScanMatcher
 from mapping.scanmatch.motion import motion_covariance, rotate_covariance
 from mapping.scanmatch.posegraph import Edge, PoseGraph
-from mapping.types import BoolArray, FloatArray, Pose2D
+from mapping.types import BoolArray, FloatArray, Pose2D, wrap_angle
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,6 +46,14 @@ def voxel_filter(points: FloatArray, voxel_m: float) -> FloatArray:
     _, first = np.unique(keys[:, 0] * 1_000_003 + keys[:, 1], return_index=True)
     out: FloatArray = points[np.sort(first)]
     return out
+
+
+def _disagree(a: Pose2D, b: Pose2D, cfg: ScanMatchConfig) -> bool:
+    """True when two motion increments differ by more than half the local search window."""
+    return (
+        abs(wrap_angle(a.theta_rad - b.theta_rad)) > 0.5 * cfg.search_theta_rad
+        or math.hypot(a.x_m - b.x_m, a.y_m - b.y_m) > 0.5 * cfg.search_xy_m
+    )
 
 
 def subsample(points: FloatArray, max_points: int) -> FloatArray:
@@ -74,6 +82,10 @@ class GraphSlam:
         self._pose = Pose2D(0.0, 0.0, 0.0)
         self._cov: FloatArray = np.zeros((3, 3))
         self._last_odom: Pose2D | None = None
+        self._last_stamp_ns = 0
+        self._odom_frozen = False
+        # (interval ns, matched motion) of the last scan: the constant-velocity prior.
+        self._last_motion: tuple[int, Pose2D] | None = None
         self._since_kf_cov: FloatArray = np.zeros((3, 3))
         self._last_loop_try = -(10**9)
         self._last_try_closed = False
@@ -103,15 +115,25 @@ class GraphSlam:
         if self._last_odom is None:
             self._pose = odometry_pose
             self._last_odom = odometry_pose
+            self._last_stamp_ns = stamp_ns
             self._add_keyframe(stamp_ns, odometry_pose, points)
             return SlamStep(stamp_ns, odometry_pose, np.diag([1e-6, 1e-6, 1e-8]), False, True, False)
         delta = odometry_pose.relative_to(self._last_odom)
-        prior = self._pose.compose(delta)
-        prior_cov = rotate_covariance(motion_covariance(cfg, delta), self._pose.theta_rad)
-        usable = self._in_local_footprint(points, prior)
-        match_points = points[usable] if int(usable.sum()) >= cfg.min_points else points
-        result = self._local.match(match_points, prior, prior_cov)
+        result = self._match_from(points, delta)
+        frozen = math.hypot(delta.x_m, delta.y_m) < 1e-6 and abs(delta.theta_rad) < 1e-6
+        velocity = self._velocity_delta(stamp_ns)
+        if (frozen or self._odom_frozen) and velocity is not None and _disagree(delta, velocity, cfg):
+            # The odometry's increment disagrees with the motion the scans just showed:
+            # a stale odometry stream catching up in one jump (it froze while the robot
+            # turned, and the scans already tracked that turn), or a wheel slip. Match
+            # again from the constant-velocity prior and keep the better fit.
+            other = self._match_from(points, velocity)
+            if other.matched and other.mean_score > result.mean_score + cfg.second_prior_margin:
+                result = other
         self._last_odom = odometry_pose
+        self._odom_frozen = frozen
+        self._last_motion = (stamp_ns - self._last_stamp_ns, result.pose.relative_to(self._pose))
+        self._last_stamp_ns = stamp_ns
         self._pose = result.pose
         self._cov = result.covariance
         last_kf = len(self.graph) - 1
@@ -130,6 +152,25 @@ class GraphSlam:
         else:
             self._scans.append((stamp_ns, last_kf, rel))
         return SlamStep(stamp_ns, self._pose, self._cov, result.matched, is_kf, closed)
+
+    def _match_from(self, points: FloatArray, delta: Pose2D) -> MatchResult:
+        """Match ``points`` against the local map from the prior ``pose * delta``."""
+        prior = self._pose.compose(delta)
+        prior_cov = rotate_covariance(motion_covariance(self.config, delta), self._pose.theta_rad)
+        usable = self._in_local_footprint(points, prior)
+        match_points = points[usable] if int(usable.sum()) >= self.config.min_points else points
+        return self._local.match(match_points, prior, prior_cov)
+
+    def _velocity_delta(self, stamp_ns: int) -> Pose2D | None:
+        """The last matched motion, scaled to this scan's interval (None before two scans)."""
+        if self._last_motion is None:
+            return None
+        dt_last, motion = self._last_motion
+        dt = stamp_ns - self._last_stamp_ns
+        if dt_last <= 0 or dt <= 0:
+            return None
+        k = min(dt / dt_last, 2.0)
+        return Pose2D(motion.x_m * k, motion.y_m * k, motion.theta_rad * k)
 
     def _in_local_footprint(self, points: FloatArray, prior: Pose2D) -> BoolArray:
         """Which points, placed at the prior, fall where the local map's keyframes could see.

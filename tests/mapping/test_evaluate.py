@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mapping.evaluate import Relation, evaluate_relations, read_relations
+from mapping.evaluate import Relation, evaluate_by_length, evaluate_relations, read_relations
 from mapping.logs import LogFormatError
 from mapping.trajectory import read_tum, write_tum
 from mapping.types import Pose2D
@@ -137,3 +137,35 @@ def test_bad_relations_lines_name_file_and_line(tmp_path: Path, line: str, messa
     path.write_text(relations_text() + "\n" + line + "\n")
     with pytest.raises(LogFormatError, match=rf"x\.relations:6: {message}"):
         read_relations(path)
+
+
+def _with_long_relation(tmp_path: Path) -> Path:
+    # Adds 1 -> 4 (3 s, 3 m driven): the estimate is (1, 2, 90 deg), the reference turned
+    # 0.2 rad further, so its error is 0.2 rad and no translation.
+    rel = tmp_path / "r.relations"
+    rel.write_text(relations_text() + f"\n1.000000 4.000000 1.0 2.0 0.0 0.0 0.0 {math.pi / 2 + 0.2!r}\n")
+    return rel
+
+
+def test_by_length_splits_short_from_long_relations_by_time_and_by_distance(tmp_path: Path) -> None:
+    relations = read_relations(_with_long_relation(tmp_path))
+    for by, edge in (("time", 2.0), ("distance", 1.5)):
+        short, long = evaluate_by_length(TRAJECTORY, relations, by, (edge,))
+        assert (short.low, short.high, long.low, long.high) == (0.0, edge, edge, math.inf)
+        assert (short.metrics.matched, long.metrics.matched) == (3, 1)
+        assert short.metrics.trans_abs_mean_m == pytest.approx(0.1 / 3)
+        assert short.metrics.rot_abs_mean_deg == pytest.approx(10 / 3)
+        assert long.metrics.trans_abs_mean_m == pytest.approx(0.0, abs=1e-12)
+        assert long.metrics.rot_abs_mean_deg == pytest.approx(math.degrees(0.2))
+    # An empty bin reports nothing matched rather than failing.
+    bins = evaluate_by_length(TRAJECTORY, relations, "time", (0.5, 2.0, 100.0))
+    assert [b.metrics.matched for b in bins] == [0, 3, 1, 0]
+    assert math.isnan(bins[0].metrics.trans_abs_mean_m)
+
+
+@pytest.mark.parametrize("edges", [(2.0, 1.0), (0.0, 1.0), (1.0, 1.0), (math.inf,)])
+def test_by_length_rejects_bad_edges(edges: tuple[float, ...]) -> None:
+    with pytest.raises(ValueError, match="ascending positive"):
+        evaluate_by_length(TRAJECTORY, [], "time", edges)
+    with pytest.raises(ValueError, match="time' or 'distance"):
+        evaluate_by_length(TRAJECTORY, [], "steps")

@@ -177,7 +177,7 @@ def test_malformed_carmen_lines_name_file_and_line(tmp_path: Path, line: str, me
 # --- ROS bags ------------------------------------------------------------------------
 
 
-def write_bag(path: Path) -> None:
+def write_bag(path: Path, ranges: tuple[float, ...] = (1.0, 81.8, 2.5)) -> None:
     from rosbags.rosbag1 import Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -216,12 +216,12 @@ def write_bag(path: Path) -> None:
                 header=t["std_msgs/msg/Header"](seq=i, stamp=scan_stamp, frame_id="laser"),
                 angle_min=-math.pi / 2,
                 angle_max=math.pi / 2,
-                angle_increment=math.pi / 2,
+                angle_increment=math.pi / (len(ranges) - 1),
                 time_increment=0.0,
                 scan_time=0.0,
                 range_min=0.1,
                 range_max=80.0,
-                ranges=np.array([1.0, 81.8, 2.5], dtype=np.float32),
+                ranges=np.array(ranges, dtype=np.float32),
                 intensities=np.array([], dtype=np.float32),
             )
             writer.write(scan_conn, sec * 10**9 + nsec + 1000, ts.serialize_ros1(scan, scan.__msgtype__))

@@ -195,9 +195,12 @@ def test_generic_scan_in_metres_with_max_range_as_no_echo() -> None:
     # The out-of-range rule only with an explicit generic threshold.
     far = preprocess_scan(scan, PreprocessConfig(noise_rules=False, generic_d_th_m=10.0))
     assert far.ranges_m.tolist() == [1.0, 5.6, 2.0, 2.5] and far.hit.tolist() == [True, False, True, True]
-    # Noise rules apply as for the URG: the max-range beam between two readings is filled.
+    # The noise rules apply as for the URG, but a max-range beam between two readings is a
+    # no-return and stays one (the URG's fill rule is for dropouts, not for open space).
     noisy = preprocess_scan(sick([1.0, 80.0, 3.0, 3.0]))
-    assert noisy.ranges_m.tolist() == [1.0, 2.0, 3.0, 3.0]
+    assert noisy.ranges_m.tolist() == [1.0, 3.0, 3.0]
+    lone = preprocess_scan(sick([1.0, 80.0, 3.0, 80.0, 2.0, 2.0]))
+    assert lone.ranges_m.tolist() == [1.0, 2.0, 2.0]  # the lone 3.0 is still dropped
 
 
 def test_bad_generic_scan_is_rejected() -> None:

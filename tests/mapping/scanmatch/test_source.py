@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,10 +12,15 @@ import pytest
 from mapping.config import ConfigError, robot_config_from_dict
 from mapping.frames import LaserMount, sensor_pose
 from mapping.grid import OccupancyGrid
+from mapping.logs import ScanEvent, open_log
 from mapping.pose import make_pose_source
-from mapping.scanmatch import ScanMatchSource, make_scanmatch_source
+from mapping.preprocess import preprocess_urg
+from mapping.replay import preprocess_event
+from mapping.scanmatch import ScanMatchSource, make_scanmatch_source, scanmatch_config_from_dict
+from mapping.scanmatch.source import beams_to_robot_points
 from mapping.types import Beams, OdometryPoseSample, Pose2D
 from tests.mapping.scanmatch.world import cast, room_world
+from tests.mapping.test_logs import write_bag
 
 MOUNT = LaserMount(x_m=0.3, y_m=0.0, yaw_rad=0.0)
 ANGLES = np.linspace(-2.09, 2.09, 682)  # a URG-04LX-like 240 degree fan
@@ -172,3 +178,48 @@ def test_corridor_drive_does_not_crawl_behind_exact_odometry() -> None:
     # footprint filter leaves them out, so the estimate keeps up with the odometry.
     assert _corridor_run(footprint_filter=True) < 0.1
     assert _corridor_run(footprint_filter=False) > 0.3
+
+
+# --- no-returns are never hits, whichever way the scan came in ---------------------------
+
+FREIBURG = robot_config_from_dict({}, preset="freiburg")
+
+
+def _matcher_ranges(beams: Beams) -> list[float]:
+    """The ranges of the points the scan matcher gets from ``beams`` (laser at the centre)."""
+    sm = scanmatch_config_from_dict(None)
+    points = beams_to_robot_points(beams, FREIBURG.laser_mount, sm)
+    return sorted(round(float(r), 3) for r in np.hypot(points[:, 0], points[:, 1]))
+
+
+def test_a_bag_reading_at_or_above_range_max_is_no_hit(tmp_path: Path) -> None:
+    bag = tmp_path / "max.bag"
+    # range_max is 80.0: 80.0 itself and the SICK's 81.91 are no-returns.
+    write_bag(bag, ranges=(1.0, 1.0, 80.0, 2.5, 2.5, 81.91, 29.0, 29.0))
+    scans = [e for e in open_log(bag).events() if isinstance(e, ScanEvent)]
+    assert len(scans) == 4
+    for event in scans:
+        ranges = _matcher_ranges(preprocess_event(event, FREIBURG.preprocess))
+        assert ranges == [1.0, 1.0, 2.5, 2.5, 29.0, 29.0]
+
+
+def test_a_carmen_maximum_range_reading_is_no_hit(tmp_path: Path) -> None:
+    clf = tmp_path / "max.clf"
+    # A lone 81.91 between two hits stays a no-return: the noise rule that fills a lone
+    # gap (a URG dropout) must not turn a maximum-range reading into a wall.
+    ranges = "1.0 1.0 80.0 81.91 2.5 2.5 81.91 3.0 3.0"
+    clf.write_text(f"FLASER 9 {ranges} 0.0 0.0 0.0 0.0 0.0 0.0 100.5 host 100.5\n")
+    scans = [e for e in open_log(clf).events() if isinstance(e, ScanEvent)]
+    assert len(scans) == 1
+    assert _matcher_ranges(preprocess_event(scans[0], FREIBURG.preprocess)) == [1.0, 1.0, 2.5, 2.5, 3.0, 3.0]
+
+
+def test_a_live_urg_no_echo_error_code_or_overrange_is_no_hit() -> None:
+    cfg = robot_config_from_dict({})
+    # 0 = no echo, 7 = an error code, 4800 mm beyond d_th (4 m) becomes a free ray.
+    raw = [1000, 1010, 0, 0, 7, 7, 1500, 1510, 4800, 4800, 2000, 2010]
+    beams = preprocess_urg(raw, 44, 1, 1, cfg.preprocess)
+    sm = scanmatch_config_from_dict(None)
+    points = beams_to_robot_points(beams, LaserMount(0.0, 0.0, 0.0), sm)
+    ranges = sorted(round(float(r), 3) for r in np.hypot(points[:, 0], points[:, 1]))
+    assert ranges == [1.0, 1.01, 1.5, 1.51, 2.0, 2.01]
