@@ -53,7 +53,7 @@ class RobotConfig:
     laser_mount: LaserMount = field(default_factory=LaserMount)
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
     grid: GridConfig = field(default_factory=GridConfig)
-    pose_source: PoseSourceName = "fused"
+    pose_source: PoseSourceName = "scanmatch"
     scanmatch: dict[str, Any] = field(default_factory=dict)
 
 

@@ -51,7 +51,7 @@ def robot_config(settings: Settings) -> RobotConfig:
         from sim.evaluate import robot_config_for
         from sim.simulation import SimConfig
 
-        cfg = robot_config_for(SimConfig(seed=settings.sim.seed), settings.server.pose_source or "fused")
+        cfg = robot_config_for(SimConfig(seed=settings.sim.seed), settings.server.pose_source or "scanmatch")
     else:
         cfg = robot_config_from_dict(settings.robot)
     if settings.server.pose_source is not None:

@@ -125,7 +125,7 @@ def run_eval(
     config: SimConfig,
     *,
     sources: list[str] | None = None,
-    map_source: str = "fused",
+    map_source: str = "scanmatch",
     max_sim_s: float = 600.0,
     route: tuple[tuple[float, float], ...] = CORRIDOR_OFFICE_ROUTE,
     links: Callable[[Simulation], SensorLinks] | None = None,

@@ -47,6 +47,11 @@ class ScanMatchConfig:
     Keyframes and local map:
         keyframe_distance_m / keyframe_angle_rad: motion that makes a scan a keyframe.
         local_keyframes: the local map holds the last N to 2N keyframes.
+        keyframe_merge: once a loop closure ties the estimate to the old map, a scan that
+            would become a keyframe where an old keyframe already stands (within
+            ``keyframe_merge_fraction`` of the keyframe spacing, in position and heading)
+            is tracked relative to that old keyframe instead: the keyframe store and the
+            graph are bounded by the area covered, not by the time spent in it.
         edge_min_sigma_m / edge_min_sigma_rad: floor of a keyframe-to-keyframe edge.
     Loop closure:
         loop_closure: search for closures at all.
@@ -91,6 +96,8 @@ class ScanMatchConfig:
     keyframe_distance_m: float = 0.3
     keyframe_angle_rad: float = math.radians(10.0)
     local_keyframes: int = 30
+    keyframe_merge: bool = True
+    keyframe_merge_fraction: float = 0.5
     edge_min_sigma_m: float = 0.01
     edge_min_sigma_rad: float = math.radians(0.25)
     loop_closure: bool = True

@@ -90,6 +90,13 @@ class GraphSlam:
         self._last_loop_try = -(10**9)
         self._last_try_closed = False
         self._local_first = 0
+        # Keyframes in the local map (indices), and the keyframe the tracking is relative
+        # to: the last one added, or an old one when revisiting a known area.
+        self._local_ids: list[int] = []
+        self._anchor = 0
+        self._revisiting = False
+        self._last_close_kf = -(10**9)
+        self.keyframes_merged = 0
         self.loops_closed = 0
         self.loops_tried = 0
 
@@ -136,7 +143,7 @@ class GraphSlam:
         self._last_stamp_ns = stamp_ns
         self._pose = result.pose
         self._cov = result.covariance
-        last_kf = len(self.graph) - 1
+        last_kf = self._anchor
         kf_pose = self.graph.pose(last_kf)
         rel = result.pose.relative_to(kf_pose)
         # The local map is anchored on the keyframes, so the match covariance is already
@@ -147,7 +154,18 @@ class GraphSlam:
             or abs(rel.theta_rad) >= cfg.keyframe_angle_rad
         ) and points.shape[0] >= cfg.min_points
         closed = False
-        if is_kf:
+        old = self._redundant_keyframe(result.pose) if is_kf else None
+        if old is not None:
+            # A known place: track relative to the old keyframe instead of adding one, so
+            # the keyframe store stays flat while the robot stays in mapped space.
+            self._anchor = old
+            self._revisiting = True
+            self.keyframes_merged += 1
+            self._scans.append((stamp_ns, old, result.pose.relative_to(self.graph.pose(old))))
+            self._since_kf_cov = np.zeros((3, 3))
+            self._rebuild_local()
+            is_kf = False
+        elif is_kf:
             closed = self._add_keyframe(stamp_ns, result.pose, points)
         else:
             self._scans.append((stamp_ns, last_kf, rel))
@@ -169,7 +187,9 @@ class GraphSlam:
         dt = stamp_ns - self._last_stamp_ns
         if dt_last <= 0 or dt <= 0:
             return None
-        k = min(dt / dt_last, 2.0)
+        # Quarter steps of the interval ratio: a log's stamp jitter (ns rounding of the
+        # same clock in two formats) must not change the prior.
+        k = min(max(round(4.0 * dt / dt_last) / 4.0, 0.25), 2.0)
         return Pose2D(motion.x_m * k, motion.y_m * k, motion.theta_rad * k)
 
     def _in_local_footprint(self, points: FloatArray, prior: Pose2D) -> BoolArray:
@@ -184,9 +204,9 @@ class GraphSlam:
         cfg = self.config
         if not cfg.footprint_filter or points.shape[0] == 0:
             return np.ones(points.shape[0], dtype=bool)
-        k = len(self.graph) - 1
-        kfs = self.graph.poses_array()[self._local_first : k + 1]
-        radius = np.asarray(self._kf_radius[self._local_first : k + 1]) - cfg.footprint_margin_m
+        ids = np.asarray(self._local_ids, dtype=np.int64)
+        kfs = self.graph.poses_array()[ids]
+        radius = np.asarray(self._kf_radius, dtype=np.float64)[ids] - cfg.footprint_margin_m
         c, s = math.cos(prior.theta_rad), math.sin(prior.theta_rad)
         wx = prior.x_m + c * points[:, 0] - s * points[:, 1]
         wy = prior.y_m + s * points[:, 0] + c * points[:, 1]
@@ -201,45 +221,80 @@ class GraphSlam:
         k = self.graph.add_node(pose)
         self._kf_points.append(np.ascontiguousarray(points, dtype=np.float64))
         self._kf_radius.append(float(np.hypot(points[:, 0], points[:, 1]).max()) if points.size else 0.0)
+        prev_id = self._anchor
         if k == 0:
             self._kf_path_m.append(0.0)
         else:
-            step = pose.relative_to(self.graph.pose(k - 1))
+            step = pose.relative_to(self.graph.pose(prev_id))
             self._kf_path_m.append(self._kf_path_m[-1] + math.hypot(step.x_m, step.y_m))
         self._scans.append((stamp_ns, k, Pose2D(0.0, 0.0, 0.0)))
         if k > 0:
-            prev = self.graph.pose(k - 1)
+            prev = self.graph.pose(prev_id)
             cov = self._since_kf_cov + np.diag(
                 [cfg.edge_min_sigma_m**2, cfg.edge_min_sigma_m**2, cfg.edge_min_sigma_rad**2]
             )
             info = np.asarray(np.linalg.inv(cov), dtype=np.float64)
-            self.graph.add_edge(Edge(k - 1, k, pose.relative_to(prev), info))
+            self.graph.add_edge(Edge(prev_id, k, pose.relative_to(prev), info))
+        self._anchor = k
+        self._revisiting = False
         self._since_kf_cov = np.zeros((3, 3))
         closed = False
         wait = cfg.loop_after_close_keyframes if self._last_try_closed else cfg.loop_every_keyframes
         if cfg.loop_closure and k - self._last_loop_try >= wait:
             closed = self._try_loop(k)
-        if closed or k - self._local_first >= 2 * cfg.local_keyframes:
+        if closed or len(self._local_ids) >= 2 * cfg.local_keyframes:
             self._rebuild_local()
         else:
             # Cheap path: add the new keyframe; the window is trimmed at the next rebuild
             # (a max-field cannot forget points), so it holds between N and 2N keyframes.
             self._local.insert(pose, self._kf_points[k])
+            self._local_ids.append(k)
         return closed
 
+    def _redundant_keyframe(self, pose: Pose2D) -> int | None:
+        """An old keyframe that already covers ``pose`` (closer than
+        ``keyframe_merge_fraction`` of the keyframe spacing in position and heading), when
+        the estimate is tied to the old map: a loop closure was accepted in the last few
+        keyframes, or the tracking already runs on old keyframes. None otherwise (and with
+        ``keyframe_merge`` off)."""
+        cfg = self.config
+        n = len(self.graph)
+        recent = n - 1 - self._last_close_kf <= cfg.loop_after_close_keyframes
+        if not cfg.keyframe_merge or not (self._revisiting or recent):
+            return None
+        poses = self.graph.poses_array()[: max(0, n - cfg.local_keyframes)]
+        if poses.shape[0] == 0:
+            return None
+        dist = np.hypot(poses[:, 0] - pose.x_m, poses[:, 1] - pose.y_m)
+        turn = np.abs((poses[:, 2] - pose.theta_rad + math.pi) % (2.0 * math.pi) - math.pi)
+        near = (dist < cfg.keyframe_merge_fraction * cfg.keyframe_distance_m) & (
+            turn < cfg.keyframe_merge_fraction * cfg.keyframe_angle_rad
+        )
+        if not near.any():
+            return None
+        return int(np.flatnonzero(near)[np.argmin(dist[near])])
+
     def _rebuild_local(self) -> None:
-        """Local map = the last ``local_keyframes`` keyframes at their graph poses."""
+        """Local map = the last ``local_keyframes`` keyframes at their graph poses; when
+        revisiting (tracking on an old keyframe), the ``local_keyframes`` nearest to it."""
         cfg = self.config
         k = len(self.graph) - 1
-        self._local_first = max(0, k - cfg.local_keyframes + 1)
-        centre = self.graph.pose(k)
+        centre = self.graph.pose(self._anchor)
+        if self._revisiting:
+            poses = self.graph.poses_array()
+            dist = np.hypot(poses[:, 0] - centre.x_m, poses[:, 1] - centre.y_m)
+            ids = sorted(int(i) for i in np.argsort(dist, kind="stable")[: cfg.local_keyframes])
+        else:
+            self._local_first = max(0, k - cfg.local_keyframes + 1)
+            ids = list(range(self._local_first, k + 1))
         local = ScanMatcher(cfg)
         local.field = LikelihoodField(
             cfg.resolution_m, cfg.sigma_m, size_m=2.0 * cfg.max_range_m, centre=(centre.x_m, centre.y_m)
         )
-        for i in range(self._local_first, k + 1):
+        for i in ids:
             local.insert(self.graph.pose(i), self._kf_points[i])
         self._local = local
+        self._local_ids = ids
 
     # -- loop closure -------------------------------------------------------------------
 
@@ -295,6 +350,7 @@ class GraphSlam:
         self.graph.add_edge(Edge(cand, k, z, info, robust=True))
         self.graph.optimize(iterations=cfg.graph_iterations)
         self.loops_closed += 1
+        self._last_close_kf = k
         self._path_at_close_m = self._kf_path_m[k]
         self._last_try_closed = True
         self._pose = self.graph.pose(k)

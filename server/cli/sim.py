@@ -55,7 +55,12 @@ def register(sub: argparse._SubParsersAction[Any]) -> None:
         "simulator's ground truth, and occupied-cell precision/recall against the world's walls.",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--pose", choices=POSE_CHOICES, default="fused", help="pose source of the scored map")
+    p.add_argument(
+        "--pose",
+        choices=POSE_CHOICES,
+        default="scanmatch",
+        help="pose source of the scored map (default scanmatch; fused is the paper's method)",
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed of the run (default 0)")
     p.add_argument("--duration", type=float, default=600.0, help="cap on simulated seconds (default 600)")
     p.set_defaults(func=_sim_eval)

@@ -24,12 +24,14 @@ from tests.util import REPO_ROOT
 EXAMPLE = REPO_ROOT / "docs" / "robot.example.toml"
 
 
-def test_defaults_are_the_papers() -> None:
+def test_defaults_are_the_papers_but_the_pose_is_scan_matched() -> None:
     cfg = robot_config_from_dict({})
     assert (cfg.grid.width_cells, cfg.grid.height_cells, cfg.grid.resolution_m) == (480, 360, 0.2)
     assert cfg.grid.p_init == 0.5
     assert (cfg.laser_mount.x_m, cfg.laser_mount.y_m, cfg.laser_mount.yaw_rad) == (0.3, 0.0, 0.0)
-    assert cfg.pose_source == "fused"
+    # Drift-free by default; the paper's "fused" stays selectable.
+    assert cfg.pose_source == "scanmatch"
+    assert robot_config_from_dict({"pose_source": "fused"}).pose_source == "fused"
     assert cfg == RobotConfig()
 
 

@@ -13,7 +13,9 @@ PERFECT = TrackParams(turn_slip=0.0, slip_walk_std=0.0, speed_noise_std_mps=0.0)
 
 
 def test_short_route_scores_are_sane() -> None:
-    result, mappers = run_eval(SimConfig(seed=3), sources=["odometry", "fused"], max_sim_s=20.0)
+    result, mappers = run_eval(
+        SimConfig(seed=3), sources=["odometry", "fused"], map_source="fused", max_sim_s=20.0
+    )
     assert result.scans == 200
     assert not result.route_done
     assert 4.0 < result.distance_m < 6.5  # 0.3 m/s minus the start-up turn
@@ -47,7 +49,9 @@ def test_map_scores_drop_when_the_map_is_misplaced() -> None:
 
 
 def test_compass_fusion_beats_encoders_on_a_slipping_route() -> None:
-    result, _ = run_eval(SimConfig(seed=0), sources=["odometry", "fused"], max_sim_s=90, links=direct_links)
+    result, _ = run_eval(
+        SimConfig(seed=0), sources=["odometry", "fused"], map_source="fused", max_sim_s=90, links=direct_links
+    )
     assert result.ate_m["encoders+compass"] < result.ate_m["encoders"]
 
 

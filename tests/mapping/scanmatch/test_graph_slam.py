@@ -1,16 +1,19 @@
-"""GraphSlam on hostile input: random clutter and jumping odometry never break it."""
+"""GraphSlam on hostile input (random clutter, jumping odometry), and its memory in long runs."""
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mapping.scanmatch.config import ScanMatchConfig
 from mapping.scanmatch.graph_slam import GraphSlam, subsample, voxel_filter
-from mapping.types import Pose2D
+from mapping.types import FloatArray, Pose2D
+from tests.mapping.scanmatch.world import room_world, scan_points
 
 
 @settings(max_examples=10, deadline=None)
@@ -37,3 +40,121 @@ def test_voxel_filter_keeps_one_point_per_cell_in_scan_order() -> None:
     np.testing.assert_array_equal(voxel_filter(pts, 0.0), pts)
     assert subsample(np.zeros((10, 2)), 4).shape == (4, 2)
     assert subsample(np.zeros((3, 2)), 4).shape == (3, 2)
+
+
+def _lap() -> list[Pose2D]:
+    """One loop around the inner wall of ``room_world``, 0.1 m per scan."""
+    waypoints = [(1.5, 1.0), (8.5, 1.0), (8.5, 5.0), (4.0, 7.0), (1.0, 4.0), (1.5, 1.0)]
+    poses: list[Pose2D] = []
+    for (x0, y0), (x1, y1) in itertools.pairwise(waypoints):
+        heading = math.atan2(y1 - y0, x1 - x0)
+        n = max(1, round(math.hypot(x1 - x0, y1 - y0) / 0.1))
+        poses += [Pose2D(x0 + k / n * (x1 - x0), y0 + k / n * (y1 - y0), heading) for k in range(n)]
+    return poses
+
+
+def test_keyframe_store_stays_flat_while_the_robot_circles_a_known_room() -> None:
+    lap = _lap()
+    world = room_world()
+    rng = np.random.default_rng(1)
+    slam = GraphSlam(ScanMatchConfig())
+    odo, prev = lap[0], lap[0]
+    keyframes_after_lap: list[int] = []
+    errors: list[float] = []
+    for n in range(4):
+        for i, truth in enumerate(lap):
+            rel = truth.relative_to(prev)
+            prev = truth
+            # Odometry 3 % long and 5 % over-turning: it drifts, the closures pull it back.
+            odo = odo.compose(Pose2D(1.03 * rel.x_m, 1.03 * rel.y_m, 1.05 * rel.theta_rad))
+            step = slam.step(
+                (n * len(lap) + i) * 100_000_000, odo, scan_points(world, truth, noise_m=0.01, rng=rng)
+            )
+            errors.append(math.hypot(step.pose.x_m - truth.x_m, step.pose.y_m - truth.y_m))
+        keyframes_after_lap.append(len(slam.graph))
+    first_lap = keyframes_after_lap[0]
+    assert first_lap > 50
+    # Growth over the last two laps: without merging each lap adds about one lap's worth
+    # (about 70 keyframes, measured); with it, a handful where the path differs a little.
+    assert keyframes_after_lap[3] - keyframes_after_lap[1] <= 0.1 * first_lap
+    assert len(slam.graph.edges) <= 1.2 * len(slam.graph)
+    assert slam.keyframes_merged > 2 * first_lap
+    assert slam.loops_closed >= 1
+    # The estimate stays good while tracking on the old keyframes.
+    assert max(errors[-len(lap) :]) < 0.08
+    truth_all = [t for _ in range(4) for t in lap]
+    optimised = [p for _, p in slam.optimized_trajectory()]
+    assert len(optimised) == len(truth_all)
+    assert (
+        max(math.hypot(p.x_m - t.x_m, p.y_m - t.y_m) for p, t in zip(optimised, truth_all, strict=True))
+        < 0.08
+    )
+
+
+def test_without_merging_the_store_grows_with_every_lap() -> None:
+    # The control: the same drive with keyframe_merge off adds about a lap's worth each lap,
+    # so the bound above would fail without the merging.
+    lap = _lap()[::2]
+    world = room_world()
+    slam = GraphSlam(ScanMatchConfig(keyframe_merge=False))
+    counts = []
+    for n in range(3):
+        for i, truth in enumerate(lap):
+            slam.step((n * len(lap) + i) * 100_000_000, truth, scan_points(world, truth))
+        counts.append(len(slam.graph))
+    assert counts[2] - counts[1] > 0.5 * counts[0]
+
+
+# --- repeated rooms: a wrong closure is offered ------------------------------------------
+
+ROOM_PERIOD_M = 3.0
+
+
+def _rooms_world(rooms: int = 5, blank_m: float = 14.0) -> FloatArray:
+    """A corridor with a row of identical rooms (door, cupboard), then a blank stretch."""
+    end = rooms * ROOM_PERIOD_M + blank_m
+    segs = [(0.0, 0.0, end, 0.0), (0.0, 0.0, 0.0, 2.0), (end, 0.0, end, 2.0)]
+    for i in range(rooms):
+        a = i * ROOM_PERIOD_M
+        segs += [(a, 2.0, a + 1.0, 2.0), (a + 2.0, 2.0, a + ROOM_PERIOD_M, 2.0)]
+        segs += [(a + 0.3, 2.0, a + 0.3, 4.0), (a + 0.3, 4.0, a + 2.7, 4.0), (a + 2.7, 4.0, a + 2.7, 2.0)]
+        segs += [(a + 0.6, 3.4, a + 0.9, 3.7)]
+    segs += [(rooms * ROOM_PERIOD_M, 2.0, end, 2.0)]
+    return np.asarray(segs, dtype=np.float64)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="known weakness (issue 17): the loop search accepts a closure that scores well "
+    "in a row of identical rooms / a blank corridor; needs a whole-window uniqueness check",
+)
+def test_a_wrong_closure_in_a_row_of_identical_rooms_is_rejected() -> None:
+    # Out along the corridor and back; the wheels slip (12 % over-reading) on the blank
+    # stretch, where the scans cannot see motion along the axis, so on the way back the
+    # estimate is about 2.4 m ahead. The old keyframes near the rooms then offer closures
+    # one room off (measured: two accepted, each 2.4 m wrong).
+    world = _rooms_world()
+    end_x = 5 * ROOM_PERIOD_M + 14.0 - 1.5
+    out = [Pose2D(1.5 + 0.1 * k, 1.0, 0.0) for k in range(int((end_x - 1.5) / 0.1))]
+    turn = [Pose2D(out[-1].x_m, 1.0, math.radians(10 * k)) for k in range(1, 19)]
+    back = [Pose2D(out[-1].x_m - 0.1 * k, 1.0, math.pi) for k in range(1, len(out))]
+    truth = out + turn + back
+    rng = np.random.default_rng(0)
+    slam = GraphSlam(ScanMatchConfig())
+    odo, prev = truth[0], truth[0]
+    for i, t in enumerate(truth):
+        rel = t.relative_to(prev)
+        prev = t
+        scale = 1.12 if t.x_m > 15.5 else 1.0
+        odo = odo.compose(Pose2D(scale * rel.x_m, rel.y_m, rel.theta_rad))
+        slam.step(i * 100_000_000, odo, scan_points(world, t, max_range_m=4.0, noise_m=0.01, rng=rng))
+    assert slam.loops_tried > 0  # closures were offered
+    # Every accepted closure must agree with the truth to within a small fraction of a room.
+    keyframe_scan: dict[int, int] = {}
+    for stamp, k, rel in slam._scans:
+        if rel == Pose2D(0.0, 0.0, 0.0):
+            keyframe_scan.setdefault(k, stamp // 100_000_000)
+    for edge in slam.graph.edges:
+        if edge.robust:
+            z = truth[keyframe_scan[edge.j]].relative_to(truth[keyframe_scan[edge.i]])
+            assert math.hypot(edge.z.x_m - z.x_m, edge.z.y_m - z.y_m) < 0.25 * ROOM_PERIOD_M
