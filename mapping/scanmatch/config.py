@@ -19,7 +19,8 @@ class ScanMatchConfigError(ValueError):
 
 @dataclass(frozen=True, slots=True)
 class ScanMatchConfig:
-    """Tuning of the scan matcher. Defaults were measured on Intel/FR079 (see bench.py).
+    """Tuning of the scan matcher: one default set for every log and robot (no per-log
+    values). Measured on Freiburg Intel, FR079 and MIT CSAIL (``server/bench/scanmatch.py``).
 
     Field and search (per scan, against the local map):
         resolution_m: likelihood-field cell size.

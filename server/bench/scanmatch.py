@@ -3,11 +3,11 @@
 ``scanmatch_ms_per_scan_682_at_0.05``: median wall time of ``ScanMatchSource.on_scan``
 (matching, keyframes, loop closures and graph optimisation included) per scan of the
 BreezySLAM exp2.dat log: URG-04LX, 682 beams, 0.05 m likelihood field, wheel odometry as
-the prior. ``_p95`` and ``_max`` show the tail (keyframes with a loop-closure search).
-``quick`` times the first 200 scans only.
+the prior. ``_p95``, ``_p99`` and ``_max`` show the tail (keyframes with a loop-closure
+search). ``quick`` times the first 200 scans only.
 
-Without ``quick``: the whole Freiburg Intel and FR079 logs through the source (no output
-grid), with their wall time and the Kuemmerle relations errors of the optimised
+Without ``quick``: the whole Freiburg Intel, FR079 and MIT CSAIL logs through the source
+(no output grid), with their wall time and the Kuemmerle relations errors of the optimised
 trajectory (``*_trans_err_m`` mean absolute, ``*_rot_err_deg``).
 
 Every log comes from ``$AMR_SHARED_DATA`` (:mod:`server.bench.inputs`); a missing one is a
@@ -97,7 +97,7 @@ def run(quick: bool, data_dir: Path | None = None, log: Path | None = None) -> d
             shared_file(f"{FREIBURG}/{name}.sort.bag", data_dir),
             shared_file(f"{FREIBURG}/{name}.relations", data_dir),
         )
-        for name in ([] if quick else ["intel", "fr079"])
+        for name in ([] if quick else ["intel", "fr079", "mit-csail"])
     }
     out: dict[str, Any] = {}
     inputs: dict[str, str] = {}
@@ -105,6 +105,7 @@ def run(quick: bool, data_dir: Path | None = None, log: Path | None = None) -> d
     ms = sorted(1000.0 * t for t in urg.scan_times_s[1:])  # the first scan only seeds the map
     out["scanmatch_ms_per_scan_682_at_0.05"] = round(statistics.median(ms), 3)
     out["scanmatch_ms_per_scan_682_at_0.05_p95"] = round(ms[int(0.95 * (len(ms) - 1))], 3)
+    out["scanmatch_ms_per_scan_682_at_0.05_p99"] = round(ms[int(0.99 * (len(ms) - 1))], 3)
     out["scanmatch_ms_per_scan_682_at_0.05_max"] = round(ms[-1], 3)
     out["scanmatch_urg_scans"] = len(ms) + 1
     inputs["scanmatch_ms_per_scan_682_at_0.05*"] = (
