@@ -148,6 +148,8 @@ class ScanMatchConfig:
             raise ScanMatchConfigError("scanmatch: heading windows must be at most pi/2")
         if self.loop_min_score > 1.0:
             raise ScanMatchConfigError("scanmatch.loop_min_score: must be at most 1")
+        if self.keyframe_merge_fraction > 1.0:
+            raise ScanMatchConfigError("scanmatch.keyframe_merge_fraction: must be at most 1")
 
 
 def scanmatch_config_from_dict(d: dict[str, Any] | None) -> ScanMatchConfig:
