@@ -19,7 +19,8 @@ class ScanMatchConfigError(ValueError):
 
 @dataclass(frozen=True, slots=True)
 class ScanMatchConfig:
-    """Tuning of the scan matcher. Defaults were measured on Intel/FR079 (see bench.py).
+    """Tuning of the scan matcher: one default set for every log and robot (no per-log
+    values). Measured on Freiburg Intel, FR079 and MIT CSAIL (``server/bench/scanmatch.py``).
 
     Field and search (per scan, against the local map):
         resolution_m: likelihood-field cell size.
@@ -29,6 +30,9 @@ class ScanMatchConfig:
         coarse_step_cells / coarse_theta_step_rad: the coarse pass strides.
         fine_theta_step_rad: the fine pass heading step.
         gn_iterations: Gauss-Newton refinement iterations.
+        second_prior_margin: when the odometry increment and the constant-velocity one
+            disagree by more than half the window, both are matched; the velocity one wins
+            if its mean field score is higher by more than this.
     Points:
         min_range_m / max_range_m: hits outside are not used for matching.
         min_points: fewer usable hits than this: no match, the prior is returned.
@@ -44,6 +48,11 @@ class ScanMatchConfig:
     Keyframes and local map:
         keyframe_distance_m / keyframe_angle_rad: motion that makes a scan a keyframe.
         local_keyframes: the local map holds the last N to 2N keyframes.
+        keyframe_merge: once a loop closure ties the estimate to the old map, a scan that
+            would become a keyframe where an old keyframe already stands (within
+            ``keyframe_merge_fraction`` of the keyframe spacing, in position and heading)
+            is tracked relative to that old keyframe instead: the keyframe store and the
+            graph are bounded by the area covered, not by the time spent in it.
         edge_min_sigma_m / edge_min_sigma_rad: floor of a keyframe-to-keyframe edge.
     Loop closure:
         loop_closure: search for closures at all.
@@ -71,6 +80,7 @@ class ScanMatchConfig:
     coarse_theta_step_rad: float = math.radians(1.0)
     fine_theta_step_rad: float = math.radians(0.25)
     gn_iterations: int = 10
+    second_prior_margin: float = 0.0
     min_range_m: float = 0.1
     max_range_m: float = 30.0
     min_points: int = 20
@@ -87,6 +97,8 @@ class ScanMatchConfig:
     keyframe_distance_m: float = 0.3
     keyframe_angle_rad: float = math.radians(10.0)
     local_keyframes: int = 30
+    keyframe_merge: bool = True
+    keyframe_merge_fraction: float = 0.5
     edge_min_sigma_m: float = 0.01
     edge_min_sigma_rad: float = math.radians(0.25)
     loop_closure: bool = True
@@ -136,6 +148,8 @@ class ScanMatchConfig:
             raise ScanMatchConfigError("scanmatch: heading windows must be at most pi/2")
         if self.loop_min_score > 1.0:
             raise ScanMatchConfigError("scanmatch.loop_min_score: must be at most 1")
+        if self.keyframe_merge_fraction > 1.0:
+            raise ScanMatchConfigError("scanmatch.keyframe_merge_fraction: must be at most 1")
 
 
 def scanmatch_config_from_dict(d: dict[str, Any] | None) -> ScanMatchConfig:
