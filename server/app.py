@@ -64,6 +64,7 @@ def create_app(
     *,
     clock: Callable[[], int] = time.monotonic_ns,
     start_devices: DeviceStarter | None = None,
+    names: tuple[str, ...] | None = None,
 ) -> FastAPI:
     """Build the FastAPI app.
 
@@ -72,7 +73,14 @@ def create_app(
         clock: monotonic ns clock for safety, sessions and rate limits.
         start_devices: overrides ``server.devices.wiring.start_devices`` (benchmarks and tests
             that feed the runtime directly).
+        names: the host names and addresses the console answers to (Host and Origin checks
+            unless ``auth.trusted_hosts``/``allowed_origins`` are set); default
+            ``server.http.netnames.local_names`` of the bind host.
     """
+    if names is None:
+        from server.http.netnames import local_names
+
+        names = local_names(settings.server.host)
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -82,7 +90,7 @@ def create_app(
         app.state.auth = Auth(
             UserStore(state_dir / USERS_FILE),
             load_or_create_secret(state_dir / SECRET_FILE),
-            settings.origins(),
+            settings.origins(names),
             secure_cookies=settings.tls,
             session_max_age_s=settings.auth.session_max_age_s,
             login_attempts_per_minute=settings.auth.login_attempts_per_minute,
@@ -162,7 +170,7 @@ def create_app(
         openapi_url=None,
     )
     _add_openapi_route(app)
-    app.add_middleware(TrustedHostMiddleware, allowed_hosts=list(settings.hosts()))
+    app.add_middleware(TrustedHostMiddleware, allowed_hosts=list(settings.hosts(names)))
 
     from server.http import api, pages, revisions
     from server.http import map as map_routes

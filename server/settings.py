@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -176,26 +177,31 @@ class Settings:
     def tls(self) -> bool:
         return self.auth.tls_cert is not None and self.auth.tls_key is not None
 
-    def origins(self) -> frozenset[str]:
-        """The Origin allow-list in force."""
+    def origins(self, names: Iterable[str] | None = None) -> frozenset[str]:
+        """The Origin allow-list in force: ``auth.allowed_origins``, else one origin per name
+        the server answers to (``names``, default the bind host, ``localhost``, ``127.0.0.1``;
+        the app passes ``server.http.netnames.local_names``)."""
         if self.auth.allowed_origins:
             return frozenset(o.rstrip("/") for o in self.auth.allowed_origins)
         scheme = "https" if self.tls else "http"
         port = self.server.port
-        hosts = {self.server.host, "localhost", "127.0.0.1"} - {"0.0.0.0", "::", ""}
         default_port = (scheme == "http" and port == 80) or (scheme == "https" and port == 443)
         out = set()
-        for h in hosts:
+        for h in self._names(names):
             shown = f"[{h}]" if ":" in h else h
             out.add(f"{scheme}://{shown}" if default_port else f"{scheme}://{shown}:{port}")
         return frozenset(out)
 
-    def hosts(self) -> tuple[str, ...]:
-        """The trusted Host names in force."""
+    def hosts(self, names: Iterable[str] | None = None) -> tuple[str, ...]:
+        """The trusted Host names in force: ``auth.trusted_hosts``, else ``names`` (as above)."""
         if self.auth.trusted_hosts:
             return self.auth.trusted_hosts
-        hosts = {self.server.host, "localhost", "127.0.0.1"} - {"0.0.0.0", "::", ""}
-        return tuple(sorted(hosts))
+        return tuple(sorted(self._names(names)))
+
+    def _names(self, names: Iterable[str] | None) -> set[str]:
+        if names is not None:
+            return set(names)
+        return {self.server.host, "localhost", "127.0.0.1"} - {"0.0.0.0", "::", ""}
 
 
 def settings_from_dict(table: dict[str, Any]) -> Settings:

@@ -1,9 +1,11 @@
 """``amr-console serve`` and ``amr-console passwd``.
 
 ``serve [--config FILE] [--sim] [--host HOST] [--port PORT] [--state-dir DIR]
-[--pose odometry|fused|scanmatch] [--record PATH]`` runs the onboard server (uvicorn) with
+[--pose odometry|fused|scanmatch] [--record PATH] [--tls auto]`` runs the onboard server (uvicorn) with
 the simulated robot unless the config names hardware. On first start without users it
-creates the operator ``admin`` with a random password and prints it once.
+creates the operator ``admin`` with a random password and prints it once. It prints one
+console URL per name it answers to (``server.http.netnames``); ``--tls auto`` serves HTTPS
+with a self-signed certificate from the state dir (``server.http.tls_auto``).
 
 ``passwd USER [--role operator|viewer] [--state-dir DIR]`` sets a password; it is read from
 stdin when stdin is not a terminal (one line), else prompted for twice.
@@ -72,11 +74,28 @@ def _serve(args: argparse.Namespace) -> int:
     state_dir = settings.state_dir
     state_dir.mkdir(parents=True, exist_ok=True)
     _ensure_admin(state_dir)
-    app = create_app(settings)
-    scheme = "https" if settings.tls else "http"
+    from server.http.netnames import console_urls, local_names
+
     host = settings.server.host
-    shown = "127.0.0.1" if host in ("0.0.0.0", "") else host
-    print(f"console: {scheme}://{shown}:{settings.server.port}/", flush=True)
+    names = local_names(host)
+    if args.tls == "auto":
+        if settings.tls:
+            print("amr-console: --tls auto and auth.tls_cert/tls_key: give one or the other", file=sys.stderr)
+            return 2
+        from server.http.tls_auto import ensure_certificate
+
+        cert = ensure_certificate(state_dir, names)
+        made = "made a new" if cert.created else "using the"
+        print(f"tls: {made} self-signed certificate {cert.cert_path}", flush=True)
+        print(f"tls: SHA-256 fingerprint {cert.sha256_fingerprint}", flush=True)
+        print("(check it against the browser's before trusting; docs/deployment.md)", flush=True)
+        auth = dataclasses.replace(settings.auth, tls_cert=str(cert.cert_path), tls_key=str(cert.key_path))
+        settings = dataclasses.replace(settings, auth=auth)
+    app = create_app(settings, names=names)
+    scheme = "https" if settings.tls else "http"
+    shown = names if not settings.auth.trusted_hosts else settings.auth.trusted_hosts
+    for url in console_urls(shown, scheme, settings.server.port):
+        print(f"console: {url}", flush=True)
     config = uvicorn.Config(
         app,
         host=host,
@@ -134,6 +153,11 @@ def register(sub: argparse._SubParsersAction[Any]) -> None:
     p.add_argument("--state-dir", help="users, session key, autosaved map (default ./state)")
     p.add_argument("--pose", choices=["odometry", "fused", "scanmatch"], help="pose source")
     p.add_argument("--record", help="record the run to this MCAP file from the start")
+    p.add_argument(
+        "--tls",
+        choices=["auto"],
+        help="auto: HTTPS with a self-signed certificate kept in the state dir (made on first run)",
+    )
     p.add_argument(
         "--foxglove-port",
         type=int,

@@ -80,14 +80,22 @@ class Running:
 
 @asynccontextmanager
 async def running_server(
-    state_dir: Path, settings: Settings | None = None, users: bool = True, viz3d: bool = False, **app_kw: Any
+    state_dir: Path,
+    settings: Settings | None = None,
+    users: bool = True,
+    viz3d: bool = False,
+    bind: str = "127.0.0.1",
+    **app_kw: Any,
 ) -> AsyncIterator[Running]:
-    """Start the app under uvicorn on a free port (the 3D view off unless asked); stop it on exit."""
+    """Start the app under uvicorn on a free port (the 3D view off unless asked); stop it on exit.
+
+    ``bind``: the address uvicorn listens on and ``server.host`` (``0.0.0.0`` for LAN tests).
+    """
     port = free_port()
     base = settings or Settings()
     settings = replace(
         base,
-        server=replace(base.server, port=port, state_dir=str(state_dir), sim=True, viz3d=viz3d),
+        server=replace(base.server, host=bind, port=port, state_dir=str(state_dir), sim=True, viz3d=viz3d),
         persistence=base.persistence if settings is not None else PersistenceSettings(autosave_period_s=0.5),
     )
     state_dir.mkdir(parents=True, exist_ok=True)  # noqa: ASYNC240 - test set-up, before the server runs
@@ -96,7 +104,7 @@ async def running_server(
     app = create_app(settings, **app_kw)
     config = uvicorn.Config(
         app,
-        host="127.0.0.1",
+        host=bind,
         port=port,
         ws_max_size=WS_MAX_FRAME_BYTES,
         ws_per_message_deflate=False,

@@ -50,10 +50,10 @@ class ThreadedServer:
         self.thread.join(5000 * MS)
 
 
-def serve_in_thread(app: FastAPI) -> ThreadedServer:
-    """Run ``app`` under a real uvicorn on a free loopback port, in a thread."""
+def serve_in_thread(app: FastAPI, host: str = "127.0.0.1") -> ThreadedServer:
+    """Run ``app`` under a real uvicorn on a free port of ``host`` (default loopback), in a thread."""
     port = free_port()
-    config = uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="off")
+    config = uvicorn.Config(app, host=host, port=port, log_level="warning", lifespan="off")
     server = uvicorn.Server(config)
     started = threading.Event()
 
@@ -71,7 +71,7 @@ def serve_in_thread(app: FastAPI) -> ThreadedServer:
     thread.start()
     if not started.wait(10_000 * MS):
         raise RuntimeError("test server did not start")
-    return ThreadedServer(f"http://127.0.0.1:{port}", server, thread)
+    return ThreadedServer(f"http://{host}:{port}", server, thread)
 
 
 BLANK = "<!doctype html><html><head><meta charset='utf-8'></head><body></body></html>"

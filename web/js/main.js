@@ -103,6 +103,10 @@ addEventListener("keydown", (ev) => {
 addEventListener("gamepadconnected", (ev) => { $("gamepad").textContent = `gamepad: ${ev.gamepad.id}`; });
 addEventListener("gamepaddisconnected", () => { $("gamepad").textContent = "no gamepad"; });
 
+// Clipboard, wake lock, crypto.subtle and getUserMedia exist only in a secure context (https,
+// or localhost); Firefox hides the Gamepad API too. Over plain http from the LAN, say so.
+$("secure-hint").hidden = window.isSecureContext;
+
 const plots = new Plots($("plot-speed"), $("plot-attitude"));
 const editor = new RevisionEditor(view, { toast, canEdit: () => state.role === "operator" });
 installControls((m) => {
