@@ -1,6 +1,9 @@
 # amr-console on the robot PC: the onboard server, its drivers and the console.
 # Build from the repository root:  docker build -f docker/Dockerfile -t amr-console .
-FROM python:3.11-slim-bookworm
+# BASE: a Python 3.11 Debian bookworm image with `python` on PATH. Where Docker Hub is out
+# of reach, scripts/container-image builds one from Debian packages (debootstrap).
+ARG BASE=python:3.11-slim-bookworm
+FROM ${BASE}
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \

@@ -1,11 +1,12 @@
 """The app factory: ``create_app(settings)`` and the lifespan that owns every resource.
 
-The lifespan builds, in order: auth (users file, session secret), the mapper (continuing
-the autosaved map when there is one), the map revisions, the map stream and hub, the robot
-runtime with its safety supervisor and lease, the devices (the simulator and emulators in
-sim mode, or the hardware links), the autosaver; and tears them down in reverse, saving the
-map last. Handlers reach them through ``app.state`` (``auth``, ``hub``, ``runtime``,
-``revisions``, ``autosaver``, ``settings``); there are no module globals.
+The lifespan builds, in order: auth (users file, session secret, the persisted sessions),
+the mapper (continuing the autosaved map when there is one), the map revisions, the map
+stream and hub, the robot runtime with its safety supervisor and lease, the devices (the
+simulator and emulators in sim mode, or the hardware links), the autosaver; and tears them
+down in reverse, saving the map last. Handlers reach them through ``app.state`` (``auth``,
+``hub``, ``runtime``, ``revisions``, ``autosaver``, ``settings``, ``server_id``); there are
+no module globals.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import asyncio
 import contextlib
 import dataclasses
 import logging
+import secrets
 import time
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
@@ -26,6 +28,7 @@ from mapping.config import RobotConfig, robot_config_from_dict
 from mapping.mapper import Mapper
 from server.control.runtime import RobotRuntime
 from server.http.auth import Auth, UserStore, load_or_create_secret
+from server.http.session_store import SESSIONS_FILE, SessionFile, password_stamp
 from server.maps.persistence import MAP_FILE, Autosaver, load_map
 from server.settings import Settings
 from server.stream.hub import Hub
@@ -87,14 +90,22 @@ def create_app(
         state_dir = settings.state_dir
         state_dir.mkdir(parents=True, exist_ok=True)
         app.state.settings = settings
+        users = UserStore(state_dir / USERS_FILE)
+
+        def stamp_of(username: str) -> str | None:
+            user = users.get(username)
+            return None if user is None else password_stamp(user.password_hash)
+
+        app.state.server_id = secrets.token_hex(8)  # tells the console a restart happened
         app.state.auth = Auth(
-            UserStore(state_dir / USERS_FILE),
+            users,
             load_or_create_secret(state_dir / SECRET_FILE),
             settings.origins(names),
             secure_cookies=settings.tls,
             session_max_age_s=settings.auth.session_max_age_s,
             login_attempts_per_minute=settings.auth.login_attempts_per_minute,
             clock=clock,
+            sessions=SessionFile(state_dir / SESSIONS_FILE, stamp_of, clock=clock),
         )
         config = robot_config(settings)
         grid = await asyncio.to_thread(load_map, state_dir / MAP_FILE, config.grid)

@@ -2,9 +2,10 @@
 
 * Users live in ``<state_dir>/users.json`` (written atomically): name -> role and an scrypt
   hash ``scrypt$<n>$<r>$<p>$<salt b64>$<hash b64>``.
-* A session is a random id kept in memory and sent as a signed (itsdangerous), HttpOnly,
-  SameSite=Strict cookie (Secure under TLS). Logout forgets the id; a restart logs everyone
-  out. The role is looked up on every request, so a changed role applies at once.
+* A session is a random id sent as a signed (itsdangerous), HttpOnly, SameSite=Strict cookie
+  (Secure under TLS). The app keeps the ids in a ``server.http.session_store.SessionFile``
+  so a restart logs nobody out; logout forgets the id. The role is looked up on every
+  request, so a changed role applies at once.
 * Login is rate-limited per client address and per user name.
 * ``check_origin`` refuses state-changing requests whose Origin is not in the allow-list
   (a missing Origin counts as foreign): browsers always send it on such requests, and the
@@ -25,7 +26,7 @@ import re
 import secrets
 import time
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, MutableMapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -248,6 +249,7 @@ class Auth:
         session_max_age_s: float = 12 * 3600.0,
         login_attempts_per_minute: int = 5,
         clock: Callable[[], int] = time.monotonic_ns,
+        sessions: MutableMapping[str, tuple[str, int]] | None = None,
     ) -> None:
         self.users = users
         self.allowed_origins = allowed_origins
@@ -255,7 +257,8 @@ class Auth:
         self.session_max_age_s = session_max_age_s
         self._clock = clock
         self._signer = URLSafeTimedSerializer(secret, salt="amr-console-session")
-        self._sessions: dict[str, tuple[str, int]] = {}  # sid -> (username, expiry ns)
+        # sid -> (username, expiry ns); a server.http.session_store.SessionFile keeps them on disk
+        self._sessions: MutableMapping[str, tuple[str, int]] = {} if sessions is None else sessions
         self.limiter = RateLimiter(login_attempts_per_minute, 60.0, clock)
         # Per address the limit is higher: several operators may share one address (NAT).
         self.ip_limiter = RateLimiter(4 * login_attempts_per_minute, 60.0, clock)

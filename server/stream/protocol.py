@@ -58,6 +58,8 @@ class Hello:
     session_id: str
     map_version: int
     protocol_version: int = PROTOCOL_VERSION
+    #: Random per server start: a console that sees it change says "robot server restarted".
+    server_id: str = ""
 
 
 @dataclass(frozen=True, slots=True)

@@ -89,7 +89,8 @@ async def websocket_endpoint(ws: WebSocket) -> None:
     loop = asyncio.get_running_loop()
     sender = asyncio.create_task(_sender(ws, ch), name=f"ws-send-{ch.id}")
     release = loop.call_later(RESUME_WINDOW_S, ch.release_map)
-    hello = p.Hello(principal.username, principal.role, ch.id, hub.stream.version)
+    server_id = str(getattr(ws.app.state, "server_id", ""))
+    hello = p.Hello(principal.username, principal.role, ch.id, hub.stream.version, server_id=server_id)
     # Hello goes first: queue it ahead of the state topics the channel already holds.
     ch.push_event(p.encode_json(hello))
     bucket = _Bucket(MAX_MESSAGES_PER_S, MAX_BURST)
