@@ -3,6 +3,7 @@ package, and agrees with compose, the udev rules and the server's health route."
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import subprocess
@@ -97,7 +98,8 @@ def test_runs_unprivileged_with_a_health_check_on_the_servers_health_route() -> 
     ins = _instructions(DOCKERFILE.read_text())
     users = [args for i, args in ins if i == "USER"]
     assert users and users[-1] not in ("root", "0")
-    assert ins[0][0] == "FROM" and re.match(r"python:3\.11-slim", ins[0][1])
+    # the base is an ARG (scripts/container-image --local-base) defaulting to the slim Python
+    assert ins[0] == ("ARG", "BASE=python:3.11-slim-bookworm") and ins[1] == ("FROM", "${BASE}")
     health = [args for i, args in ins if i == "HEALTHCHECK"]
     assert len(health) == 1
     path = re.search(r"http://127\.0\.0\.1:(\d+)(/[\w/]+)", health[0])
@@ -145,3 +147,56 @@ def test_example_container_settings_load_and_name_the_udev_devices() -> None:
 @pytest.mark.parametrize("path", ["docker/Dockerfile", "docker/compose.yaml", "docker/99-amr-console.rules"])
 def test_deployment_docs_mention_each_file(path: str) -> None:
     assert path in DEPLOYMENT.read_text()
+
+
+def _engine_problem() -> str | None:
+    """Why no container can run here (None: an engine runs containers)."""
+    for engine in ("podman", "docker"):
+        exe = shutil.which(engine)
+        if exe is None:
+            continue
+        opts = ["--cgroup-manager", "cgroupfs"] if engine == "podman" else []
+        images = subprocess.run(
+            [exe, *opts, "images", "--format", "{{.Repository}}:{{.Tag}}"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=False,
+        )
+        if images.returncode != 0:
+            return f"{engine} images: {(images.stderr or images.stdout).strip()[:300]}"
+        local = [i for i in images.stdout.split() if i.startswith("localhost/")]
+        if not local:
+            return f"{engine}: no local image to probe with (run scripts/container-image once)"
+        run_opts = ["--cgroups", "disabled"] if engine == "podman" else []
+        probe = subprocess.run(
+            [exe, *opts, "run", "--rm", *run_opts, "--network", "host", "--entrypoint", "true", local[0]],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            check=False,
+        )
+        if probe.returncode != 0:
+            return f"{engine} cannot run a container here: {(probe.stderr or probe.stdout).strip()[:300]}"
+        return None
+    return "no container engine (podman or docker) on this machine"
+
+
+@pytest.mark.timeout(1800)
+def test_the_image_builds_runs_and_turns_healthy() -> None:
+    """scripts/container-image: build docker/Dockerfile, run it, /api/health 200, the console loads."""
+    problem = _engine_problem()
+    if problem is not None:
+        pytest.skip(problem)
+    args = ["--local-base", "--host-ca"] if "AMR_IMAGE_LOCAL_BASE" in os.environ else []
+    done = subprocess.run(
+        ["bash", str(REPO_ROOT / "scripts" / "container-image"), *args],
+        capture_output=True,
+        text=True,
+        timeout=1700,
+        check=False,
+    )
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert re.search(r"^healthy after \d+ s$", done.stdout, re.M)
+    assert re.search(r'^health: .*"status": "ok"', done.stdout, re.M)
+    assert "console: amr-console" in done.stdout

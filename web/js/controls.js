@@ -23,13 +23,24 @@ export function installControls(send, { toast, onMapUploaded }) {
     const arm = b.dataset.arm;
     const jog = Number(b.dataset.jog);
     // Jog while held, like the seed's remote controller; letting go sends jog 0.
-    b.addEventListener("pointerdown", () => {
+    const startJog = () => {
       jogging.add(arm);
+      showPreset(null);
       send({ type: "Arms", [`${arm}_jog`]: jog });
-    });
+    };
+    b.addEventListener("pointerdown", startJog);
     b.addEventListener("pointerup", () => stopJog(arm));
     b.addEventListener("pointercancel", () => stopJog(arm));
     b.addEventListener("pointerleave", () => stopJog(arm));
+    // From the keyboard: hold Enter on the focused button; letting go or leaving it stops.
+    // (Space is the drive deadman and stays with teleop.js.)
+    b.addEventListener("keydown", (ev) => {
+      if (ev.key !== "Enter") return;
+      ev.preventDefault();
+      if (!ev.repeat) startJog();
+    });
+    b.addEventListener("keyup", (ev) => { if (ev.key === "Enter") stopJog(arm); });
+    b.addEventListener("blur", () => stopJog(arm));
   }
   // Like the tracks: leaving the window or the tab stops a held jog.
   const stopAll = () => { for (const arm of [...jogging]) stopJog(arm); };
@@ -40,11 +51,15 @@ export function installControls(send, { toast, onMapUploaded }) {
     b.addEventListener("click", () => {
       const v = Number($(`${arm}-target`).value);
       if (!Number.isFinite(v)) return toast("arm target must be a number of degrees");
+      showPreset(null);
       send({ type: "Arms", [`${arm}_target_rad`]: v * DEG });
     });
   }
   for (const b of document.querySelectorAll("[data-preset]")) {
-    b.addEventListener("click", () => send({ type: "Arms", preset: b.dataset.preset }));
+    b.addEventListener("click", () => {
+      showPreset(b.dataset.preset);
+      send({ type: "Arms", preset: b.dataset.preset });
+    });
   }
   for (const b of document.querySelectorAll("[data-camera]")) {
     b.addEventListener("click", () => send({ type: "Camera", n: Number(b.dataset.camera) }));
@@ -99,11 +114,23 @@ export function installControls(send, { toast, onMapUploaded }) {
   });
 }
 
+/** Mark the arm preset last chosen (null: the arms were jogged or set since). */
+export function showPreset(name) {
+  for (const b of document.querySelectorAll("[data-preset]")) {
+    const on = b.dataset.preset === name;
+    b.classList.toggle("active", on);
+    b.setAttribute("aria-pressed", on ? "true" : "false");
+  }
+  const label = name === null ? "none" : name.replace("_", " ");
+  $("preset-state").textContent = `preset: ${label}`;
+}
+
 /** Show/hide controls by role and lease. */
 export function applyRole({ role, holdsLease, leaseFree }) {
   const operator = role === "operator";
   for (const el of document.querySelectorAll(".operator-only")) el.hidden = !operator;
   for (const el of document.querySelectorAll(".drive-only")) el.hidden = !(operator && holdsLease);
+  document.body.classList.toggle("driving", operator && holdsLease); // phone layout: console.css
   $("take-lease").hidden = !operator || holdsLease;
   $("take-lease").textContent = leaseFree ? "Take control" : "Take over";
   $("release-lease").hidden = !holdsLease;

@@ -8,6 +8,7 @@ import { Plots } from "./plots.js";
 import { RevisionEditor } from "./revisions.js";
 import { installControls, applyRole, renderCamera, renderRecording } from "./controls.js";
 import { renderTelemetry, renderPose, renderDevices, renderSafety, addEvent } from "./telemetry.js";
+import { LinkWatch } from "./field.js";
 
 const $ = (id) => document.getElementById(id);
 
@@ -22,6 +23,7 @@ const state = {
   pose: null,
   driveRefusal: null, // {reason, t} of the last refused Drive
   connected: false,
+  serverId: null, // Hello.server_id of the server we last talked to
   handled: {}, // message type -> count (diagnostics)
 };
 
@@ -42,6 +44,9 @@ function toast(text) {
 
 const holdsLease = () => state.sessionId !== null && state.lease.holder_session === state.sessionId;
 
+const watch = new LinkWatch(document);
+watch.start();
+
 const view = new MapView($("map"), {
   onCursor: (x, y, v) => {
     const cell = v === null ? "outside map" : v < 0 ? "unknown" : `${v}%`;
@@ -50,8 +55,9 @@ const view = new MapView($("map"), {
 });
 view.setFollowExternally = (on) => { view.follow = on; $("follow").checked = on; };
 $("follow").addEventListener("change", (ev) => view.setFollow(ev.target.checked));
-$("zoom-in").addEventListener("click", () => view.zoomAt(1.5, view.canvas.width / 2, view.canvas.height / 2));
-$("zoom-out").addEventListener("click", () => view.zoomAt(1 / 1.5, view.canvas.width / 2, view.canvas.height / 2));
+$("zoom-in").addEventListener("click", () => view.zoomCentre(1.5));
+$("zoom-out").addEventListener("click", () => view.zoomCentre(1 / 1.5));
+view.onZoom = (widthM) => { $("zoom-level").textContent = `view ${widthM < 10 ? widthM.toFixed(1) : Math.round(widthM)} m wide`; };
 
 const conn = new Connection({
   onMessage: (msg) => {
@@ -110,7 +116,10 @@ $("secure-hint").hidden = window.isSecureContext;
 const plots = new Plots($("plot-speed"), $("plot-attitude"));
 const editor = new RevisionEditor(view, { toast, canEdit: () => state.role === "operator" });
 installControls((m) => {
-  if (!conn.send(m)) toast("not connected: command not sent");
+  if (conn.send(m)) return;
+  toast(m.type === "EStop"
+    ? "not connected: E-STOP not sent. The robot stops by itself on link loss (watchdog)."
+    : "not connected: command not sent");
 }, { toast, onMapUploaded: () => editor.refresh() });
 
 document.addEventListener("visibilitychange", () => {
@@ -120,6 +129,7 @@ document.addEventListener("visibilitychange", () => {
 function onLinkState(s, detail) {
   const wasConnected = state.connected;
   state.connected = s === "open";
+  watch.setConnected(state.connected);
   const badge = $("conn");
   badge.className = `badge conn-${s}`;
   badge.textContent = s === "open" ? "online" : s === "connecting" ? "connecting..." : `offline (${detail})`;
@@ -128,6 +138,8 @@ function onLinkState(s, detail) {
     return;
   }
   if (wasConnected) teleop.releaseAll("link lost");
+  // Whoever held the lease, the server drops it with the link; do not name a stale holder.
+  $("lease").textContent = "lease: unknown (offline)";
   if (s === "closed") {
     state.sessionId = null;
     applyRole({ role: state.role, holdsLease: false, leaseFree: true });
@@ -154,7 +166,14 @@ function handle(msg) {
       $("who").textContent = `${msg.user} (${msg.role})`;
       document.body.dataset.role = msg.role;
       $("viewer-note").hidden = msg.role !== "viewer";
-      if (view.grid) conn.send({ type: "Resume", map_version: view.grid.version });
+      if (state.serverId !== null && msg.server_id !== state.serverId) {
+        // A new server process: our map version means nothing to it; take a fresh snapshot.
+        watch.note("Robot server restarted: reconnected, still logged in.");
+        addEvent({ kind: "link", message: "robot server restarted", user: null });
+      } else if (view.grid) {
+        conn.send({ type: "Resume", map_version: view.grid.version });
+      }
+      state.serverId = msg.server_id;
       refreshRole();
       editor.refresh();
       break;
@@ -169,11 +188,13 @@ function handle(msg) {
       break;
     }
     case "Pose":
+      watch.touch("pose");
       state.pose = msg;
       view.setPose(msg);
       renderPose(msg);
       break;
     case "Telemetry":
+      watch.touch("telemetry");
       state.telemetry = msg;
       renderTelemetry(msg);
       renderCamera(msg.camera);
@@ -181,6 +202,7 @@ function handle(msg) {
       plots.onTelemetry(msg);
       break;
     case "DeviceHealth":
+      watch.touch("devices");
       renderDevices(msg);
       break;
     case "SafetyState":
@@ -223,5 +245,5 @@ function handle(msg) {
 }
 
 // Diagnostics for people (and the browser tests) poking at a live console.
-window.amr = { state, view, teleop, conn, editor, handle };
+window.amr = { state, view, teleop, conn, editor, handle, watch };
 conn.start();

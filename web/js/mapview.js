@@ -3,10 +3,16 @@
 // written into the cell array and only their rectangle is repainted with putImageData.
 // Overlays: robot pose, trail, live scan, scale bar, edit preview. World frame: x right,
 // y up on screen (REP-103 seen from above).
+//
+// Zoom is kept in CSS pixels per metre (``cssPxPerM``), so a phone with 3 device pixels per
+// CSS pixel shows as many metres as a desktop of the same CSS width; ``scale`` is the same
+// in canvas (device) pixels for drawing. The canvas sits absolutely in its wrapper
+// (``.map-wrap``) and takes the wrapper's size once per layout change: its pixel size never
+// feeds back into the layout, so the ResizeObserver cannot loop. Two pointers pinch-zoom.
 
 const TRAIL_MAX = 2000;
-const MIN_SCALE = 2; // pixels per metre
-const MAX_SCALE = 2000;
+const MIN_CSS_PX_PER_M = 2;
+const MAX_CSS_PX_PER_M = 2000;
 
 /** The PGM palette: occupied (>= 65) black, free (<= 19) white, anything else grey. */
 export function cellShade(v) {
@@ -25,7 +31,11 @@ export class MapView {
     this.off = document.createElement("canvas");
     this.offCtx = this.off.getContext("2d");
     this.image = null;
-    this.scale = 40;
+    this.cssPxPerM = 40;
+    this.resizes = 0; // canvas size changes so far (tests check there is no loop)
+    this.pointers = new Map(); // pointerId -> {x, y} client px, for pinch
+    this.pinch = null;
+    this.onZoom = null; // (view width in metres) => void
     this.centre = { x: 0, y: 0 };
     this.follow = true;
     this.pose = null;
@@ -42,6 +52,19 @@ export class MapView {
       requestAnimationFrame(loop);
     };
     requestAnimationFrame(loop);
+  }
+
+  get scale() {
+    return this.cssPxPerM * devicePixelRatio;
+  }
+
+  set scale(v) {
+    this.cssPxPerM = Math.min(MAX_CSS_PX_PER_M, Math.max(MIN_CSS_PX_PER_M, v / devicePixelRatio));
+  }
+
+  /** The width of the view in metres. */
+  viewWidthM() {
+    return this.canvas.width / this.scale;
   }
 
   // ---- grid
@@ -152,9 +175,13 @@ export class MapView {
     return this.toWorld((ev.clientX - rect.left) * k, (ev.clientY - rect.top) * k);
   }
 
+  zoomCentre(factor) {
+    this.zoomAt(factor, this.canvas.width / 2, this.canvas.height / 2);
+  }
+
   zoomAt(factor, sx, sy) {
     const [wx, wy] = this.toWorld(sx, sy);
-    this.scale = Math.min(MAX_SCALE, Math.max(MIN_SCALE, this.scale * factor));
+    this.scale = this.scale * factor; // clamped by the setter
     const [nx, ny] = this.toWorld(sx, sy);
     this.centre = { x: this.centre.x + wx - nx, y: this.centre.y + wy - ny };
     this.dirty = true;
@@ -168,19 +195,43 @@ export class MapView {
 
   installInput() {
     const c = this.canvas;
-    new ResizeObserver(() => this.resize()).observe(c);
+    new ResizeObserver(() => this.resize()).observe(this.sizeBox() ?? c);
+    c.addEventListener("keydown", (ev) => {
+      if (ev.key === "+" || ev.key === "=") this.zoomCentre(1.5);
+      else if (ev.key === "-") this.zoomCentre(1 / 1.5);
+    });
     c.addEventListener("wheel", (ev) => {
       ev.preventDefault();
       const rect = c.getBoundingClientRect();
       const k = c.width / rect.width;
       this.zoomAt(ev.deltaY < 0 ? 1.2 : 1 / 1.2, (ev.clientX - rect.left) * k, (ev.clientY - rect.top) * k);
     }, { passive: false });
+    const pinchState = () => {
+      const [a, b] = [...this.pointers.values()];
+      const rect = c.getBoundingClientRect();
+      const k = c.width / rect.width;
+      return { dist: Math.hypot(a.x - b.x, a.y - b.y), sx: ((a.x + b.x) / 2 - rect.left) * k, sy: ((a.y + b.y) / 2 - rect.top) * k };
+    };
     c.addEventListener("pointerdown", (ev) => {
+      this.pointers.set(ev.pointerId, { x: ev.clientX, y: ev.clientY });
+      if (this.pointers.size === 2) {
+        this.drag = null; // a second finger turns a pan into a pinch
+        this.pinch = pinchState();
+        c.setPointerCapture(ev.pointerId);
+        return;
+      }
       if (!this.panEnabled || ev.button !== 0) return;
       this.drag = { x: ev.clientX, y: ev.clientY, centre: { ...this.centre } };
       c.setPointerCapture(ev.pointerId);
     });
     c.addEventListener("pointermove", (ev) => {
+      if (this.pointers.has(ev.pointerId)) this.pointers.set(ev.pointerId, { x: ev.clientX, y: ev.clientY });
+      if (this.pinch && this.pointers.size === 2) {
+        const now = pinchState();
+        if (this.pinch.dist > 0 && now.dist > 0) this.zoomAt(now.dist / this.pinch.dist, now.sx, now.sy);
+        this.pinch = now;
+        return;
+      }
       const [x, y] = this.eventWorld(ev);
       this.onCursor(x, y, this.cellAt(x, y));
       if (!this.drag) return;
@@ -190,7 +241,11 @@ export class MapView {
       if (this.follow) this.setFollowExternally(false);
       this.dirty = true;
     });
-    const end = () => { this.drag = null; };
+    const end = (ev) => {
+      this.pointers.delete(ev.pointerId);
+      if (this.pointers.size < 2) this.pinch = null;
+      this.drag = null;
+    };
     c.addEventListener("pointerup", end);
     c.addEventListener("pointercancel", end);
   }
@@ -200,15 +255,22 @@ export class MapView {
     this.follow = on;
   }
 
+  /** The element whose size the canvas takes: its ``.map-wrap`` parent, if it has one. */
+  sizeBox() {
+    const p = this.canvas.parentElement;
+    return p && p.classList.contains("map-wrap") ? p : null;
+  }
+
   resize() {
-    const rect = this.canvas.getBoundingClientRect();
+    const box = this.sizeBox();
+    const rect = box ? { width: box.clientWidth, height: box.clientHeight } : this.canvas.getBoundingClientRect();
     const w = Math.max(1, Math.round(rect.width * devicePixelRatio));
     const h = Math.max(1, Math.round(rect.height * devicePixelRatio));
-    if (w !== this.canvas.width || h !== this.canvas.height) {
-      this.canvas.width = w;
-      this.canvas.height = h;
-      this.dirty = true;
-    }
+    if (w === this.canvas.width && h === this.canvas.height) return; // the guard: no change, no work
+    this.canvas.width = w;
+    this.canvas.height = h;
+    this.resizes += 1;
+    this.draw(); // at once: a resized canvas is blank until drawn
   }
 
   // ---- drawing
@@ -233,6 +295,7 @@ export class MapView {
     this.drawRobot(ctx);
     if (this.preview) this.preview(ctx, this);
     this.drawScaleBar(ctx, W, H);
+    this.onZoom?.(this.viewWidthM());
   }
 
   drawTrail(ctx) {
