@@ -143,6 +143,7 @@ function onLinkState(s, detail) {
   if (s === "closed") {
     state.sessionId = null;
     applyRole({ role: state.role, holdsLease: false, leaseFree: true });
+    $("take-lease").hidden = true; // nothing to take while offline
     // A refused handshake looks like any close: ask the API whether the session is gone.
     fetch("/api/status", { credentials: "same-origin" }).then((r) => {
       if (r.status === 401) location.href = "/login";

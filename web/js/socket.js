@@ -4,7 +4,8 @@
 import { decodeBinary } from "./wire.js";
 
 const MIN_BACKOFF_MS = 250;
-const MAX_BACKOFF_MS = 5000;
+// 2 s: after a server restart the console is back at most 2 s after the server is.
+const MAX_BACKOFF_MS = 2000;
 
 export class Connection {
   /**
