@@ -5,7 +5,7 @@ the mapper (continuing the autosaved map when there is one), the map revisions, 
 stream and hub, the robot runtime with its safety supervisor and lease, the devices (the
 simulator and emulators in sim mode, or the hardware links), the autosaver; and tears them
 down in reverse, saving the map last. Handlers reach them through ``app.state`` (``auth``,
-``hub``, ``runtime``, ``revisions``, ``autosaver``, ``settings``, ``server_id``); there are
+``hub``, ``runtime``, ``revisions``, ``autosaver``, ``settings``, ``server_id``, ``events``); there are
 no module globals.
 """
 
@@ -31,6 +31,7 @@ from server.http.auth import Auth, UserStore, load_or_create_secret
 from server.http.session_store import SESSIONS_FILE, SessionFile, password_stamp
 from server.maps.persistence import MAP_FILE, Autosaver, load_map
 from server.settings import Settings
+from server.stream.history import EVENTS_FILE, EventLog
 from server.stream.hub import Hub
 from server.stream.mapstream import MapStream
 
@@ -126,6 +127,10 @@ def create_app(
         )
         runtime.on_save_map = lambda: asyncio.get_running_loop().create_task(autosaver.save_now())
         runtime.recordings_dir = state_dir / "recordings"
+        events = EventLog(state_dir / EVENTS_FILE)
+        events.add("server", "robot server started", None)
+        runtime.on_event = events.add
+        app.state.events = events
         app.state.hub, app.state.runtime = hub, runtime
         app.state.revisions, app.state.autosaver = revisions, autosaver
         app.state.viz = None

@@ -138,6 +138,8 @@ class RobotRuntime:
         self._tasks: list[asyncio.Task[None]] = []
         self.recording: p.RecordingState = p.RecordingState(False, None)
         self.on_save_map: Callable[[], Any] | None = None
+        #: (kind, message, user) of every safety event, for the shared history (app wiring).
+        self.on_event: Callable[[str, str, str | None], Any] | None = None
         self.recordings_dir: Path | None = None
         self.scan_listeners: list[Callable[[int], None]] = []  # benchmarks: called after each scan
         self.plc_write_listeners: list[Callable[[TrackCommand], None]] = []
@@ -332,6 +334,8 @@ class RobotRuntime:
     def on_safety_event(self, event: SafetyEvent) -> None:
         """Every safety event is logged and streamed (queued in full)."""
         log.info("safety %s: %s (user %s)", event.kind, event.message, event.user)
+        if self.on_event is not None:
+            self.on_event(event.kind, event.message, event.user)  # the shared history
         self.hub.publish_event(
             p.encode_json(p.SafetyEvent(event.stamp_ns, event.kind, event.message, event.user))
         )

@@ -168,6 +168,23 @@ class SafetyEvent:
 
 
 @dataclass(frozen=True, slots=True)
+class PastEvent:
+    """A safety or operator event as the server's history keeps it (wall-clock time)."""
+
+    wall_ns: int
+    kind: str
+    message: str
+    user: str | None
+
+
+@dataclass(frozen=True, slots=True)
+class EventHistory:
+    """Right after ``Hello``: the server's last events, oldest first (``server.stream.history``)."""
+
+    events: tuple[PastEvent, ...]
+
+
+@dataclass(frozen=True, slots=True)
 class Error:
     """A refused client message: ``msg_type``/``seq`` name the offending message when known."""
 
@@ -205,6 +222,7 @@ ServerMessage = (
     | DeviceHealth
     | SafetyState
     | SafetyEvent
+    | EventHistory
     | Error
     | RecordingState
     | MapInfo
@@ -220,6 +238,7 @@ MESSAGE_TYPES: tuple[str, ...] = (
     "DeviceHealth",
     "SafetyState",
     "SafetyEvent",
+    "EventHistory",
     "Error",
     "RecordingState",
     "MapInfo",
@@ -268,11 +287,13 @@ __all__ = [
     "EStop",
     "EStopReset",
     "Error",
+    "EventHistory",
     "GpsFix",
     "Hello",
     "IrDistance",
     "LeaseState",
     "MapInfo",
+    "PastEvent",
     "Pose",
     "Recording",
     "RecordingState",

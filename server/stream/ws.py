@@ -93,6 +93,9 @@ async def websocket_endpoint(ws: WebSocket) -> None:
     hello = p.Hello(principal.username, principal.role, ch.id, hub.stream.version, server_id=server_id)
     # Hello goes first: queue it ahead of the state topics the channel already holds.
     ch.push_event(p.encode_json(hello))
+    events = getattr(ws.app.state, "events", None)
+    if events is not None:  # the shared history, before anything live
+        ch.push_event(p.encode_json(p.EventHistory(events.recent())))
     bucket = _Bucket(MAX_MESSAGES_PER_S, MAX_BURST)
     # Drive commands come at 10-20 Hz: repeat a refusal of the same reason once a second only.
     last_refusal: tuple[str, float] = ("", 0.0)

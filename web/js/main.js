@@ -170,7 +170,6 @@ function handle(msg) {
       if (state.serverId !== null && msg.server_id !== state.serverId) {
         // A new server process: our map version means nothing to it; take a fresh snapshot.
         watch.note("Robot server restarted: reconnected, still logged in.");
-        addEvent({ kind: "link", message: "robot server restarted", user: null });
       } else if (view.grid) {
         conn.send({ type: "Resume", map_version: view.grid.version });
       }
@@ -214,6 +213,11 @@ function handle(msg) {
       break;
     case "SafetyEvent":
       addEvent(msg);
+      break;
+    case "EventHistory":
+      // The server's shared history replaces what this tab had (a reconnect sends it again).
+      $("events").replaceChildren();
+      for (const e of msg.events) addEvent(e, new Date(e.wall_ns / 1e6));
       break;
     case "Error":
       // Without the seq, so a burst of identical refusals folds into one line.
