@@ -188,11 +188,12 @@ def create_app(
     _add_openapi_route(app)
     app.add_middleware(TrustedHostMiddleware, allowed_hosts=list(settings.hosts(names)))
 
-    from server.http import api, pages, revisions
+    from server.http import api, gps, pages, revisions
     from server.http import map as map_routes
     from server.stream import ws
 
     app.include_router(api.router)
+    app.include_router(gps.router)
     app.include_router(map_routes.router)
     app.include_router(revisions.router)
     app.include_router(ws.router)

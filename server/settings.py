@@ -9,7 +9,7 @@ values of the wrong type are errors that name the dotted key
 TOML layout (every key optional; see ``docs/http-api.md`` for an example)::
 
     [server]       host, port, state_dir, sim (bool), pose_source, record (MCAP path), viz3d,
-                   foxglove_port
+                   foxglove_port, gps_tile_url, gps_tile_attribution
     [devices.laser]   url, mode ("GD"|"MD"), first_step, last_step, cluster
     [devices.compass] url, format ("nmea"|"hmr3000"|"xsens-mtdata"|"xsens-mtdata2")
     [devices.plc]     url, poll_hz, [devices.plc.registers] (the register map table)
@@ -149,6 +149,10 @@ class ServerSettings:
     #: Optional live Foxglove websocket server (scan, pose, grid) on 127.0.0.1 at this port
     #: (0 picks a free one); None = off. It has no authentication: keep it on loopback.
     foxglove_port: int | None = None
+    #: The GPS world map's tiles: a ``{z}/{x}/{y}`` URL the operator's browser can reach (e.g. a
+    #: tile server on the site network); None = a plain lat/lon grid (the robot has no internet).
+    gps_tile_url: str | None = None
+    gps_tile_attribution: str = ""
 
 
 @dataclass(frozen=True)

@@ -113,6 +113,24 @@ addEventListener("gamepaddisconnected", () => { $("gamepad").textContent = "no g
 // or localhost); Firefox hides the Gamepad API too. Over plain http from the LAN, say so.
 $("secure-hint").hidden = window.isSecureContext;
 
+// The GPS world map loads Leaflet only when its panel is first opened; fixes seen before
+// that are kept (bounded) and replayed into it.
+const gps = { map: null, pending: [] };
+$("gps-panel").addEventListener("toggle", async (ev) => {
+  if (!ev.target.open) return;
+  if (!gps.map) {
+    const [{ GpsMap }, config] = await Promise.all([
+      import("./gpsmap.js"),
+      fetch("/api/gps/config", { credentials: "same-origin" }).then((r) => (r.ok ? r.json() : null)).catch(() => null),
+    ]);
+    gps.map = new GpsMap($("gps-map"), $("gps-status"));
+    for (const fix of gps.pending.splice(0)) gps.map.update(fix);
+    gps.map.open(config);
+  } else {
+    gps.map.open(null);
+  }
+});
+
 const plots = new Plots($("plot-speed"), $("plot-attitude"));
 const editor = new RevisionEditor(view, { toast, canEdit: () => state.role === "operator" });
 installControls((m) => {
@@ -200,6 +218,8 @@ function handle(msg) {
       renderCamera(msg.camera);
       $("stair-mode").checked = msg.stair_mode;
       plots.onTelemetry(msg);
+      if (gps.map) gps.map.update(msg.gps);
+      else if (msg.gps && gps.pending.push(msg.gps) > 5000) gps.pending.shift();
       break;
     case "DeviceHealth":
       watch.touch("devices");
@@ -250,5 +270,5 @@ function handle(msg) {
 }
 
 // Diagnostics for people (and the browser tests) poking at a live console.
-window.amr = { state, view, teleop, conn, editor, handle, watch };
+window.amr = { state, view, teleop, conn, editor, handle, watch, gps };
 conn.start();
