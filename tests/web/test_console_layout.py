@@ -199,7 +199,12 @@ def test_zoom_is_in_metres_and_pinch_zooms(browser: Any, console: Console, pages
         f" - {phone.evaluate('document.getElementById(`map`).getBoundingClientRect().width')}) < 1",
         timeout=WAIT_MS,
     )
-    flat.evaluate(FRAMES, 5)
+    # and its canvas has taken the new size (the ResizeObserver ran)
+    flat.wait_for_function(
+        "(() => { const v = window.amr.view, box = v.canvas.parentElement;"
+        " return v.canvas.width === Math.round(box.clientWidth * devicePixelRatio); })()",
+        timeout=WAIT_MS,
+    )
     a, b = phone.evaluate("window.amr.view.viewWidthM()"), flat.evaluate("window.amr.view.viewWidthM()")
     assert a == pytest.approx(b, rel=0.02)  # the same metres across, whatever the pixel density
     assert phone.text_content("#zoom-level").startswith("view ")
