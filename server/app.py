@@ -1,11 +1,12 @@
 """The app factory: ``create_app(settings)`` and the lifespan that owns every resource.
 
-The lifespan builds, in order: auth (users file, session secret), the mapper (continuing
-the autosaved map when there is one), the map revisions, the map stream and hub, the robot
-runtime with its safety supervisor and lease, the devices (the simulator and emulators in
-sim mode, or the hardware links), the autosaver; and tears them down in reverse, saving the
-map last. Handlers reach them through ``app.state`` (``auth``, ``hub``, ``runtime``,
-``revisions``, ``autosaver``, ``settings``); there are no module globals.
+The lifespan builds, in order: auth (users file, session secret, the persisted sessions),
+the mapper (continuing the autosaved map when there is one), the map revisions, the map
+stream and hub, the robot runtime with its safety supervisor and lease, the devices (the
+simulator and emulators in sim mode, or the hardware links), the autosaver; and tears them
+down in reverse, saving the map last. Handlers reach them through ``app.state`` (``auth``,
+``hub``, ``runtime``, ``revisions``, ``autosaver``, ``settings``, ``server_id``, ``events``); there are
+no module globals.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import asyncio
 import contextlib
 import dataclasses
 import logging
+import secrets
 import time
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
@@ -26,8 +28,10 @@ from mapping.config import RobotConfig, robot_config_from_dict
 from mapping.mapper import Mapper
 from server.control.runtime import RobotRuntime
 from server.http.auth import Auth, UserStore, load_or_create_secret
+from server.http.session_store import SESSIONS_FILE, SessionFile, password_stamp
 from server.maps.persistence import MAP_FILE, Autosaver, load_map
 from server.settings import Settings
+from server.stream.history import EVENTS_FILE, EventLog
 from server.stream.hub import Hub
 from server.stream.mapstream import MapStream
 
@@ -64,6 +68,7 @@ def create_app(
     *,
     clock: Callable[[], int] = time.monotonic_ns,
     start_devices: DeviceStarter | None = None,
+    names: tuple[str, ...] | None = None,
 ) -> FastAPI:
     """Build the FastAPI app.
 
@@ -72,21 +77,36 @@ def create_app(
         clock: monotonic ns clock for safety, sessions and rate limits.
         start_devices: overrides ``server.devices.wiring.start_devices`` (benchmarks and tests
             that feed the runtime directly).
+        names: the host names and addresses the console answers to (Host and Origin checks
+            unless ``auth.trusted_hosts``/``allowed_origins`` are set); default
+            ``server.http.netnames.local_names`` of the bind host.
     """
+    if names is None:
+        from server.http.netnames import local_names
+
+        names = local_names(settings.server.host)
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         state_dir = settings.state_dir
         state_dir.mkdir(parents=True, exist_ok=True)
         app.state.settings = settings
+        users = UserStore(state_dir / USERS_FILE)
+
+        def stamp_of(username: str) -> str | None:
+            user = users.get(username)
+            return None if user is None else password_stamp(user.password_hash)
+
+        app.state.server_id = secrets.token_hex(8)  # tells the console a restart happened
         app.state.auth = Auth(
-            UserStore(state_dir / USERS_FILE),
+            users,
             load_or_create_secret(state_dir / SECRET_FILE),
-            settings.origins(),
+            settings.origins(names),
             secure_cookies=settings.tls,
             session_max_age_s=settings.auth.session_max_age_s,
             login_attempts_per_minute=settings.auth.login_attempts_per_minute,
             clock=clock,
+            sessions=SessionFile(state_dir / SESSIONS_FILE, stamp_of, clock=clock),
         )
         config = robot_config(settings)
         grid = await asyncio.to_thread(load_map, state_dir / MAP_FILE, config.grid)
@@ -107,6 +127,10 @@ def create_app(
         )
         runtime.on_save_map = lambda: asyncio.get_running_loop().create_task(autosaver.save_now())
         runtime.recordings_dir = state_dir / "recordings"
+        events = EventLog(state_dir / EVENTS_FILE)
+        events.add("server", "robot server started", None)
+        runtime.on_event = events.add
+        app.state.events = events
         app.state.hub, app.state.runtime = hub, runtime
         app.state.revisions, app.state.autosaver = revisions, autosaver
         app.state.viz = None
@@ -162,13 +186,14 @@ def create_app(
         openapi_url=None,
     )
     _add_openapi_route(app)
-    app.add_middleware(TrustedHostMiddleware, allowed_hosts=list(settings.hosts()))
+    app.add_middleware(TrustedHostMiddleware, allowed_hosts=list(settings.hosts(names)))
 
-    from server.http import api, pages, revisions
+    from server.http import api, gps, pages, revisions
     from server.http import map as map_routes
     from server.stream import ws
 
     app.include_router(api.router)
+    app.include_router(gps.router)
     app.include_router(map_routes.router)
     app.include_router(revisions.router)
     app.include_router(ws.router)

@@ -9,7 +9,7 @@ values of the wrong type are errors that name the dotted key
 TOML layout (every key optional; see ``docs/http-api.md`` for an example)::
 
     [server]       host, port, state_dir, sim (bool), pose_source, record (MCAP path), viz3d,
-                   foxglove_port
+                   foxglove_port, gps_tile_url, gps_tile_attribution
     [devices.laser]   url, mode ("GD"|"MD"), first_step, last_step, cluster
     [devices.compass] url, format ("nmea"|"hmr3000"|"xsens-mtdata"|"xsens-mtdata2")
     [devices.plc]     url, poll_hz, [devices.plc.registers] (the register map table)
@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -148,6 +149,10 @@ class ServerSettings:
     #: Optional live Foxglove websocket server (scan, pose, grid) on 127.0.0.1 at this port
     #: (0 picks a free one); None = off. It has no authentication: keep it on loopback.
     foxglove_port: int | None = None
+    #: The GPS world map's tiles: a ``{z}/{x}/{y}`` URL the operator's browser can reach (e.g. a
+    #: tile server on the site network); None = a plain lat/lon grid (the robot has no internet).
+    gps_tile_url: str | None = None
+    gps_tile_attribution: str = ""
 
 
 @dataclass(frozen=True)
@@ -176,26 +181,31 @@ class Settings:
     def tls(self) -> bool:
         return self.auth.tls_cert is not None and self.auth.tls_key is not None
 
-    def origins(self) -> frozenset[str]:
-        """The Origin allow-list in force."""
+    def origins(self, names: Iterable[str] | None = None) -> frozenset[str]:
+        """The Origin allow-list in force: ``auth.allowed_origins``, else one origin per name
+        the server answers to (``names``, default the bind host, ``localhost``, ``127.0.0.1``;
+        the app passes ``server.http.netnames.local_names``)."""
         if self.auth.allowed_origins:
             return frozenset(o.rstrip("/") for o in self.auth.allowed_origins)
         scheme = "https" if self.tls else "http"
         port = self.server.port
-        hosts = {self.server.host, "localhost", "127.0.0.1"} - {"0.0.0.0", "::", ""}
         default_port = (scheme == "http" and port == 80) or (scheme == "https" and port == 443)
         out = set()
-        for h in hosts:
+        for h in self._names(names):
             shown = f"[{h}]" if ":" in h else h
             out.add(f"{scheme}://{shown}" if default_port else f"{scheme}://{shown}:{port}")
         return frozenset(out)
 
-    def hosts(self) -> tuple[str, ...]:
-        """The trusted Host names in force."""
+    def hosts(self, names: Iterable[str] | None = None) -> tuple[str, ...]:
+        """The trusted Host names in force: ``auth.trusted_hosts``, else ``names`` (as above)."""
         if self.auth.trusted_hosts:
             return self.auth.trusted_hosts
-        hosts = {self.server.host, "localhost", "127.0.0.1"} - {"0.0.0.0", "::", ""}
-        return tuple(sorted(hosts))
+        return tuple(sorted(self._names(names)))
+
+    def _names(self, names: Iterable[str] | None) -> set[str]:
+        if names is not None:
+            return set(names)
+        return {self.server.host, "localhost", "127.0.0.1"} - {"0.0.0.0", "::", ""}
 
 
 def settings_from_dict(table: dict[str, Any]) -> Settings:
