@@ -83,9 +83,11 @@ async def test_a_command_goes_out_with_the_next_poll() -> None:
 
 async def test_a_changed_command_is_written_between_polls() -> None:
     rmap = PlcRegisterMap()
-    async with PlcEmulator(rmap) as emu, PlcDriver(emu.url, rmap, Recorder(), poll_hz=2.0) as drv:
+    # A slow poll (every 2 s), so that a loaded machine cannot make the next regular poll
+    # deliver the setpoint before the immediate write does.
+    async with PlcEmulator(rmap) as emu, PlcDriver(emu.url, rmap, Recorder(), poll_hz=0.5) as drv:
         drv.set_enabled(True)
-        for _ in range(3000):
+        for _ in range(5000):
             if drv.polls >= 1:
                 break
             await asyncio.sleep(MS)
@@ -96,7 +98,7 @@ async def test_a_changed_command_is_written_between_polls() -> None:
             if cmds.left_speed_mps == 0.2:
                 break
             await asyncio.sleep(MS)
-        # The setpoint reached the PLC's registers before the next poll tick (2 Hz here).
+        # The setpoint reached the PLC's registers before the next poll tick (0.5 Hz here).
         assert (cmds.left_speed_mps, cmds.right_speed_mps) == (0.2, 0.1)
         assert drv.polls == polls and drv.immediate_writes >= 1
 
