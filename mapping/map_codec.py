@@ -24,6 +24,12 @@ OCCUPIED_THRESH = 0.65
 #: Largest map image accepted (pixels), and largest YAML (bytes).
 MAX_PIXELS = 64_000_000
 MAX_YAML_BYTES = 64 * 1024
+#: Accepted map resolution (m per cell) and origin coordinates (m, absolute).
+MIN_RESOLUTION_M = 0.001
+MAX_RESOLUTION_M = 10.0
+MAX_ABS_ORIGIN_M = 100_000.0
+#: Quoted input values in error messages are cut to this many characters.
+MAX_SHOWN_CHARS = 60
 
 MapMode = Literal["trinary", "scale", "raw"]
 UInt8Array = npt.NDArray[np.uint8]
@@ -198,10 +204,28 @@ def encode_yaml(meta: MapYaml) -> bytes:
     return ("\n".join(lines) + "\n").encode("utf-8")
 
 
+def shown(value: Any, limit: int = MAX_SHOWN_CHARS) -> str:
+    """``repr(value)`` cut to ``limit`` characters: error messages never echo big input."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+class _NoAliasLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses anchors and aliases ("billion laughs")."""
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        event = self.peek_event()  # type: ignore[no-untyped-call]
+        if isinstance(event, yaml.AliasEvent):
+            raise yaml.YAMLError("aliases are not allowed")
+        if getattr(event, "anchor", None) is not None:
+            raise yaml.YAMLError("anchors are not allowed")
+        return super().compose_node(parent, index)
+
+
 def _number(doc: dict[str, Any], key: str, where: str) -> float:
     value = doc[key]
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise MapFileError(f"{where}: {key}: expected a finite number, got {value!r}")
+        raise MapFileError(f"{where}: {key}: expected a finite number, got {shown(value)}")
     return float(value)
 
 
@@ -214,9 +238,9 @@ def decode_yaml(data: bytes, where: str = "map YAML") -> MapYaml:
     if len(data) > MAX_YAML_BYTES:
         raise MapFileError(f"{where}: larger than {MAX_YAML_BYTES} bytes")
     try:
-        doc = yaml.safe_load(data.decode("utf-8"))
+        doc = yaml.load(data.decode("utf-8"), Loader=_NoAliasLoader)
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise MapFileError(f"{where}: not valid YAML ({exc})") from exc
+        raise MapFileError(f"{where}: not valid YAML ({shown(str(exc), 200)[1:-1]})") from exc
     if not isinstance(doc, dict):
         raise MapFileError(f"{where}: expected a mapping of keys, got {type(doc).__name__}")
     for key in ("image", "resolution", "origin", "negate", "occupied_thresh", "free_thresh"):
@@ -224,24 +248,27 @@ def decode_yaml(data: bytes, where: str = "map YAML") -> MapYaml:
             raise MapFileError(f"{where}: {key}: missing")
     image = doc["image"]
     if not isinstance(image, str) or not image:
-        raise MapFileError(f"{where}: image: expected a non-empty path, got {image!r}")
+        raise MapFileError(f"{where}: image: expected a non-empty path, got {shown(image)}")
     resolution = _number(doc, "resolution", where)
-    if resolution <= 0:
-        raise MapFileError(f"{where}: resolution: must be > 0, got {resolution}")
+    if not MIN_RESOLUTION_M <= resolution <= MAX_RESOLUTION_M:
+        span = f"{MIN_RESOLUTION_M:g}..{MAX_RESOLUTION_M:g} m"
+        raise MapFileError(f"{where}: resolution: must be within {span}, got {resolution:g}")
     origin = doc["origin"]
     if not isinstance(origin, list) or len(origin) != 3:
-        raise MapFileError(f"{where}: origin: expected [x, y, yaw], got {origin!r}")
+        raise MapFileError(f"{where}: origin: expected [x, y, yaw], got {shown(origin)}")
     ox, oy, yaw = (_number({"origin": v}, "origin", where) for v in origin)
+    if abs(ox) > MAX_ABS_ORIGIN_M or abs(oy) > MAX_ABS_ORIGIN_M:
+        raise MapFileError(f"{where}: origin: x and y must be within +-{MAX_ABS_ORIGIN_M:g} m")
     negate = doc["negate"]
     if isinstance(negate, bool) or negate in (0, 1):
         negate_b = bool(negate)
     else:
-        raise MapFileError(f"{where}: negate: expected 0 or 1, got {negate!r}")
+        raise MapFileError(f"{where}: negate: expected 0 or 1, got {shown(negate)}")
     occ_t = _number(doc, "occupied_thresh", where)
     free_t = _number(doc, "free_thresh", where)
     if not 0.0 <= free_t <= occ_t <= 1.0:
         raise MapFileError(f"{where}: free_thresh/occupied_thresh: need 0 <= free <= occupied <= 1")
     mode = doc.get("mode", "trinary")
     if mode not in ("trinary", "scale", "raw"):
-        raise MapFileError(f"{where}: mode: expected trinary, scale or raw, got {mode!r}")
+        raise MapFileError(f"{where}: mode: expected trinary, scale or raw, got {shown(mode)}")
     return MapYaml(image, resolution, ox, oy, yaw, negate_b, occ_t, free_t, mode)

@@ -55,6 +55,7 @@ from mapping.map_codec import (
     encode_pgm,
     encode_yaml,
     occupancy_from_pixels,
+    shown,
     trinary_pixels,
 )
 
@@ -172,16 +173,20 @@ def save_png(grid: OccupancyGrid, path: str | Path) -> None:
     atomic_write_bytes(path, png_bytes(grid))
 
 
-def _decode_image(data: bytes, where: str) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64] | None]:
-    """Pixels ([h, w] or [h, w, 3], 0..255) and alpha (0..255, 255 opaque) of any image."""
+def _decode_image(
+    data: bytes, where: str, max_pixels: int = MAX_PIXELS
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64] | None]:
+    """Pixels ([h, w] or [h, w, 3], 0..255) and alpha (0..255, 255 opaque) of any image.
+
+    The size is checked from the header, before any pixel is decoded."""
     if data.startswith((b"P5", b"P2")):
-        px, _ = decode_pgm(data, MAX_PIXELS, where)
+        px, _ = decode_pgm(data, max_pixels, where)
         return px.astype(np.float64), None
     try:
         with Image.open(io.BytesIO(data)) as img:
             w, h = img.size
-            if w * h > MAX_PIXELS:
-                raise MapFileError(f"{where}: {w} x {h} pixels exceed the limit of {MAX_PIXELS}")
+            if w * h > max_pixels:
+                raise MapFileError(f"{where}: {w} x {h} pixels exceed the limit of {max_pixels}")
             img.load()
             if img.mode in ("I;16", "I;16B", "I"):
                 arr = np.asarray(img, dtype=np.float64)
@@ -201,12 +206,16 @@ def _decode_image(data: bytes, where: str) -> tuple[npt.NDArray[np.float64], npt
 
 
 def grid_from_image(
-    image: bytes, meta: MapYaml, config: GridConfig | None = None, where: str = "map image"
+    image: bytes,
+    meta: MapYaml,
+    config: GridConfig | None = None,
+    where: str = "map image",
+    max_pixels: int = MAX_PIXELS,
 ) -> OccupancyGrid:
     """An ``OccupancyGrid`` from image bytes and its YAML fields (nav2 load rules)."""
     if abs(meta.origin_yaw_rad) > 1e-9:
-        raise MapFileError(f"{where}: origin yaw {meta.origin_yaw_rad} is not supported (only 0)")
-    px, alpha = _decode_image(image, where)
+        raise MapFileError(f"{where}: origin yaw {meta.origin_yaw_rad:g} is not supported (only 0)")
+    px, alpha = _decode_image(image, where, max_pixels)
     occ = occupancy_from_pixels(px, alpha, meta)
     try:
         return OccupancyGrid.from_occupancy(occ, meta.resolution_m, meta.origin_x_m, meta.origin_y_m, config)
@@ -219,8 +228,12 @@ def load_pgm_yaml_bytes(image: bytes, yaml_bytes: bytes, config: GridConfig | No
     return grid_from_image(image, decode_yaml(yaml_bytes), config)
 
 
-def load_zip_bytes(data: bytes, config: GridConfig | None = None) -> OccupancyGrid:
-    """Load a zip holding one ``.yaml`` and the image it names (as ``map_zip_bytes`` writes)."""
+def load_zip_bytes(
+    data: bytes, config: GridConfig | None = None, max_pixels: int = MAX_PIXELS
+) -> OccupancyGrid:
+    """Load a zip holding one ``.yaml`` and the image it names (as ``map_zip_bytes`` writes).
+
+    ``max_pixels`` caps the image (checked from its header before decoding)."""
     try:
         with zipfile.ZipFile(io.BytesIO(data)) as zf:
             names = zf.namelist()
@@ -234,11 +247,12 @@ def load_zip_bytes(data: bytes, config: GridConfig | None = None) -> OccupancyGr
             folder = yamls[0].rpartition("/")[0]
             image_name = f"{folder}/{meta.image}" if folder else meta.image
             if image_name not in names:
-                raise MapFileError(f"map zip: image {meta.image!r} named by the YAML is missing")
+                raise MapFileError(f"map zip: image {shown(meta.image)} named by the YAML is missing")
             img_info = zf.getinfo(image_name)
-            if img_info.file_size > 2 * MAX_PIXELS + 4096:
+            if img_info.file_size > 2 * max_pixels + 4096:
                 raise MapFileError("map zip: image too large")
-            return grid_from_image(zf.read(img_info), meta, config, f"map zip: {image_name}")
+            where = f"map zip: {shown(image_name)[1:-1]}"
+            return grid_from_image(zf.read(img_info), meta, config, where, max_pixels)
     except MapFileError:
         raise
     except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError) as exc:
@@ -303,7 +317,7 @@ def load_npz(path: str | Path, config: GridConfig | None = None) -> OccupancyGri
             for name in ("logodds", "known", "meta"):
                 size = z.zip.getinfo(f"{name}.npy").file_size
                 if size > 4 * MAX_PIXELS + 4096:
-                    raise MapFileError(f"{path}: array {name!r} of {size} bytes exceeds the limit")
+                    raise MapFileError(f"{path}: array {shown(name)} of {size} bytes exceeds the limit")
             meta = json.loads(str(z["meta"]))
             logodds, known = z["logodds"], z["known"]
     except MapFileError:

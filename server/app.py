@@ -21,11 +21,17 @@ from typing import Any
 
 from fastapi import FastAPI
 from starlette.middleware.trustedhost import TrustedHostMiddleware
+from starlette.requests import HTTPConnection
 
 from mapping.config import RobotConfig, robot_config_from_dict
 from mapping.mapper import Mapper
+from server.control.estop_store import ESTOP_FILE, EStopStore
 from server.control.runtime import RobotRuntime
-from server.http.auth import Auth, UserStore, load_or_create_secret
+from server.control.safety import SafetyEvent
+from server.http.auth import COOKIE_NAME, Auth, AuthError, UserStore, load_or_create_secret
+from server.http.limits import BodyLimitMiddleware
+from server.http.pool import BoundedPool
+from server.http.sessions import Session
 from server.maps.persistence import MAP_FILE, Autosaver, load_map
 from server.settings import Settings
 from server.stream.hub import Hub
@@ -98,7 +104,15 @@ def create_app(
         hub = Hub(stream)
         runtime = RobotRuntime(mapper, hub, settings.safety, settings.devices.infrared, clock)
         if revisions is not None:
-            revisions.on_change = lambda bounds: hub.map_changed(stream.tiles_in_bounds(bounds))
+            loop = asyncio.get_running_loop()
+
+            def revisions_changed(bounds: tuple[float, float, float, float]) -> None:
+                # Called on the worker thread that made the change: mark tiles on the loop.
+                loop.call_soon_threadsafe(lambda: hub.map_changed(stream.tiles_in_bounds(bounds)))
+
+            revisions.on_change = revisions_changed
+            # Paint the revision layer for the current map now, off the loop.
+            await asyncio.to_thread(revisions.layer_cells, stream.geometry())
         autosaver = Autosaver(
             state_dir / MAP_FILE,
             lambda: mapper.grid,
@@ -107,17 +121,31 @@ def create_app(
         )
         runtime.on_save_map = lambda: asyncio.get_running_loop().create_task(autosaver.save_now())
         runtime.recordings_dir = state_dir / "recordings"
+        estop_hook = await _restore_estop(runtime, EStopStore(state_dir / ESTOP_FILE))
+        auth: Auth = app.state.auth
+
+        # A revoked session (logout, password change, demotion, removal) closes its sockets.
+        def close_sockets(session: Session, why: str) -> None:
+            hub.close_session(session.sid, why)
+
+        auth.sessions.listeners.append(close_sockets)
         app.state.hub, app.state.runtime = hub, runtime
         app.state.revisions, app.state.autosaver = revisions, autosaver
         app.state.viz = None
+        app.state.exports = BoundedPool("map-export", workers=1, max_pending=4)
         async with contextlib.AsyncExitStack() as stack:
             if settings.server.viz3d:
+                from server.sinks.viser_gate import ViserGateError
                 from server.sinks.viz3d import Viz3D
 
                 viz = Viz3D()
-                await asyncio.to_thread(viz.start)
-                stack.push_async_callback(asyncio.to_thread, viz.stop)
-                app.state.viz = runtime.viz = viz
+                try:
+                    await asyncio.to_thread(viz.start)
+                except ViserGateError as exc:  # never run it without its gate
+                    log.error("3D view off: %s", exc)
+                else:
+                    stack.push_async_callback(asyncio.to_thread, viz.stop)
+                    app.state.viz = runtime.viz = viz
             if settings.server.foxglove_port is not None:
                 from server.sinks.foxglove_bridge import FoxgloveBridge
 
@@ -138,15 +166,22 @@ def create_app(
                 if reason is not None:
                     raise RuntimeError(f"--record: {reason}")
             saver = asyncio.create_task(autosaver.run(), name="autosave")
+            watcher = asyncio.create_task(_watch_users(auth), name="users-watch")
             try:
                 yield
             finally:
-                saver.cancel()
-                with contextlib.suppress(asyncio.CancelledError):
-                    await saver
+                for task in (saver, watcher):
+                    task.cancel()
+                    with contextlib.suppress(asyncio.CancelledError):
+                        await task
+                # The shutdown's own e-stop is not stored: the file keeps the operator's latch.
+                runtime.safety_event_hooks.remove(estop_hook)
+                auth.close()
+                app.state.exports.close()
                 await runtime.stop()
                 for ch in list(hub.clients.values()):
                     ch.close()
+                await asyncio.to_thread(estop_hook.store.mark_clean_stop)
         # Devices are closed; save last so the file holds everything integrated.
         await autosaver.save_now()
 
@@ -162,6 +197,8 @@ def create_app(
         openapi_url=None,
     )
     _add_openapi_route(app)
+    # Added first, so it runs after the Host check and before any handler reads a body.
+    app.add_middleware(BodyLimitMiddleware, session_ok=_has_session)
     app.add_middleware(TrustedHostMiddleware, allowed_hosts=list(settings.hosts()))
 
     from server.http import api, pages, revisions
@@ -175,6 +212,57 @@ def create_app(
     app.include_router(_viser_router(app))
     app.include_router(pages.router)
     return app
+
+
+class _EStopHook:
+    """Stores the latch on every e-stop and reset, before the event is published."""
+
+    def __init__(self, runtime: RobotRuntime, store: EStopStore) -> None:
+        self.runtime, self.store = runtime, store
+
+    def __call__(self, event: SafetyEvent) -> None:
+        if event.kind not in ("estop", "estop_reset"):
+            return
+        st = self.runtime.safety.state
+        try:
+            self.store.save(st.estop, st.estop_reason)
+        except OSError as exc:  # the latch itself holds in memory; say that it is not stored
+            log.error("cannot store the e-stop latch in %s: %s", self.store.path, exc)
+
+
+async def _restore_estop(runtime: RobotRuntime, store: EStopStore) -> _EStopHook:
+    """Come up latched when the stored latch says so or the last run crashed."""
+    latched, reason = await asyncio.to_thread(store.load)
+    if latched:
+        runtime.safety.estop(None, f"restored at start: {reason}")
+    st = runtime.safety.state
+    await asyncio.to_thread(store.save, st.estop, st.estop_reason)
+    await asyncio.to_thread(store.mark_running)
+    hook = _EStopHook(runtime, store)
+    runtime.safety_event_hooks.append(hook)
+    return hook
+
+
+#: How often the users file is checked for changes (``amr-console passwd`` while running).
+USERS_WATCH_PERIOD_S = 1.0
+
+
+async def _watch_users(auth: Auth) -> None:
+    """Re-check every session against the users file once a period (a stat when unchanged)."""
+    while True:
+        await asyncio.sleep(USERS_WATCH_PERIOD_S)
+        try:
+            revoked = auth.sweep()
+        except AuthError as exc:  # a hand-edited file gone bad: keep the sessions, say why
+            log.error("%s", exc)
+            continue
+        if revoked:
+            log.info("revoked %d session(s) after a change of the users file", revoked)
+
+
+def _has_session(conn: HTTPConnection) -> bool:
+    auth = getattr(conn.app.state, "auth", None)
+    return isinstance(auth, Auth) and auth.principal(conn.cookies.get(COOKIE_NAME)) is not None
 
 
 def _add_openapi_route(app: FastAPI) -> None:
@@ -192,7 +280,6 @@ def _viser_router(app: FastAPI) -> Any:
     """``/viser/``: the 3D view behind the console's session and Origin checks."""
     from fastapi import Request, WebSocket
 
-    from server.http.auth import COOKIE_NAME
     from server.sinks.viser_proxy import make_viser_router
 
     def http_ok(request: Request) -> bool:
@@ -209,7 +296,11 @@ def _viser_router(app: FastAPI) -> Any:
         viz = getattr(app.state, "viz", None)
         return None if viz is None else int(viz.port)
 
-    return make_viser_router(get_port, http_ok, ws_ok)
+    def get_secret() -> str | None:
+        viz = getattr(app.state, "viz", None)
+        return None if viz is None else viz.secret  # type: ignore[no-any-return]
+
+    return make_viser_router(get_port, http_ok, ws_ok, get_secret)
 
 
 def _mount_pose(config: RobotConfig) -> Any:

@@ -101,6 +101,17 @@ def _passwd(args: argparse.Namespace) -> int:
     from server.errors import AuthError
     from server.http.auth import UserStore
 
+    if args.remove:
+        try:
+            removed = UserStore(Path(args.state_dir) / USERS_FILE).remove_user(args.user)
+        except (AuthError, OSError) as exc:
+            print(f"amr-console: {exc}", file=sys.stderr)
+            return 1
+        if not removed:
+            print(f"amr-console: no user {args.user}", file=sys.stderr)
+            return 1
+        print(f"removed {args.user} (a running server ends their sessions within a second)")
+        return 0
     if sys.stdin.isatty():
         password = getpass.getpass(f"new password for {args.user}: ")
         if getpass.getpass("again: ") != password:
@@ -120,7 +131,7 @@ def _passwd(args: argparse.Namespace) -> int:
     except OSError as exc:
         print(f"amr-console: cannot write {state_dir / USERS_FILE}: {exc.strerror}", file=sys.stderr)
         return 1
-    print(f"password set for {args.user} ({role})")
+    print(f"password set for {args.user} ({role}); a running server ends their old sessions")
     return 0
 
 
@@ -146,4 +157,5 @@ def register(sub: argparse._SubParsersAction[Any]) -> None:
     q.add_argument("user")
     q.add_argument("--role", choices=["operator", "viewer"], help="role (new users: operator)")
     q.add_argument("--state-dir", default="state", help="the server's state dir (default ./state)")
+    q.add_argument("--remove", action="store_true", help="remove the user instead")
     q.set_defaults(func=_passwd)

@@ -141,6 +141,7 @@ class RobotRuntime:
         self.recordings_dir: Path | None = None
         self.scan_listeners: list[Callable[[int], None]] = []  # benchmarks: called after each scan
         self.plc_write_listeners: list[Callable[[TrackCommand], None]] = []
+        self.safety_event_hooks: list[Callable[[SafetyEvent], None]] = []
         self.scans_integrated = 0
         self.scan_errors = 0
         self.callback_errors = 0
@@ -330,7 +331,10 @@ class RobotRuntime:
             self._publish_health()
 
     def on_safety_event(self, event: SafetyEvent) -> None:
-        """Every safety event is logged and streamed (queued in full)."""
+        """Every safety event is logged and streamed (queued in full); the hooks run first
+        (the e-stop latch is stored before anyone is told, ``server.control.estop_store``)."""
+        for hook in self.safety_event_hooks:
+            hook(event)
         log.info("safety %s: %s (user %s)", event.kind, event.message, event.user)
         self.hub.publish_event(
             p.encode_json(p.SafetyEvent(event.stamp_ns, event.kind, event.message, event.user))

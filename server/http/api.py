@@ -7,13 +7,22 @@ Map downloads and upload live in ``server.http.map``.
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Request, Response, status
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.control.runtime import RobotRuntime
-from server.http.auth import COOKIE_NAME, Auth, Principal, check_origin, require_operator, require_user
+from server.http.auth import (
+    COOKIE_NAME,
+    Auth,
+    Principal,
+    check_origin,
+    require_operator,
+    require_user,
+)
+from server.http.pool import PoolBusy
 
 router = APIRouter(prefix="/api", tags=["api"])
 
@@ -94,28 +103,30 @@ _changing = [Depends(check_origin)]
     summary="Log in; sets the session cookie",
     responses={
         401: {"description": "wrong user name or password"},
-        429: {"description": "too many attempts"},
+        429: {"description": "too many failed attempts from this address"},
+        503: {"description": "too many logins in progress"},
     },
 )
 async def login(body: LoginIn, request: Request, response: Response) -> SessionOut:
     auth = _auth(request)
     client = request.client.host if request.client else "unknown"
-    keys, ip_keys = (f"user:{body.username}",), (f"ip:{client}",)
-    checks = (auth.limiter.retry_after_s(keys), auth.ip_limiter.retry_after_s(ip_keys))
-    waits = [w for w in checks if w is not None]
-    if waits:
-        wait = max(waits)
+    wait = auth.throttle.retry_after_s(body.username, client)
+    if wait is not None:
         raise HTTPException(
             status.HTTP_429_TOO_MANY_REQUESTS,
             "too many failed logins; try again later",
-            headers={"Retry-After": str(max(1, round(wait)))},
+            headers={"Retry-After": str(max(1, math.ceil(wait)))},
         )
-    user = auth.users.authenticate(body.username, body.password)
+    try:
+        user = await auth.authenticate(body.username, body.password)
+    except PoolBusy as exc:
+        raise HTTPException(
+            status.HTTP_503_SERVICE_UNAVAILABLE, "too many logins in progress", headers={"Retry-After": "1"}
+        ) from exc
     if user is None:
-        auth.limiter.fail(keys)
-        auth.ip_limiter.fail(ip_keys)
+        auth.throttle.failed(body.username, client)
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "wrong user name or password")
-    auth.limiter.succeed(keys)
+    auth.throttle.succeeded(body.username, client)
     _, cookie = auth.create_session(user.username)
     response.set_cookie(
         COOKIE_NAME,

@@ -2,10 +2,12 @@
 
 * Users live in ``<state_dir>/users.json`` (written atomically): name -> role and an scrypt
   hash ``scrypt$<n>$<r>$<p>$<salt b64>$<hash b64>``.
-* A session is a random id kept in memory and sent as a signed (itsdangerous), HttpOnly,
-  SameSite=Strict cookie (Secure under TLS). Logout forgets the id; a restart logs everyone
-  out. The role is looked up on every request, so a changed role applies at once.
-* Login is rate-limited per client address and per user name.
+* A session is a random id kept in memory (``server.http.sessions``) and sent as a signed
+  (itsdangerous), HttpOnly, SameSite=Strict cookie (Secure under TLS). Logout, a password
+  change, a changed role and a removed user revoke it (its websockets are closed with 1008);
+  a restart logs everyone out. The user file is re-read when it changes on disk.
+* Passwords are checked with scrypt on a bounded thread pool (``server.http.pool``), never on
+  the event loop. Logins are throttled per address with back-off (``server.http.throttle``).
 * ``check_origin`` refuses state-changing requests whose Origin is not in the allow-list
   (a missing Origin counts as foreign): browsers always send it on such requests, and the
   websocket endpoint runs the same check before accepting.
@@ -24,8 +26,7 @@ import os
 import re
 import secrets
 import time
-from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -35,6 +36,9 @@ from itsdangerous import BadSignature, URLSafeTimedSerializer
 from starlette.requests import HTTPConnection
 
 from server.errors import AuthError
+from server.http.pool import BoundedPool
+from server.http.sessions import Session, SessionStore, credential_of
+from server.http.throttle import LoginThrottle
 
 Role = Literal["operator", "viewer"]
 ROLES: tuple[Role, ...] = ("operator", "viewer")
@@ -112,7 +116,7 @@ class UserStore:
     def __init__(self, path: Path) -> None:
         self._path = Path(path)
         self._users: dict[str, User] = {}
-        self._mtime_ns: int | None = None
+        self._stamp: tuple[int, int, int] | None = None  # (mtime ns, inode, size)
         self._reload()
 
     @property
@@ -123,9 +127,10 @@ class UserStore:
         try:
             st = self._path.stat()
         except FileNotFoundError:
-            self._users, self._mtime_ns = {}, None
+            self._users, self._stamp = {}, None
             return
-        if st.st_mtime_ns == self._mtime_ns:
+        stamp = (st.st_mtime_ns, st.st_ino, st.st_size)
+        if stamp == self._stamp:
             return
         try:
             doc = json.loads(self._path.read_text(encoding="utf-8"))
@@ -135,7 +140,7 @@ class UserStore:
         for u in users.values():
             if u.role not in ROLES:
                 raise AuthError(f"users file {self._path}: user {u.username!r} has unknown role {u.role!r}")
-        self._users, self._mtime_ns = users, st.st_mtime_ns
+        self._users, self._stamp = users, stamp
 
     def get(self, username: str) -> User | None:
         self._reload()
@@ -161,11 +166,24 @@ class UserStore:
         user = User(username, role, hash_password(password))
         users = dict(self._users)
         users[username] = user
+        self._write(users)
+        return user
+
+    def remove_user(self, username: str) -> bool:
+        """Delete a user and save the file; False if there was no such user."""
+        self._reload()
+        if username not in self._users:
+            return False
+        users = {k: v for k, v in self._users.items() if k != username}
+        self._write(users)
+        return True
+
+    def _write(self, users: dict[str, User]) -> None:
         doc = {"users": {u.username: {"role": u.role, "hash": u.password_hash} for u in users.values()}}
         self._path.parent.mkdir(parents=True, exist_ok=True)
         _atomic_write(self._path, json.dumps(doc, indent=1, sort_keys=True) + "\n")
-        self._users, self._mtime_ns = users, self._path.stat().st_mtime_ns
-        return user
+        st = self._path.stat()
+        self._users, self._stamp = users, (st.st_mtime_ns, st.st_ino, st.st_size)
 
     def authenticate(self, username: str, password: str) -> User | None:
         """The user if the password matches, else None (same work for unknown users)."""
@@ -196,47 +214,14 @@ def load_or_create_secret(path: Path) -> bytes:
     return secret
 
 
-class RateLimiter:
-    """At most ``limit`` failed attempts per key in a sliding ``window_s``."""
-
-    def __init__(self, limit: int, window_s: float, clock: Callable[[], int]) -> None:
-        self._limit = limit
-        self._window_ns = int(window_s * 1e9)
-        self._clock = clock
-        self._fails: dict[str, deque[int]] = {}
-
-    def _prune(self, key: str, now: int) -> deque[int]:
-        q = self._fails.setdefault(key, deque())
-        while q and now - q[0] > self._window_ns:
-            q.popleft()
-        return q
-
-    def retry_after_s(self, keys: Iterable[str]) -> float | None:
-        """Seconds until another attempt is allowed, or None if allowed now."""
-        now = self._clock()
-        worst: float | None = None
-        for key in keys:
-            q = self._prune(key, now)
-            if len(q) >= self._limit:
-                wait = (q[0] + self._window_ns - now) / 1e9
-                worst = wait if worst is None else max(worst, wait)
-        return worst
-
-    def fail(self, keys: Iterable[str]) -> None:
-        now = self._clock()
-        for key in keys:
-            self._prune(key, now).append(now)
-        if len(self._fails) > 10_000:  # bound memory under a spray of names
-            for k in [k for k, q in self._fails.items() if not q]:
-                del self._fails[k]
-
-    def succeed(self, keys: Iterable[str]) -> None:
-        for key in keys:
-            self._fails.pop(key, None)
-
-
 class Auth:
-    """Sessions and checks for one app. Owned by the lifespan (``app.state.auth``)."""
+    """Sessions and checks for one app. Owned by the lifespan (``app.state.auth``).
+
+    Sessions live in ``sessions`` (:class:`server.http.sessions.SessionStore`); each use
+    re-checks the session against the user file, so a changed password, a changed role or a
+    removed user ends it (``sweep`` does the same for every session, once a second from the
+    lifespan, so open websockets are closed without waiting for their next message).
+    """
 
     def __init__(
         self,
@@ -248,6 +233,7 @@ class Auth:
         session_max_age_s: float = 12 * 3600.0,
         login_attempts_per_minute: int = 5,
         clock: Callable[[], int] = time.monotonic_ns,
+        hash_pool: BoundedPool | None = None,
     ) -> None:
         self.users = users
         self.allowed_origins = allowed_origins
@@ -255,29 +241,48 @@ class Auth:
         self.session_max_age_s = session_max_age_s
         self._clock = clock
         self._signer = URLSafeTimedSerializer(secret, salt="amr-console-session")
-        self._sessions: dict[str, tuple[str, int]] = {}  # sid -> (username, expiry ns)
-        self.limiter = RateLimiter(login_attempts_per_minute, 60.0, clock)
-        # Per address the limit is higher: several operators may share one address (NAT).
-        self.ip_limiter = RateLimiter(4 * login_attempts_per_minute, 60.0, clock)
+        self.sessions = SessionStore()
+        self.throttle = LoginThrottle(login_attempts_per_minute, clock)
+        self.hash_pool = (
+            hash_pool if hash_pool is not None else BoundedPool("scrypt", workers=1, max_pending=8)
+        )
+
+    def close(self) -> None:
+        self.hash_pool.close()
+
+    # -- logins
+    async def authenticate(self, username: str, password: str) -> User | None:
+        """Check a password on the hash pool (never on the event loop).
+
+        Raises:
+            PoolBusy: the pool is full; answer 503 and let the client retry.
+        """
+        return await self.hash_pool.run(self.users.authenticate, username, password)
 
     # -- sessions
     def create_session(self, username: str) -> tuple[str, str]:
-        """Start a session; returns (session id, signed cookie value)."""
+        """Start a session for a stored user; returns (session id, signed cookie value)."""
+        user = self.users.get(username)
+        if user is None:
+            raise AuthError(f"no user {username!r}")
         sid = secrets.token_urlsafe(18)
-        self._sessions[sid] = (username, self._clock() + int(self.session_max_age_s * 1e9))
-        if len(self._sessions) > 10_000:
+        expiry = self._clock() + int(self.session_max_age_s * 1e9)
+        self.sessions.add(Session(sid, user.username, user.role, credential_of(user.password_hash), expiry))
+        if len(self.sessions) > self.sessions.max_sessions:
             self._expire()
         return sid, self._signer.dumps(sid)
 
     def end_session(self, cookie: str | None) -> None:
+        """Logout: forget the session and close its websockets."""
         sid = self._sid(cookie)
         if sid is not None:
-            self._sessions.pop(sid, None)
+            self.sessions.revoke(sid, "logged out")
 
     def _expire(self) -> None:
         now = self._clock()
-        for sid in [s for s, (_, exp) in self._sessions.items() if exp < now]:
-            del self._sessions[sid]
+        for session in self.sessions.items():
+            if session.expiry_ns < now:
+                self.sessions.revoke(session.sid, "session expired")
 
     def _sid(self, cookie: str | None) -> str | None:
         if not cookie or len(cookie) > 512:
@@ -288,19 +293,40 @@ class Auth:
             return None
         return sid if isinstance(sid, str) else None
 
-    def principal(self, cookie: str | None) -> Principal | None:
-        """Who a session cookie belongs to (None: no, bad, expired or ended session)."""
-        sid = self._sid(cookie)
-        if sid is None or sid not in self._sessions:
-            return None
-        username, expiry = self._sessions[sid]
-        if expiry < self._clock():
-            del self._sessions[sid]
-            return None
-        user = self.users.get(username)
+    def _still_valid(self, session: Session) -> str | None:
+        """None if the session still stands, else why it ended."""
+        if session.expiry_ns < self._clock():
+            return "session expired"
+        user = self.users.get(session.username)
         if user is None:
+            return "user removed"
+        if user.role != session.role:
+            return f"role changed to {user.role}"
+        if credential_of(user.password_hash) != session.credential:
+            return "password changed"
+        return None
+
+    def principal(self, cookie: str | None) -> Principal | None:
+        """Who a session cookie belongs to (None: no, bad, expired, ended or revoked session)."""
+        sid = self._sid(cookie)
+        session = None if sid is None else self.sessions.get(sid)
+        if session is None:
             return None
-        return Principal(user.username, user.role, sid)
+        why = self._still_valid(session)
+        if why is not None:
+            self.sessions.revoke(session.sid, why)
+            return None
+        return Principal(session.username, session.role, session.sid)  # type: ignore[arg-type]
+
+    def sweep(self) -> int:
+        """Re-check every session against the user file; returns how many were revoked."""
+        revoked = 0
+        for session in self.sessions.items():
+            why = self._still_valid(session)
+            if why is not None:
+                self.sessions.revoke(session.sid, why)
+                revoked += 1
+        return revoked
 
     # -- checks
     def origin_ok(self, origin: str | None) -> bool:

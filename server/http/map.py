@@ -3,12 +3,19 @@
 Downloads show the live map with the map revisions applied (what the console shows).
 ``POST /api/map`` (operators) replaces the live map with an uploaded PGM+YAML zip, so
 mapping continues on a known map; anything else gets a 4xx naming the problem.
+
+All the work (the composite, the PNG/PGM/zip/npz encoding, decoding an upload and painting
+its revision layer) runs on the export pool (``app.state.exports``, a
+``server.http.pool.BoundedPool``: one worker, a few waiting; 503 beyond), never on the
+event loop. Limits: an upload is at most ``MAX_UPLOAD_BYTES`` and its image at most
+``MAX_MAP_CELLS`` cells, checked from the image header before decoding (memory budget
+while decoding: about 40 bytes per cell, so ~170 MB at the limit; docs/http-api.md).
 """
 
 from __future__ import annotations
 
-import asyncio
-from typing import Annotated, Any
+from collections.abc import Callable
+from typing import Annotated, Any, TypeVar
 
 import numpy as np
 from fastapi import APIRouter, Depends, File, HTTPException, Request, Response, UploadFile, status
@@ -18,11 +25,15 @@ from mapping import mapfiles
 from mapping.grid import OccupancyGrid
 from server.control.runtime import RobotRuntime
 from server.http.auth import Principal, check_origin, require_operator, require_user
+from server.http.pool import BoundedPool, PoolBusy
 from server.maps.persistence import Autosaver, npz_bytes
 
 #: Largest accepted upload (bytes).
 MAX_UPLOAD_BYTES = 32 * 1024 * 1024
+#: Largest map accepted by an upload (cells, e.g. 2048 x 2048: 102 m square at 5 cm).
+MAX_MAP_CELLS = 2048 * 2048
 
+_T = TypeVar("_T")
 router = APIRouter(prefix="/api", tags=["map"])
 UserDep = Annotated[Principal, Depends(require_user)]
 OperatorDep = Annotated[Principal, Depends(require_operator)]
@@ -48,15 +59,29 @@ def _runtime(request: Request) -> RobotRuntime:
     return rt
 
 
-def _view(request: Request) -> OccupancyGrid:
-    """The map as the console shows it: the live grid with the revisions applied.
+def _exports(request: Request) -> BoundedPool:
+    pool: BoundedPool = request.app.state.exports
+    return pool
+
+
+async def _off_loop(request: Request, fn: Callable[..., _T], *args: Any) -> _T:
+    try:
+        return await _exports(request).run(fn, *args)
+    except PoolBusy as exc:
+        raise HTTPException(
+            status.HTTP_503_SERVICE_UNAVAILABLE, "map exports are busy; retry", headers={"Retry-After": "2"}
+        ) from exc
+
+
+def _view(rt: RobotRuntime) -> OccupancyGrid:
+    """The map as the console shows it: the live grid with the revisions applied (runs on
+    the export pool; reads the live grid while the loop maps on, as a snapshot does).
 
     A new grid (raw log-odds kept where nothing was edited; edited cells as certain as the
     grid allows, or unknown), so every file format written from it carries the edits.
     """
-    rt = _runtime(request)
     live = rt.mapper.grid
-    shown = rt.hub.stream.occupancy()
+    shown = rt.hub.stream.occupancy(wait=True)
     logodds = np.array(live.logodds, dtype=np.float32, copy=True)
     known = np.array(live.known_mask(), dtype=np.bool_, copy=True)
     edited = shown != live.occupancy()
@@ -86,36 +111,48 @@ _BINARY: dict[int | str, dict[str, Any]] = {
 @router.get("/map.pgm", response_class=Response, responses=_BINARY, summary="Map image (PGM P5)")
 async def map_pgm(request: Request, user: UserDep) -> Response:
     del user
-    pgm, _ = mapfiles.pgm_yaml_bytes(await asyncio.to_thread(_view, request), "map.pgm")
+    rt = _runtime(request)
+    pgm, _ = await _off_loop(request, lambda: mapfiles.pgm_yaml_bytes(_view(rt), "map.pgm"))
     return _download(pgm, "image/x-portable-graymap", "map.pgm")
 
 
 @router.get("/map.yaml", response_class=Response, responses=_BINARY, summary="Map metadata (map_server YAML)")
 async def map_yaml(request: Request, user: UserDep) -> Response:
     del user
-    _, body = mapfiles.pgm_yaml_bytes(_runtime(request).mapper.grid, "map.pgm")
-    return _download(body, "application/yaml", "map.yaml")
+    g = _runtime(request).mapper.grid
+    meta = mapfiles.MapYaml(
+        "map.pgm",
+        g.resolution_m,
+        g.origin_x_m,
+        g.origin_y_m,
+        0.0,
+        False,
+        mapfiles.OCCUPIED_THRESH,
+        mapfiles.FREE_THRESH,
+    )
+    return _download(mapfiles.encode_yaml(meta), "application/yaml", "map.yaml")
 
 
 @router.get("/map.png", response_class=Response, responses=_BINARY, summary="Map image (PNG)")
 async def map_png(request: Request, user: UserDep) -> Response:
     del user
-    grid = _view(request)
-    return _download(await asyncio.to_thread(mapfiles.png_bytes, grid), "image/png", "map.png")
+    rt = _runtime(request)
+    return _download(await _off_loop(request, lambda: mapfiles.png_bytes(_view(rt))), "image/png", "map.png")
 
 
 @router.get("/map.zip", response_class=Response, responses=_BINARY, summary="PGM + YAML in a zip")
 async def map_zip(request: Request, user: UserDep) -> Response:
     del user
-    grid = _view(request)
-    return _download(await asyncio.to_thread(mapfiles.map_zip_bytes, grid), "application/zip", "map.zip")
+    rt = _runtime(request)
+    body = await _off_loop(request, lambda: mapfiles.map_zip_bytes(_view(rt)))
+    return _download(body, "application/zip", "map.zip")
 
 
 @router.get("/map.npz", response_class=Response, responses=_BINARY, summary="Raw log-odds (numpy npz)")
 async def map_npz(request: Request, user: UserDep) -> Response:
     del user
-    grid = _view(request)
-    body = await asyncio.to_thread(npz_bytes, grid)
+    rt = _runtime(request)
+    body = await _off_loop(request, lambda: npz_bytes(_view(rt)))
     return _download(body, "application/octet-stream", "map.npz")
 
 
@@ -148,10 +185,18 @@ async def upload_map(
     if len(payload) > MAX_UPLOAD_BYTES:
         raise HTTPException(status.HTTP_413_CONTENT_TOO_LARGE, f"upload exceeds {MAX_UPLOAD_BYTES} bytes")
     rt = _runtime(request)
+    store = request.app.state.revisions
+
+    def load() -> OccupancyGrid:
+        grid = mapfiles.load_zip_bytes(payload, rt.mapper.config.grid, MAX_MAP_CELLS)
+        if store is not None:  # paint the revisions for the new geometry now, not on the loop
+            store.layer_cells((grid.origin_x_m, grid.origin_y_m, grid.resolution_m, grid.width, grid.height))
+        return grid
+
     try:
-        grid = await asyncio.to_thread(mapfiles.load_zip_bytes, payload, rt.mapper.config.grid)
+        grid = await _off_loop(request, load)
     except ValueError as exc:  # MapFileError, and a grid the config refuses
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from exc
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)[:500]) from exc
     rt.replace_grid(grid)
     return await map_info(request, None)  # type: ignore[arg-type]
 

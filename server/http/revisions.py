@@ -4,13 +4,15 @@ The store lives at ``request.app.state.revisions`` (a ``server.maps.revisions.Re
 owned by the app's lifespan). Reading needs a session; changing needs an operator and an
 allowed Origin. Every refusal is a 4xx whose ``detail`` names the reason.
 
-The handlers are ``async`` on purpose: the store's ``on_change`` callback then runs on the
-event loop thread, so the runtime may mark tiles dirty without extra locking. A commit
-writes one small JSON file (fsync included), which is quick next to a websocket frame.
+Every change runs on a worker thread: it writes the JSON file (fsync included) and paints
+the change into the revision layer (``server.maps.revision_layer``), which may take a
+while for a large stroke. The store's ``on_change`` callback is then called on that
+thread; the app hands it over to the event loop (``call_soon_threadsafe``).
 """
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import Callable, Coroutine
 from typing import Annotated, Any, Literal
 
@@ -163,10 +165,11 @@ def _change(store: RevisionStore, r: Revision) -> RevisionChange:
     )
 
 
-def _history_step(store: RevisionStore, step: Callable[[], Revision]) -> RevisionChange:
-    """Run one undo/redo/revert/restore and answer with the store's new state (4xx on refusal)."""
+async def _history_step(store: RevisionStore, step: Callable[[], Revision]) -> RevisionChange:
+    """Run one change on a worker thread (it repaints the revision layer) and answer with
+    the store's new state (4xx on refusal)."""
     try:
-        return _change(store, step())
+        return _change(store, await asyncio.to_thread(step))
     except RevisionError as exc:
         raise _refusal(exc) from exc
 
@@ -215,20 +218,19 @@ async def get_revision(revision_id: int, store: StoreDep, user: UserDep) -> Revi
 async def commit_revision(body: RevisionIn, store: StoreDep, user: OperatorDep) -> RevisionChange:
     try:
         shapes = [shape_from_json(s.model_dump()) for s in body.shapes]
-        rev = store.commit(user.username, shapes, body.note)
     except RevisionError as exc:
         raise _refusal(exc) from exc
-    return _change(store, rev)
+    return await _history_step(store, lambda: store.commit(user.username, shapes, body.note))
 
 
 @router.post("/undo", response_model=RevisionChange, dependencies=_changing, summary="Undo (operators)")
 async def undo_revision(store: StoreDep, user: OperatorDep) -> RevisionChange:
-    return _history_step(store, lambda: store.undo(user.username))
+    return await _history_step(store, lambda: store.undo(user.username))
 
 
 @router.post("/redo", response_model=RevisionChange, dependencies=_changing, summary="Redo (operators)")
 async def redo_revision(store: StoreDep, user: OperatorDep) -> RevisionChange:
-    return _history_step(store, lambda: store.redo(user.username))
+    return await _history_step(store, lambda: store.redo(user.username))
 
 
 @router.post(
@@ -238,7 +240,7 @@ async def redo_revision(store: StoreDep, user: OperatorDep) -> RevisionChange:
     summary="Take back one revision (operators)",
 )
 async def revert_revision(revision_id: int, store: StoreDep, user: OperatorDep) -> RevisionChange:
-    return _history_step(store, lambda: store.revert(revision_id, user.username))
+    return await _history_step(store, lambda: store.revert(revision_id, user.username))
 
 
 @router.post(
@@ -248,4 +250,4 @@ async def revert_revision(revision_id: int, store: StoreDep, user: OperatorDep) 
     summary="Bring back a reverted revision (operators)",
 )
 async def restore_revision(revision_id: int, store: StoreDep, user: OperatorDep) -> RevisionChange:
-    return _history_step(store, lambda: store.restore(revision_id, user.username))
+    return await _history_step(store, lambda: store.restore(revision_id, user.username))

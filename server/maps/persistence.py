@@ -38,8 +38,27 @@ def npz_bytes(grid: OccupancyGrid) -> bytes:
         return path.read_bytes()
 
 
+def remove_orphans(path: Path) -> list[Path]:
+    """Delete the temporary files a kill during a save of ``path`` left behind
+    (``.<name>.<random>.tmp``, see ``mapping.mapfiles.atomic_write``); returns them."""
+    removed = []
+    for tmp in path.parent.glob(f".{path.name}.*.tmp"):
+        try:
+            tmp.unlink()
+        except OSError as exc:
+            log.warning("cannot remove the orphan %s: %s", tmp, exc)
+            continue
+        removed.append(tmp)
+    if removed:
+        log.info("removed %d orphan temporary file(s) of %s", len(removed), path.name)
+    return removed
+
+
 def load_map(path: Path, config: GridConfig) -> OccupancyGrid | None:
-    """The saved grid, or None when there is none or it is unreadable (then moved aside)."""
+    """The saved grid, or None when there is none or it is unreadable (then moved aside).
+
+    Orphan temporary files of an interrupted save are removed first."""
+    remove_orphans(path)
     if not path.exists():
         return None
     try:

@@ -201,49 +201,63 @@ class PaintLayer(Protocol):
 
 
 def _cell_window(
-    b: Bounds, origin_x_m: float, origin_y_m: float, res: float, w: int, h: int
+    b: Bounds, origin_x_m: float, origin_y_m: float, res: float, w: int, h: int, col0: int = 0, row0: int = 0
 ) -> tuple[int, int, int, int] | None:
-    """Cells (c0, r0, c1, r1), half-open, of a w x h grid that box ``b`` may touch."""
-    c0 = max(0, math.floor((b[0] - origin_x_m) / res))
-    r0 = max(0, math.floor((b[1] - origin_y_m) / res))
-    c1 = min(w, math.floor((b[2] - origin_x_m) / res) + 1)
-    r1 = min(h, math.floor((b[3] - origin_y_m) / res) + 1)
+    """Grid cells (c0, r0, c1, r1), half-open, that box ``b`` may touch, within the w x h
+    window whose first cell is grid cell (``col0``, ``row0``)."""
+    c0 = max(col0, math.floor((b[0] - origin_x_m) / res))
+    r0 = max(row0, math.floor((b[1] - origin_y_m) / res))
+    c1 = min(col0 + w, math.floor((b[2] - origin_x_m) / res) + 1)
+    r1 = min(row0 + h, math.floor((b[3] - origin_y_m) / res) + 1)
     if c0 >= c1 or r0 >= r1:
         return None
     return c0, r0, c1, r1
 
 
-def _paint_stroke(out: Int8Grid, s: Stroke, ox: float, oy: float, res: float) -> None:
-    h, w = out.shape
-    win = _cell_window(s.bounds(), ox, oy, res, w, h)
-    if win is None:
-        return
-    c0, r0, c1, r1 = win
-    xs = ox + (np.arange(c0, c1, dtype=np.float64) + 0.5) * res
-    ys = oy + (np.arange(r0, r1, dtype=np.float64) + 0.5) * res
-    cx, cy = np.meshgrid(xs, ys)  # [rows, cols]
-    mask = np.zeros(cx.shape, dtype=np.bool_)
-    r2 = s.radius_m * s.radius_m
+def _segments(s: Stroke) -> list[tuple[tuple[float, float], tuple[float, float]]]:
     pts = s.points_m
-    segments = list(itertools.pairwise(pts)) if len(pts) > 1 else [(pts[0], pts[0])]
-    for (ax, ay), (bx, by) in segments:
+    return list(itertools.pairwise(pts)) if len(pts) > 1 else [(pts[0], pts[0])]
+
+
+def paint_cost_m2(shape: Shape) -> float:
+    """The area (m²) rasterising ``shape`` visits: per segment of a stroke its own box grown
+    by the radius, for a rectangle its area. Multiply by cells per m² for the cell count."""
+    if isinstance(shape, Rect):
+        return (shape.x1_m - shape.x0_m) * (shape.y1_m - shape.y0_m)
+    d = 2.0 * shape.radius_m
+    return sum((abs(bx - ax) + d) * (abs(by - ay) + d) for (ax, ay), (bx, by) in _segments(shape))
+
+
+def _paint_stroke(out: Int8Grid, s: Stroke, ox: float, oy: float, res: float, col0: int, row0: int) -> None:
+    # Each segment is drawn in its own window (its box grown by the radius), so a long
+    # stroke costs the sum of its segments' areas, not segments x the whole stroke's box.
+    h, w = out.shape
+    value = np.int8(s.value)
+    r, r2 = s.radius_m, s.radius_m * s.radius_m
+    for (ax, ay), (bx, by) in _segments(s):
+        box = (min(ax, bx) - r, min(ay, by) - r, max(ax, bx) + r, max(ay, by) + r)
+        win = _cell_window(box, ox, oy, res, w, h, col0, row0)
+        if win is None:
+            continue
+        c0, r0, c1, r1 = win
+        cx = (ox + (np.arange(c0, c1, dtype=np.float64) + 0.5) * res)[np.newaxis, :]
+        cy = (oy + (np.arange(r0, r1, dtype=np.float64) + 0.5) * res)[:, np.newaxis]
         dx, dy = bx - ax, by - ay
         len2 = dx * dx + dy * dy
         if len2 > 0.0:
             t = np.clip(((cx - ax) * dx + (cy - ay) * dy) / len2, 0.0, 1.0)
-            px, py = ax + t * dx, ay + t * dy
+            mask = (cx - (ax + t * dx)) ** 2 + (cy - (ay + t * dy)) ** 2 <= r2
         else:
-            px, py = np.full_like(cx, ax), np.full_like(cy, ay)
-        mask |= (cx - px) ** 2 + (cy - py) ** 2 <= r2
-    for x, y in pts:  # the cell under each point, whatever the radius
-        col, row = math.floor((x - ox) / res), math.floor((y - oy) / res)
-        if c0 <= col < c1 and r0 <= row < r1:
-            mask[row - r0, col - c0] = True
-    region = out[r0:r1, c0:c1]
-    region[mask] = np.int8(s.value)
+            mask = (cx - ax) ** 2 + (cy - ay) ** 2 <= r2
+        region = out[r0 - row0 : r1 - row0, c0 - col0 : c1 - col0]
+        region[mask] = value
+    for x, y in s.points_m:  # the cell under each point, whatever the radius
+        col, row = math.floor((x - ox) / res) - col0, math.floor((y - oy) / res) - row0
+        if 0 <= col < w and 0 <= row < h:
+            out[row, col] = value
 
 
-def _paint_rect(out: Int8Grid, s: Rect, ox: float, oy: float, res: float) -> None:
+def _paint_rect(out: Int8Grid, s: Rect, ox: float, oy: float, res: float, col0: int, row0: int) -> None:
     h, w = out.shape
     # Cells overlapping the rectangle; a zero-size rectangle still takes its cell. Clip
     # after deciding the cell span, so a tile never sees a neighbour tile's cells.
@@ -251,7 +265,8 @@ def _paint_rect(out: Int8Grid, s: Rect, ox: float, oy: float, res: float) -> Non
     fr0 = math.floor((s.y0_m - oy) / res)
     fc1 = max(math.ceil((s.x1_m - ox) / res), fc0 + 1)
     fr1 = max(math.ceil((s.y1_m - oy) / res), fr0 + 1)
-    c0, r0, c1, r1 = max(0, fc0), max(0, fr0), min(w, fc1), min(h, fr1)
+    c0, r0 = max(0, fc0 - col0), max(0, fr0 - row0)
+    c1, r1 = min(w, fc1 - col0), min(h, fr1 - row0)
     if c0 < c1 and r0 < r1:
         out[r0:r1, c0:c1] = np.int8(s.value)
 
@@ -268,24 +283,38 @@ class PaintList:
     def __len__(self) -> int:
         return len(self.shapes)
 
-    def paint(self, out: Int8Grid, origin_x_m: float, origin_y_m: float, resolution_m: float) -> None:
-        """Paint onto ``out`` in place (see ``rasterize``)."""
+    def paint(
+        self,
+        out: Int8Grid,
+        origin_x_m: float,
+        origin_y_m: float,
+        resolution_m: float,
+        col0: int = 0,
+        row0: int = 0,
+    ) -> None:
+        """Paint onto ``out`` in place (see ``rasterize``). ``out`` may be a window of the
+        grid whose origin is given, starting at grid cell (``col0``, ``row0``): cells are
+        then decided in the grid's own coordinates, exactly as for the whole grid."""
         if resolution_m <= 0.0 or not math.isfinite(resolution_m):
             raise ValueError("resolution_m must be positive")
         if not self.shapes:
             return
         h, w = out.shape
-        x1, y1 = origin_x_m + w * resolution_m, origin_y_m + h * resolution_m
+        x0, y0 = origin_x_m + col0 * resolution_m, origin_y_m + row0 * resolution_m
+        x1, y1 = x0 + w * resolution_m, y0 + h * resolution_m
         b = self.bounds
         hits = np.flatnonzero(
-            (b[:, 2] >= origin_x_m) & (b[:, 0] <= x1) & (b[:, 3] >= origin_y_m) & (b[:, 1] <= y1)
+            (b[:, 2] >= x0 - resolution_m)
+            & (b[:, 0] <= x1)
+            & (b[:, 3] >= y0 - resolution_m)
+            & (b[:, 1] <= y1)
         )
         for i in hits:
             s = self.shapes[i]
             if isinstance(s, Rect):
-                _paint_rect(out, s, origin_x_m, origin_y_m, resolution_m)
+                _paint_rect(out, s, origin_x_m, origin_y_m, resolution_m, col0, row0)
             else:
-                _paint_stroke(out, s, origin_x_m, origin_y_m, resolution_m)
+                _paint_stroke(out, s, origin_x_m, origin_y_m, resolution_m, col0, row0)
 
 
 def rasterize(

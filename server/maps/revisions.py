@@ -14,7 +14,9 @@ stack. Later active revisions paint over earlier ones.
 
 Persistence: one JSON document, written atomically (temporary file, fsync, rename) after
 every change, so a crash leaves either the old or the new file, never a torn one. A file
-that cannot be read is moved aside (``*.corrupt-<ns>``) and never overwritten.
+that cannot be read is moved aside (``*.corrupt-<ns>``) and never overwritten; a readable
+file with some bad revisions keeps the good ones and writes only the bad ones aside
+(``*.bad-<ns>``).
 
 Thread safety: every public method may be called from any thread (the mapper thread calls
 ``overlay_region``); a lock guards the state and rasterization works on an immutable
@@ -36,12 +38,14 @@ from typing import Any
 import numpy as np
 
 from server.errors import RevisionConflict, RevisionError, RevisionNotFound
+from server.maps.revision_layer import Geometry, RevisionLayer
 from server.maps.revision_shapes import (
     Bounds,
     Int8Grid,
     PaintList,
     Rect,
     Shape,
+    paint_cost_m2,
     shape_from_json,
     shape_to_json,
     union_bounds,
@@ -59,6 +63,12 @@ MAX_REVISIONS = 5000
 #: Points (stroke vertices, rectangle corners) over the whole history: every change rewrites
 #: the file, so this bounds both its size (~40 bytes a point) and the cost of a commit.
 MAX_TOTAL_POINTS = 500_000
+#: Rasterisation cost (``paint_cost_m2``: the area painting visits) of one revision and of
+#: the whole history. At 5 cm cells 1 m² is 400 cells: one revision paints at most 16 M
+#: cells (~0.2 s on the robot PC, once, on a worker thread) and a full rebuild of the layer
+#: (a new map geometry) at most 160 M.
+MAX_REVISION_COST_M2 = 40_000.0
+MAX_TOTAL_COST_M2 = 400_000.0
 MAX_AUTHOR_LEN = 64
 MAX_NOTE_LEN = 200
 
@@ -149,12 +159,16 @@ class RevisionStore:
         self._clock = clock
         self.on_change = on_change
         self._lock = threading.Lock()
+        self._mutate = threading.Lock()  # one change at a time, painting included
+        self.layer = RevisionLayer()
         self._revisions: list[Revision] = []
         self._undo: list[int] = []  # revision ids applied by commit/redo, newest last
         self._redo: list[int] = []
         self._version = 0
         self._paint: tuple[int, PaintList] | None = None  # cached for this version
         self._total_points = 0
+        self._total_cost_m2 = 0.0
+        self._rebuilding = False
         self.load_error: str | None = None
         self._load()
 
@@ -212,6 +226,38 @@ class RevisionStore:
             resolution_m,
         )
 
+    def layer_cells(self, geometry: Geometry, wait: bool = True) -> Int8Grid | None:
+        """The revision layer (``server.maps.revision_layer``) for a grid geometry
+        ``(origin_x_m, origin_y_m, resolution_m, width, height)``; None when there is no
+        active edit (or, with ``wait=False``, while a first layer is still being painted)."""
+        revisions, version = tuple(self._revisions), self._version
+        if not any(r.active for r in revisions):
+            self.layer.note_geometry(geometry)
+            return None
+        cells = self.layer.cells(geometry, version, revisions, wait)
+        if cells is None and not wait:
+            self._rebuild_in_background(geometry)
+        return cells
+
+    def _rebuild_in_background(self, geometry: Geometry) -> None:
+        """The loop needed a layer only a full redraw gives: draw it on a thread, then tell
+        the listeners every edited area changed so it is streamed again."""
+        with self._lock:
+            if self._rebuilding:
+                return
+            self._rebuilding = True
+
+        def rebuild() -> None:
+            try:
+                self.layer_cells(geometry, wait=True)
+            finally:
+                self._rebuilding = False
+            active = [r.bounds() for r in self.revisions() if r.active]
+            if active:
+                self._notify(union_bounds(active))
+
+        threading.Thread(target=rebuild, name="revision-layer", daemon=True).start()
+
     def _paint_list(self) -> PaintList:
         with self._lock:
             if self._paint is None or self._paint[0] != self._version:
@@ -230,68 +276,92 @@ class RevisionStore:
         if len(note) > MAX_NOTE_LEN:
             raise RevisionError(f"note must be at most {MAX_NOTE_LEN} characters")
         points = sum(_points(s) for s in shapes)
-        with self._lock:
-            if len(self._revisions) >= MAX_REVISIONS:
-                raise RevisionConflict(f"the history is full ({MAX_REVISIONS} revisions)")
-            if self._total_points + points > MAX_TOTAL_POINTS:
-                raise RevisionConflict(f"the history is full ({MAX_TOTAL_POINTS} points in all)")
-            next_id = self._revisions[-1].id + 1 if self._revisions else 1
-            rev = Revision(next_id, author, self._clock(), tuple(shapes), note)
-            self._revisions.append(rev)
-            self._total_points += points
-            self._undo.append(rev.id)
-            self._redo.clear()
-            self._changed_locked()
+        cost = sum(paint_cost_m2(s) for s in shapes)
+        if cost > MAX_REVISION_COST_M2:
+            raise RevisionError(
+                f"the revision paints {cost:.0f} m² (strokes count each segment's box); "
+                f"the limit is {MAX_REVISION_COST_M2:.0f} m²: use fewer points or a smaller radius"
+            )
+        with self._mutate:
+            with self._lock:
+                if len(self._revisions) >= MAX_REVISIONS:
+                    raise RevisionConflict(f"the history is full ({MAX_REVISIONS} revisions)")
+                if self._total_points + points > MAX_TOTAL_POINTS:
+                    raise RevisionConflict(f"the history is full ({MAX_TOTAL_POINTS} points in all)")
+                if self._total_cost_m2 + cost > MAX_TOTAL_COST_M2:
+                    raise RevisionConflict(f"the history is full ({MAX_TOTAL_COST_M2:.0f} m² painted in all)")
+                next_id = self._revisions[-1].id + 1 if self._revisions else 1
+                rev = Revision(next_id, author, self._clock(), tuple(shapes), note)
+                self._revisions.append(rev)
+                self._total_points += points
+                self._total_cost_m2 += cost
+                self._undo.append(rev.id)
+                self._redo.clear()
+                self._changed_locked()
+                version, revisions = self._version, tuple(self._revisions)
+            self.layer.paint_on_top(version, rev, revisions)
         self._notify(rev.bounds())
         return rev
 
     def undo(self, user: str) -> Revision:
         """Take back the most recent commit/redo still in effect."""
-        with self._lock:
-            while self._undo and not self._revisions[self._index(self._undo[-1])].active:
-                self._undo.pop()  # reverted from the history list meanwhile
-            if not self._undo:
-                raise RevisionConflict("nothing to undo")
-            rid = self._undo.pop()
-            rev = self._set_active_locked(rid, False, user)
-            self._redo.append(rid)
-            self._changed_locked()
+        with self._mutate:
+            with self._lock:
+                while self._undo and not self._revisions[self._index(self._undo[-1])].active:
+                    self._undo.pop()  # reverted from the history list meanwhile
+                if not self._undo:
+                    raise RevisionConflict("nothing to undo")
+                rid = self._undo.pop()
+                rev = self._set_active_locked(rid, False, user)
+                self._redo.append(rid)
+                self._changed_locked()
+                version, revisions = self._version, tuple(self._revisions)
+            self.layer.repaint(version, rev.bounds(), revisions)
         self._notify(rev.bounds())
         return rev
 
     def redo(self, user: str) -> Revision:
         """Re-apply what the last ``undo`` took back."""
-        with self._lock:
-            while self._redo and self._revisions[self._index(self._redo[-1])].active:
-                self._redo.pop()  # restored from the history list meanwhile
-            if not self._redo:
-                raise RevisionConflict("nothing to redo")
-            rid = self._redo.pop()
-            rev = self._set_active_locked(rid, True, user)
-            self._undo.append(rid)
-            self._changed_locked()
+        with self._mutate:
+            with self._lock:
+                while self._redo and self._revisions[self._index(self._redo[-1])].active:
+                    self._redo.pop()  # restored from the history list meanwhile
+                if not self._redo:
+                    raise RevisionConflict("nothing to redo")
+                rid = self._redo.pop()
+                rev = self._set_active_locked(rid, True, user)
+                self._undo.append(rid)
+                self._changed_locked()
+                version, revisions = self._version, tuple(self._revisions)
+            self.layer.repaint(version, rev.bounds(), revisions)
         self._notify(rev.bounds())
         return rev
 
     def revert(self, revision_id: int, user: str) -> Revision:
         """Take back one revision from the history list."""
-        with self._lock:
-            idx = self._index(revision_id)
-            if not self._revisions[idx].active:
-                raise RevisionConflict(f"revision {revision_id} is already reverted")
-            rev = self._set_active_locked(revision_id, False, user)
-            self._changed_locked()
+        with self._mutate:
+            with self._lock:
+                idx = self._index(revision_id)
+                if not self._revisions[idx].active:
+                    raise RevisionConflict(f"revision {revision_id} is already reverted")
+                rev = self._set_active_locked(revision_id, False, user)
+                self._changed_locked()
+                version, revisions = self._version, tuple(self._revisions)
+            self.layer.repaint(version, rev.bounds(), revisions)
         self._notify(rev.bounds())
         return rev
 
     def restore(self, revision_id: int, user: str) -> Revision:
         """Bring back a reverted revision."""
-        with self._lock:
-            idx = self._index(revision_id)
-            if self._revisions[idx].active:
-                raise RevisionConflict(f"revision {revision_id} is active")
-            rev = self._set_active_locked(revision_id, True, user)
-            self._changed_locked()
+        with self._mutate:
+            with self._lock:
+                idx = self._index(revision_id)
+                if self._revisions[idx].active:
+                    raise RevisionConflict(f"revision {revision_id} is active")
+                rev = self._set_active_locked(revision_id, True, user)
+                self._changed_locked()
+                version, revisions = self._version, tuple(self._revisions)
+            self.layer.repaint(version, rev.bounds(), revisions)
         self._notify(rev.bounds())
         return rev
 
@@ -345,21 +415,53 @@ class RevisionStore:
             doc = json.loads(self._path.read_text(encoding="utf-8"))
             if not isinstance(doc, dict) or doc.get("format") != FILE_FORMAT:
                 raise RevisionError(f"not a revisions file of format {FILE_FORMAT}")
-            revisions = [_revision_from_json(d) for d in doc.get("revisions", [])]
-            ids = {r.id for r in revisions}
-            undo = [i for i in doc.get("undo", []) if i in ids]
-            redo = [i for i in doc.get("redo", []) if i in ids]
+            entries = doc.get("revisions", [])
+            if not isinstance(entries, list):
+                raise RevisionError("revisions must be a list")
             version = doc.get("version", 0)
             if not isinstance(version, int):
                 raise RevisionError("version must be an integer")
+            undo_raw, redo_raw = doc.get("undo", []), doc.get("redo", [])
+            if not isinstance(undo_raw, list) or not isinstance(redo_raw, list):
+                raise RevisionError("undo and redo must be lists")
         except (OSError, ValueError, TypeError, KeyError) as exc:
             aside = self._path.with_name(f"{self._path.name}.corrupt-{time.time_ns()}")
             os.replace(self._path, aside)
             self.load_error = f"could not read {self._path} ({exc}); moved it to {aside}"
             log.error("map revisions: %s", self.load_error)
             return
-        self._revisions, self._undo, self._redo, self._version = revisions, undo, redo, version
+        revisions: list[Revision] = []
+        bad: list[tuple[Any, str]] = []
+        for entry in entries:
+            try:
+                rev = _revision_from_json(entry)
+                if revisions and rev.id <= revisions[-1].id:
+                    raise RevisionError(f"revision id {rev.id} is not above the one before it")
+            except (RevisionError, ValueError, TypeError) as exc:
+                bad.append((entry, str(exc)[:200]))
+                continue
+            revisions.append(rev)
+        ids = {r.id for r in revisions}
+        self._undo = [i for i in undo_raw if i in ids]
+        self._redo = [i for i in redo_raw if i in ids]
+        self._revisions, self._version = revisions, version
         self._total_points = sum(_points(s) for r in revisions for s in r.shapes)
+        self._total_cost_m2 = sum(paint_cost_m2(s) for r in revisions for s in r.shapes)
+        if bad:
+            self._set_aside(bad)
+
+    def _set_aside(self, bad: list[tuple[Any, str]]) -> None:
+        """Keep the good entries; write the bad ones beside the file, then rewrite it."""
+        aside = self._path.with_name(f"{self._path.name}.bad-{time.time_ns()}")
+        doc = {"format": FILE_FORMAT, "bad": [{"entry": e, "error": why} for e, why in bad]}
+        aside.write_text(json.dumps(doc), encoding="utf-8")
+        self._version += 1  # the history changed: clients re-read it
+        with self._lock:
+            self._save_locked()
+        self.load_error = (
+            f"{len(bad)} unreadable revision(s) of {self._path} set aside in {aside}: {bad[0][1]}"
+        )
+        log.error("map revisions: %s", self.load_error)
 
 
 def _points(shape: Shape) -> int:

@@ -1,7 +1,9 @@
 """``/viser/``: the only way a browser reaches the 3D view.
 
-viser listens on 127.0.0.1 (see :mod:`server.sinks.viz3d`) with no auth and no Origin check, so
-this router puts the console's own session and Origin checks in front of it:
+viser listens on a random 127.0.0.1 port behind a Host + per-start secret gate (see
+:mod:`server.sinks.viz3d` and :mod:`server.sinks.viser_gate`), with no session or Origin
+check of its own, so this router puts the console's checks in front of it and passes the
+secret upstream:
 
 * HTTP ``GET /viser/...`` is fetched from viser's loopback port and returned.
 * The websocket ``/viser/`` is authorised *before* ``accept()`` (a refused handshake gets
@@ -25,6 +27,8 @@ import msgspec
 import websockets
 from fastapi import APIRouter, Request, Response, WebSocket
 from starlette.websockets import WebSocketDisconnect
+
+from server.sinks.viser_gate import SECRET_HEADER
 
 # Headers that describe one hop only, plus the ones Starlette recomputes.
 _HOP_HEADERS = {
@@ -56,6 +60,7 @@ def make_viser_router(
     get_port: Callable[[], int | None],
     authorize_http: Callable[[Request], bool],
     authorize_ws: Callable[[WebSocket], bool],
+    get_secret: Callable[[], str | None] = lambda: None,
 ) -> APIRouter:
     """Build the ``/viser/`` router.
 
@@ -63,8 +68,13 @@ def make_viser_router(
         get_port: returns viser's loopback port, or None while the 3D view is off.
         authorize_http: session check for HTTP requests.
         authorize_ws: session + Origin check for the websocket handshake.
+        get_secret: the 3D view's per-start secret (``server.sinks.viser_gate``), sent upstream.
     """
     router = APIRouter()
+
+    def upstream_headers() -> dict[str, str]:
+        secret = get_secret()
+        return {} if secret is None else {SECRET_HEADER: secret}
 
     @router.get("/viser", include_in_schema=False)
     async def viser_root_redirect(request: Request) -> Response:
@@ -82,7 +92,9 @@ def make_viser_router(
         url = f"http://127.0.0.1:{port}/{path}"
         async with httpx.AsyncClient(timeout=10.0) as client:
             try:
-                upstream = await client.get(url, params=dict(request.query_params))
+                upstream = await client.get(
+                    url, params=dict(request.query_params), headers=upstream_headers()
+                )
             except httpx.HTTPError as exc:
                 return Response(f"3D view unreachable: {exc}", status_code=502)
         headers = {k: v for k, v in upstream.headers.items() if k.lower() not in _HOP_HEADERS}
@@ -104,6 +116,7 @@ def make_viser_router(
             upstream = await websockets.connect(
                 f"ws://127.0.0.1:{port}/",
                 subprotocols=[websockets.Subprotocol(p) for p in subprotocols] or None,
+                additional_headers=upstream_headers(),
                 max_size=_MAX_FRAME_BYTES,
                 compression=None,
                 open_timeout=10,

@@ -1,9 +1,11 @@
 """The 3D view: a viser output adapter fed from the runtime.
 
 viser runs its own websocket/HTTP server on a background thread with its own event loop.
-We bind it to 127.0.0.1 only: it has no auth, no Origin check, and any client can ask it to
-open a public share tunnel. Browsers reach it exclusively through the authenticated
-``/viser/`` proxy in :mod:`server.sinks.viser_proxy`, which also drops share-tunnel requests.
+We bind it to a random port on 127.0.0.1 only: it has no auth, no Origin check, and any
+client can ask it to open a public share tunnel. A gate (:mod:`server.sinks.viser_gate`)
+refuses any request whose Host is not ``127.0.0.1:<port>`` or that lacks this start's
+secret, so browsers reach it exclusively through the authenticated ``/viser/`` proxy in
+:mod:`server.sinks.viser_proxy`, which sends the secret and drops share-tunnel requests.
 
 The scene:
 
@@ -33,6 +35,7 @@ import numpy as np
 import numpy.typing as npt
 
 from mapping.types import Pose2D
+from server.sinks.viser_gate import gated_viser
 
 # The PGM palette (map_server trinary), so the 3D map looks like the downloaded file.
 _FREE, _UNKNOWN, _OCCUPIED = 254, 205, 0
@@ -102,6 +105,8 @@ class Viz3D:
         self._stopping = False
         self._thread: threading.Thread | None = None
         self._handles: dict[str, Any] = {}
+        #: The per-start secret the proxy sends (``viser_gate.SECRET_HEADER``); set by ``start``.
+        self.secret: str | None = None
         self.maps_pushed = 0
         self.poses_pushed = 0
 
@@ -118,7 +123,10 @@ class Viz3D:
             import viser
 
             self._factory = viser.ViserServer
-        self._server = self._factory(host="127.0.0.1", port=self._port_request, verbose=False)
+        # A random loopback port (port 0), behind the Host + secret gate (server.sinks.viser_gate).
+        self._server, self.secret = gated_viser(
+            self._factory, host="127.0.0.1", port=self._port_request, verbose=False
+        )
         server = self._server
         with contextlib.suppress(AttributeError, TypeError):  # older viser without the flag
             server.gui.configure_theme(show_share_button=False)

@@ -30,10 +30,24 @@ Frame = str | bytes
 class ClientChannel:
     """The outgoing buffer of one websocket client."""
 
-    def __init__(self, client_id: str, user: str, role: str, stream: MapStream, max_events: int) -> None:
+    def __init__(
+        self,
+        client_id: str,
+        user: str,
+        role: str,
+        stream: MapStream,
+        max_events: int,
+        session_id: str = "",
+        address: str = "",
+    ) -> None:
         self.id = client_id
         self.user = user
         self.role = role
+        self.session_id = session_id
+        self.address = address
+        #: Set by ``close(code, reason)``: the sender closes the socket with it (1008 on revocation).
+        self.close_code: int | None = None
+        self.close_reason = ""
         self._stream = stream
         self._state: dict[str, Frame] = {}
         self._events: deque[Frame] = deque()
@@ -91,7 +105,10 @@ class ClientChannel:
             self._map_held = False
         self._wake.set()
 
-    def close(self) -> None:
+    def close(self, code: int | None = None, reason: str = "") -> None:
+        """Stop the channel; with ``code`` its socket is closed with that code and reason."""
+        if code is not None and self.close_code is None:
+            self.close_code, self.close_reason = code, reason
         self.closed = True
         self._wake.set()
 
@@ -112,10 +129,20 @@ class ClientChannel:
         self._events.clear()
         if not self._map_held:
             if self._needs_snapshot:
-                out.append(encode_json(self._stream.info()))
-                out.append(self._stream.snapshot_frame())
+                snap = self._stream.ready_snapshot()
+                since = None if snap is None else self._stream.tiles_since(snap[0])
+                if snap is None or since is None:  # nothing encoded for this geometry yet
+                    out.append(encode_json(self._stream.info()))
+                    out.append(self._stream.snapshot_frame())
+                    self._dirty.clear()
+                else:  # a snapshot encoded off the loop, then what changed after it
+                    out.append(encode_json(snap[1]))
+                    out.append(snap[2])
+                    self._dirty = since
                 self._needs_snapshot = False
-                self._dirty.clear()
+                if self._dirty:
+                    out.append(self._stream.tiles_frame(self._dirty))
+                    self._dirty.clear()
             elif self._dirty or self._force_tiles:
                 out.append(self._stream.tiles_frame(self._dirty))
                 self._dirty.clear()
@@ -132,31 +159,66 @@ class ClientChannel:
                 return []
             self._wake.clear()
             await self._wake.wait()
+        if self._needs_snapshot and not self._map_held:
+            await self._stream.prepare_snapshot()  # encoded off the loop, shared by all clients
         return self.take_batch()
 
 
 class Hub:
-    """All connected clients. Owned by the app's lifespan (``app.state.hub``)."""
+    """All connected clients. Owned by the app's lifespan (``app.state.hub``).
 
-    def __init__(self, stream: MapStream, max_events: int = 256, max_clients: int = 64) -> None:
+    Connection caps: ``max_clients`` in all, ``max_per_user`` per user name and
+    ``max_per_address`` per client address; the last ``operator_slots`` of ``max_clients``
+    are kept for operators, so viewers cannot lock an operator out.
+    """
+
+    def __init__(
+        self,
+        stream: MapStream,
+        max_events: int = 256,
+        max_clients: int = 64,
+        *,
+        max_per_user: int = 24,
+        max_per_address: int = 32,
+        operator_slots: int = 4,
+    ) -> None:
         self.stream = stream
         self.max_events = max_events
         self.max_clients = max_clients
+        self.max_per_user = max_per_user
+        self.max_per_address = max_per_address
+        self.operator_slots = operator_slots
         self.clients: dict[str, ClientChannel] = {}
         self._last: dict[str, Frame] = {}  # latest value per state topic, for new clients
 
-    def connect(self, user: str, role: str) -> ClientChannel:
+    def connect(self, user: str, role: str, session_id: str = "", address: str = "") -> ClientChannel:
         """Register a client; it starts with the latest value of every state topic and a
-        pending snapshot (held until :meth:`ClientChannel.resume` or ``release_map``)."""
-        if len(self.clients) >= self.max_clients:
-            raise OverflowError(f"too many clients (limit {self.max_clients})")
+        pending snapshot (held until :meth:`ClientChannel.resume` or ``release_map``).
+
+        Raises:
+            OverflowError: a connection cap is reached (the message says which).
+        """
+        limit = self.max_clients if role == "operator" else self.max_clients - self.operator_slots
+        if len(self.clients) >= limit:
+            raise OverflowError(f"too many clients (limit {limit} for {role}s)")
+        if sum(1 for c in self.clients.values() if c.user == user) >= self.max_per_user:
+            raise OverflowError(f"too many connections for {user} (limit {self.max_per_user})")
+        if address and sum(1 for c in self.clients.values() if c.address == address) >= self.max_per_address:
+            raise OverflowError(f"too many connections from {address} (limit {self.max_per_address})")
         cid = secrets.token_urlsafe(9)
-        ch = ClientChannel(cid, user, role, self.stream, self.max_events)
+        ch = ClientChannel(cid, user, role, self.stream, self.max_events, session_id, address)
         ch.mark_snapshot()
         for topic, frame in self._last.items():
             ch.put(topic, frame)
         self.clients[cid] = ch
         return ch
+
+    def close_session(self, session_id: str, reason: str) -> int:
+        """Close every socket of a revoked session with 1008; returns how many."""
+        chans = [c for c in self.clients.values() if c.session_id == session_id]
+        for ch in chans:
+            ch.close(1008, reason)
+        return len(chans)
 
     def disconnect(self, client_id: str) -> None:
         ch = self.clients.pop(client_id, None)

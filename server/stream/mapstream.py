@@ -8,12 +8,15 @@ unless the geometry changed since (growth, upload): then it needs a snapshot.
 
 Tiles are compressed once per change, whatever the number of clients; a frame for a client
 is assembled from the cached payloads at send time, so a slow client gets the newest
-content of every tile it missed. The map revisions overlay (``server.maps.revisions``) is applied
-to every streamed cell. Everything here runs on the event loop thread.
+content of every tile it missed. The map revisions layer (``server.maps.revision_layer``,
+rasterised once per change) is composited onto every streamed cell. Everything here runs on
+the event loop thread, except the whole-map snapshot, which ``prepare_snapshot`` encodes
+on a worker thread.
 """
 
 from __future__ import annotations
 
+import asyncio
 import math
 import struct
 import zlib
@@ -23,6 +26,7 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
+from server.maps.revision_layer import composite
 from server.stream import protocol_binary as pb
 from server.stream.protocol import MapInfo
 
@@ -47,22 +51,14 @@ class GridLike(Protocol):
     def tile_bounds(self, tc: int, tr: int) -> tuple[int, int, int, int]: ...
 
 
+Geometry = tuple[float, float, float, int, int]
+
+
 class Overlay(Protocol):
-    """What the stream needs of ``server.maps.revisions.RevisionStore``."""
+    """What the stream needs of ``server.maps.revisions.RevisionStore``: the rasterised
+    revision layer for a grid geometry (``server.maps.revision_layer``), or None."""
 
-    def overlay(
-        self, occ: Int8Grid, origin_x_m: float, origin_y_m: float, resolution_m: float
-    ) -> Int8Grid: ...
-
-    def overlay_region(
-        self,
-        occ_tile: Int8Grid,
-        col0: int,
-        row0: int,
-        origin_x_m: float,
-        origin_y_m: float,
-        resolution_m: float,
-    ) -> Int8Grid: ...
+    def layer_cells(self, geometry: Geometry, wait: bool = True) -> Int8Grid | None: ...
 
 
 _TILE = struct.Struct("<HHIIHHI")
@@ -88,13 +84,19 @@ class MapStream:
         self._epoch = 1  # version of the last geometry change
         self._tile_versions: dict[TileKey, int] = {}
         self._cache: dict[TileKey, bytes] = {}
-        self._snapshot: tuple[int, bytes] | None = None
+        self._snapshot: tuple[int, MapInfo, bytes] | None = None
+        self._encoding: asyncio.Future[tuple[int, MapInfo, bytes]] | None = None
+        self.snapshots_encoded = 0
         g = grid()
         self._geometry = self._geom(g)
 
     @staticmethod
-    def _geom(g: GridLike) -> tuple[float, float, float, int, int]:
+    def _geom(g: GridLike) -> Geometry:
         return (g.origin_x_m, g.origin_y_m, g.resolution_m, g.width, g.height)
+
+    def geometry(self) -> Geometry:
+        """(origin_x_m, origin_y_m, resolution_m, width, height) of the current grid."""
+        return self._geom(self._grid())
 
     # -- changes
     def changed(self, tiles: Iterable[TileKey], grew: bool = False) -> bool:
@@ -148,12 +150,20 @@ class MapStream:
             self.version, g.width, g.height, g.resolution_m, g.origin_x_m, g.origin_y_m, g.tile_size
         )
 
-    def occupancy(self) -> Int8Grid:
-        """The whole map with the revisions applied (int8 [h, w], row 0 = lowest y)."""
-        g = self._grid()
+    def _layer(self, g: GridLike, wait: bool) -> Int8Grid | None:
+        return None if self._overlay is None else self._overlay.layer_cells(self._geom(g), wait)
+
+    def occupancy(self, wait: bool = False) -> Int8Grid:
+        """The whole map with the revisions applied (int8 [h, w], row 0 = lowest y).
+
+        ``wait``: on a worker thread, wait for a revision layer being painted."""
+        return self._composited(self._grid(), wait)
+
+    def _composited(self, g: GridLike, wait: bool) -> Int8Grid:
         occ = g.occupancy()
-        if self._overlay is not None:
-            occ = self._overlay.overlay(occ, g.origin_x_m, g.origin_y_m, g.resolution_m)
+        layer = self._layer(g, wait)
+        if layer is not None and layer.shape == occ.shape:
+            occ = composite(occ, layer)
         return np.ascontiguousarray(occ, dtype=np.int8)
 
     def _tile_payload(self, key: TileKey) -> bytes:
@@ -164,8 +174,9 @@ class MapStream:
         tc, tr = key
         c0, r0, w, h = g.tile_bounds(tc, tr)
         cells = g.tile_occupancy(tc, tr)
-        if self._overlay is not None:
-            cells = self._overlay.overlay_region(cells, c0, r0, g.origin_x_m, g.origin_y_m, g.resolution_m)
+        layer = self._layer(g, False)
+        if layer is not None and layer.shape == (g.height, g.width):
+            cells = composite(cells, layer[r0 : r0 + h, c0 : c0 + w])
         z = zlib.compress(np.ascontiguousarray(cells, dtype=np.int8).tobytes(), self._level)
         payload = _TILE.pack(tc, tr, c0, r0, w, h, len(z)) + z
         self._cache[key] = payload
@@ -190,17 +201,44 @@ class MapStream:
         )
         return head + b"".join(self._tile_payload(k) for k in keys)
 
+    def _encode_snapshot(
+        self, g: GridLike, version: int, info: MapInfo, wait: bool
+    ) -> tuple[int, MapInfo, bytes]:
+        occ = self._composited(g, wait).tobytes()
+        snap = pb.MapSnapshot(version, g.origin_x_m, g.origin_y_m, g.resolution_m, g.width, g.height, occ)
+        frame = pb.encode(snap, self._level)
+        self.snapshots_encoded += 1
+        return version, info, frame
+
     def snapshot_frame(self) -> bytes:
-        """A MapSnapshot frame of the current map (cached per version)."""
+        """A MapSnapshot frame of the current map, built now (cached per version)."""
+        if self._snapshot is None or self._snapshot[0] != self.version:
+            self._snapshot = self._encode_snapshot(self._grid(), self.version, self.info(), False)
+        return self._snapshot[2]
+
+    def ready_snapshot(self) -> tuple[int, MapInfo, bytes] | None:
+        """The last snapshot encoded, if the geometry has not changed since (its version may
+        be older than the map: the client then needs ``tiles_since(version)`` after it)."""
+        snap = self._snapshot
+        return snap if snap is not None and snap[0] >= self._epoch else None
+
+    async def prepare_snapshot(self) -> None:
+        """Encode a snapshot of the current version on a worker thread (one at a time; every
+        client waiting shares it). The grid is read while the loop goes on mapping: a cell a
+        newer scan changed meanwhile is in a tile changed after the snapshot's version, which
+        the client gets next, so the torn read never shows."""
         if self._snapshot is not None and self._snapshot[0] == self.version:
-            return self._snapshot[1]
-        g = self._grid()
-        occ = self.occupancy()
-        frame = pb.encode(
-            pb.MapSnapshot(
-                self.version, g.origin_x_m, g.origin_y_m, g.resolution_m, g.width, g.height, occ.tobytes()
-            ),
-            self._level,
-        )
-        self._snapshot = (self.version, frame)
-        return frame
+            return
+        if self._encoding is None:
+            version, info = self.version, self.info()
+            job = asyncio.to_thread(self._encode_snapshot, self._grid(), version, info, True)
+            fut = asyncio.ensure_future(job)
+            self._encoding = fut
+            try:
+                snap = await asyncio.shield(fut)
+            finally:
+                self._encoding = None
+            if self._snapshot is None or snap[0] > self._snapshot[0]:
+                self._snapshot = snap
+            return
+        await asyncio.shield(self._encoding)

@@ -21,6 +21,10 @@ from server.errors import ClientMessageError
 
 #: Largest client text frame accepted (bytes). The server also caps frames at the socket.
 MAX_CLIENT_MESSAGE_BYTES = 4096
+#: Deepest JSON nesting accepted (no message needs more than 2); checked before parsing.
+MAX_JSON_DEPTH = 8
+#: Arm targets the PLC registers carry (radians; the driver refuses anything beyond).
+ARM_TARGET_LIMIT_RAD = math.pi
 
 
 @dataclass(frozen=True, slots=True)
@@ -40,6 +44,7 @@ class Drive:
 class Arms:
     """Track-arm command: targets (radians), jog (-1/0/1) or a preset; any combination."""
 
+    #: Within +-``ARM_TARGET_LIMIT_RAD``.
     front_target_rad: float | None = None
     rear_target_rad: float | None = None
     front_jog: Literal[-1, 0, 1] = 0
@@ -146,6 +151,12 @@ _MAX_STR = 200
 _MAX_INT = 2**53  # what a JS number carries exactly
 
 
+def _shown(value: Any, limit: int = 40) -> str:
+    """``repr(value)`` cut to ``limit`` characters, for error messages."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def _check_value(name: str, hint: Any, value: Any) -> Any:
     """Validate ``value`` against a field type hint; return it (ints widened to float)."""
     origin = get_origin(hint)
@@ -166,9 +177,9 @@ def _check_value(name: str, hint: Any, value: Any) -> Any:
         allowed = get_args(hint)
         # bool is an int in Python: refuse true for 1
         if isinstance(value, bool) and not all(isinstance(a, bool) for a in allowed):
-            raise ClientMessageError(f"{name}: expected one of {list(allowed)}, got {value!r}")
+            raise ClientMessageError(f"{name}: expected one of {list(allowed)}, got {_shown(value)}")
         if value not in allowed:
-            raise ClientMessageError(f"{name}: expected one of {list(allowed)}, got {value!r}")
+            raise ClientMessageError(f"{name}: expected one of {list(allowed)}, got {_shown(value)}")
         return value
     if hint is bool:
         if not isinstance(value, bool):
@@ -196,6 +207,37 @@ def _check_value(name: str, hint: Any, value: Any) -> Any:
     raise ClientMessageError(f"{name}: unsupported field type")  # pragma: no cover - schema bug
 
 
+#: Numeric ranges checked after the types: (message type, field) -> (low, high), inclusive.
+_RANGES: dict[tuple[str, str], tuple[float, float]] = {
+    ("Arms", "front_target_rad"): (-ARM_TARGET_LIMIT_RAD, ARM_TARGET_LIMIT_RAD),
+    ("Arms", "rear_target_rad"): (-ARM_TARGET_LIMIT_RAD, ARM_TARGET_LIMIT_RAD),
+}
+
+
+def json_depth(raw: bytes) -> int:
+    """The deepest nesting of arrays and objects in a JSON text (brackets in strings skipped)."""
+    if raw.count(b"[") + raw.count(b"{") <= 1:
+        return raw.count(b"[") + raw.count(b"{")
+    depth = deepest = 0
+    in_str = escaped = False
+    for byte in raw:
+        if in_str:
+            if escaped:
+                escaped = False
+            elif byte == 0x5C:  # backslash
+                escaped = True
+            elif byte == 0x22:  # quote
+                in_str = False
+        elif byte == 0x22:
+            in_str = True
+        elif byte in (0x5B, 0x7B):  # [ {
+            depth += 1
+            deepest = max(deepest, depth)
+        elif byte in (0x5D, 0x7D):
+            depth -= 1
+    return deepest
+
+
 _HINTS: dict[str, dict[str, Any]] = {name: typing.get_type_hints(cls) for name, cls in CLIENT_TYPES.items()}
 
 
@@ -210,9 +252,11 @@ def parse_client(text: str | bytes, max_bytes: int = MAX_CLIENT_MESSAGE_BYTES) -
     raw = text.encode() if isinstance(text, str) else text
     if len(raw) > max_bytes:
         raise ClientMessageError(f"message of {len(raw)} bytes exceeds the {max_bytes}-byte limit")
+    if json_depth(raw) > MAX_JSON_DEPTH:
+        raise ClientMessageError(f"JSON nested deeper than {MAX_JSON_DEPTH} levels")
     try:
         obj = json.loads(raw)
-    except (ValueError, UnicodeDecodeError) as exc:
+    except (ValueError, UnicodeDecodeError, RecursionError) as exc:
         raise ClientMessageError(f"not valid JSON: {exc}") from exc
     if not isinstance(obj, dict):
         raise ClientMessageError("a message must be a JSON object with a 'type' field")
@@ -233,9 +277,14 @@ def parse_client(text: str | bytes, max_bytes: int = MAX_CLIENT_MESSAGE_BYTES) -
     for f in dataclasses.fields(cls):
         if f.name in obj:
             try:
-                kwargs[f.name] = _check_value(f.name, hints[f.name], obj[f.name])
+                value = kwargs[f.name] = _check_value(f.name, hints[f.name], obj[f.name])
             except ClientMessageError as exc:
                 raise ClientMessageError(exc.reason, msg_type, seq) from None
+            bounds = _RANGES.get((msg_type, f.name))
+            if bounds is not None and value is not None and not bounds[0] <= value <= bounds[1]:
+                raise ClientMessageError(
+                    f"{f.name}: must be within [{bounds[0]:.4g}, {bounds[1]:.4g}]", msg_type, seq
+                )
         elif f.default is dataclasses.MISSING:
             raise ClientMessageError(f"missing field {f.name!r}", msg_type, seq)
     msg: ClientMessage = cls(**kwargs)

@@ -4,8 +4,9 @@ Before accepting: the Origin must be allowed and the session cookie valid; other
 handshake is closed, which uvicorn answers with HTTP 403. (``TrustedHostMiddleware`` has
 already checked Host.) After accepting, one sender task per client drains its hub channel
 while this coroutine reads, validates and executes the client's messages. A bad message is
-answered with an ``Error`` on this connection only; the session is re-checked on every
-message so a logout ends the socket too.
+answered with an ``Error`` on this connection only. The session is re-checked on every
+message, and a revoked session (logout, password change, demotion, removal) closes its
+sockets with 1008 at once through ``Hub.close_session``.
 """
 
 from __future__ import annotations
@@ -56,12 +57,16 @@ async def _sender(ws: WebSocket, ch: ClientChannel) -> None:
         while not ch.closed:
             batch = await ch.next_batch()
             for frame in batch:
+                if ch.closed:
+                    break
                 if isinstance(frame, bytes):
                     await ws.send_bytes(frame)
                 else:
                     await ws.send_text(frame)
                 ch.frames_sent += 1
                 ch.bytes_sent += len(frame)
+        if ch.close_code is not None:  # revoked (logout, password or role change): close now
+            await ws.close(code=ch.close_code, reason=ch.close_reason[:120])
     except (WebSocketDisconnect, RuntimeError, OSError):
         ch.close()  # the reader notices the close and cleans up
 
@@ -81,9 +86,11 @@ async def websocket_endpoint(ws: WebSocket) -> None:
         await ws.close(code=1008, reason="not logged in")
         return
     try:
-        ch = hub.connect(principal.username, principal.role)
-    except OverflowError:
-        await ws.close(code=1013, reason="too many clients")
+        address = ws.client.host if ws.client else ""
+        ch = hub.connect(principal.username, principal.role, principal.session_id, address)
+    except OverflowError as exc:
+        log.info("websocket refused: %s", exc)
+        await ws.close(code=1013, reason=str(exc)[:120])
         return
     await ws.accept()
     loop = asyncio.get_running_loop()

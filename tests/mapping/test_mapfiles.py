@@ -19,6 +19,7 @@ from PIL import Image
 
 from mapping import mapfiles
 from mapping.grid import GridConfig, OccupancyGrid
+from mapping.map_codec import MAX_ABS_ORIGIN_M
 from mapping.mapfiles import MapFileError
 from mapping.types import Beams, Pose2D
 
@@ -96,7 +97,7 @@ def test_grey_205_is_unknown_with_0196_but_free_with_nav2s_025() -> None:
     assert mapfiles.occupancy_from_pixels(np.array([[205]]), None, trap)[0, 0] == free
 
 
-@given(value=st.floats(allow_nan=False, allow_infinity=False))
+@given(value=st.floats(-MAX_ABS_ORIGIN_M, MAX_ABS_ORIGIN_M))
 def test_yaml_floats_round_trip_exactly_through_pyyaml(value: float) -> None:
     meta = mapfiles.decode_yaml(GOLDEN_YAML)
     text = mapfiles.encode_yaml(mapfiles.MapYaml("m.pgm", 0.05, value, -value, 0.0, False, 0.65, 0.196))
@@ -258,7 +259,12 @@ def test_bad_pgm_gives_a_clear_error(data: bytes, message: str) -> None:
     ("replace", "message"),
     [
         ((b"image: map.pgm\n", b""), "image: missing"),
-        ((b"resolution: 0.25", b"resolution: -1"), "resolution: must be > 0"),
+        ((b"resolution: 0.25", b"resolution: -1"), "resolution: must be within"),
+        ((b"resolution: 0.25", b"resolution: 1.0e-300"), "resolution: must be within 0.001..10 m"),
+        ((b"resolution: 0.25", b"resolution: 11"), "resolution: must be within"),
+        ((b"origin: [-1.5, 2.0, 0.0]", b"origin: [1.0e+9, 2, 0]"), r"origin: x and y must be within"),
+        ((b"image: map.pgm", b"image: &a map.pgm"), "anchors are not allowed"),
+        ((b"image: map.pgm", b"image: *a"), "aliases are not allowed"),
         ((b"origin: [-1.5, 2.0, 0.0]", b"origin: [1, 2]"), r"origin: expected \[x, y, yaw\]"),
         ((b"origin: [-1.5, 2.0, 0.0]", b"origin: [1, two, 0]"), "origin: expected a finite number"),
         ((b"negate: 0", b"negate: 2"), "negate: expected 0 or 1"),
@@ -270,6 +276,21 @@ def test_bad_pgm_gives_a_clear_error(data: bytes, message: str) -> None:
 def test_bad_yaml_names_the_key(replace: tuple[bytes, bytes], message: str) -> None:
     with pytest.raises(MapFileError, match=message):
         mapfiles.decode_yaml(GOLDEN_YAML.replace(*replace))
+
+
+def test_billion_laughs_is_refused_with_a_short_message() -> None:
+    lines = ["a0: &a0 [" + ",".join(["lol"] * 9) + "]"]
+    lines += [f"a{i}: &a{i} [" + ",".join([f"*a{i - 1}"] * 9) + "]" for i in range(1, 9)]
+    bomb = ("\n".join(lines) + "\nimage: *a8\n").encode()
+    with pytest.raises(MapFileError, match="not allowed") as info:
+        mapfiles.decode_yaml(bomb)
+    assert len(str(info.value)) < 400
+
+
+def test_error_messages_cut_quoted_values() -> None:
+    with pytest.raises(MapFileError, match="mode: expected") as info:
+        mapfiles.decode_yaml(GOLDEN_YAML.replace(b"mode: trinary", b"mode: " + b"x" * 5000))
+    assert len(str(info.value)) < 200 and "..." in str(info.value)
 
 
 def test_bad_files_on_disk_give_clear_errors_and_leave_nothing(tmp_path: Path) -> None:

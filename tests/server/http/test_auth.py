@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from server.errors import AuthError
-from server.http.auth import Auth, RateLimiter, UserStore, hash_password, verify_password
+from server.http.auth import Auth, UserStore, hash_password, verify_password
 
 
 def test_scrypt_hash_verify() -> None:
@@ -49,15 +49,3 @@ def test_sessions_expire_and_end(tmp_path: Path) -> None:
     _, cookie2 = auth.create_session("ada")
     auth.end_session(cookie2)
     assert auth.principal(cookie2) is None
-
-
-def test_rate_limiter_window() -> None:
-    now = [0]
-    rl = RateLimiter(2, 60.0, lambda: now[0])
-    rl.fail(["k"])
-    assert rl.retry_after_s(["k"]) is None
-    rl.fail(["k"])
-    wait = rl.retry_after_s(["k"])
-    assert wait == pytest.approx(60.0)
-    now[0] = 61 * 10**9
-    assert rl.retry_after_s(["k"]) is None

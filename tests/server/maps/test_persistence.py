@@ -74,6 +74,19 @@ def test_foreign_npz_is_moved_aside(tmp_path: Path) -> None:
     assert not (tmp_path / "map.npz").exists()
 
 
+def test_orphan_temporaries_of_a_killed_save_are_removed_at_start(tmp_path: Path) -> None:
+    grid = OccupancyGrid(GridConfig(width_cells=8, height_cells=8))
+    mapfiles.save_npz(grid, tmp_path / "map.npz")
+    orphans = [tmp_path / ".map.npz.0123456789ab.tmp", tmp_path / ".map.npz.ffffffffffff.tmp"]
+    for o in orphans:
+        o.write_bytes(b"half a save")
+    other = tmp_path / ".users.json.1.tmp"  # not ours: left alone
+    other.write_text("x")
+    loaded = load_map(tmp_path / "map.npz", GridConfig())
+    assert loaded is not None and (loaded.width, loaded.height) == (8, 8)
+    assert not any(o.exists() for o in orphans) and other.exists()
+
+
 def _wait_http(base: str, proc: subprocess.Popen[bytes], timeout_ms: float = 30000) -> None:
     deadline = time.monotonic() + timeout_ms * MS
     while time.monotonic() < deadline:

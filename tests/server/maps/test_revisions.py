@@ -248,6 +248,29 @@ def test_a_corrupt_file_is_moved_aside_not_lost(tmp_path: Path) -> None:
     assert aside[0].exists() and json.loads(path.read_text())["revisions"][0]["author"] == "ann"
 
 
+def test_one_bad_revision_is_set_aside_and_the_good_ones_kept(tmp_path: Path) -> None:
+    path = tmp_path / "revisions.json"
+    store = RevisionStore(path, clock=Clock())
+    a = store.commit("ann", [make_rect(0, 0, 1, 1, OCC)])
+    b = store.commit("bob", [make_rect(2, 2, 3, 3, FREE)])
+    c = store.commit("cy", [make_rect(4, 4, 5, 5, OCC)])
+    doc = json.loads(path.read_text())
+    doc["revisions"][1]["shapes"][0]["x1_m"] = "not a number"  # b goes bad on disk
+    path.write_text(json.dumps(doc))
+    again = RevisionStore(path, clock=Clock())
+    assert [r.id for r in again.revisions()] == [a.id, c.id]
+    assert again.load_error is not None and "1 unreadable revision" in again.load_error
+    aside = list(tmp_path.glob("revisions.json.bad-*"))
+    assert len(aside) == 1
+    kept = json.loads(aside[0].read_text())["bad"]
+    assert [e["entry"]["id"] for e in kept] == [b.id] and "number" in kept[0]["error"]
+    assert not list(tmp_path.glob("revisions.json.corrupt-*"))
+    # the file now holds the good ones only, so the next start is clean
+    third = RevisionStore(path, clock=Clock())
+    assert [r.id for r in third.revisions()] == [a.id, c.id] and third.load_error is None
+    assert third.undo("ann").id == c.id
+
+
 # --- limits -------------------------------------------------------------------------------
 
 

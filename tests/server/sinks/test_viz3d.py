@@ -15,6 +15,7 @@ import websockets
 from fastapi import FastAPI, Request, WebSocket
 
 from mapping.types import Pose2D
+from server.sinks.viser_gate import SECRET_HEADER
 from server.sinks.viser_proxy import is_allowed_client_frame, make_viser_router
 from server.sinks.viz3d import MapFrame, Viz3D, occupancy_to_texture, yaw_to_wxyz
 from tests.util import MS, free_port
@@ -56,7 +57,7 @@ def served() -> Iterator[tuple[str, Viz3D]]:
     def ok_ws(websocket: WebSocket) -> bool:
         return websocket.cookies.get("session") == "ok"
 
-    app.include_router(make_viser_router(lambda: viz.port, ok_http, ok_ws))
+    app.include_router(make_viser_router(lambda: viz.port, ok_http, ok_ws, lambda: viz.secret))
     port = free_port()
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
     thread = threading.Thread(target=server.run, daemon=True)
@@ -76,10 +77,38 @@ def test_http_needs_a_session_and_serves_viser(served: tuple[str, Viz3D]) -> Non
     addr, viz = served
     assert httpx.get(f"http://{addr}/viser/").status_code == 401
     proxied = httpx.get(f"http://{addr}/viser/", cookies={"session": "ok"})
-    direct = httpx.get(f"http://127.0.0.1:{viz.port}/")
+    assert viz.secret is not None
+    direct = httpx.get(f"http://127.0.0.1:{viz.port}/", headers={SECRET_HEADER: viz.secret})
     assert proxied.status_code == 200
     assert proxied.content == direct.content
     assert b"<html" in proxied.content.lower()
+
+
+@pytest.mark.parametrize(
+    "headers",
+    [
+        {},  # no secret: what any local page could send
+        {"Host": "evil.example:{port}", SECRET_HEADER: "{secret}"},  # DNS rebinding
+        {SECRET_HEADER: "wrong"},
+    ],
+)
+def test_viser_port_refuses_foreign_hosts_and_missing_secrets(
+    served: tuple[str, Viz3D], headers: dict[str, str]
+) -> None:
+    _, viz = served
+    assert viz.secret is not None
+    filled = {k: v.format(port=viz.port, secret=viz.secret) for k, v in headers.items()}
+    assert httpx.get(f"http://127.0.0.1:{viz.port}/", headers=filled).status_code == 403
+
+
+async def test_viser_websocket_refuses_a_direct_connection(served: tuple[str, Viz3D]) -> None:
+    _, viz = served
+    with pytest.raises(websockets.InvalidStatus) as exc:
+        async with websockets.connect(
+            f"ws://127.0.0.1:{viz.port}/", subprotocols=[websockets.Subprotocol("viser-v1.1.1")]
+        ):
+            pass
+    assert exc.value.response.status_code == 403
 
 
 async def test_websocket_needs_a_session(served: tuple[str, Viz3D]) -> None:

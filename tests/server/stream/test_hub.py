@@ -37,10 +37,31 @@ def test_event_queue_is_bounded_and_reports_drops() -> None:
     assert batch[1:] == ["e6", "e7", "e8", "e9"]
 
 
-def test_too_many_clients_refused() -> None:
+def test_too_many_clients_refused_with_slots_kept_for_operators() -> None:
     hub, _ = make_hub()
-    hub.max_clients = 2
+    hub.max_clients, hub.operator_slots = 4, 2
     hub.connect("a", "viewer")
     hub.connect("b", "viewer")
-    with pytest.raises(OverflowError):
+    with pytest.raises(OverflowError, match="viewers"):
         hub.connect("c", "viewer")
+    hub.connect("o", "operator")
+    hub.connect("p", "operator")
+    with pytest.raises(OverflowError, match="operators"):
+        hub.connect("q", "operator")
+
+
+def test_connection_caps_per_user_and_address() -> None:
+    hub, _ = make_hub()
+    hub.max_per_user, hub.max_per_address = 2, 3
+    hub.connect("a", "viewer", "s1", "10.0.0.1")
+    hub.connect("a", "viewer", "s1", "10.0.0.2")
+    with pytest.raises(OverflowError, match="for a"):
+        hub.connect("a", "viewer", "s1", "10.0.0.3")
+    hub.connect("b", "viewer", "s2", "10.0.0.1")
+    hub.connect("c", "viewer", "s3", "10.0.0.1")
+    with pytest.raises(OverflowError, match=r"from 10\.0\.0\.1"):
+        hub.connect("d", "viewer", "s4", "10.0.0.1")
+    closed = [ch for ch in hub.clients.values() if ch.session_id == "s1"]
+    assert hub.close_session("s1", "logged out") == 2
+    assert all(ch.closed and ch.close_code == 1008 and ch.close_reason == "logged out" for ch in closed)
+

@@ -1,0 +1,279 @@
+"""Section ``control`` of ``amr-console bench``: the control path under hostile load (issue 12).
+
+For each load below, run on its own against ``serve --sim`` (PLC over a pty, the real PLC
+driver and the pymodbus emulator), an operator presses E-STOP every ~150 ms and resets it:
+
+* ``control_estop_to_register_ms``: EStop sent -> the emulator's holding registers show
+  the drive disabled (``enabled`` false), p50/p99;
+* ``control_estop_to_state_ms``: EStop sent -> a ``SafetyState`` with ``estop`` received;
+* ``control_pose_gap_ms``: gaps between consecutive ``Pose`` frames at a viewer, p99/max.
+
+Loads: ``idle``; ``heavy_revision`` (the issue's 1024-point 5 m brush, refused, plus an
+accepted 1024-point 1 m brush committed, undone and redone in a loop); ``big_map_download``
+(the largest legal upload, then two clients looping ``map.png``/``map.zip``);
+``login_loop`` (4 clients looping correct logins); ``viewer_flood`` (one viewer opening 64
+sockets and reading); ``unauth_body`` (4 clients at a time sending 200 MiB JSON bodies
+without a session). ``control_unauth_body_rss_growth_mib`` is the process RSS growth
+during the last one.
+
+The server and the load clients share this process (the server on its own thread and
+event loop), so the clients' own work competes for the interpreter too.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import io
+import itertools
+import json
+import tempfile
+import time
+from collections.abc import Awaitable, Callable
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+
+from server.bench.server import PASSWORD, USER, _clients, _cookie, _pct, _serve, _Server
+
+VIEWER, VIEWER_PASSWORD = "bench-viewer", "bench-viewer-pw"
+
+
+def _rss_mib() -> float:
+    with open("/proc/self/status", encoding="ascii") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+async def _estop_cycles(srv: _Server, seconds: float) -> tuple[list[float], list[float], list[float]]:
+    """E-STOP round trips (to register, to SafetyState) and viewer pose gaps, all in ms."""
+    emulator = srv.app.state.runtime.sim.plc_emulator
+    to_reg: list[float] = []
+    to_state: list[float] = []
+    pose_t: list[int] = []
+    state_estop = asyncio.Event()
+    state_clear = asyncio.Event()
+    async with _clients(srv, 2) as (operator, viewer):
+
+        async def read_operator() -> None:
+            with contextlib.suppress(Exception):
+                async for frame in operator:
+                    if isinstance(frame, str) and '"SafetyState"' in frame:
+                        (state_estop if json.loads(frame)["estop"] else state_clear).set()
+
+        async def read_viewer() -> None:
+            with contextlib.suppress(Exception):
+                async for frame in viewer:
+                    if isinstance(frame, str) and frame.startswith('{"type":"Pose"'):
+                        pose_t.append(time.monotonic_ns())
+
+        async def register_disabled() -> int:
+            while True:
+                cmds = await emulator.read_holding_commands()
+                if not cmds.enabled:
+                    return time.monotonic_ns()
+                await asyncio.sleep(0.0005)
+
+        readers = [asyncio.create_task(read_operator()), asyncio.create_task(read_viewer())]
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            state_estop.clear()
+            t0 = time.monotonic_ns()
+            reg = asyncio.run_coroutine_threadsafe(register_disabled(), srv.loop)
+            await operator.send(json.dumps({"type": "EStop", "reason": "bench"}))
+            try:
+                await asyncio.wait_for(state_estop.wait(), 30)
+                to_state.append((time.monotonic_ns() - t0) / 1e6)
+                to_reg.append((await asyncio.wrap_future(reg) - t0) / 1e6)
+            except TimeoutError:
+                reg.cancel()
+            state_clear.clear()
+            await operator.send(json.dumps({"type": "EStopReset"}))
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(state_clear.wait(), 30)
+            # Wait until the PLC sees the drive enabled again before the next press.
+            for _ in range(400):
+                cmds = await asyncio.wrap_future(
+                    asyncio.run_coroutine_threadsafe(emulator.read_holding_commands(), srv.loop)
+                )
+                if cmds.enabled:
+                    break
+                await asyncio.sleep(0.005)
+            await asyncio.sleep(0.1)
+        for r in readers:
+            r.cancel()
+    gaps = [(b - a) / 1e6 for a, b in itertools.pairwise(pose_t)]
+    return to_reg, to_state, gaps
+
+
+# ----------------------------------------------------------------------------- loads
+
+
+async def _heavy_revision(srv: _Server, stop: asyncio.Event) -> None:
+    pts = [[i * 0.02, (i % 2) * 0.02] for i in range(1024)]
+    heavy = {"shapes": [{"kind": "brush", "points_m": pts, "radius_m": 5.0, "value": "occupied"}]}
+    ok = {"shapes": [{"kind": "brush", "points_m": pts, "radius_m": 1.0, "value": "occupied"}]}
+    cookie = _cookie(srv)
+    async with httpx.AsyncClient(base_url=srv.base, headers={"Origin": srv.base}, timeout=60) as c:
+        c.cookies.set("amr_session", cookie)
+        while not stop.is_set():
+            await c.post("/api/revisions", json=heavy)
+            await c.post("/api/revisions", json=ok)
+            await c.post("/api/revisions/undo")
+            await c.post("/api/revisions/redo")
+
+
+async def _big_map(srv: _Server, stop: asyncio.Event) -> None:
+    from mapping import mapfiles
+    from mapping.grid import OccupancyGrid
+    from server.http.map import MAX_MAP_CELLS
+
+    side = int(MAX_MAP_CELLS**0.5)
+    occ = np.full((side, side), -1, np.int8)
+    occ[::7, :] = 100
+    occ[:, ::11] = 0
+    body = mapfiles.map_zip_bytes(OccupancyGrid.from_occupancy(occ, 0.05, -side * 0.025, -side * 0.025))
+    cookie = _cookie(srv)
+
+    async def loop(path: str) -> None:
+        async with httpx.AsyncClient(base_url=srv.base, headers={"Origin": srv.base}, timeout=120) as c:
+            c.cookies.set("amr_session", cookie)
+            while not stop.is_set():
+                await c.get(path)
+
+    async with httpx.AsyncClient(base_url=srv.base, headers={"Origin": srv.base}, timeout=120) as c:
+        c.cookies.set("amr_session", cookie)
+        (await c.post("/api/map", files={"file": ("m.zip", io.BytesIO(body))})).raise_for_status()
+    await asyncio.gather(loop("/api/map.png"), loop("/api/map.zip"))
+
+
+async def _logins(srv: _Server, stop: asyncio.Event) -> None:
+    async def one(i: int) -> None:
+        transport = httpx.AsyncHTTPTransport(local_address=f"127.0.2.{i + 1}")
+        async with httpx.AsyncClient(
+            base_url=srv.base, headers={"Origin": srv.base}, timeout=60, transport=transport
+        ) as c:
+            while not stop.is_set():
+                r = await c.post("/api/login", json={"username": USER, "password": PASSWORD})
+                if r.status_code == 503:
+                    await asyncio.sleep(0.05)
+
+    await asyncio.gather(*(one(i) for i in range(4)))
+
+
+async def _viewer_flood(srv: _Server, stop: asyncio.Event) -> None:
+    from websockets.asyncio.client import connect
+    from websockets.typing import Origin
+
+    async with httpx.AsyncClient(base_url=srv.base, headers={"Origin": srv.base}, timeout=60) as c:
+        r = await c.post("/api/login", json={"username": VIEWER, "password": VIEWER_PASSWORD})
+    cookie = r.cookies["amr_session"]
+    conns: list[Any] = []
+    tasks = []
+    for _ in range(64):
+        try:
+            conn = await connect(
+                f"ws://127.0.0.1:{srv.port}/ws",
+                origin=Origin(srv.base),
+                additional_headers={"Cookie": f"amr_session={cookie}"},
+                max_size=2**24,
+            )
+        except Exception:  # refused: the per-user cap
+            continue
+        conns.append(conn)
+        tasks.append(asyncio.create_task(_read_all(conn)))
+    await stop.wait()
+    for t in tasks:
+        t.cancel()
+    for conn in conns:
+        with contextlib.suppress(Exception):
+            await conn.close()
+
+
+async def _read_all(conn: Any) -> None:
+    with contextlib.suppress(Exception):
+        async for _ in conn:
+            pass
+
+
+async def _unauth_body(srv: _Server, stop: asyncio.Event) -> None:
+    head = (
+        f"POST /api/recording HTTP/1.1\r\nHost: 127.0.0.1:{srv.port}\r\nOrigin: {srv.base}\r\n"
+        f"Content-Type: application/json\r\nContent-Length: {200 * 1024 * 1024}\r\n\r\n"
+    ).encode()
+    chunk = b"[" * 65536
+
+    async def one() -> None:
+        while not stop.is_set():
+            with contextlib.suppress(OSError):
+                reader, writer = await asyncio.open_connection("127.0.0.1", srv.port)
+                try:
+                    writer.write(head)
+                    for _ in range(3200):  # up to 200 MiB, until the server stops reading
+                        writer.write(chunk)
+                        await asyncio.wait_for(writer.drain(), 2)
+                        if reader.at_eof() or stop.is_set():
+                            break
+                except (OSError, TimeoutError):
+                    pass
+                finally:
+                    writer.close()
+
+    await asyncio.gather(*(one() for _ in range(4)))
+
+
+LOADS: dict[str, Callable[[_Server, asyncio.Event], Awaitable[None]] | None] = {
+    "idle": None,
+    "heavy_revision": _heavy_revision,
+    "big_map_download": _big_map,
+    "login_loop": _logins,
+    "viewer_flood": _viewer_flood,
+    "unauth_body": _unauth_body,
+}
+
+
+async def _under(
+    srv: _Server, load: Any, seconds: float
+) -> tuple[list[float], list[float], list[float], float]:
+    stop = asyncio.Event()
+    task = None if load is None else asyncio.create_task(load(srv, stop))
+    await asyncio.sleep(1.0)  # the load under way
+    rss0 = _rss_mib()
+    try:
+        reg, state, gaps = await _estop_cycles(srv, seconds)
+    finally:
+        stop.set()
+        if task is not None:
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(task, 30)
+    return reg, state, gaps, _rss_mib() - rss0
+
+
+def run(quick: bool) -> dict[str, Any]:
+    """The control figures (see the module docstring); ``quick`` shortens every run."""
+    from server.app import USERS_FILE
+    from server.http.auth import UserStore
+
+    seconds = 3.0 if quick else 10.0
+    reg_out: dict[str, Any] = {}
+    state_out: dict[str, Any] = {}
+    gap_out: dict[str, Any] = {}
+    out: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory(prefix="amr-bench-control-") as tmp:
+        for name, load in LOADS.items():
+            state = Path(tmp) / name
+            with _serve(state, "pty") as srv:
+                UserStore(state / USERS_FILE).set_user(VIEWER, VIEWER_PASSWORD, "viewer")
+                reg, st, gaps, rss = asyncio.run(_under(srv, load, seconds))
+            reg_out[name], state_out[name] = _pct(reg), _pct(st)
+            gap_out[name] = {**_pct(gaps), "max": round(max(gaps), 2) if gaps else float("nan")}
+            if name == "unauth_body":
+                out["control_unauth_body_rss_growth_mib"] = round(rss, 1)
+    out["control_estop_to_register_ms"] = reg_out
+    out["control_estop_to_state_ms"] = state_out
+    out["control_pose_gap_ms"] = gap_out
+    return out
