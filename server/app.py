@@ -28,7 +28,8 @@ from mapping.mapper import Mapper
 from server.control.estop_store import ESTOP_FILE, EStopStore
 from server.control.runtime import RobotRuntime
 from server.control.safety import SafetyEvent
-from server.http.auth import COOKIE_NAME, Auth, AuthError, UserStore, load_or_create_secret
+from server.errors import AuthError
+from server.http.auth import COOKIE_NAME, Auth, UserStore, load_or_create_secret
 from server.http.limits import BodyLimitMiddleware
 from server.http.pool import BoundedPool
 from server.http.sessions import Session

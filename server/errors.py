@@ -11,6 +11,8 @@
     │   ├── RevisionNotFound   no revision with that id              (HTTP 404)
     │   └── RevisionConflict   does not fit the current history      (HTTP 409)
     ├── RecorderError          a recording could not start (file exists, folder missing)
+    ├── PoolBusyError          a bounded worker pool is full (HTTP 503 with Retry-After)
+    ├── ViserGateError         the 3D view's Host/secret gate cannot be installed (view off)
     └── BenchError             a benchmark section cannot run (its input is missing, ...)
 
     SettingsError              (``server/settings.py``) a settings file that cannot be used;
@@ -18,7 +20,7 @@
                                module with the settings mechanism
 
 Every class here also derives from the built-in its callers caught before the tree existed
-(``ValueError`` for the request/value errors, ``RuntimeError`` for ``RecorderError``), so
+(``ValueError`` for the request/value errors, ``RuntimeError`` for the others), so
 ``except ValueError`` keeps working. Errors of the packages the server drives stay theirs:
 ``drivers.errors.DriverError``, ``mapping.errors.MappingError`` and ``sim.errors.SimError``.
 The HTTP and websocket layers turn these into 4xx answers and ``Error`` messages; none of
@@ -70,6 +72,14 @@ class RevisionConflict(RevisionError):
 
 class RecorderError(ServerError, RuntimeError):
     """Recording could not start (the file exists, the folder is missing, ...)."""
+
+
+class PoolBusyError(ServerError, RuntimeError):
+    """Too many jobs are waiting in a bounded worker pool already; retry later."""
+
+
+class ViserGateError(ServerError, RuntimeError):
+    """The gate in front of viser's own port could not be installed in this viser version."""
 
 
 class BenchError(ServerError, RuntimeError):

@@ -22,7 +22,7 @@ from server.http.auth import (
     require_operator,
     require_user,
 )
-from server.http.pool import PoolBusy
+from server.http.pool import PoolBusyError
 
 router = APIRouter(prefix="/api", tags=["api"])
 
@@ -119,7 +119,7 @@ async def login(body: LoginIn, request: Request, response: Response) -> SessionO
         )
     try:
         user = await auth.authenticate(body.username, body.password)
-    except PoolBusy as exc:
+    except PoolBusyError as exc:
         raise HTTPException(
             status.HTTP_503_SERVICE_UNAVAILABLE, "too many logins in progress", headers={"Retry-After": "1"}
         ) from exc

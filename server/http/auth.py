@@ -255,7 +255,7 @@ class Auth:
         """Check a password on the hash pool (never on the event loop).
 
         Raises:
-            PoolBusy: the pool is full; answer 503 and let the client retry.
+            PoolBusyError: the pool is full; answer 503 and let the client retry.
         """
         return await self.hash_pool.run(self.users.authenticate, username, password)
 

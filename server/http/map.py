@@ -25,7 +25,7 @@ from mapping import mapfiles
 from mapping.grid import OccupancyGrid
 from server.control.runtime import RobotRuntime
 from server.http.auth import Principal, check_origin, require_operator, require_user
-from server.http.pool import BoundedPool, PoolBusy
+from server.http.pool import BoundedPool, PoolBusyError
 from server.maps.persistence import Autosaver, npz_bytes
 
 #: Largest accepted upload (bytes).
@@ -67,7 +67,7 @@ def _exports(request: Request) -> BoundedPool:
 async def _off_loop(request: Request, fn: Callable[..., _T], *args: Any) -> _T:
     try:
         return await _exports(request).run(fn, *args)
-    except PoolBusy as exc:
+    except PoolBusyError as exc:
         raise HTTPException(
             status.HTTP_503_SERVICE_UNAVAILABLE, "map exports are busy; retry", headers={"Retry-After": "2"}
         ) from exc

@@ -1,7 +1,7 @@
 """A bounded worker pool for slow work requested by clients (scrypt, map exports).
 
 ``workers`` threads, and at most ``max_pending`` jobs queued or running: beyond that
-``run`` raises :class:`PoolBusy` at once (the route answers 503 with ``Retry-After``), so a
+``run`` raises :class:`PoolBusyError` at once (the route answers 503 with ``Retry-After``), so a
 flood of requests neither queues without end nor takes the CPU from the control loop. The
 jobs must release the GIL for most of their time (scrypt, zlib, numpy and PNG encoding do).
 """
@@ -13,11 +13,11 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, TypeVar
 
+from server.errors import PoolBusyError
+
+__all__ = ["BoundedPool", "PoolBusyError"]
+
 _T = TypeVar("_T")
-
-
-class PoolBusy(RuntimeError):
-    """Too many jobs are waiting already; the client should retry later."""
 
 
 class BoundedPool:
@@ -35,10 +35,10 @@ class BoundedPool:
         return self._pending
 
     async def run(self, fn: Callable[..., _T], *args: Any) -> _T:
-        """Run ``fn(*args)`` on the pool. Raises ``PoolBusy`` when the pool is full."""
+        """Run ``fn(*args)`` on the pool. Raises ``PoolBusyError`` when the pool is full."""
         if self._pending >= self._max_pending:
             self.refused += 1
-            raise PoolBusy(f"too many {self.name} jobs in progress")
+            raise PoolBusyError(f"too many {self.name} jobs in progress")
         self._pending += 1
         try:
             return await asyncio.get_running_loop().run_in_executor(self._executor, fn, *args)

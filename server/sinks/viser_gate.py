@@ -26,12 +26,12 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
+from server.errors import ViserGateError
+
+__all__ = ["SECRET_HEADER", "ViserGateError", "gated_viser", "make_gate"]
+
 SECRET_HEADER = "X-Amr-Viz-Secret"
 _swap_lock = threading.Lock()
-
-
-class ViserGateError(RuntimeError):
-    """The gate could not be installed in this viser version."""
 
 
 def make_gate(secret: str, inner: Callable[..., Any] | None) -> Callable[..., Any]:

@@ -64,4 +64,3 @@ def test_connection_caps_per_user_and_address() -> None:
     closed = [ch for ch in hub.clients.values() if ch.session_id == "s1"]
     assert hub.close_session("s1", "logged out") == 2
     assert all(ch.closed and ch.close_code == 1008 and ch.close_reason == "logged out" for ch in closed)
-

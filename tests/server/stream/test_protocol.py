@@ -282,9 +282,9 @@ def test_scan_points_are_float32() -> None:
 
 
 def test_deep_nesting_is_a_protocol_error_not_a_recursion_error() -> None:
-    with pytest.raises(p.ProtocolError, match="nested deeper"):
+    with pytest.raises(p.ClientMessageError, match="nested deeper"):
         p.parse_client("[" * 2000 + "]" * 2000)
-    with pytest.raises(p.ProtocolError, match="nested deeper"):
+    with pytest.raises(p.ClientMessageError, match="nested deeper"):
         p.parse_client('{"a":' * 1000 + "1" + "}" * 1000, max_bytes=8192)
 
 
@@ -296,7 +296,7 @@ def test_brackets_inside_strings_do_not_count_as_nesting() -> None:
 @pytest.mark.parametrize("field", ["front_target_rad", "rear_target_rad"])
 @pytest.mark.parametrize("value", [4.0, -3.2, 1e300])
 def test_arm_targets_out_of_range_are_refused(field: str, value: float) -> None:
-    with pytest.raises(p.ProtocolError, match=f"{field}: must be within") as info:
+    with pytest.raises(p.ClientMessageError, match=f"{field}: must be within") as info:
         p.parse_client(json.dumps({"type": "Arms", field: value}))
     assert info.value.msg_type == "Arms"
     ok = p.parse_client(json.dumps({"type": "Arms", field: 3.14}))
