@@ -36,6 +36,7 @@ from typing import Any
 import httpx
 import numpy as np
 
+from server.bench.inputs import with_inputs
 from server.bench.server import PASSWORD, USER, _clients, _cookie, _pct, _serve, _Server
 
 VIEWER, VIEWER_PASSWORD = "bench-viewer", "bench-viewer-pw"
@@ -276,4 +277,14 @@ def run(quick: bool) -> dict[str, Any]:
     out["control_estop_to_register_ms"] = reg_out
     out["control_estop_to_state_ms"] = state_out
     out["control_pose_gap_ms"] = gap_out
-    return out
+    return with_inputs(
+        "control",
+        out,
+        {
+            "control_estop_*": f"serve --sim (EmbeddedSim, PLC emulator over a pty), one operator "
+            f"pressing E-STOP and resetting it for {seconds:g} s under each load: {', '.join(LOADS)}",
+            "control_pose_gap_ms": "a viewer's Pose frames during the same runs",
+            "control_unauth_body_rss_growth_mib": "process RSS (server and clients) during the "
+            "unauth_body run: 4 clients at a time sending 200 MiB JSON bodies without a session",
+        },
+    )
