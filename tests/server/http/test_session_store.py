@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import json
 import stat
-from collections.abc import Callable
 from pathlib import Path
 
 from server.app import USERS_FILE
 from server.http.auth import Auth, UserStore
-from server.http.session_store import SESSIONS_FILE, SessionFile, password_stamp
+from server.http.session_store import SESSIONS_FILE, SessionFile
 from tests.server.harness import VIEWER, running_server
 
 S = 1_000_000_000
@@ -31,17 +30,9 @@ def _users(tmp_path: Path) -> UserStore:
     return users
 
 
-def _stamp(users: UserStore) -> Callable[[str], str | None]:
-    def stamp_of(name: str) -> str | None:
-        u = users.get(name)
-        return None if u is None else password_stamp(u.password_hash)
-
-    return stamp_of
-
-
 def _auth(tmp_path: Path, users: UserStore, clocks: Clocks) -> Auth:
     sessions = SessionFile(
-        tmp_path / SESSIONS_FILE, _stamp(users), clock=lambda: clocks.mono, wall_clock=lambda: clocks.wall
+        tmp_path / SESSIONS_FILE, clock=lambda: clocks.mono, wall_clock=lambda: clocks.wall
     )
     return Auth(
         users, b"k" * 48, frozenset(), session_max_age_s=3600.0, clock=lambda: clocks.mono, sessions=sessions
