@@ -94,11 +94,39 @@ class InfraredSettings:
 
 
 @dataclass(frozen=True)
+class VideoSettings:
+    """The cameras (``server.video``; ``docs/video.md``).
+
+    ``wiring`` ``switched``: one capture device behind PLC1's video switch (``urls`` has one
+    entry); ``per_camera``: one device per camera (``urls`` has three, camera 1 first).
+    ``urls`` are opened with PyAV in ``format`` (``v4l2`` for ``/dev/video*``) with the
+    demuxer ``options`` (e.g. ``{input_format = "mjpeg"}``); without URLs (and not in sim
+    mode) the video device is reported ``stopped``. In sim mode the simulator's rendered
+    cameras are used. ``webrtc = false`` refuses WebRTC so every console takes the JPEG lane
+    (``jpeg_fps``, ``jpeg_quality``); ``max_webrtc_viewers`` caps the encoders running.
+    """
+
+    enabled: bool = True
+    wiring: Literal["switched", "per_camera"] = "switched"
+    urls: tuple[str, ...] = ()
+    format: str = "v4l2"
+    options: dict[str, Any] = field(default_factory=dict)
+    width: int = 640
+    height: int = 480
+    fps: float = 15.0
+    webrtc: bool = True
+    max_webrtc_viewers: int = 4
+    jpeg_fps: float = 5.0
+    jpeg_quality: int = 70
+
+
+@dataclass(frozen=True)
 class DeviceSettings:
     laser: LaserSettings = field(default_factory=LaserSettings)
     compass: CompassSettings = field(default_factory=CompassSettings)
     plc: PlcSettings = field(default_factory=PlcSettings)
     infrared: InfraredSettings = field(default_factory=InfraredSettings)
+    video: VideoSettings = field(default_factory=VideoSettings)
 
 
 @dataclass(frozen=True)
@@ -223,6 +251,13 @@ def settings_from_dict(table: dict[str, Any]) -> Settings:
         raise SettingsError("auth.login_attempts_per_minute: expected >= 1")
     if (s.auth.tls_cert is None) != (s.auth.tls_key is None):
         raise SettingsError("auth.tls_cert/auth.tls_key: give both or neither")
+    v = s.devices.video
+    if v.urls and len(v.urls) != (1 if v.wiring == "switched" else 3):
+        raise SettingsError(
+            f"devices.video.urls: {v.wiring} wiring takes {1 if v.wiring == 'switched' else 3} URL(s)"
+        )
+    if not (v.fps > 0 and v.jpeg_fps > 0 and 1 <= v.jpeg_quality <= 95 and v.max_webrtc_viewers >= 0):
+        raise SettingsError("devices.video: fps and jpeg_fps must be positive, jpeg_quality 1..95")
     if s.devices.plc.poll_hz <= 0:
         raise SettingsError("devices.plc.poll_hz: expected a positive number")
     return s

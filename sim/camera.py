@@ -114,7 +114,7 @@ class CameraRenderer:
         # Positive pitch is nose down: a forward camera sees the horizon higher in the image,
         # a backward one lower.
         cam_pitch = pitch * math.cos(m.yaw_rad)
-        horizon = int(round(h / 2.0 - f * math.tan(cam_pitch)))
+        horizon = round(h / 2.0 - f * math.tan(cam_pitch))
         horizon = min(max(horizon, 0), h)
         depth, hx, hy, _ = self.column_depths_m(pose, m)
         hit = np.isfinite(depth) & (depth > 1e-3)

@@ -29,6 +29,8 @@ Fault hooks (``sim.faults``; each is idempotent and safe to call at any time whi
   ``DeviceDisconnected``. ``laser_url``/``compass_url`` are symlinks in a private folder that
   ``restore_*`` re-points at the new pty, so a reconnecting driver finds the device again at
   the same path; the device comes back in its power-up state.
+* ``drop_camera()`` / ``restore_camera()``: unplug and replug the capture device(s)
+  (``sim.camera_device.CameraDevice``; present when ``cameras`` is given).
 * ``stall_plc()`` / ``resume_plc()``: the PLC stops answering (requests are lost: the
   driver sees Modbus timeouts); the PLC program keeps running, so its watchdog stops the
   tracks when the PC's heartbeat stops arriving.
@@ -41,6 +43,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import shutil
 import tempfile
 import time
@@ -58,11 +61,20 @@ from sim.sources import COMPASS_RATE_HZ, AttitudeFromSim, ScanFromSim
 class SimFaults:
     """Fault injection into a running ``EmbeddedSim`` (see the module docstring)."""
 
-    def __init__(self, laser_host: Any, compass_host: Any, plc: Any) -> None:
+    def __init__(self, laser_host: Any, compass_host: Any, plc: Any, cameras: tuple[Any, ...] = ()) -> None:
         self._laser = laser_host
         self._compass = compass_host
         self._plc = plc
+        self._cameras = cameras
         self.plc_stalled = False
+
+    def drop_camera(self) -> None:
+        for cam in self._cameras:
+            cam.drop()
+
+    def restore_camera(self) -> None:
+        for cam in self._cameras:
+            cam.restore()
 
     def drop_laser(self) -> None:
         self._laser.drop()
@@ -96,6 +108,8 @@ class SimFaults:
             out.append("laser_dropped")
         if not self._compass.connected:
             out.append("compass_dropped")
+        if any(not cam.connected for cam in self._cameras):
+            out.append("camera_dropped")
         if self.plc_stalled:
             out.append("plc_stalled")
         return out
@@ -110,9 +124,14 @@ class EmbeddedSim:
         compass_format: one of ``drivers.compass.types.COMPASS_FORMATS``.
         register_map: the PLC register map (``drivers.plc.registers.PlcRegisterMap``);
             default map when None.
+        cameras: the capture devices to emulate (``sim.camera_device``): ``switched`` (one,
+            showing the camera PLC1's video switch selects), ``per_camera`` (three, one per
+            mount) or None (no video).
+        camera_fps: their frame rate.
 
     Attributes (valid inside the ``async with``): ``laser_url``, ``compass_url``,
-    ``compass_format``, ``plc_url``, ``register_map``, ``simulation``, ``faults``.
+    ``compass_format``, ``plc_url``, ``register_map``, ``simulation``, ``faults``,
+    ``cameras`` (the ``CameraDevice`` s: their ``url`` and ``options`` open them with PyAV).
     """
 
     def __init__(
@@ -122,6 +141,8 @@ class EmbeddedSim:
         *,
         compass_format: str = "hmr3000",
         register_map: Any = None,
+        cameras: str | None = None,
+        camera_fps: float = 15.0,
     ) -> None:
         from drivers.compass.types import COMPASS_FORMATS
         from drivers.plc.registers import PlcRegisterMap
@@ -134,6 +155,11 @@ class EmbeddedSim:
         self.clock = clock
         self.compass_format = compass_format
         self.register_map = register_map if register_map is not None else PlcRegisterMap()
+        if cameras not in (None, "switched", "per_camera"):
+            raise ValueError(f"cameras must be 'switched', 'per_camera' or None, got {cameras!r}")
+        self.camera_wiring = cameras
+        self.camera_fps = camera_fps
+        self.cameras: tuple[Any, ...] = ()
         self.simulation = Simulation(self.config, start_ns=clock())
         self.start_pose = self.simulation.true_pose()
         #: True laser hits of every scan the emulator took (for ``map_scores``).
@@ -189,6 +215,7 @@ class EmbeddedSim:
             plc = PlcEmulator(self.register_map, model=model, clock=clock)
             self.plc_url = await plc.start(pty=True)
             stack.push_async_callback(plc.close)
+            self.cameras = await self._start_cameras(stack)
             self._task = asyncio.create_task(self._physics(), name="sim physics")
             stack.push_async_callback(self._stop_physics)
         except BaseException:
@@ -196,7 +223,7 @@ class EmbeddedSim:
             raise
         self.laser_url = laser_host.path
         self.compass_url = compass_host.path
-        self._faults = SimFaults(laser_host, compass_host, plc)
+        self._faults = SimFaults(laser_host, compass_host, plc, self.cameras)
         self._stack = stack
         return self
 
@@ -207,6 +234,20 @@ class EmbeddedSim:
         self._faults = None
         if stack is not None:
             await stack.aclose()
+
+    async def _start_cameras(self, stack: contextlib.AsyncExitStack) -> tuple[Any, ...]:
+        from sim.camera_device import CameraDevice
+
+        sim = self.simulation
+        if self.camera_wiring == "switched":
+            devices = [CameraDevice(sim, lambda: sim.video_switch, self.camera_fps)]
+        elif self.camera_wiring == "per_camera":
+            devices = [CameraDevice(sim, functools.partial(int, n), self.camera_fps) for n in (1, 2, 3)]
+        else:
+            devices = []
+        for dev in devices:
+            await stack.enter_async_context(dev)
+        return tuple(devices)
 
     async def _physics(self) -> None:
         sim = self.simulation

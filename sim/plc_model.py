@@ -63,6 +63,8 @@ class SimPlcModel:
     def apply(self, commands: PlcCommands) -> None:
         """Pass track and arm commands to the robot (no telemetry: cheap)."""
         self.last_commands = commands
+        if commands.camera in (1, 2, 3):  # PLC1's video switch follows the register
+            self.sim.video_switch = commands.camera
         robot = self.sim.robot
         self.sim.command_tracks(commands.left_speed_mps, commands.right_speed_mps)
         self._front_target = self._arm_target(

@@ -75,6 +75,8 @@ class Simulation:
         self.dt_ns = round(1e9 / config.step_hz)
         self.now_ns = start_ns
         self.steps = 0
+        #: The camera (1..3) PLC1's video switch passes to the transmitter (``sim.plc_model``).
+        self.video_switch = 1
 
     def command_tracks(self, left_mps: float, right_mps: float) -> None:
         self.robot.command_tracks(left_mps, right_mps)

@@ -1,7 +1,8 @@
 """What each client message does: lease, drive, e-stop, arms, camera, map, recording.
 
 Called by ``RobotRuntime.handle`` on the event loop thread for every validated message.
-Who may do what: anyone may e-stop, resume the map stream and report tab visibility;
+Who may do what: anyone may e-stop, resume the map stream, report tab visibility and
+watch the video (``Video*``, handed to ``server.video.service``);
 operators may take the lease, reset the e-stop, save the map and record; only the lease
 holder drives, moves the arms, switches cameras and stair mode. A refusal is returned as
 a reason string, which the websocket answers with an ``Error``.
@@ -63,6 +64,8 @@ def handle_command(rt: RobotRuntime, ch: ClientChannel, msg: p.ClientMessage) ->
             rt.apply_tracks(rt.safety.tick())
         rt.publish_lease()
         return reason
+    if isinstance(msg, p.VideoOffer | p.VideoFallback | p.VideoStop):
+        return _video_command(rt, ch, msg)  # viewers may watch
     if isinstance(msg, p.ReleaseLease):
         if holder:
             rt.lease.release(ch.id)
@@ -82,6 +85,23 @@ def handle_command(rt: RobotRuntime, ch: ClientChannel, msg: p.ClientMessage) ->
     if not holder:
         return "take the control lease first"
     return _holder_command(rt, ch, msg)
+
+
+def _video_command(
+    rt: RobotRuntime, ch: ClientChannel, msg: p.VideoOffer | p.VideoFallback | p.VideoStop
+) -> str | None:
+    video = rt.video
+    if isinstance(msg, p.VideoStop):
+        if video is not None:
+            video.stop_client(ch.id)
+        return None
+    if video is None:
+        return "no video on this server"
+    if isinstance(msg, p.VideoFallback):
+        video.set_fallback(ch, msg.on)
+        return None
+    reason: str | None = video.offer(ch, msg.sdp)
+    return reason
 
 
 def _holder_command(rt: RobotRuntime, ch: ClientChannel, msg: p.ClientMessage) -> str | None:

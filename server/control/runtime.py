@@ -150,6 +150,8 @@ class RobotRuntime:
         self.recorder: Any = None  # a server.sinks.recorder.Recorder while recording
         self.viz: Any = None  # server.sinks.viz3d.Viz3D when the 3D view runs
         self.foxglove: Any = None  # server.sinks.foxglove_bridge.FoxgloveBridge when enabled
+        self.video: Any = None  # server.video.service.VideoService when there is video
+        self._reported_camera: int | None = None
         self._viz_map_ns = 0
 
     # ------------------------------------------------------------------ lifecycle
@@ -307,6 +309,10 @@ class RobotRuntime:
         lat.left_mps, lat.right_mps = t.left_speed_mps, t.right_speed_mps
         lat.front_arm_rad, lat.rear_arm_rad = t.front_arm_rad, t.rear_arm_rad
         lat.camera = int(t.camera) if 1 <= int(t.camera) <= 3 else lat.camera
+        if lat.camera != self._reported_camera:
+            self._reported_camera = lat.camera
+            if self.video is not None:  # per-camera wiring: capture from the camera now selected
+                self.video.select(lat.camera)
         ir, distances = infrared_ring(t.ir_counts, self._ir_bearings, self._adc)
         lat.ir = ir
         self.safety.on_ir(distances, self._ir_bearings)
@@ -443,6 +449,8 @@ class RobotRuntime:
     # ------------------------------------------------------------------ clients
     def client_gone(self, ch: ClientChannel) -> None:
         """A websocket closed: if it held the lease, the tracks stop now."""
+        if self.video is not None:
+            self.video.stop_client(ch.id)
         if self.lease.drop_client(ch.id):
             self.safety.on_operator_lost(ch.user)
             self.apply_tracks(self.safety.tick())

@@ -28,6 +28,7 @@ from drivers.state import DeviceState, LinkState
 from mapping.types import Pose2D
 from server.control.runtime import RobotRuntime
 from server.settings import Settings
+from server.video.source import DeviceSpec
 
 #: How often the sim handle samples the PLC emulator's command registers (s).
 REGISTER_SAMPLE_S = 0.005
@@ -99,8 +100,16 @@ async def start_devices(settings: Settings, runtime: RobotRuntime, stack: contex
             return
         from sim.embedded import EmbeddedSim
 
+        video = settings.devices.video
         sim = await stack.enter_async_context(
-            EmbeddedSim(config, clock, compass_format=compass_format, register_map=rmap)
+            EmbeddedSim(
+                config,
+                clock,
+                compass_format=compass_format,
+                register_map=rmap,
+                cameras=video.wiring if video.enabled else None,
+                camera_fps=video.fps,
+            )
         )
         laser_url, compass_url, plc_url = sim.laser_url, sim.compass_url, sim.plc_url
         history: deque[tuple[int, float, float]] = deque(maxlen=8192)
@@ -109,7 +118,44 @@ async def start_devices(settings: Settings, runtime: RobotRuntime, stack: contex
         stack.push_async_callback(_cancel, task)
         runtime.sim = SimHandle(sim.faults, sim.true_pose, sim.simulation, history, emulator.commands)
         runtime.sim.plc_emulator = emulator
+        specs = [DeviceSpec(cam.url, "rawvideo", cam.options) for cam in sim.cameras]
+    else:
+        v = devices.video
+        specs = [
+            DeviceSpec(url, v.format or None, {k: str(x) for k, x in v.options.items()}) for url in v.urls
+        ]
     await _start_drivers(settings, runtime, stack, rmap, laser_url, compass_url, compass_format, plc_url)
+    await start_video(settings, runtime, stack, specs)
+
+
+async def start_video(
+    settings: Settings, runtime: RobotRuntime, stack: contextlib.AsyncExitStack, specs: list[DeviceSpec]
+) -> None:
+    """Start the video service on ``specs`` (``server.video.service``), or report it absent."""
+    video = settings.devices.video
+    if not video.enabled or not specs:
+        runtime.on_state(
+            DeviceState(
+                "video",
+                LinkState.STOPPED,
+                "video disabled" if not video.enabled else "no video URL configured",
+                0.0,
+                0,
+                0,
+                0,
+                0,
+            )
+        )
+        return
+    from server.video.service import VideoService
+
+    service = VideoService(
+        video, specs, runtime.hub, runtime.on_state, lambda: runtime.recorder, runtime.clock
+    )
+    await service.start()
+    stack.push_async_callback(service.stop)
+    runtime.video = service
+    stack.callback(setattr, runtime, "video", None)
 
 
 async def _start_drivers(

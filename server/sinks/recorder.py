@@ -14,6 +14,7 @@ Topics (``RAW_TOPICS`` are what ``amr-console replay RUN.mcap`` rebuilds the map
 | ``/pose`` | Foxglove ``PoseInFrame`` | estimated T_map_base_link |
 | ``/tf`` | Foxglove ``FrameTransform`` | map -> base_link (so the 3D panel places the scan) |
 | ``/map`` | Foxglove ``Grid`` | int8 grid (-1 unknown, 0..100), ``grid_period_s`` apart |
+| ``/camera/image`` | Foxglove ``CompressedImage`` | the selected camera as JPEG, frame ``camera<n>`` |
 
 Every JSON message carries ``stamp_ns`` (the sample's own time, integer ns). The MCAP log
 time of each message is the recorder's clock at the call, made strictly increasing, so
@@ -47,6 +48,7 @@ TOPIC_SCAN = "/laser/scan"
 TOPIC_POSE = "/pose"
 TOPIC_TF = "/tf"
 TOPIC_MAP = "/map"
+TOPIC_CAMERA = "/camera/image"
 #: Written into the MCAP metadata record ``amr-console`` so readers can tell our files apart.
 FORMAT_VERSION = "1"
 
@@ -155,6 +157,7 @@ class Recorder:
         """
         import foxglove
         from foxglove.channels import (
+            CompressedImageChannel,
             FrameTransformChannel,
             GridChannel,
             LaserScanChannel,
@@ -181,6 +184,7 @@ class Recorder:
             channels[TOPIC_POSE] = PoseInFrameChannel(TOPIC_POSE, context=ctx)
             channels[TOPIC_TF] = FrameTransformChannel(TOPIC_TF, context=ctx)
             channels[TOPIC_MAP] = GridChannel(TOPIC_MAP, context=ctx)
+            channels[TOPIC_CAMERA] = CompressedImageChannel(TOPIC_CAMERA, context=ctx)
             writer.write_metadata("amr-console", {**self._metadata, "format_version": FORMAT_VERSION})
             self._context = ctx
             self._channels = channels
@@ -229,6 +233,18 @@ class Recorder:
                 return
             self._log(TOPIC_LASER_RAW, raw)
             self._log(TOPIC_SCAN, view)
+
+    def record_image(self, stamp_ns: int, jpeg: bytes, camera: int) -> None:
+        """One camera frame (``/camera/image``, JPEG), in frame ``camera<n>``."""
+        from foxglove.messages import CompressedImage
+
+        msg = CompressedImage(
+            timestamp=fm.timestamp(stamp_ns), frame_id=f"camera{camera}", data=jpeg, format="jpeg"
+        )
+        with self._lock:
+            if self._writer is None:
+                return
+            self._log(TOPIC_CAMERA, msg)
 
     def record_encoders(self, stamp_ns: int, left_count: int, right_count: int) -> None:
         self._record_json(

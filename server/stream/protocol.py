@@ -37,6 +37,9 @@ from server.stream.protocol_client import (
     SaveMap,
     StairMode,
     TakeLease,
+    VideoFallback,
+    VideoOffer,
+    VideoStop,
     Visibility,
     client_to_dict,
     parse_client,
@@ -214,6 +217,34 @@ class MapInfo:
     tile_size: int
 
 
+@dataclass(frozen=True, slots=True)
+class VideoAnswer:
+    """The server's SDP answer to this client's ``VideoOffer`` (VP8, ICE candidates included)."""
+
+    sdp: str
+
+
+@dataclass(frozen=True, slots=True)
+class VideoState:
+    """The video as the server sees it (1 Hz and on change).
+
+    ``camera``: the camera in the picture (as the PLC reports it); ``link``/``last_error``:
+    the capture device's health (the ``video`` device in ``DeviceHealth``); ``fps_hz``:
+    frames captured per second; ``webrtc``: False when the server refuses WebRTC (use the
+    JPEG lane); ``jpeg_fps``: the JPEG lane's rate cap.
+    """
+
+    camera: int
+    wiring: Literal["switched", "per_camera"]
+    link: Literal["connecting", "connected", "faulted", "stopped"]
+    last_error: str | None
+    fps_hz: float
+    width: int
+    height: int
+    webrtc: bool
+    jpeg_fps: float
+
+
 ServerMessage = (
     Hello
     | LeaseState
@@ -226,6 +257,8 @@ ServerMessage = (
     | Error
     | RecordingState
     | MapInfo
+    | VideoAnswer
+    | VideoState
 )
 
 #: Every server -> client message type name: JSON ones here, binary ones decoded by the client
@@ -245,6 +278,9 @@ MESSAGE_TYPES: tuple[str, ...] = (
     "MapSnapshot",
     "MapTiles",
     "Scan",
+    "VideoAnswer",
+    "VideoState",
+    "VideoFrame",
 )
 
 
@@ -306,6 +342,11 @@ __all__ = [
     "StairMode",
     "TakeLease",
     "Telemetry",
+    "VideoAnswer",
+    "VideoFallback",
+    "VideoOffer",
+    "VideoState",
+    "VideoStop",
     "Visibility",
     "client_to_dict",
     "encode_json",

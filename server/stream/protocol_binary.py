@@ -1,7 +1,7 @@
 """Binary websocket frames: the map snapshot, map tile deltas and the laser scan.
 
 Every binary frame starts with a 4-byte common header, little-endian:
-``kind u8`` (1 MapSnapshot, 2 MapTiles, 3 Scan), ``format u8`` (1), ``reserved u16`` (0).
+``kind u8`` (1 MapSnapshot, 2 MapTiles, 3 Scan, 4 VideoFrame), ``format u8`` (1), ``reserved u16`` (0).
 Then, per kind (all little-endian, no padding):
 
 * MapSnapshot (44-byte header): ``map_version i64, origin_x_m f64, origin_y_m f64,
@@ -16,6 +16,9 @@ Then, per kind (all little-endian, no padding):
   count u32``, then ``count`` points as float32 ``x_m, y_m`` pairs in the robot frame. The pose
   is T_world_robot at the scan's time. 40 is a multiple of 4, so a ``Float32Array`` can view
   the points in place.
+* VideoFrame (20-byte header): ``stamp_ns i64`` (when the frame was captured, the server's
+  monotonic clock), ``width u16, height u16, camera u8, reserved u8, reserved u16``, then
+  one JPEG image. Sent only on the JPEG fallback lane (``docs/video.md``).
 
 Decoders enforce size limits and raise ``BinaryFrameError``; encoders are pure.
 """
@@ -37,12 +40,14 @@ FORMAT = 1
 MAX_MAP_CELLS = 64 * 1024 * 1024
 MAX_TILE_EDGE = 1024
 MAX_SCAN_POINTS = 100_000
+MAX_JPEG_BYTES = 4 * 1024 * 1024
 
 _COMMON = struct.Struct("<BBH")
 _SNAPSHOT = struct.Struct("<qdddII")
 _TILES = struct.Struct("<qdddIII")
 _TILE = struct.Struct("<HHIIHHI")
 _SCAN = struct.Struct("<qdddI")
+_VIDEO = struct.Struct("<qHHBBH")
 
 
 class FrameKind(IntEnum):
@@ -51,6 +56,7 @@ class FrameKind(IntEnum):
     MAP_SNAPSHOT = 1
     MAP_TILES = 2
     SCAN = 3
+    VIDEO_FRAME = 4
 
 
 @dataclass(frozen=True, slots=True)
@@ -108,7 +114,18 @@ class Scan:
         return len(self.points_xy) // 8
 
 
-BinaryMessage = MapSnapshot | MapTiles | Scan
+@dataclass(frozen=True, slots=True)
+class VideoFrame:
+    """One camera frame on the JPEG lane: capture time, size, camera 1..3, the JPEG bytes."""
+
+    stamp_ns: int
+    width: int
+    height: int
+    camera: int
+    jpeg: bytes
+
+
+BinaryMessage = MapSnapshot | MapTiles | Scan | VideoFrame
 
 
 def scan_from_points(stamp_ns: int, pose: tuple[float, float, float], xy_m: npt.NDArray[np.floating]) -> Scan:
@@ -146,6 +163,11 @@ def encode(msg: BinaryMessage, level: int = 6) -> bytes:
             parts.append(_TILE.pack(t.tile_col, t.tile_row, t.col0, t.row0, t.w, t.h, len(z)))
             parts.append(z)
         return b"".join(parts)
+    if isinstance(msg, VideoFrame):
+        if len(msg.jpeg) > MAX_JPEG_BYTES:
+            raise ValueError("JPEG frame exceeds the size limit")
+        head = _COMMON.pack(FrameKind.VIDEO_FRAME, FORMAT, 0)
+        return head + _VIDEO.pack(msg.stamp_ns, msg.width, msg.height, msg.camera, 0, 0) + msg.jpeg
     if len(msg.points_xy) % 8:
         raise ValueError("scan points must be float32 pairs")
     head = _COMMON.pack(FrameKind.SCAN, FORMAT, 0) + _SCAN.pack(
@@ -215,6 +237,14 @@ def decode(frame: bytes) -> BinaryMessage:
         if len(frame) != off + 8 * count:
             raise BinaryFrameError("scan length does not match its point count")
         return Scan(stamp, x, y, th, frame[off:])
+    if kind == FrameKind.VIDEO_FRAME:
+        if len(frame) < off + _VIDEO.size:
+            raise BinaryFrameError("truncated video frame header")
+        stamp, w, h, camera, _, _ = _VIDEO.unpack_from(frame, off)
+        jpeg = frame[off + _VIDEO.size :]
+        if len(jpeg) > MAX_JPEG_BYTES:
+            raise BinaryFrameError("JPEG frame exceeds the size limit")
+        return VideoFrame(stamp, w, h, camera, jpeg)
     raise BinaryFrameError(f"unknown binary frame kind {kind}")
 
 

@@ -15,12 +15,21 @@ import math
 import types
 import typing
 from dataclasses import dataclass
-from typing import Any, Literal, Union, get_args, get_origin
+from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
 from server.errors import ClientMessageError
 
 #: Largest client text frame accepted (bytes). The server also caps frames at the socket.
 MAX_CLIENT_MESSAGE_BYTES = 4096
+#: ... except for a WebRTC offer (a browser's SDP lists every codec it has).
+MAX_SIGNALLING_BYTES = 32768
+
+
+@dataclass(frozen=True, slots=True)
+class MaxLen:
+    """Field metadata: a string longer than the default limit is accepted up to ``n``."""
+
+    n: int
 
 
 @dataclass(frozen=True, slots=True)
@@ -109,6 +118,26 @@ class Visibility:
     visible: bool
 
 
+@dataclass(frozen=True, slots=True)
+class VideoOffer:
+    """Start watching over WebRTC: the browser's SDP offer (one ``recvonly`` video m-line;
+    ICE candidates gathered into it). Answered by ``VideoAnswer``; anyone logged in may watch."""
+
+    sdp: Annotated[str, MaxLen(MAX_SIGNALLING_BYTES)]
+
+
+@dataclass(frozen=True, slots=True)
+class VideoFallback:
+    """Take (``on``) or leave the JPEG lane: frames over this websocket at a capped rate."""
+
+    on: bool
+
+
+@dataclass(frozen=True, slots=True)
+class VideoStop:
+    """Stop this client's video (closes its WebRTC peer and leaves the JPEG lane)."""
+
+
 ClientMessage = (
     Drive
     | Arms
@@ -122,6 +151,9 @@ ClientMessage = (
     | Resume
     | Recording
     | Visibility
+    | VideoOffer
+    | VideoFallback
+    | VideoStop
 )
 
 CLIENT_TYPES: dict[str, type[Any]] = {
@@ -139,8 +171,13 @@ CLIENT_TYPES: dict[str, type[Any]] = {
         Resume,
         Recording,
         Visibility,
+        VideoOffer,
+        VideoFallback,
+        VideoStop,
     )
 }
+#: Types that may exceed ``MAX_CLIENT_MESSAGE_BYTES`` (up to ``MAX_SIGNALLING_BYTES``).
+LARGE_TYPES = frozenset({"VideoOffer"})
 
 _MAX_STR = 200
 _MAX_INT = 2**53  # what a JS number carries exactly
@@ -149,6 +186,14 @@ _MAX_INT = 2**53  # what a JS number carries exactly
 def _check_value(name: str, hint: Any, value: Any) -> Any:
     """Validate ``value`` against a field type hint; return it (ints widened to float)."""
     origin = get_origin(hint)
+    if origin is Annotated:
+        base, *meta = get_args(hint)
+        limit = next((m.n for m in meta if isinstance(m, MaxLen)), _MAX_STR)
+        if base is str and isinstance(value, str):
+            if len(value) > limit:
+                raise ClientMessageError(f"{name}: longer than {limit} characters")
+            return value
+        return _check_value(name, base, value)
     if origin is Union or origin is types.UnionType:
         options = get_args(hint)
         if value is None and type(None) in options:
@@ -196,7 +241,9 @@ def _check_value(name: str, hint: Any, value: Any) -> Any:
     raise ClientMessageError(f"{name}: unsupported field type")  # pragma: no cover - schema bug
 
 
-_HINTS: dict[str, dict[str, Any]] = {name: typing.get_type_hints(cls) for name, cls in CLIENT_TYPES.items()}
+_HINTS: dict[str, dict[str, Any]] = {
+    name: typing.get_type_hints(cls, include_extras=True) for name, cls in CLIENT_TYPES.items()
+}
 
 
 def parse_client(text: str | bytes, max_bytes: int = MAX_CLIENT_MESSAGE_BYTES) -> ClientMessage:
@@ -208,8 +255,9 @@ def parse_client(text: str | bytes, max_bytes: int = MAX_CLIENT_MESSAGE_BYTES) -
             filled in when they could be read.
     """
     raw = text.encode() if isinstance(text, str) else text
-    if len(raw) > max_bytes:
-        raise ClientMessageError(f"message of {len(raw)} bytes exceeds the {max_bytes}-byte limit")
+    hard = max(max_bytes, MAX_SIGNALLING_BYTES)
+    if len(raw) > hard:
+        raise ClientMessageError(f"message of {len(raw)} bytes exceeds the {hard}-byte limit")
     try:
         obj = json.loads(raw)
     except (ValueError, UnicodeDecodeError) as exc:
@@ -225,6 +273,8 @@ def parse_client(text: str | bytes, max_bytes: int = MAX_CLIENT_MESSAGE_BYTES) -
     if cls is None:
         shown = msg_type[:40]
         raise ClientMessageError(f"unknown message type {shown!r}", shown, seq)
+    if len(raw) > max_bytes and msg_type not in LARGE_TYPES:
+        raise ClientMessageError(f"message of {len(raw)} bytes exceeds the {max_bytes}-byte limit", msg_type, seq)
     hints = _HINTS[msg_type]
     kwargs: dict[str, Any] = {}
     extra = sorted(set(obj) - set(hints) - {"type"})

@@ -30,7 +30,7 @@ def test_centre_column_sees_the_wall_at_its_distance_and_height() -> None:
     r = CameraRenderer(world)
     pose = Pose2D(5.0, 5.0, 0.0)
     m = mount(1)
-    depth, hx, hy, _ = r.column_depths_m(pose, m)
+    depth, _hx, _hy, _ = r.column_depths_m(pose, m)
     centre = WIDTH_PX // 2
     # The front camera sits 0.45 m ahead of the robot centre; the wall face is at x = 9.95.
     assert depth[centre] == pytest.approx(9.95 - 5.45, abs=1e-6)
@@ -92,7 +92,7 @@ def test_ramp_pitch_moves_the_horizon() -> None:
 
 
 def test_unknown_camera_is_refused() -> None:
-    with pytest.raises(ValueError, match="camera must be 1..3"):
+    with pytest.raises(ValueError, match=r"camera must be 1\.\.3"):
         mount(4)
 
 

@@ -7,6 +7,7 @@ import { Teleop } from "./teleop.js";
 import { Plots } from "./plots.js";
 import { RevisionEditor } from "./revisions.js";
 import { installControls, applyRole, renderCamera, renderRecording } from "./controls.js";
+import { VideoPanel } from "./video.js";
 import { renderTelemetry, renderPose, renderDevices, renderSafety, addEvent } from "./telemetry.js";
 import { LinkWatch } from "./field.js";
 
@@ -131,6 +132,7 @@ $("gps-panel").addEventListener("toggle", async (ev) => {
   }
 });
 
+const video = new VideoPanel({ send: (m) => conn.send(m), toast });
 const plots = new Plots($("plot-speed"), $("plot-attitude"));
 const editor = new RevisionEditor(view, { toast, canEdit: () => state.role === "operator" });
 installControls((m) => {
@@ -194,6 +196,7 @@ function handle(msg) {
       state.serverId = msg.server_id;
       refreshRole();
       editor.refresh();
+      video.start();
       break;
     case "LeaseState": {
       const had = holdsLease();
@@ -216,6 +219,7 @@ function handle(msg) {
       state.telemetry = msg;
       renderTelemetry(msg);
       renderCamera(msg.camera);
+      video.onTelemetry(msg);
       $("stair-mode").checked = msg.stair_mode;
       plots.onTelemetry(msg);
       if (gps.map) gps.map.update(msg.gps);
@@ -244,6 +248,7 @@ function handle(msg) {
       addEvent({ kind: "refused", message: `${msg.msg_type ?? "message"}: ${msg.reason}`, user: null });
       if (msg.msg_type === "Drive") state.driveRefusal = { reason: msg.reason, t: performance.now() };
       else toast(`refused: ${msg.reason}`);
+      if (msg.msg_type === "VideoOffer") video.onOfferRefused(msg.reason);
       break;
     case "RecordingState":
       renderRecording(msg);
@@ -264,11 +269,20 @@ function handle(msg) {
     case "Scan":
       view.setScan(msg);
       break;
+    case "VideoAnswer":
+      video.onAnswer(msg);
+      break;
+    case "VideoState":
+      video.onState(msg);
+      break;
+    case "VideoFrame":
+      video.onJpeg(msg).catch((err) => console.warn("bad JPEG frame", err));
+      break;
     default:
       throw new Error(`unhandled server message type ${msg.type}`);
   }
 }
 
 // Diagnostics for people (and the browser tests) poking at a live console.
-window.amr = { state, view, teleop, conn, editor, handle, watch, gps };
+window.amr = { state, view, teleop, conn, editor, handle, watch, gps, video };
 conn.start();

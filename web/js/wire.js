@@ -4,7 +4,7 @@
 // DecompressionStream calls "deflate".
 
 export const FORMAT = 1;
-const KIND_NAMES = { 1: "MapSnapshot", 2: "MapTiles", 3: "Scan" };
+const KIND_NAMES = { 1: "MapSnapshot", 2: "MapTiles", 3: "Scan", 4: "VideoFrame" };
 // Limits so a bad frame cannot make the console allocate without bound.
 const MAX_MAP_CELLS = 64 * 1024 * 1024;
 const MAX_TILE_EDGE = 1024;
@@ -83,6 +83,17 @@ export async function decodeBinary(buffer) {
       delete t.data;
     });
     return { type, ...g, tiles };
+  }
+  if (type === "VideoFrame") {
+    need(view, 4, 16);
+    return {
+      type,
+      stamp_ns: Number(view.getBigInt64(4, true)),
+      width: view.getUint16(12, true),
+      height: view.getUint16(14, true),
+      camera: view.getUint8(16),
+      jpeg: new Uint8Array(buffer, 20),
+    };
   }
   need(view, 4, 36);
   const count = view.getUint32(36, true);

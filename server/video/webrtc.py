@@ -1,0 +1,141 @@
+"""WebRTC to the browsers (aiortc): one peer connection per watching client, VP8 only.
+
+The browser offers (one ``recvonly`` video transceiver, ICE candidates gathered into the
+SDP; signalling over ``/ws``, see ``docs/video.md``); :meth:`WebRtcPeers.answer` answers
+with the VP8 codec only and this server's host candidates. No STUN or TURN servers are
+configured: the console is reached directly (loopback, the robot's LAN or its Wi-Fi link).
+
+Each peer gets a :class:`LatestFrameTrack` on the shared :class:`~server.video.source.FrameSlot`:
+``recv`` returns the newest frame not yet sent, so when the encoder or the link falls
+behind, frames are skipped, never queued (no growing delay). aiortc encodes on a worker
+thread and sets the VP8 encoder's target bitrate from the browser's REMB feedback
+(congestion control; between aiortc's 250 kbit/s and 1.5 Mbit/s).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import fractions
+import logging
+from collections.abc import Callable
+from typing import Any
+
+import av
+from aiortc import RTCConfiguration, RTCPeerConnection, RTCRtpSender, RTCSessionDescription
+from aiortc.mediastreams import MediaStreamTrack
+
+from server.video.source import FrameSlot
+
+log = logging.getLogger("amr.video.webrtc")
+
+#: RTP video clock (Hz).
+VIDEO_CLOCK_HZ = 90_000
+_TIME_BASE = fractions.Fraction(1, VIDEO_CLOCK_HZ)
+
+
+class LatestFrameTrack(MediaStreamTrack):  # type: ignore[misc]  # aiortc is untyped
+    """A video track that always sends the newest captured frame (see the module docstring)."""
+
+    kind = "video"
+
+    def __init__(self, slot: FrameSlot) -> None:
+        super().__init__()
+        self._slot = slot
+        self._seq = 0
+        self._t0_ns: int | None = None
+        self._pts = -1
+        self.frames_sent = 0
+        self.frames_skipped = 0
+
+    async def recv(self) -> av.VideoFrame:
+        frame = await self._slot.next_after(self._seq)
+        if self._seq:
+            self.frames_skipped += frame.seq - self._seq - 1
+        self._seq = frame.seq
+        # A copy per viewer (each track stamps its own pts); the encoder wants yuv420p anyway.
+        out = frame.image.reformat(format="yuv420p")
+        if self._t0_ns is None:
+            self._t0_ns = frame.stamp_ns
+        pts = (frame.stamp_ns - self._t0_ns) * VIDEO_CLOCK_HZ // 1_000_000_000
+        self._pts = max(self._pts + 1, pts)
+        out.pts = self._pts
+        out.time_base = _TIME_BASE
+        self.frames_sent += 1
+        return out
+
+
+class WebRtcPeers:
+    """The WebRTC peer connections, keyed by websocket client id (event loop thread)."""
+
+    def __init__(self, slot: FrameSlot, max_peers: int = 4) -> None:
+        self._slot = slot
+        self.max_peers = max_peers
+        self.peers: dict[str, RTCPeerConnection] = {}
+        self.tracks: dict[str, LatestFrameTrack] = {}
+        self.on_state: Callable[[str, str], None] | None = None
+
+    async def answer(self, client_id: str, offer_sdp: str) -> str:
+        """Answer ``offer_sdp`` for ``client_id`` (replacing its previous peer).
+
+        Raises:
+            ValueError: a malformed offer, one without a video m-line, or too many viewers.
+        """
+        await self.close(client_id)
+        if len(self.peers) >= self.max_peers:
+            raise ValueError(f"too many WebRTC viewers (limit {self.max_peers}); use the JPEG lane")
+        pc = RTCPeerConnection(RTCConfiguration(iceServers=[]))
+        self.peers[client_id] = pc
+
+        @pc.on("connectionstatechange")  # type: ignore[misc]
+        async def _changed() -> None:
+            if self.on_state is not None:
+                self.on_state(client_id, pc.connectionState)
+            if pc.connectionState in ("failed", "closed") and self.peers.get(client_id) is pc:
+                await self.close(client_id)
+
+        try:
+            await pc.setRemoteDescription(RTCSessionDescription(sdp=offer_sdp, type="offer"))
+            transceivers = [t for t in pc.getTransceivers() if t.kind == "video"]
+            if not transceivers:
+                raise ValueError("the offer has no video m-line")
+            track = LatestFrameTrack(self._slot)
+            pc.addTrack(track)
+            vp8 = [
+                c
+                for c in RTCRtpSender.getCapabilities("video").codecs
+                if c.mimeType in ("video/VP8", "video/rtx")
+            ]
+            transceivers[0].setCodecPreferences(vp8)
+            await pc.setLocalDescription(await pc.createAnswer())
+        except Exception as exc:
+            await self.close(client_id)
+            if isinstance(exc, ValueError):
+                raise
+            raise ValueError(f"cannot answer the offer: {exc}") from exc
+        self.tracks[client_id] = track
+        sdp: str = pc.localDescription.sdp
+        return sdp
+
+    async def close(self, client_id: str) -> None:
+        pc = self.peers.pop(client_id, None)
+        track = self.tracks.pop(client_id, None)
+        if track is not None:
+            track.stop()
+        if pc is not None:
+            with contextlib.suppress(Exception):
+                await pc.close()
+
+    async def close_all(self) -> None:
+        await asyncio.gather(*(self.close(cid) for cid in list(self.peers)))
+
+    async def bytes_sent(self, client_id: str) -> int | None:
+        """Bytes sent so far on the client's video (``getStats``), for rate estimates."""
+        pc = self.peers.get(client_id)
+        if pc is None:
+            return None
+        report: Any = await pc.getStats()
+        for stat in report.values():
+            if getattr(stat, "type", "") == "outbound-rtp":
+                return int(stat.bytesSent)
+        return None

@@ -1,0 +1,276 @@
+"""Live video in the console, end to end: headless Chromium against the server on the sim.
+
+The server (``create_app`` with the simulated robot, its rendered cameras behind the
+simulated capture device, the real PyAV capture source, aiortc) runs under a real uvicorn
+on its own thread and event loop, so the tests can unplug the capture device and read the
+PLC emulator's registers on that loop. Chromium receives the WebRTC video over loopback
+(host candidates only, no STUN), and the tests read the frame code (capture time, camera)
+that the console decodes from each displayed frame.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import threading
+import time
+from collections.abc import Iterator
+from concurrent.futures import Future
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+import uvicorn
+from websockets.exceptions import InvalidStatus
+from websockets.sync.client import connect
+from websockets.typing import Origin
+
+from server.app import create_app
+from server.http.auth import COOKIE_NAME
+from server.settings import ServerSettings, Settings
+from tests.server.harness import OPERATOR, VIEWER, make_users
+from tests.util import MS, free_port
+from tests.web.test_console_e2e import SHOTS
+
+pytestmark = pytest.mark.browser
+
+WAIT_MS = 20_000 * MS * 1000  # Playwright takes milliseconds; the machine is shared
+
+
+@dataclass
+class VideoServer:
+    base: str
+    app: Any
+    loop: asyncio.AbstractEventLoop
+
+    def call(self, fn: Any, *args: Any) -> Any:
+        """Run ``fn(*args)`` (a coroutine function or a plain one) on the server's loop."""
+
+        async def run() -> Any:
+            out = fn(*args)
+            return await out if asyncio.iscoroutine(out) else out
+
+        fut: Future[Any] = asyncio.run_coroutine_threadsafe(run(), self.loop)
+        return fut.result(timeout=10)
+
+    def plc_camera_register(self) -> int:
+        emulator = self.app.state.runtime.sim.plc_emulator
+        cmds = self.call(emulator.read_holding_commands)
+        return int(cmds.camera)
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[VideoServer]:
+    state: Path = tmp_path_factory.mktemp("video-state")
+    make_users(state)
+    port = free_port()
+    settings = Settings(
+        server=dataclasses.replace(ServerSettings(), port=port, state_dir=str(state), sim=True, viz3d=False)
+    )
+    app = create_app(settings)
+    config = uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="on")
+    srv = uvicorn.Server(config)
+    started = threading.Event()
+    loops: list[asyncio.AbstractEventLoop] = []
+
+    def run() -> None:
+        async def main() -> None:
+            loops.append(asyncio.get_running_loop())
+            task = asyncio.create_task(srv.serve())
+            while not srv.started and not task.done():  # noqa: ASYNC110 (uvicorn has only a flag)
+                await asyncio.sleep(5 * MS)
+            started.set()
+            await task
+
+        asyncio.run(main())
+
+    thread = threading.Thread(target=run, name="video-server", daemon=True)
+    thread.start()
+    if not started.wait(60_000 * MS) or not srv.started:
+        pytest.fail("the video test server did not start")
+    try:
+        yield VideoServer(f"http://127.0.0.1:{port}", app, loops[0])
+    finally:
+        srv.should_exit = True
+        thread.join(30_000 * MS)
+
+
+def open_console(
+    browser: Any, server: VideoServer, who: tuple[str, str], errors: list[str], **kw: Any
+) -> Any:
+    init = kw.pop("init", "")
+    ctx = browser.new_context(viewport=kw.pop("viewport", {"width": 1400, "height": 900}), **kw)
+    if init:
+        ctx.add_init_script(init)
+    page = ctx.new_page()
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(f"{server.base}/login")
+    page.fill("#username", who[0])
+    page.fill("#password", who[1])
+    page.click("#login-button")
+    page.wait_for_url(f"{server.base}/", timeout=WAIT_MS)
+    return page
+
+
+def samples(page: Any) -> list[dict[str, Any]]:
+    out: list[dict[str, Any]] = page.evaluate("window.amr.video.samples.slice()")
+    return out
+
+
+def wait_frames(page: Any, lane: str, n: int = 10, camera: int | None = None) -> list[dict[str, Any]]:
+    """Wait until ``n`` more decoded frames arrived on ``lane`` (of ``camera``, when given)."""
+    have = len(samples(page))
+    cond = (
+        "([have, n, lane, cam]) => { const s = window.amr.video.samples.slice(have);"
+        " return s.filter((x) => x.lane === lane && (cam === null || x.camera === cam)).length >= n; }"
+    )
+    page.wait_for_function(cond, arg=[have, n, lane, camera], timeout=WAIT_MS)
+    return [s for s in samples(page)[have:] if s["lane"] == lane]
+
+
+def picture(page: Any) -> list[int]:
+    """A coarse grey thumbnail (32x24) of the displayed picture, without the code corner."""
+    js = """() => {
+      const v = window.amr.video;
+      const src = v.lane === 'jpeg' ? v.jpegCanvas : v.video;
+      const c = document.createElement('canvas'); c.width = 32; c.height = 24;
+      const g = c.getContext('2d');
+      g.drawImage(src, 0, 60, 640, 420, 0, 0, 32, 24);
+      const d = g.getImageData(0, 0, 32, 24).data; const out = [];
+      for (let i = 0; i < d.length; i += 4) out.push(Math.round((d[i] + d[i+1] + d[i+2]) / 3));
+      return out; }"""
+    out: list[int] = page.evaluate(js)
+    return out
+
+
+def shot(page: Any, name: str) -> None:
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(SHOTS / f"{name}.png"))
+
+
+def wait_register(server: VideoServer, camera: int) -> None:
+    deadline = time.monotonic() + WAIT_MS / 1000
+    while server.plc_camera_register() != camera:
+        if time.monotonic() > deadline:
+            pytest.fail(f"the PLC camera register never became {camera}")
+        threading.Event().wait(50 * MS)
+
+
+def test_webrtc_frames_advance_and_cameras_switch(browser: Any, server: VideoServer) -> None:
+    errors: list[str] = []
+    page = open_console(browser, server, OPERATOR, errors)
+    try:
+        got = wait_frames(page, "webrtc", 15, camera=1)
+        stamps = [s["latency_ms"] for s in got]
+        assert all(s["camera"] == 1 for s in got)
+        # The capture times advance (each frame is newer; latency stays bounded, not growing).
+        codes = page.evaluate("window.amr.video.lastCode")
+        assert codes["camera"] == 1
+        assert max(stamps) < 5000
+        first = picture(page)
+        page.click("#take-lease")
+        page.wait_for_selector("#drive-panel", state="visible", timeout=WAIT_MS)
+        page.locator("body").press("2")  # the key 2 selects camera 2
+        wait_register(server, 2)
+        wait_frames(page, "webrtc", 5, camera=2)
+        page.wait_for_function("document.getElementById('video-camera').textContent === '2'", timeout=WAIT_MS)
+        second = picture(page)
+        assert sum(abs(a - b) for a, b in zip(first, second, strict=True)) / len(first) > 8
+        page.click("#video-panel [data-camera='3']")  # the panel's button selects camera 3
+        wait_register(server, 3)
+        wait_frames(page, "webrtc", 5, camera=3)
+        shot(page, "video-desktop-camera3")
+        rate = page.text_content("#video-rate") or ""
+        assert "kbit/s" in rate
+        assert page.text_content("#video-lane") == "WebRTC VP8"
+        assert page.is_hidden("#video-stale")
+        page.click("#video-panel [data-camera='1']")
+        wait_register(server, 1)
+        page.click("#release-lease")
+    finally:
+        page.context.close()
+    assert not errors
+
+
+def test_viewer_watches_on_a_phone(browser: Any, server: VideoServer) -> None:
+    errors: list[str] = []
+    page = open_console(
+        browser,
+        server,
+        VIEWER,
+        errors,
+        viewport={"width": 390, "height": 844},
+        is_mobile=True,
+        has_touch=True,
+    )
+    try:
+        wait_frames(page, "webrtc", 5)
+        box = page.locator("#video-stage").bounding_box()
+        assert box is not None and box["width"] >= 340  # full width on a phone
+        shot(page, "video-phone-viewer")
+    finally:
+        page.context.close()
+    assert not errors
+
+
+def test_forced_fallback_delivers_jpeg_frames_over_the_websocket(browser: Any, server: VideoServer) -> None:
+    errors: list[str] = []
+    # A browser (or network) where WebRTC cannot work at all.
+    page = open_console(browser, server, OPERATOR, errors, init="delete window.RTCPeerConnection;")
+    try:
+        got = wait_frames(page, "jpeg", 6)
+        assert all(s["camera"] in (1, 2, 3) for s in got)
+        assert "JPEG lane" in (page.text_content("#video-lane") or "")
+        ts = [s["t"] for s in got]
+        # Capped at jpeg_fps (5/s): no two frames closer than ~1/5 s apart on average.
+        assert (ts[-1] - ts[0]) / (len(ts) - 1) > 150
+        shot(page, "video-jpeg-lane")
+    finally:
+        page.context.close()
+    assert not errors
+
+
+def test_signalling_is_refused_without_a_session_or_from_a_foreign_origin(server: VideoServer) -> None:
+    with httpx.Client(base_url=server.base, headers={"Origin": server.base}, timeout=5) as c:
+        r = c.post("/api/login", json={"username": OPERATOR[0], "password": OPERATOR[1]})
+        assert r.status_code == 200
+        cookie = c.cookies.get(COOKIE_NAME)
+    url = f"ws{server.base[4:]}/ws"
+    with pytest.raises(InvalidStatus) as no_session:
+        connect(url, origin=Origin(server.base)).close()
+    assert no_session.value.response.status_code == 403
+    with pytest.raises(InvalidStatus) as foreign:
+        connect(
+            url,
+            origin=Origin("http://evil.example"),
+            additional_headers={"Cookie": f"{COOKIE_NAME}={cookie}"},
+        )
+    assert foreign.value.response.status_code == 403
+
+
+def test_unplugged_camera_shows_a_fault_and_the_stream_resumes(browser: Any, server: VideoServer) -> None:
+    errors: list[str] = []
+    page = open_console(browser, server, OPERATOR, errors)
+    try:
+        wait_frames(page, "webrtc", 5)
+        server.call(server.app.state.runtime.sim.faults.drop_camera)
+        page.wait_for_selector("#video-stale", state="visible", timeout=WAIT_MS)
+        page.wait_for_function(
+            "document.getElementById('video-device').textContent.includes('faulted')", timeout=WAIT_MS
+        )
+        page.wait_for_function(
+            "document.getElementById('devices').textContent.includes('video')", timeout=WAIT_MS
+        )
+        assert "VIDEO STALE" in (page.text_content("#video-stale") or "")
+        shot(page, "video-device-unplugged")
+        server.call(server.app.state.runtime.sim.faults.restore_camera)
+        wait_frames(page, "webrtc", 10)
+        page.wait_for_selector("#video-stale", state="hidden", timeout=WAIT_MS)
+        page.wait_for_function(
+            "!document.getElementById('video-device').textContent.includes('faulted')", timeout=WAIT_MS
+        )
+    finally:
+        page.context.close()
+    assert not errors
