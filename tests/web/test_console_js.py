@@ -602,6 +602,9 @@ def test_every_console_command_parses_on_the_server(browser: Any, static_site: s
         )
         page.wait_for_selector("#drive-panel", state="visible")
         page.click("#estop")
+        # The server refuses the WebRTC offer: the video panel takes the JPEG lane.
+        page.wait_for_function("window.sent.some((m) => m.type === 'VideoOffer')", timeout=WAIT_MS)
+        page.evaluate("window.amr.handle({type: 'Error', reason: 'no WebRTC', msg_type: 'VideoOffer'})")
         page.evaluate(
             "window.amr.handle({type: 'SafetyState', estop: true, reasons: ['e-stop'], stair_mode: false,"
             " max_linear_mps: 0.5, max_angular_radps: 1, watchdog_s: 0.3, ir_stop_distance_m: 0.3,"

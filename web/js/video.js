@@ -74,6 +74,16 @@ export class VideoPanel {
     this.startedT = performance.now();
     document.getElementById("video-fullscreen").addEventListener("click", () => this.toggleFullscreen());
     addEventListener("keydown", (ev) => this.onKey(ev));
+    // A hidden tab does not need the picture: stop it (the encoder and the link rest) and
+    // start afresh when the tab is shown again.
+    document.addEventListener("visibilitychange", () => {
+      if (document.hidden) {
+        this.close();
+        this.send({ type: "VideoStop" });
+      } else if (this.lane === "none") {
+        this.start();
+      }
+    });
     setInterval(() => this.tick(), 250);
     setInterval(() => this.pollStats(), 1000);
     if ("requestVideoFrameCallback" in HTMLVideoElement.prototype) {

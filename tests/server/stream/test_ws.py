@@ -161,8 +161,8 @@ async def test_slow_client_does_not_delay_others(server: Running) -> None:
 
 
 def test_every_binary_kind_is_listed() -> None:
-    assert {k.name for k in pb.FrameKind} == {"MAP_SNAPSHOT", "MAP_TILES", "SCAN"}
-    assert {"MapSnapshot", "MapTiles", "Scan"} <= set(p.MESSAGE_TYPES)
+    assert {k.name for k in pb.FrameKind} == {"MAP_SNAPSHOT", "MAP_TILES", "SCAN", "VIDEO_FRAME"}
+    assert {"MapSnapshot", "MapTiles", "Scan", "VideoFrame"} <= set(p.MESSAGE_TYPES)
 
 
 _ = WsClient
