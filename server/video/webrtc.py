@@ -95,19 +95,18 @@ class WebRtcPeers:
                 await self.close(client_id)
 
         try:
-            await pc.setRemoteDescription(RTCSessionDescription(sdp=offer_sdp, type="offer"))
-            transceivers = [t for t in pc.getTransceivers() if t.kind == "video"]
-            if not transceivers:
-                raise ValueError("the offer has no video m-line")
+            # The transceiver exists before the offer is applied, so the VP8 preference
+            # shapes the answer (aiortc matches the offered video m-line to it).
             track = LatestFrameTrack(self._slot)
-            pc.addTrack(track)
-            vp8 = [
-                c
-                for c in RTCRtpSender.getCapabilities("video").codecs
-                if c.mimeType in ("video/VP8", "video/rtx")
-            ]
-            transceivers[0].setCodecPreferences(vp8)
+            transceiver = pc.addTransceiver(track, direction="sendonly")
+            caps = RTCRtpSender.getCapabilities("video").codecs
+            transceiver.setCodecPreferences([c for c in caps if c.mimeType in ("video/VP8", "video/rtx")])
+            await pc.setRemoteDescription(RTCSessionDescription(sdp=offer_sdp, type="offer"))
+            if transceiver.mid is None:
+                raise ValueError("the offer has no video m-line")
             await pc.setLocalDescription(await pc.createAnswer())
+            if "VP8/90000" not in pc.localDescription.sdp:
+                raise ValueError("the offer has no VP8 (the only codec served)")
         except Exception as exc:
             await self.close(client_id)
             if isinstance(exc, ValueError):

@@ -279,3 +279,66 @@ def test_decode_random_only_raises_frame_error(data: bytes) -> None:
 def test_scan_points_are_float32() -> None:
     msg = pb.scan_from_points(0, (0.0, 0.0, math.pi), np.array([[0.1, 0.2]]))
     assert np.frombuffer(msg.points_xy, "<f4").tolist() == pytest.approx([0.1, 0.2])
+
+
+# ---------------------------------------------------------------- video
+
+
+def test_video_offer_may_carry_a_long_sdp_but_nothing_else_may() -> None:
+    sdp = "v=0\r\n" + "a=x\r\n" * 3000  # ~15 kB: a browser offer with every codec
+    msg = p.parse_client(json.dumps({"type": "VideoOffer", "sdp": sdp}))
+    assert msg == p.VideoOffer(sdp)
+    with pytest.raises(p.ProtocolError, match="4096-byte limit") as exc:
+        p.parse_client(json.dumps({"type": "EStop", "reason": "x" * 5000}))
+    assert exc.value.msg_type == "EStop"
+    with pytest.raises(p.ProtocolError, match="32768-byte limit"):
+        p.parse_client(json.dumps({"type": "VideoOffer", "sdp": "x" * 40000}))
+    with pytest.raises(p.ProtocolError, match="sdp: expected a string"):
+        p.parse_client(json.dumps({"type": "VideoOffer", "sdp": 5}))
+
+
+def test_video_client_messages_validate() -> None:
+    assert p.parse_client('{"type":"VideoFallback","on":true}') == p.VideoFallback(True)
+    assert p.parse_client('{"type":"VideoStop"}') == p.VideoStop()
+    with pytest.raises(p.ProtocolError, match="expected a boolean"):
+        p.parse_client('{"type":"VideoFallback","on":1}')
+
+
+def test_video_state_and_answer_envelopes_golden() -> None:
+    assert p.encode_json(p.VideoAnswer("v=0")) == '{"type":"VideoAnswer","sdp":"v=0"}'
+    text = p.encode_json(p.VideoState(2, "switched", "faulted", "gone", 0.0, 640, 480, True, 5.0))
+    assert json.loads(text) == {
+        "type": "VideoState",
+        "camera": 2,
+        "wiring": "switched",
+        "link": "faulted",
+        "last_error": "gone",
+        "fps_hz": 0.0,
+        "width": 640,
+        "height": 480,
+        "webrtc": True,
+        "jpeg_fps": 5.0,
+    }
+
+
+def test_video_frame_golden_bytes_both_ways() -> None:
+    frame = pb.VideoFrame(stamp_ns=0x0102030405060708, width=640, height=480, camera=3, jpeg=b"\xff\xd8JPEG")
+    data = pb.encode(frame)
+    assert (
+        data
+        == bytes([4, 1, 0, 0])
+        + struct.pack("<qHHBBH", 0x0102030405060708, 640, 480, 3, 0, 0)
+        + b"\xff\xd8JPEG"
+    )
+    assert data[4:12] == bytes([8, 7, 6, 5, 4, 3, 2, 1])
+    assert pb.decode(data) == frame
+    with pytest.raises(pb.BinaryFrameError, match="truncated video frame"):
+        pb.decode(data[:10])
+
+
+@given(st.binary(max_size=64))
+@settings(max_examples=100, deadline=None)
+def test_video_frame_decoder_never_crashes_on_junk(junk: bytes) -> None:
+    with contextlib.suppress(pb.BinaryFrameError):
+        msg = pb.decode(bytes([4, 1, 0, 0]) + junk)
+        assert isinstance(msg, pb.VideoFrame) and len(junk) >= 16

@@ -1,0 +1,124 @@
+"""WebRTC from the server: a real aiortc peer on loopback receives the latest-frame track."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import av
+import pytest
+from aiortc import RTCConfiguration, RTCPeerConnection, RTCSessionDescription
+
+from mapping.types import Pose2D
+from server.video.source import FrameSlot
+from server.video.webrtc import LatestFrameTrack, WebRtcPeers
+from sim.camera import CameraRenderer, draw_code, read_code
+from sim.world import corridor_office_world
+from tests.util import MS
+
+WAIT_S = 20_000 * MS
+
+
+async def feed(slot: FrameSlot, stop: asyncio.Event, camera: int = 1) -> None:
+    """Put a freshly rendered, coded frame into the slot at 15 fps."""
+    renderer = CameraRenderer(corridor_office_world())
+    x = 2.0
+    while not stop.is_set():
+        x += 0.02
+        img = renderer.render(Pose2D(x, 2.2, 0.0), camera)
+        draw_code(img, time.time_ns() // 1_000_000, camera)
+        slot.put(av.VideoFrame.from_ndarray(img, format="rgb24"), time.monotonic_ns(), camera)
+        with_timeout = asyncio.ensure_future(stop.wait())
+        await asyncio.wait({with_timeout}, timeout=1 / 15)
+        with_timeout.cancel()
+
+
+async def client_offer() -> RTCPeerConnection:
+    pc = RTCPeerConnection(RTCConfiguration(iceServers=[]))
+    pc.addTransceiver("video", direction="recvonly")
+    await pc.setLocalDescription(await pc.createOffer())
+    return pc
+
+
+async def test_a_peer_receives_vp8_frames_whose_codes_advance() -> None:
+    slot = FrameSlot()
+    stop = asyncio.Event()
+    feeder = asyncio.create_task(feed(slot, stop))
+    peers = WebRtcPeers(slot)
+    client = await client_offer()
+    got: asyncio.Queue[av.VideoFrame] = asyncio.Queue()
+    pullers: list[asyncio.Task[None]] = []
+
+    @client.on("track")  # type: ignore[misc]
+    def on_track(track: object) -> None:
+        async def pull() -> None:
+            while True:
+                await got.put(await track.recv())  # type: ignore[attr-defined]
+
+        pullers.append(asyncio.ensure_future(pull()))
+
+    try:
+        answer = await peers.answer("c1", client.localDescription.sdp)
+        assert "VP8/90000" in answer and "H264" not in answer and "VP9" not in answer
+        assert "a=candidate" in answer  # host candidates only, gathered into the answer
+        await client.setRemoteDescription(RTCSessionDescription(answer, "answer"))
+        stamps: list[int] = []
+        while len(stamps) < 10:
+            frame = await asyncio.wait_for(got.get(), WAIT_S)
+            code = read_code(frame.to_ndarray(format="rgb24"))
+            if code is not None:
+                stamps.append(code[0])
+        assert stamps == sorted(stamps) and stamps[-1] > stamps[0]
+        assert (frame.width, frame.height) == (640, 480)
+        assert peers.tracks["c1"].frames_sent >= 10
+    finally:
+        stop.set()
+        await feeder
+        for t in pullers:
+            t.cancel()
+        await client.close()
+        await peers.close_all()
+    assert not peers.peers
+
+
+async def test_the_track_skips_to_the_newest_frame() -> None:
+    slot = FrameSlot()
+    track = LatestFrameTrack(slot)
+    img = av.VideoFrame(width=64, height=48, format="rgb24")
+    for i in range(5):
+        slot.put(img, 1_000_000 * i, 1)
+    first = await track.recv()
+    assert track._seq == 5 and first.pts == 0  # four old frames were never sent
+    slot.put(img, 100_000_000, 1)
+    second = await track.recv()
+    assert second.pts == (100_000_000 - 4_000_000) * 90_000 // 1_000_000_000  # 90 kHz from the capture times
+    assert track.frames_skipped == 0
+    for i in range(3):
+        slot.put(img, 200_000_000 + i, 1)
+    await track.recv()
+    assert track.frames_skipped == 2 and track._seq == 9
+
+
+async def test_bad_offers_and_too_many_viewers_are_refused() -> None:
+    peers = WebRtcPeers(FrameSlot(), max_peers=1)
+    with pytest.raises(ValueError, match="no video m-line"):  # aiortc reads junk as no media
+        await peers.answer("c1", "this is not SDP")
+    assert not peers.peers
+    audio = RTCPeerConnection(RTCConfiguration(iceServers=[]))
+    audio.addTransceiver("audio", direction="recvonly")
+    await audio.setLocalDescription(await audio.createOffer())
+    with pytest.raises(ValueError, match="no video m-line"):
+        await peers.answer("c1", audio.localDescription.sdp)
+    await audio.close()
+    ok = await client_offer()
+    other = await client_offer()
+    try:
+        await peers.answer("c1", ok.localDescription.sdp)
+        with pytest.raises(ValueError, match="too many WebRTC viewers"):
+            await peers.answer("c2", other.localDescription.sdp)
+        await peers.answer("c1", ok.localDescription.sdp)  # the same client may renegotiate
+        assert list(peers.peers) == ["c1"]
+    finally:
+        await ok.close()
+        await other.close()
+        await peers.close_all()
