@@ -139,6 +139,7 @@ class CameraDevice:
     def frame(self) -> bytes:
         """Render the selected camera now, with the frame code, as packed rgb24 bytes."""
         camera = self.camera()
+        captured_ms = self.wall_clock_ns() // 1_000_000  # the "shutter": before rendering
         img = self.renderer.render(self.sim.true_pose(), camera)
-        draw_code(img, self.wall_clock_ns() // 1_000_000, camera)
+        draw_code(img, captured_ms, camera)
         return img.tobytes()

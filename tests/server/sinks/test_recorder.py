@@ -239,3 +239,26 @@ def test_sim_run_recorded_then_replayed_gives_the_same_map_cell_for_cell(
     # Without a config, replay uses the one stored in the recording: the same map again.
     replay_log(path, tmp_path / "replayed2", pose_source=source)
     assert (tmp_path / "replayed2" / "map.pgm").read_bytes() == (tmp_path / "live.pgm").read_bytes()
+
+
+def test_camera_frames_go_to_their_own_compressed_image_channel(tmp_path: Path) -> None:
+    path = tmp_path / "video.mcap"
+    jpeg = b"\xff\xd8\xff\xe0fake-jpeg\xff\xd9"
+    with Recorder(path) as rec:
+        rec.record_image(1_500_000_123, jpeg, 2)
+        rec.record_image(1_600_000_000, jpeg + b"x", 3)
+    rec.record_image(1_700_000_000, jpeg, 1)  # after stop: ignored
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        schema_of = {ch.topic: summary.schemas[ch.schema_id] for ch in summary.channels.values()}
+        assert schema_of["/camera/image"].name == "foxglove.CompressedImage"
+        assert schema_of["/camera/image"].encoding == "protobuf"
+        msgs = [m for _s, _c, m in reader.iter_messages(topics=["/camera/image"])]
+    assert [m.log_time for m in msgs] == sorted(m.log_time for m in msgs) and len(msgs) == 2
+    # Protobuf fields: data (2) and format (3) as length-delimited bytes, frame_id (4).
+    first, second = (m.data for m in msgs)
+    assert b"\x12" + bytes([len(jpeg)]) + jpeg in first and b"\x1a\x04jpeg" in first
+    assert b"\x22\x07camera2" in first and b"\x22\x07camera3" in second
+    assert jpeg + b"x" in second
