@@ -28,6 +28,7 @@ SECTIONS = {
     "server": "server.bench.server",
     "sim": "server.bench.sim",
     "revisions": "server.bench.revisions",
+    "video": "server.bench.video",
 }
 
 

@@ -124,6 +124,10 @@ export class VideoPanel {
     this.jpegCanvas.hidden = true;
     pc.addTransceiver("video", { direction: "recvonly" });
     pc.ontrack = (ev) => {
+      // Play each frame as soon as it is decoded: no jitter buffer beyond what decoding needs
+      // (the standard hint, and Chromium's older name for it).
+      if ("jitterBufferTarget" in ev.receiver) ev.receiver.jitterBufferTarget = 0;
+      if ("playoutDelayHint" in ev.receiver) ev.receiver.playoutDelayHint = 0;
       this.video.srcObject = ev.streams[0] ?? new MediaStream([ev.track]);
       this.video.play().catch(() => {});
     };

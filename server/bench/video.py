@@ -1,0 +1,169 @@
+"""Benchmark figures of the live video (``run(quick) -> dict``, ``amr-console bench --only video``).
+
+* ``video_vp8_encode_cpu_share_of_core``: CPU time of what one WebRTC viewer costs the
+  server per frame (the track's rgb24 -> yuv420p conversion and aiortc's VP8 encoder at its
+  default 500 kbit/s), times 15 frames per second, as a share of one core. Measured with
+  the thread's CPU clock on rendered 640x480 sim frames of a moving robot.
+* ``video_render_ms_p50``: one 640x480 sim camera frame (``sim.camera``).
+* ``video_webrtc_glass_to_glass_ms_p50/p99``, ``video_jpeg_glass_to_glass_ms_p50/p99``: the
+  server on the sim (rendered camera -> simulated capture device -> PyAV -> WebRTC or the
+  JPEG lane) and headless Chromium on loopback; for each frame the console shows, the frame
+  code read from the displayed picture (``requestVideoFrameCallback`` + canvas) gives the
+  capture time, compared with the wall clock at display. Both ends share the clock.
+* ``video_time_to_first_frame_ms``: from the start of the console page's navigation (after
+  logging in) to the first decoded frame on the glass (WebRTC).
+
+Not measured here: the weak link (1 Mbit/s, 100 ms, 2 % loss). It needs a shaping relay
+(a TURN server with relay-only ICE and an impairing UDP proxy) that is not built yet.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import fractions
+import statistics
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking"]
+USER = ("bench", "bench-password-1")
+
+
+def _pct(values: list[float], q: float) -> float:
+    return round(float(np.percentile(np.asarray(values), q)), 1)
+
+
+def _encode_cpu(quick: bool) -> dict[str, Any]:
+    import av
+    from aiortc.codecs.vpx import Vp8Encoder
+
+    from mapping.types import Pose2D
+    from sim.camera import CameraRenderer, draw_code
+    from sim.world import corridor_office_world
+
+    renderer = CameraRenderer(corridor_office_world())
+    n = 45 if quick else 300
+    frames = []
+    render_ms = []
+    for i in range(n):
+        t0 = time.perf_counter()
+        img = renderer.render(Pose2D(2.0 + 0.03 * i, 2.2, 0.01 * i), 1)
+        render_ms.append((time.perf_counter() - t0) * 1e3)
+        draw_code(img, i * 67, 1)
+        frames.append(av.VideoFrame.from_ndarray(img, format="rgb24"))
+    encoder = Vp8Encoder()
+    cpu = 0.0
+    size = 0
+    for i, f in enumerate(frames):
+        t0 = time.thread_time()
+        yuv = f.reformat(format="yuv420p")
+        yuv.pts = i * 6000
+        yuv.time_base = fractions.Fraction(1, 90000)
+        payloads, _ = encoder.encode(yuv, force_keyframe=i == 0)
+        cpu += time.thread_time() - t0
+        size += sum(len(p) for p in payloads)
+    per_frame_s = cpu / n
+    return {
+        "video_vp8_encode_ms_per_frame": round(per_frame_s * 1e3, 2),
+        "video_vp8_encode_cpu_share_of_core": round(per_frame_s * 15.0, 3),
+        "video_vp8_bitrate_kbps_at_15fps": round(size * 8 / (n / 15.0) / 1e3, 1),
+        "video_render_ms_p50": round(statistics.median(render_ms), 2),
+    }
+
+
+def _start_server(state: Path) -> tuple[str, Any, threading.Thread]:
+    import socket
+
+    import uvicorn
+
+    from server.app import USERS_FILE, create_app
+    from server.http.auth import UserStore
+    from server.settings import ServerSettings, Settings
+
+    UserStore(state / USERS_FILE).set_user(*USER, "operator")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = int(s.getsockname()[1])
+    settings = Settings(
+        server=dataclasses.replace(ServerSettings(), port=port, state_dir=str(state), sim=True, viz3d=False)
+    )
+    config = uvicorn.Config(create_app(settings), host="127.0.0.1", port=port, log_level="warning")
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=lambda: asyncio.run(server.serve()), name="bench-video", daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 60.0
+    while not server.started:
+        if time.monotonic() > deadline or not thread.is_alive():
+            raise RuntimeError("the video bench server did not start")
+        time.sleep(0.05)
+    return f"http://127.0.0.1:{port}", server, thread
+
+
+def _watch(browser: Any, base: str, seconds: float, init: str = "") -> tuple[list[dict[str, Any]], float]:
+    ctx = browser.new_context(viewport={"width": 1400, "height": 900})
+    if init:
+        ctx.add_init_script(init)
+    page = ctx.new_page()
+    try:
+        page.goto(f"{base}/login")
+        page.fill("#username", USER[0])
+        page.fill("#password", USER[1])
+        page.click("#login-button")
+        page.wait_for_url(f"{base}/")
+        page.wait_for_function("window.amr && window.amr.video.firstFrameT !== null", timeout=60_000)
+        first_ms = float(page.evaluate("window.amr.video.firstFrameT"))
+        start = float(page.evaluate("performance.now()"))
+        page.wait_for_timeout(seconds * 1000)
+        samples: list[dict[str, Any]] = page.evaluate(
+            f"window.amr.video.samples.filter((s) => s.t >= {start})"
+        )
+        return samples, first_ms
+    finally:
+        ctx.close()
+
+
+def _glass_to_glass(quick: bool) -> dict[str, Any]:
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        return {"video_glass_to_glass": "skipped: playwright is not installed (pip install -e .[test])"}
+    seconds = 10.0 if quick else 30.0
+    out: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory(prefix="amr-bench-video-") as tmp:
+        base, server, thread = _start_server(Path(tmp))
+        try:
+            with sync_playwright() as p:
+                browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+                try:
+                    _watch(browser, base, 2.0)  # warm up (numba, codecs) once
+                    samples, first_ms = _watch(browser, base, seconds)
+                    lat = [s["latency_ms"] for s in samples if s["lane"] == "webrtc"]
+                    out["video_time_to_first_frame_ms"] = round(first_ms, 1)
+                    out["video_webrtc_frames_shown_per_s"] = round(len(lat) / seconds, 1)
+                    if lat:
+                        out["video_webrtc_glass_to_glass_ms_p50"] = _pct(lat, 50)
+                        out["video_webrtc_glass_to_glass_ms_p99"] = _pct(lat, 99)
+                    samples, _ = _watch(browser, base, seconds, init="delete window.RTCPeerConnection;")
+                    lat = [s["latency_ms"] for s in samples if s["lane"] == "jpeg"]
+                    out["video_jpeg_frames_shown_per_s"] = round(len(lat) / seconds, 1)
+                    if lat:
+                        out["video_jpeg_glass_to_glass_ms_p50"] = _pct(lat, 50)
+                        out["video_jpeg_glass_to_glass_ms_p99"] = _pct(lat, 99)
+                finally:
+                    browser.close()
+        finally:
+            server.should_exit = True
+            thread.join(30.0)
+    out["video_weak_link"] = "not measured: no shaping relay yet (see docs/video.md)"
+    return out
+
+
+def run(quick: bool) -> dict[str, Any]:
+    return {**_encode_cpu(quick), **_glass_to_glass(quick)}
