@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from numba import njit
 
 from mapping.types import Pose2D
 from sim.world import World
@@ -122,9 +123,12 @@ class CameraRenderer:
         top = np.where(hit, horizon - f * (WALL_HEIGHT_M - m.z_m) / safe, horizon)
         bottom = np.where(hit, horizon + f * m.z_m / safe, horizon)
         colour = self._wall_colours(safe, hx, hy)
-        wall = (self._rows >= top[None, :]) & (self._rows < bottom[None, :]) & hit[None, :]
-        img = np.where(wall[:, :, None], colour[None, :, :], self._background(horizon))
-        return np.ascontiguousarray(img, dtype=np.uint8)
+        img = self._background(horizon).copy()
+        # Wall rows: from ceil(top) to ceil(bottom) - 1, clipped to the image.
+        r0 = np.clip(np.ceil(top), 0, h).astype(np.int64)
+        r1 = np.clip(np.ceil(bottom), 0, h).astype(np.int64)
+        fill_walls(img, np.where(hit, r0, 0), np.where(hit, r1, 0), colour)
+        return img
 
     def _wall_colours(
         self, depth: npt.NDArray[np.float64], hx: npt.NDArray[np.float64], hy: npt.NDArray[np.float64]
@@ -157,6 +161,21 @@ class CameraRenderer:
                 bg[horizon:] = (np.array([70.0, 60.0, 50.0]) + t * np.array([110.0, 90.0, 70.0]))[:, None, :]
             self._backgrounds[horizon] = bg
         return bg
+
+
+@njit(cache=True)
+def fill_walls(
+    img: npt.NDArray[np.uint8],
+    row0: npt.NDArray[np.int64],
+    row1: npt.NDArray[np.int64],
+    colour: npt.NDArray[np.uint8],
+) -> None:
+    """Paint rows ``row0[c]`` .. ``row1[c] - 1`` of each column ``c`` in its wall colour."""
+    for c in range(img.shape[1]):
+        for r in range(row0[c], row1[c]):
+            img[r, c, 0] = colour[c, 0]
+            img[r, c, 1] = colour[c, 1]
+            img[r, c, 2] = colour[c, 2]
 
 
 def _camera_xy(pose: Pose2D, m: CameraMount) -> tuple[float, float]:
