@@ -50,6 +50,7 @@ class CameraDevice:
         self._server: asyncio.Server | None = None
         self._writers: set[asyncio.StreamWriter] = set()
         self._tasks: set[asyncio.Task[None]] = set()
+        self._tick = asyncio.Event()
 
     @property
     def url(self) -> str:
@@ -69,6 +70,7 @@ class CameraDevice:
         return self._server is not None
 
     async def __aenter__(self) -> CameraDevice:
+        await asyncio.to_thread(self.frame)  # compile/warm the renderer before anyone reads
         await self._listen()
         return self
 
@@ -77,15 +79,23 @@ class CameraDevice:
     ) -> None:
         await self._close()
 
-    def drop(self) -> None:
-        """Unplug: close the listening socket and every stream (no-op when dropped)."""
-        if self._server is not None:
-            asyncio.get_running_loop().create_task(self._close())
-
-    def restore(self) -> None:
-        """Plug back in on the same port (no-op when connected)."""
+    def drop(self) -> asyncio.Task[None] | None:
+        """Unplug: close the listening socket and every stream (no-op when dropped).
+        Returns the closing task (await it to know the device is gone)."""
         if self._server is None:
-            asyncio.get_running_loop().create_task(self._listen())
+            return None
+        return asyncio.get_running_loop().create_task(self._close())
+
+    def restore(self) -> asyncio.Task[None] | None:
+        """Plug back in on the same port (no-op when connected); returns the opening task."""
+        if self._server is not None:
+            return None
+        return asyncio.get_running_loop().create_task(self._listen())
+
+    async def next_tick(self) -> None:
+        """Wait for the next frame period of any stream (a frame sent or skipped)."""
+        await self._tick.wait()
+        self._tick.clear()
 
     async def _listen(self) -> None:
         self._server = await asyncio.start_server(self._serve, "127.0.0.1", self.port)
@@ -119,6 +129,7 @@ class CameraDevice:
                     self.frames_sent += 1
                 else:  # the reader has not taken the last frame: skip, never queue
                     self.frames_skipped += 1
+                self._tick.set()
                 next_t += period
                 delay = next_t - loop.time()
                 if delay < -period:

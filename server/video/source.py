@@ -97,7 +97,7 @@ class CaptureSource:
         loop: asyncio.AbstractEventLoop,
         clock: Callable[[], int] = time.monotonic_ns,
         retry_s: float = 0.5,
-        timeout_s: tuple[float, float] = (3.0, 1.0),
+        timeout_s: tuple[float, float] = (5.0, 2.0),
     ) -> None:
         self.spec = spec
         self._on_frame = on_frame

@@ -34,6 +34,19 @@ VIDEO_CLOCK_HZ = 90_000
 _TIME_BASE = fractions.Fraction(1, VIDEO_CLOCK_HZ)
 
 
+def without_mdns(sdp: str) -> str:
+    """The SDP without mDNS (``<uuid>.local``) host candidates.
+
+    Browsers hide their addresses behind mDNS names; resolving one costs aiortc up to a
+    second per candidate before it answers. The server does not need them: the browser's
+    connectivity checks reach the server's host candidates and the server learns the
+    browser's address from them (peer-reflexive candidates).
+    """
+    lines = sdp.split("\r\n") if "\r\n" in sdp else sdp.split("\n")
+    kept = [ln for ln in lines if not (ln.startswith("a=candidate:") and ".local " in ln)]
+    return ("\r\n" if "\r\n" in sdp else "\n").join(kept)
+
+
 class LatestFrameTrack(MediaStreamTrack):  # type: ignore[misc]  # aiortc is untyped
     """A video track that always sends the newest captured frame (see the module docstring)."""
 
@@ -101,7 +114,7 @@ class WebRtcPeers:
             transceiver = pc.addTransceiver(track, direction="sendonly")
             caps = RTCRtpSender.getCapabilities("video").codecs
             transceiver.setCodecPreferences([c for c in caps if c.mimeType in ("video/VP8", "video/rtx")])
-            await pc.setRemoteDescription(RTCSessionDescription(sdp=offer_sdp, type="offer"))
+            await pc.setRemoteDescription(RTCSessionDescription(sdp=without_mdns(offer_sdp), type="offer"))
             if transceiver.mid is None:
                 raise ValueError("the offer has no video m-line")
             await pc.setLocalDescription(await pc.createAnswer())

@@ -72,6 +72,7 @@ export class VideoPanel {
     this.prevStats = null;
     this.noFrameTimer = null;
     this.startedT = performance.now();
+    this.timing = {}; // performance.now() of the last start's steps (bench)
     document.getElementById("video-fullscreen").addEventListener("click", () => this.toggleFullscreen());
     addEventListener("keydown", (ev) => this.onKey(ev));
     // A hidden tab does not need the picture: stop it (the encoder and the link rest) and
@@ -116,6 +117,7 @@ export class VideoPanel {
   }
 
   async startWebRtc() {
+    this.timing = { start: performance.now() };
     const pc = new RTCPeerConnection({ iceServers: [] });
     this.pc = pc;
     this.lane = "webrtc";
@@ -143,6 +145,7 @@ export class VideoPanel {
       });
     });
     if (this.pc !== pc) return;
+    this.timing.offer = performance.now();
     this.send({ type: "VideoOffer", sdp: pc.localDescription.sdp });
     const sinceFrames = this.frames;
     this.noFrameTimer = setTimeout(() => {
@@ -161,6 +164,7 @@ export class VideoPanel {
 
   // ------------------------------------------------------------------ server messages
   onAnswer(msg) {
+    this.timing.answer = performance.now();
     if (this.pc) this.pc.setRemoteDescription({ type: "answer", sdp: msg.sdp }).catch((err) => this.useJpeg(`bad answer: ${err.message}`));
   }
 
