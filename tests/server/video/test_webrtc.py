@@ -122,3 +122,19 @@ async def test_bad_offers_and_too_many_viewers_are_refused() -> None:
         await ok.close()
         await other.close()
         await peers.close_all()
+
+
+def test_mdns_candidates_are_dropped_from_offers() -> None:
+    from server.video.webrtc import without_mdns
+
+    sdp = (
+        "v=0\r\nm=video 9 UDP/TLS/RTP/SAVPF 96\r\n"
+        "a=candidate:1 1 udp 2122260223 2b1c7e0e-7a8b-4a5c-9d1e-0f6a7d0c3b11.local 54321 typ host\r\n"
+        "a=candidate:2 1 udp 2122260223 192.168.1.5 54322 typ host\r\n"
+        "a=end-of-candidates\r\n"
+    )
+    assert without_mdns(sdp) == (
+        "v=0\r\nm=video 9 UDP/TLS/RTP/SAVPF 96\r\n"
+        "a=candidate:2 1 udp 2122260223 192.168.1.5 54322 typ host\r\n"
+        "a=end-of-candidates\r\n"
+    )
