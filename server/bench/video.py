@@ -13,8 +13,11 @@
 * ``video_time_to_first_frame_ms``: from the start of the console page's navigation (after
   logging in) to the first decoded frame on the glass (WebRTC).
 
-Not measured here: the weak link (1 Mbit/s, 100 ms, 2 % loss). It needs a shaping relay
-(a TURN server with relay-only ICE and an impairing UDP proxy) that is not built yet.
+* ``video_weaklink_*``: the same WebRTC path with the media through an impairing UDP relay
+  (``server.bench.weaklink``: 1 Mbit/s, 100 ms one way, 2 % loss each way, 64 kB queue) for
+  60 s (15 s quick): glass-to-glass p50/p99 over the whole run and p50 of its first and last
+  thirds (bounded, or growing?), frames shown per second, datagrams the relay dropped. The
+  signalling websocket is not impaired; the JPEG lane is not measured on the weak link.
 """
 
 from __future__ import annotations
@@ -150,6 +153,7 @@ def _glass_to_glass(quick: bool) -> dict[str, Any]:
                     if lat:
                         out["video_webrtc_glass_to_glass_ms_p50"] = _pct(lat, 50)
                         out["video_webrtc_glass_to_glass_ms_p99"] = _pct(lat, 99)
+                    out.update(_weak_link(browser, base, 15.0 if quick else 60.0))
                     samples, _ = _watch(browser, base, seconds, init="delete window.RTCPeerConnection;")
                     lat = [s["latency_ms"] for s in samples if s["lane"] == "jpeg"]
                     out["video_jpeg_frames_shown_per_s"] = round(len(lat) / seconds, 1)
@@ -161,7 +165,72 @@ def _glass_to_glass(quick: bool) -> dict[str, Any]:
         finally:
             server.should_exit = True
             thread.join(30.0)
-    out["video_weak_link"] = "not measured: no shaping relay yet (see docs/video.md)"
+    return out
+
+
+#: Routes the answer's media through the relay: ``window.__relay(sdp)`` is the benchmark's.
+_RELAY_INIT = """
+const orig = RTCPeerConnection.prototype.setRemoteDescription;
+RTCPeerConnection.prototype.setRemoteDescription = async function (desc) {
+  const sdp = await window.__relay(desc.sdp);
+  return orig.call(this, { type: desc.type, sdp });
+};
+"""
+
+
+def _weak_link(browser: Any, base: str, seconds: float) -> dict[str, Any]:
+    from server.bench.weaklink import ImpairedRelay, server_candidate, through_relay
+
+    loop = asyncio.new_event_loop()
+    thread = threading.Thread(target=loop.run_forever, name="weak-link", daemon=True)
+    thread.start()
+    relays: list[ImpairedRelay] = []
+
+    def relay_for(sdp: str) -> str:
+        fut = asyncio.run_coroutine_threadsafe(ImpairedRelay.start(server_candidate(sdp)), loop)
+        relay, port = fut.result(10)
+        relays.append(relay)
+        return through_relay(sdp, port)
+
+    ctx = browser.new_context(viewport={"width": 1400, "height": 900})
+    ctx.expose_function("__relay", relay_for)
+    ctx.add_init_script(_RELAY_INIT)
+    page = ctx.new_page()
+    try:
+        page.goto(f"{base}/login")
+        page.fill("#username", USER[0])
+        page.fill("#password", USER[1])
+        page.click("#login-button")
+        page.wait_for_url(f"{base}/")
+        page.wait_for_function("window.amr && window.amr.video.firstFrameT !== null", timeout=60_000)
+        start = float(page.evaluate("performance.now()"))
+        page.wait_for_timeout(seconds * 1000)
+        js = f"window.amr.video.samples.filter((s) => s.t >= {start})"
+        samples: list[dict[str, Any]] = page.evaluate(js)
+        lane = str(page.evaluate("window.amr.video.lane"))
+    finally:
+        ctx.close()
+        for r in relays:
+            loop.call_soon_threadsafe(r.close)
+        loop.call_soon_threadsafe(loop.stop)
+        thread.join(5.0)
+    lat = [s["latency_ms"] for s in samples if s["lane"] == "webrtc"]
+    out: dict[str, Any] = {"video_weaklink_lane": lane, "video_weaklink_seconds": seconds}
+    out["video_weaklink_frames_shown_per_s"] = round(len(lat) / seconds, 1)
+    if lat:
+        third = max(1, len(lat) // 3)
+        out["video_weaklink_glass_to_glass_ms_p50"] = _pct(lat, 50)
+        out["video_weaklink_glass_to_glass_ms_p99"] = _pct(lat, 99)
+        out["video_weaklink_first_third_ms_p50"] = _pct(lat[:third], 50)
+        out["video_weaklink_last_third_ms_p50"] = _pct(lat[-third:], 50)
+    if relays:
+        r = relays[-1]
+        out["video_weaklink_relay_dropped"] = {
+            "loss_down": r.down.dropped_loss,
+            "queue_down": r.down.dropped_queue,
+            "sent_down": r.down.sent,
+            "loss_up": r.up.dropped_loss,
+        }
     return out
 
 
