@@ -163,7 +163,7 @@ class CameraRenderer:
         return bg
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def fill_walls(
     img: npt.NDArray[np.uint8],
     row0: npt.NDArray[np.int64],

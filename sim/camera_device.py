@@ -5,6 +5,8 @@ The server's capture source opens it with PyAV exactly as it opens a V4L2 device
 ``CameraDevice.options``): the frames then take the same path to the browser as a real
 camera's. Frames are packed ``rgb24``, ``WIDTH_PX`` x ``HEIGHT_PX``, one after another.
 
+The device runs on its own thread and event loop (like a camera, it is not the server's
+work): rendering and pushing ~14 MB/s through the socket never delay the server's loop.
 Like a camera, the device never queues: a frame is rendered and written only when the
 previous one has left the socket buffer, so a slow reader gets fewer, fresh frames. Each
 frame carries its capture time in the frame code (``sim.camera.draw_code``; wall clock ms).
@@ -19,9 +21,11 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import threading
 import time
 from collections.abc import Callable
 from types import TracebackType
+from typing import Any
 
 from sim.camera import HEIGHT_PX, WIDTH_PX, CameraRenderer, draw_code
 from sim.simulation import Simulation
@@ -50,7 +54,10 @@ class CameraDevice:
         self._server: asyncio.Server | None = None
         self._writers: set[asyncio.StreamWriter] = set()
         self._tasks: set[asyncio.Task[None]] = set()
-        self._tick = asyncio.Event()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._thread: threading.Thread | None = None
+        self._tick_waiters: list[tuple[asyncio.AbstractEventLoop, asyncio.Future[None]]] = []
+        self._lock = threading.Lock()
 
     @property
     def url(self) -> str:
@@ -71,35 +78,61 @@ class CameraDevice:
 
     async def __aenter__(self) -> CameraDevice:
         await asyncio.to_thread(self.frame)  # compile/warm the renderer before anyone reads
-        await self._listen()
+        loop = asyncio.new_event_loop()
+        self._loop = loop
+        self._thread = threading.Thread(target=loop.run_forever, name="sim camera", daemon=True)
+        self._thread.start()
+        await self._on_device(self._listen())
         return self
 
     async def __aexit__(
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
-        await self._close()
+        loop, thread = self._loop, self._thread
+        if loop is None or thread is None:
+            return
+        await self._on_device(self._close())
+        loop.call_soon_threadsafe(loop.stop)
+        await asyncio.to_thread(thread.join, 5.0)
+        loop.close()
+        self._loop = self._thread = None
 
-    def drop(self) -> asyncio.Task[None] | None:
+    def _on_device(self, coro: Any) -> asyncio.Future[None]:
+        """Run ``coro`` on the device's loop; awaitable from the caller's loop."""
+        assert self._loop is not None
+        return asyncio.wrap_future(asyncio.run_coroutine_threadsafe(coro, self._loop))
+
+    def drop(self) -> asyncio.Future[None] | None:
         """Unplug: close the listening socket and every stream (no-op when dropped).
-        Returns the closing task (await it to know the device is gone)."""
-        if self._server is None:
+        Returns an awaitable that is done when the device is gone."""
+        if self._server is None or self._loop is None:
             return None
-        return asyncio.get_running_loop().create_task(self._close())
+        return self._on_device(self._close())
 
-    def restore(self) -> asyncio.Task[None] | None:
-        """Plug back in on the same port (no-op when connected); returns the opening task."""
-        if self._server is not None:
+    def restore(self) -> asyncio.Future[None] | None:
+        """Plug back in on the same port (no-op when connected); done when it listens."""
+        if self._server is not None or self._loop is None:
             return None
-        return asyncio.get_running_loop().create_task(self._listen())
+        return self._on_device(self._listen())
 
     async def next_tick(self) -> None:
         """Wait for the next frame period of any stream (a frame sent or skipped)."""
-        await self._tick.wait()
-        self._tick.clear()
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[None] = loop.create_future()
+        with self._lock:
+            self._tick_waiters.append((loop, fut))
+        await fut
+
+    def _ticked(self) -> None:
+        with self._lock:
+            waiters, self._tick_waiters = self._tick_waiters, []
+        for loop, fut in waiters:
+            loop.call_soon_threadsafe(_resolve, fut)
 
     async def _listen(self) -> None:
-        self._server = await asyncio.start_server(self._serve, "127.0.0.1", self.port)
-        self.port = self._server.sockets[0].getsockname()[1]
+        if self._server is None:
+            self._server = await asyncio.start_server(self._serve, "127.0.0.1", self.port)
+            self.port = self._server.sockets[0].getsockname()[1]
 
     async def _close(self) -> None:
         server, self._server = self._server, None
@@ -124,12 +157,11 @@ class CameraDevice:
         try:
             while True:
                 if writer.transport.get_write_buffer_size() == 0:
-                    frame = await asyncio.to_thread(self.frame)
-                    writer.write(frame)
+                    writer.write(self.frame())  # this loop is the device's own: render here
                     self.frames_sent += 1
                 else:  # the reader has not taken the last frame: skip, never queue
                     self.frames_skipped += 1
-                self._tick.set()
+                self._ticked()
                 next_t += period
                 delay = next_t - loop.time()
                 if delay < -period:
@@ -154,3 +186,8 @@ class CameraDevice:
         img = self.renderer.render(self.sim.true_pose(), camera)
         draw_code(img, captured_ms, camera)
         return img.tobytes()
+
+
+def _resolve(fut: asyncio.Future[None]) -> None:
+    if not fut.done():
+        fut.set_result(None)

@@ -17,7 +17,7 @@ from numba import njit
 _BIG = 1e30
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _cast_one(
     occupied: npt.NDArray[np.bool_], x0: float, y0: float, dx: float, dy: float, max_t: float
 ) -> float:
@@ -64,7 +64,7 @@ def _cast_one(
             return t
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def cast_rays(
     occupied: npt.NDArray[np.bool_],
     x0: float,

@@ -67,7 +67,8 @@ class LatestFrameTrack(MediaStreamTrack):  # type: ignore[misc]  # aiortc is unt
             self.frames_skipped += frame.seq - self._seq - 1
         self._seq = frame.seq
         # A copy per viewer (each track stamps its own pts); the encoder wants yuv420p anyway.
-        out = frame.image.reformat(format="yuv420p")
+        # Converted on a worker thread (PyAV releases the GIL): the event loop runs control.
+        out = await asyncio.to_thread(frame.image.reformat, format="yuv420p")
         if self._t0_ns is None:
             self._t0_ns = frame.stamp_ns
         pts = (frame.stamp_ns - self._t0_ns) * VIDEO_CLOCK_HZ // 1_000_000_000
