@@ -235,4 +235,7 @@ def _weak_link(browser: Any, base: str, seconds: float) -> dict[str, Any]:
 
 
 def run(quick: bool) -> dict[str, Any]:
-    return {**_encode_cpu(quick), **_glass_to_glass(quick)}
+    import os
+
+    load = round(os.getloadavg()[0], 2)  # the machine is shared: say how busy it was
+    return {**_encode_cpu(quick), **_glass_to_glass(quick), "video_bench_load_avg_1min": load}
