@@ -194,22 +194,22 @@ def test_webrtc_frames_advance_and_cameras_switch(browser: Any, server: VideoSer
     assert not errors
 
 
-def test_viewer_watches_on_a_phone(browser: Any, server: VideoServer) -> None:
+@pytest.mark.parametrize(("name", "width", "height"), [("phone", 390, 844), ("tablet", 820, 1180)])
+def test_viewer_watches_on_a_phone_and_a_tablet(
+    browser: Any, server: VideoServer, name: str, width: int, height: int
+) -> None:
     errors: list[str] = []
-    page = open_console(
-        browser,
-        server,
-        VIEWER,
-        errors,
-        viewport={"width": 390, "height": 844},
-        is_mobile=True,
-        has_touch=True,
-    )
+    viewport = {"width": width, "height": height}
+    page = open_console(browser, server, VIEWER, errors, viewport=viewport, is_mobile=True, has_touch=True)
     try:
         wait_frames(page, "webrtc", 5)
         box = page.locator("#video-stage").bounding_box()
-        assert box is not None and box["width"] >= 340  # full width on a phone
-        shot(page, "video-phone-viewer")
+        assert box is not None and box["width"] >= width - 60  # full width in one column
+        assert abs(box["height"] - box["width"] * 3 / 4) < 2  # the 4:3 picture, not squashed
+        for n in ("1", "2", "3"):
+            b = page.locator(f"#video-panel [data-camera='{n}']").bounding_box()
+            assert b is not None and b["height"] >= 30  # big enough to tap
+        shot(page, f"video-{name}-viewer")
     finally:
         page.context.close()
     assert not errors
