@@ -274,7 +274,9 @@ def parse_client(text: str | bytes, max_bytes: int = MAX_CLIENT_MESSAGE_BYTES) -
         shown = msg_type[:40]
         raise ClientMessageError(f"unknown message type {shown!r}", shown, seq)
     if len(raw) > max_bytes and msg_type not in LARGE_TYPES:
-        raise ClientMessageError(f"message of {len(raw)} bytes exceeds the {max_bytes}-byte limit", msg_type, seq)
+        raise ClientMessageError(
+            f"message of {len(raw)} bytes exceeds the {max_bytes}-byte limit", msg_type, seq
+        )
     hints = _HINTS[msg_type]
     kwargs: dict[str, Any] = {}
     extra = sorted(set(obj) - set(hints) - {"type"})
