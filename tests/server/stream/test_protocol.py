@@ -288,19 +288,19 @@ def test_video_offer_may_carry_a_long_sdp_but_nothing_else_may() -> None:
     sdp = "v=0\r\n" + "a=x\r\n" * 3000  # ~15 kB: a browser offer with every codec
     msg = p.parse_client(json.dumps({"type": "VideoOffer", "sdp": sdp}))
     assert msg == p.VideoOffer(sdp)
-    with pytest.raises(p.ProtocolError, match="4096-byte limit") as exc:
+    with pytest.raises(p.ClientMessageError, match="4096-byte limit") as exc:
         p.parse_client(json.dumps({"type": "EStop", "reason": "x" * 5000}))
     assert exc.value.msg_type == "EStop"
-    with pytest.raises(p.ProtocolError, match="32768-byte limit"):
+    with pytest.raises(p.ClientMessageError, match="32768-byte limit"):
         p.parse_client(json.dumps({"type": "VideoOffer", "sdp": "x" * 40000}))
-    with pytest.raises(p.ProtocolError, match="sdp: expected a string"):
+    with pytest.raises(p.ClientMessageError, match="sdp: expected a string"):
         p.parse_client(json.dumps({"type": "VideoOffer", "sdp": 5}))
 
 
 def test_video_client_messages_validate() -> None:
     assert p.parse_client('{"type":"VideoFallback","on":true}') == p.VideoFallback(True)
     assert p.parse_client('{"type":"VideoStop"}') == p.VideoStop()
-    with pytest.raises(p.ProtocolError, match="expected a boolean"):
+    with pytest.raises(p.ClientMessageError, match="expected a boolean"):
         p.parse_client('{"type":"VideoFallback","on":1}')
 
 
