@@ -34,6 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from server.errors import BenchError
+
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-background-networking"]
 USER = ("bench", "bench-password-1")
@@ -135,8 +137,10 @@ def _watch(browser: Any, base: str, seconds: float, init: str = "") -> tuple[lis
 def _glass_to_glass(quick: bool) -> dict[str, Any]:
     try:
         from playwright.sync_api import sync_playwright
-    except ImportError:
-        return {"video_glass_to_glass": "skipped: playwright is not installed (pip install -e .[test])"}
+    except ImportError as exc:
+        raise BenchError(
+            "the video bench needs Playwright (pip install -e .[test]) and Debian's chromium"
+        ) from exc
     seconds = 10.0 if quick else 30.0
     out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix="amr-bench-video-") as tmp:
@@ -237,5 +241,25 @@ def _weak_link(browser: Any, base: str, seconds: float) -> dict[str, Any]:
 def run(quick: bool) -> dict[str, Any]:
     import os
 
-    load = round(os.getloadavg()[0], 2)  # the machine is shared: say how busy it was
-    return {**_encode_cpu(quick), **_glass_to_glass(quick), "video_bench_load_avg_1min": load}
+    from server.bench.inputs import with_inputs
+
+    results = {**_encode_cpu(quick), **_glass_to_glass(quick)}
+    results["video_bench_load_avg_1min"] = round(os.getloadavg()[0], 2)  # the machine is shared
+    seconds, weak = (10, 15) if quick else (30, 60)
+    server = "create_app on the sim (switched camera device, rawvideo over loopback TCP, PyAV)"
+    browser = f"headless {CHROMIUM} --disable-gpu on loopback"
+    return with_inputs(
+        "video",
+        results,
+        {
+            "video_vp8_*": f"{45 if quick else 300} rendered 640x480 sim frames of a moving robot "
+            "(corridor-office world, camera 1), aiortc Vp8Encoder at its default bitrate, thread CPU",
+            "video_render_ms_p50": "sim.camera.CameraRenderer on the corridor-office world, camera 1",
+            "video_time_to_first_frame_ms": f"{server}; {browser}; navigation start to the first frame",
+            "video_webrtc_*": f"{server}; {browser}; WebRTC VP8, {seconds} s after a 2 s warm-up page",
+            "video_jpeg_*": f"{server}; {browser} without RTCPeerConnection: the JPEG lane, {seconds} s",
+            "video_weaklink_*": f"{server}; {browser}; WebRTC media through server.bench.weaklink "
+            f"(1 Mbit/s, 100 ms one way, 2 % loss each way, 64 kB queue), {weak} s",
+            "video_bench_load_avg_1min": "os.getloadavg() after the runs",
+        },
+    )
