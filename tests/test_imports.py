@@ -36,6 +36,8 @@ IMPORT_RULES: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("mapping/", ("drivers", "server", "sim")),
     ("drivers/", ("mapping", "server", "sim")),
     ("server/control/", ("server.http", "server.sinks")),
+    # The video follows the selected camera; it never reaches the control path or the PLC.
+    ("server/video/", ("server.control", "server.http", "server.sinks", "drivers.plc")),
 )
 
 #: Where PLC command calls are allowed (besides tests).
