@@ -29,6 +29,7 @@ SECTIONS = {
     "sim": "server.bench.sim",
     "revisions": "server.bench.revisions",
     "control": "server.bench.control",
+    "video": "server.bench.video",
 }
 
 
