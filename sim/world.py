@@ -290,3 +290,31 @@ def _free_start(occupied: BoolArray, res: float, ox: float, oy: float) -> Pose2D
         last, grown = free, g
     row, col = (int(v) for v in last[len(last) // 2])
     return Pose2D(ox + (col + 0.5) * res, oy + (row + 0.5) * res, 0.0)
+
+
+def office_floor_world(width_m: float, height_m: float, resolution_m: float, seed: int = 0) -> World:
+    """A large floor for planner benchmarks: a lattice of 8 m x 6 m rooms with 0.15 m walls,
+    a 1.2 m door at a random place in every inner wall, and random pillars (seeded)."""
+    rng = np.random.default_rng(seed)
+    p = _Painter(width_m, height_m, resolution_m)
+    t = 0.15
+    p.box(0, 0, width_m, t)
+    p.box(0, height_m - t, width_m, height_m)
+    p.box(0, 0, t, height_m)
+    p.box(width_m - t, 0, width_m, height_m)
+    room_w, room_h, door = 8.0, 6.0, 1.2
+    xs = np.arange(room_w, width_m - 1.0, room_w)
+    ys = np.arange(room_h, height_m - 1.0, room_h)
+    for x in xs:
+        p.box(float(x), 0, float(x) + t, height_m)
+        for y0 in np.arange(0.0, height_m, room_h):
+            d = float(y0 + rng.uniform(0.8, room_h - door - 0.8))
+            p.clear(float(x), d, float(x) + t, d + door)
+    for y in ys:
+        p.box(0, float(y), width_m, float(y) + t)
+        for x0 in np.arange(0.0, width_m, room_w):
+            d = float(x0 + rng.uniform(0.8, room_w - door - 0.8))
+            p.clear(d, float(y), d + door, float(y) + t)
+    for _ in range(int(width_m * height_m / 40.0)):
+        p.disc(float(rng.uniform(1, width_m - 1)), float(rng.uniform(1, height_m - 1)), 0.15)
+    return World(p.grid, resolution_m, 0.0, 0.0, (), Pose2D(room_w / 2, room_h / 2, 0.0), "office-floor")

@@ -62,6 +62,22 @@ def inflate_distance(
 
 
 @nb.njit(cache=True, nogil=True)
+def block_min(cost: npt.NDArray[np.float32], k: int) -> npt.NDArray[np.float32]:  # pragma: no cover
+    """Coarse grid: the minimum cost of each k x k block (edge blocks may be smaller)."""
+    h, w = cost.shape
+    ch = (h + k - 1) // k
+    cw = (w + k - 1) // k
+    out = np.full((ch, cw), np.inf, dtype=np.float32)
+    for r in range(h):
+        cr = r // k
+        for c in range(w):
+            v = cost[r, c]
+            if v < out[cr, c // k]:
+                out[cr, c // k] = v
+    return out
+
+
+@nb.njit(cache=True, nogil=True)
 def _push(
     heap_f: npt.NDArray[np.float64], heap_i: npt.NDArray[np.int64], size: int, f: float, i: int
 ) -> None:  # pragma: no cover - compiled
@@ -106,13 +122,19 @@ def grid_search(
     start: int,
     goal: int,
     g: npt.NDArray[np.float64],
-    parent: npt.NDArray[np.int64],
+    parent: npt.NDArray[np.int32],
+    band: npt.NDArray[np.uint8],
 ) -> int:  # pragma: no cover - compiled
     """A* from ``start`` to ``goal`` (flat indices), or Dijkstra over everything reachable
     when ``goal < 0``. Fills ``g`` (cost to reach, in cell units; inf where not reached) and
-    ``parent`` (-1 at the start and where not reached). Returns the cells expanded."""
+    ``parent`` (-1 at the start and where not reached). Returns the cells expanded.
+
+    ``band``: a uint8 array of ``cost``'s shape, 0 = treat the cell as impassable (the
+    corridor of a coarse-to-fine search); a 1 x 1 array means no band."""
     h, w = cost.shape
     flat = cost.ravel()
+    use_band = band.size == h * w
+    band_flat = band.ravel()
     g[:] = np.inf
     parent[:] = -1
     closed = np.zeros(h * w, dtype=np.bool_)
@@ -146,6 +168,8 @@ def grid_search(
             j = rr * w + cc
             cj = flat[j]
             if closed[j] or not math.isfinite(cj):
+                continue
+            if use_band and band_flat[j] == 0:
                 continue
             step = 1.0
             if k >= 4:

@@ -29,7 +29,7 @@ from mapping.kinematics import KinematicsConfig
 from mapping.planning.controller import ControllerConfig, PathTracker
 from mapping.planning.costmap import Costmap
 from mapping.planning.frontiers import choose_frontier, find_frontiers
-from mapping.planning.planner import Plan, first_blocked, plan, polyline_length_m
+from mapping.planning.planner import Plan, first_blocked, nearest_passable, plan, polyline_length_m
 from mapping.types import Pose2D
 
 State = Literal["idle", "active", "paused", "blocked", "succeeded", "failed", "cancelled"]
@@ -62,6 +62,11 @@ class NavigatorConfig:
     #: How long a mission may stay blocked before it fails (explore: skip that frontier).
     give_up_s: float = 20.0
     explore_reselect_s: float = 4.0
+    #: Exploration ends only after no reachable frontier has been found for this long (the
+    #: first scans may not have arrived yet).
+    explore_settle_s: float = 3.0
+    #: A blocked goal cell: first drive to the nearest passable cell within this radius.
+    approach_radius_m: float = 1.0
     frontier_min_cells: int = 3
     return_home: bool = False
     controller: ControllerConfig = field(default_factory=ControllerConfig)
@@ -127,6 +132,9 @@ class Navigator:
         self._failed_frontiers: list[tuple[float, float]] = []
         self._goals_reached = 0
         self._return_home = self.config.return_home
+        self._no_frontier_since: int | None = None
+        self._approaching = False
+        self._approach_done = False
 
     # --- operator verbs -------------------------------------------------------------------
 
@@ -187,6 +195,7 @@ class Navigator:
     def explore(self, return_home: bool | None = None) -> None:
         """Drive to frontiers until none is reachable (then home if asked)."""
         self._failed_frontiers.clear()
+        self._no_frontier_since = None
         self._start("explore", None)
         self._return_home = self.config.return_home if return_home is None else return_home
 
@@ -245,7 +254,14 @@ class Navigator:
             return _STOP
         if self._need_plan(now, costmap) and not self._replan(pose, costmap, now):
             return self._blocked_tick(now, pose, costmap)
+        if self._plan is None:
+            return self._blocked_tick(now, pose, costmap)
         out = self._tracker.step(pose, scan_world, dt_s)
+        if out.status == "arrived" and self._approaching:
+            self._approaching = False
+            self._approach_done = True
+            self._invalidate_plan()
+            return _STOP
         if out.status == "arrived":
             self._arrived(pose, costmap)
             return _STOP
@@ -286,6 +302,7 @@ class Navigator:
 
     def _new_goal(self, goal: Goal | None) -> None:
         self._goal = goal
+        self._approaching = self._approach_done = False
         self._blocked_since = None
         self._invalidate_plan()
         if self._state == "blocked":
@@ -308,7 +325,8 @@ class Navigator:
 
     def _need_plan(self, now: int, costmap: Costmap) -> bool:
         if self._plan is None or self._plan.path is None:
-            return True
+            # While blocked, retry at the blocked replan period, not every control period.
+            return self._state != "blocked" or now - self._planned_ns >= self.config.blocked_replan_s * NS
         if costmap.version != self._plan_version:
             self._plan_version = costmap.version
             start = min(self._tracker.progress_index + 1, len(self._plan.path) - 1)
@@ -318,16 +336,36 @@ class Navigator:
 
     def _replan(self, pose: Pose2D, costmap: Costmap, now: int) -> bool:
         assert self._goal is not None
-        result = plan(costmap, (pose.x_m, pose.y_m), (self._goal.x_m, self._goal.y_m))
+        start = (pose.x_m, pose.y_m)
+        result = plan(costmap, start, (self._goal.x_m, self._goal.y_m))
         self._planned_ns = now
+        heading = self._goal.theta_rad
+        self._approaching = False
         if not result.ok:
-            self._plan = None
-            self._reason_blocked(now, result.reason or "no path")
-            return False
+            reason = result.reason or "no path"
+            near = None
+            if not self._approach_done:
+                near = nearest_passable(
+                    costmap, (self._goal.x_m, self._goal.y_m), self.config.approach_radius_m
+                )
+            approach = plan(costmap, start, near) if near is not None else None
+            if approach is None or not approach.ok:
+                self._plan = None
+                self._tracker.clear()
+                self._reason_blocked(now, reason)
+                return False
+            # The goal itself is blocked (often by a cell seen once from afar): drive as
+            # close as the map allows and look again from there.
+            result, heading, self._approaching = approach, None, True
+            self._set("active", f"approaching: {reason}")
+        else:
+            self._approach_done = False
+            if self._state == "active" and self._reason is not None:
+                self._set("active", None)
         assert result.path is not None
         self._plan = result
         self._plan_version = costmap.version
-        self._tracker.set_path(result.path, self._goal.theta_rad)
+        self._tracker.set_path(result.path, heading)
         return True
 
     def _reason_blocked(self, now: int, reason: str) -> None:
@@ -365,8 +403,16 @@ class Navigator:
         frontiers = find_frontiers(costmap, (pose.x_m, pose.y_m), min_cells=self.config.frontier_min_cells)
         choice = choose_frontier(frontiers, avoid_xy=self._failed_frontiers)
         if choice is not None:
+            self._no_frontier_since = None
+            self._set("active", None)
             self._new_goal(Goal(*choice.goal_xy))
             return True
+        now = self._clock()
+        if self._no_frontier_since is None:
+            self._no_frontier_since = now
+        if now - self._no_frontier_since < self.config.explore_settle_s * NS:
+            self._set("active", "looking for frontiers")
+            return False
         if self._return_home and self._home is not None:
             self._mode = "return"
             self._new_goal(self._home)

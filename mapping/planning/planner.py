@@ -5,9 +5,10 @@ The search is the numba A* of ``mapping.planning.kernels`` (cost model of scikit
 kernel is the faster one here, so scikit-image is not a dependency).
 
 ``plan`` answers a ``Plan`` either way: a path, or ``path = None`` and a human ``reason``
-("no path: goal in unknown space"). A start inside the lethal zone (the robot has been
-pushed, or the map has just seen a wall close by) may leave it: lethal cells within
-``escape_radius_m`` of the start are passable at ``escape_cost`` for that search.
+("no path: goal in unknown space"). A start inside the lethal zone (the map has just seen
+a wall close by) or in unknown space (the cells under the robot, before the laser has seen
+them) may leave it: such cells within ``escape_radius_m`` of the start are passable at
+``escape_cost`` for that search.
 
 ``first_blocked`` checks a path against a newer costmap (replan when the map changed
 under the path).
@@ -20,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from scipy import ndimage
 
 from mapping.planning import kernels
 from mapping.planning.costmap import LAYER_NAMES, LETHAL, UNKNOWN, Costmap
@@ -68,7 +70,7 @@ def _escape_costs(
     disc = np.hypot(rr - row, cc - col) * costmap.resolution_m <= radius_m
     sub_layer = costmap.layer[r0:r1, c0:c1]
     sub = cost[r0:r1, c0:c1]
-    sub[disc & (sub_layer == LETHAL)] = escape_cost
+    sub[disc & ((sub_layer == LETHAL) | (sub_layer == UNKNOWN))] = escape_cost
     return cost
 
 
@@ -79,8 +81,18 @@ def plan(
     *,
     escape_radius_m: float = 0.6,
     escape_cost: float = 50.0,
+    coarse_factor: int = 4,
+    coarse_above_cells: int = 1_000_000,
+    corridor_m: float = 1.5,
 ) -> Plan:
-    """The cheapest path from ``start_xy`` to ``goal_xy`` (world metres)."""
+    """The cheapest path from ``start_xy`` to ``goal_xy`` (world metres).
+
+    On maps of more than ``coarse_above_cells`` cells the search is coarse-to-fine: an
+    optimal path on the ``coarse_factor``-times coarser grid of block minima, then the fine
+    A* inside a ``corridor_m`` band around it (near-optimal; a fine search that fails in the
+    band falls back to the whole map, so no path is ever missed). ``coarse_factor=1``
+    always searches the whole fine grid (optimal).
+    """
     start = costmap.world_to_cell(*start_xy)
     goal = costmap.world_to_cell(*goal_xy)
     if goal is None:
@@ -97,19 +109,29 @@ def plan(
             what = "too close to an obstacle"
         return _no_path(f"no path: goal {what}")
     if not math.isfinite(float(cost[sr, sc])):
-        if int(costmap.layer[sr, sc]) != LETHAL:
+        if int(costmap.layer[sr, sc]) not in _ESCAPABLE:
             return _no_path(f"no path: robot in {costmap.layer_name(sc, sr)}")
         cost = _escape_costs(costmap, sc, sr, escape_radius_m, escape_cost)
     w = costmap.width
-    n = costmap.height * w
-    g = np.empty(n, dtype=np.float64)
-    parent = np.empty(n, dtype=np.int64)
-    expanded = int(kernels.grid_search(np.ascontiguousarray(cost), sr * w + sc, gr * w + gc, g, parent))
     goal_idx = gr * w + gc
-    if not math.isfinite(g[goal_idx]):
-        unknown_on_way = costmap.unknown.any() and cost is costmap.cost
-        why = "no path: goal cut off by obstacles" + (" or unknown space" if unknown_on_way else "")
-        return _no_path(why, expanded)
+    start_idx = sr * w + sc
+    expanded = 0
+    found = None
+    if coarse_factor > 1 and cost.size > coarse_above_cells:
+        band, expanded = _coarse_band(cost, sc, sr, gc, gr, coarse_factor, corridor_m / costmap.resolution_m)
+        if band is None:
+            return _no_path(_cut_off(costmap, cost), expanded)
+        g, parent, n_exp = _search(cost, start_idx, goal_idx, band)
+        expanded += n_exp
+        if math.isfinite(g[goal_idx]):
+            found = g, parent
+    if found is None:
+        g, parent, n_exp = _search(cost, start_idx, goal_idx, _NO_BAND)
+        expanded += n_exp
+        if not math.isfinite(g[goal_idx]):
+            return _no_path(_cut_off(costmap, cost), expanded)
+        found = g, parent
+    g, parent = found
     cells = _trace(parent, goal_idx, w)
     pts = np.column_stack(
         (
@@ -122,7 +144,50 @@ def plan(
     return Plan(cells, pts, float(g[goal_idx]) * costmap.resolution_m, polyline_length_m(pts), expanded)
 
 
-def _trace(parent: npt.NDArray[np.int64], goal_idx: int, width: int) -> CellArray:
+_NO_BAND = np.ones((1, 1), dtype=np.uint8)
+#: Layers a robot may find itself in and drive out of (see ``plan``).
+_ESCAPABLE = (LETHAL, UNKNOWN)
+
+
+def _cut_off(costmap: Costmap, cost: npt.NDArray[np.float32]) -> str:
+    unknown = costmap.unknown
+    unknown_on_way = bool(unknown.any()) and not bool(np.isfinite(cost[unknown]).all())
+    return "no path: goal cut off by obstacles" + (" or unknown space" if unknown_on_way else "")
+
+
+def _search(
+    cost: npt.NDArray[np.float32], start_idx: int, goal_idx: int, band: npt.NDArray[np.uint8]
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int32], int]:
+    n = cost.size
+    g = np.empty(n, dtype=np.float64)
+    parent = np.empty(n, dtype=np.int32)
+    expanded = int(kernels.grid_search(np.ascontiguousarray(cost), start_idx, goal_idx, g, parent, band))
+    return g, parent, expanded
+
+
+def _coarse_band(
+    cost: npt.NDArray[np.float32], sc: int, sr: int, gc: int, gr: int, k: int, corridor_cells: float
+) -> tuple[npt.NDArray[np.uint8] | None, int]:
+    """The fine cells within ``corridor_cells`` of the optimal path on the k-times coarser
+    grid of block minima, or None when even that grid has no path (then the fine grid has
+    none either: every fine path maps to an 8-connected chain of passable blocks)."""
+    coarse = kernels.block_min(np.ascontiguousarray(cost), k)
+    ch, cw = coarse.shape
+    g, parent, expanded = _search(coarse, (sr // k) * cw + sc // k, (gr // k) * cw + gc // k, _NO_BAND)
+    goal_idx = (gr // k) * cw + gc // k
+    if not math.isfinite(g[goal_idx]):
+        return None, expanded
+    cells = _trace(parent, goal_idx, cw)
+    mask = np.zeros((ch, cw), dtype=np.bool_)
+    mask[cells[:, 1], cells[:, 0]] = True
+    reach = max(1, math.ceil(corridor_cells / k))
+    mask = ndimage.binary_dilation(mask, structure=np.ones((3, 3), dtype=bool), iterations=reach)
+    h, w = cost.shape
+    fine = np.repeat(np.repeat(mask, k, axis=0), k, axis=1)[:h, :w]
+    return np.ascontiguousarray(fine, dtype=np.uint8), expanded
+
+
+def _trace(parent: npt.NDArray[np.int32], goal_idx: int, width: int) -> CellArray:
     out = [goal_idx]
     i = goal_idx
     while parent[i] >= 0:
@@ -141,14 +206,11 @@ def cost_field(costmap: Costmap, start_xy: tuple[float, float]) -> npt.NDArray[n
     sc, sr = start
     cost = costmap.cost
     if not math.isfinite(float(cost[sr, sc])):
-        if int(costmap.layer[sr, sc]) != LETHAL:
+        if int(costmap.layer[sr, sc]) not in _ESCAPABLE:
             return None
         cost = _escape_costs(costmap, sc, sr, 0.6, 50.0)
     w = costmap.width
-    n = costmap.height * w
-    g = np.empty(n, dtype=np.float64)
-    parent = np.empty(n, dtype=np.int64)
-    kernels.grid_search(np.ascontiguousarray(cost), sr * w + sc, -1, g, parent)
+    g, _, _ = _search(cost, sr * w + sc, -1, _NO_BAND)
     return (g * costmap.resolution_m).reshape(costmap.height, w)
 
 
@@ -166,3 +228,26 @@ def first_blocked(costmap: Costmap, path_xy: npt.ArrayLike, from_index: int = 0)
     bad[ok] = ~np.isfinite(costmap.cost[rows[ok], cols[ok]])
     hits = np.nonzero(bad)[0]
     return None if hits.size == 0 else int(hits[0]) + from_index
+
+
+def nearest_passable(
+    costmap: Costmap, xy: tuple[float, float], radius_m: float
+) -> tuple[float, float] | None:
+    """Centre of the passable cell nearest to ``xy`` within ``radius_m``, or None."""
+    res = costmap.resolution_m
+    reach = math.ceil(radius_m / res)
+    gx = (xy[0] - costmap.origin_x_m) / res - 0.5
+    gy = (xy[1] - costmap.origin_y_m) / res - 0.5
+    c, r = round(gx), round(gy)
+    r0, r1 = max(0, r - reach), min(costmap.height, r + reach + 1)
+    c0, c1 = max(0, c - reach), min(costmap.width, c + reach + 1)
+    if r0 >= r1 or c0 >= c1:
+        return None
+    rr, cc = np.mgrid[r0:r1, c0:c1]
+    d = np.hypot(rr - gy, cc - gx) * res
+    ok = np.isfinite(costmap.cost[r0:r1, c0:c1]) & (d <= radius_m)
+    if not ok.any():
+        return None
+    d = np.where(ok, d, np.inf)
+    k = int(np.argmin(d))
+    return costmap.cell_to_world(int(cc.ravel()[k]), int(rr.ravel()[k]))

@@ -30,6 +30,7 @@ SECTIONS = {
     "revisions": "server.bench.revisions",
     "control": "server.bench.control",
     "video": "server.bench.video",
+    "autonomy": "server.bench.autonomy",
 }
 
 
