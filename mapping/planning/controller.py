@@ -13,9 +13,11 @@ ground than they turn: ``compensate_slip`` gives the request that yields the wan
 motion under the calibrated slip rates. Speed and acceleration limits apply on top.
 
 Collision check: before answering, the tracker rolls the candidate command forward for
-``horizon_s`` (or at least until it could stop) and tests the footprint rectangle plus
-``margin_m`` against the latest scan points at every step; it then tries half speed, a turn
-on the spot, and finally stops and reports ``blocked``.
+``horizon_s`` (at least until it could stop, and at least ``min_free_m`` of travel) and
+tests the footprint rectangle plus ``margin_m`` against the latest scan points at every
+step; it then tries half speed, a turn on the spot toward the path (either way round for
+the final turn), a slow reverse when something is already inside the margin, and finally
+stops and reports ``blocked``.
 """
 
 from __future__ import annotations
@@ -56,6 +58,8 @@ class ControllerConfig:
     margin_m: float = 0.04
     horizon_s: float = 1.0
     horizon_step_s: float = 0.1
+    #: Free distance a translating candidate needs ahead of the footprint (plus margin).
+    min_free_m: float = 0.15
     #: Speed of the last-resort reverse when nothing else is collision-free.
     backoff_mps: float = 0.08
 
@@ -218,9 +222,17 @@ class PathTracker:
         w = _approach(self._w, target_w, cfg.max_angular_accel_radps2 * dt_s)
         if target_v == 0.0 and self._v > 0.0:
             v = 0.0  # stopping is never limited
+        # Ramping v and omega separately may exceed a track's limit for a moment: scale down.
+        v, w = self._track_limits(v, w)
         pts = self._scan_in_robot(pose, scan_world)
-        turn = w if abs(w) > 1e-6 else target_w
-        candidates = ((v, w), (0.5 * v, w), (0.0, turn), (0.0, -turn), (-cfg.backoff_mps, 0.0))
+        candidates = [(v, w), (0.5 * v, w)]
+        if abs(target_w) > 0.05:
+            turn = w if abs(w) > 1e-6 else target_w
+            candidates.append((0.0, turn))  # turning toward the path is still progress
+            if self._final_turn:
+                candidates.append((0.0, -turn))  # the goal heading the other way round
+        if self._inside_margin(pts):
+            candidates.append((-cfg.backoff_mps, 0.0))  # something is already too close
         for cand_v, cand_w in candidates:
             if not self._collides(pts, cand_v, cand_w):
                 if cand_v != v:
@@ -289,6 +301,12 @@ class PathTracker:
         result: PointArray = local[keep]
         return result
 
+    def _inside_margin(self, pts: PointArray) -> bool:
+        cfg = self.config
+        return footprint_hits(
+            pts, 0.0, 0.0, 0.0, 0.5 * cfg.length_m + cfg.margin_m, 0.5 * cfg.width_m + cfg.margin_m
+        )
+
     def _collides(self, pts: PointArray, v: float, w: float) -> bool:
         if pts.size == 0:
             return False
@@ -296,7 +314,10 @@ class PathTracker:
         half_l = 0.5 * cfg.length_m + cfg.margin_m
         half_w = 0.5 * cfg.width_m + cfg.margin_m
         stop_s = abs(v) / cfg.max_linear_accel_mps2 if cfg.max_linear_accel_mps2 > 0 else 0.0
-        horizon = max(cfg.horizon_s, stop_s + cfg.horizon_step_s)
+        # A slow creep must still see ``min_free_m`` ahead, or it would crawl up to the
+        # obstacle ever more slowly instead of reporting it.
+        creep_s = min(cfg.min_free_m / abs(v), 10.0) if v != 0.0 else 0.0
+        horizon = max(cfg.horizon_s, stop_s + cfg.horizon_step_s, creep_s)
         steps = max(1, math.ceil(horizon / cfg.horizon_step_s))
         x = y = th = 0.0
         inside_now = footprint_hits(pts, 0.0, 0.0, 0.0, half_l, half_w)
