@@ -256,9 +256,11 @@ def reachable_free(world: World, start: Pose2D) -> npt.NDArray[np.bool_]:
 class _Rig:
     """One simulation, one mapper, one navigator, one gate, stepped together."""
 
-    def __init__(self, sim_config: SimConfig, cfg: AutonomyEvalConfig, gate: GateFactory) -> None:
+    def __init__(
+        self, sim_config: SimConfig, cfg: AutonomyEvalConfig, gate: GateFactory, world: World | None
+    ) -> None:
         self.cfg = cfg
-        self.sim = Simulation(sim_config)
+        self.sim = Simulation(sim_config, world)
         self.link = direct_links(self.sim)
         self.truth = cfg.pose_source == "truth"
         source = "odometry" if self.truth else cfg.pose_source
@@ -333,11 +335,12 @@ def run_goals(
     cfg: AutonomyEvalConfig | None = None,
     gate: GateFactory = direct_gate,
     wall_clock: Callable[[], int] = time.perf_counter_ns,
+    world: World | None = None,
 ) -> GoalsResult:
     """Drive to ``cfg.goals`` random reachable goals, one after the other (module docstring)."""
     cfg = cfg if cfg is not None else AutonomyEvalConfig()
     started = wall_clock()
-    rig = _Rig(sim_config, cfg, gate)
+    rig = _Rig(sim_config, cfg, gate, world)
     world = rig.sim.world
     goals = sample_goals(world, rig.start, cfg.goals, np.random.default_rng(cfg.seed), cfg.costmap)
     shortest_cm = shortest_costmap(world, cfg.costmap)
@@ -423,11 +426,12 @@ def run_explore(
     cfg: AutonomyEvalConfig | None = None,
     gate: GateFactory = direct_gate,
     wall_clock: Callable[[], int] = time.perf_counter_ns,
+    world: World | None = None,
 ) -> ExploreResult:
     """Frontier exploration from the start pose; explored share at each checkpoint."""
     cfg = cfg if cfg is not None else AutonomyEvalConfig()
     started = wall_clock()
-    rig = _Rig(sim_config, cfg, gate)
+    rig = _Rig(sim_config, cfg, gate, world)
     reachable = reachable_free(rig.sim.world, rig.start)
     rig.nav.explore()
     shares = []

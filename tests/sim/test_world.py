@@ -158,3 +158,20 @@ def test_world_cell_round_trips(col: int, row: int, fx: float, fy: float, ox: fl
     assert abs(cell[0] - col) <= 1 and abs(cell[1] - row) <= 1  # float rounding at a cell edge
     assert world.world_to_cell(ox - 1e-6 * res - 1e-9, cy) is None
     assert world.world_to_cell(ox + world.width * res + 1e-9, cy) is None
+
+
+def test_office_floor_rooms_are_connected_through_doors() -> None:
+    from scipy import ndimage
+
+    from sim.world import office_floor_world
+
+    world = office_floor_world(24.0, 12.0, 0.1, seed=5)
+    assert world.occupied.shape == (120, 240)
+    assert world.occupied[0, :].all() and world.occupied[:, -1].all()
+    labels, _ = ndimage.label(~world.occupied, structure=np.ones((3, 3), dtype=bool))
+    sizes = np.bincount(labels.ravel())[1:]
+    assert sizes.max() > 0.99 * sizes.sum()  # one connected floor (pillars may nick corners)
+    assert np.array_equal(world.occupied, office_floor_world(24.0, 12.0, 0.1, seed=5).occupied)
+    # The inner wall at x = 8 m has a door in each row of rooms: a 1.2 m gap.
+    col = round(8.0 / 0.1)
+    assert 0 < (~world.occupied[1:59, col]).sum() <= 13

@@ -1,0 +1,56 @@
+"""The autonomy bench's velocity gate goes through the real safety supervisor."""
+
+from __future__ import annotations
+
+import pytest
+
+from server.bench.autonomy import SupervisorGate
+from server.control.safety import SafetyConfig
+from sim.simulation import SimConfig, Simulation
+
+
+def advance(sim: Simulation, gate: SupervisorGate, steps: int) -> tuple[float, float]:
+    out = (0.0, 0.0)
+    for _ in range(steps):
+        out = gate.tick()
+        sim.step()
+    return out
+
+
+def test_requests_are_clamped_and_ramped_by_the_supervisor() -> None:
+    sim = Simulation(SimConfig())
+    gate = SupervisorGate(sim, SafetyConfig(tread_m=0.4, max_linear_mps=0.3, max_linear_accel_mps2=1.0))
+    gate.request(2.0, 0.0, True)
+    first = advance(sim, gate, 2)  # 10 ms steps: the ramp allows 0.01 m/s per step
+    assert first[0] == pytest.approx(0.01) and first[0] == first[1]
+    for _ in range(60):
+        gate.request(2.0, 0.0, True)
+        out = advance(sim, gate, 1)
+    assert out == pytest.approx((0.3, 0.3))  # clamped to the limit, not the 2 m/s asked
+
+
+def test_not_driving_releases_the_deadman_and_the_watchdog_stops_a_silent_navigator() -> None:
+    sim = Simulation(SimConfig())
+    gate = SupervisorGate(sim)
+    for _ in range(50):
+        gate.request(0.2, 0.0, True)
+        advance(sim, gate, 1)
+    gate.request(0.2, 0.0, False)
+    assert advance(sim, gate, 1) == (0.0, 0.0)
+    gate.request(0.2, 0.0, True)
+    assert advance(sim, gate, 20)[0] > 0.0
+    # No request for longer than the watchdog period (0.3 s): the tracks stop.
+    assert advance(sim, gate, 40) == (0.0, 0.0)
+    assert gate.refusals == 0
+
+
+def test_an_estop_stops_autonomy_and_refuses_its_requests() -> None:
+    sim = Simulation(SimConfig())
+    gate = SupervisorGate(sim)
+    for _ in range(30):
+        gate.request(0.3, 0.0, True)
+        advance(sim, gate, 1)
+    gate.supervisor.estop("operator", "Esc")
+    gate.request(0.3, 0.0, True)
+    assert advance(sim, gate, 1) == (0.0, 0.0)
+    assert gate.refusals == 1
