@@ -17,7 +17,7 @@ SUBCOMMAND_MODULES = (
     "server.cli.serve",  # serve, passwd
     "server.cli.mapping",  # replay, evaluate
     "server.cli.devices",  # emulate, probe
-    "server.cli.sim",  # sim-eval
+    "server.cli.sim",  # sim-eval, sim-autonomy
     "server.cli.bench",  # bench
 )
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -107,3 +108,14 @@ def test_start_outside_the_world_is_refused() -> None:
     world = box_world(4.0, 3.0, 0.1)
     with pytest.raises(ValueError, match="outside"):
         reachable_free(world, Pose2D(-5.0, 0.0, 0.0))
+
+
+def test_sim_autonomy_command(capsys: pytest.CaptureFixture[str]) -> None:
+    from server.cli.main import main
+
+    assert main(["sim-autonomy", "--json", "--goals", "1", "--pose", "truth", "--explore-minutes", "0"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out) == {"goals"}
+    assert out["goals"]["goals"] == 1 and out["goals"]["contacts"] == 0
+    assert main(["sim-autonomy", "--goals", "-1"]) == 2
+    assert "must not be negative" in capsys.readouterr().err
