@@ -352,7 +352,7 @@ def run_goals(
         g_map = rig.to_map(goal)
         rig.nav.go_to(Goal(g_map.x_m, g_map.y_m, g_map.theta_rad))
         deadline = t0 + round(cfg.goal_timeout_s * NS)
-        while rig.sim.now_ns < deadline and rig.nav.status.state in ("active", "blocked"):
+        while rig.sim.now_ns < deadline and rig.nav.state in ("active", "blocked"):
             rig.step()
         status = rig.nav.status
         if status.state in ("active", "blocked"):

@@ -107,12 +107,10 @@ class Navigator:
 
     def __init__(
         self,
-        config: NavigatorConfig | None = None,
-        clock: Callable[[], int] | None = None,
+        config: NavigatorConfig | None,
+        clock: Callable[[], int],
         kinematics: KinematicsConfig | None = None,
     ) -> None:
-        if clock is None:
-            raise ValueError("Navigator needs an injected clock")
         self.config = config if config is not None else NavigatorConfig()
         self._clock = clock
         self._tracker = PathTracker(self.config.controller, kinematics)
@@ -217,6 +215,11 @@ class Navigator:
         self.cancel(f"pre-empted: {reason}")
 
     # --- status ---------------------------------------------------------------------------
+
+    @property
+    def state(self) -> State:
+        """The state alone (cheap; ``status`` copies the path)."""
+        return self._state
 
     @property
     def status(self) -> NavStatus:

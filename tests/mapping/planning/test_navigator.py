@@ -65,15 +65,10 @@ def costmap(occ: np.ndarray, version: int = 0, **cfg: object) -> Costmap:
     return build_costmap(occ, RES, 0.0, 0.0, CostmapConfig(**cfg), version=version)  # type: ignore[arg-type]
 
 
-def test_needs_an_injected_clock() -> None:
-    with pytest.raises(ValueError, match="clock"):
-        Navigator()
-
-
 def test_idle_answers_zero() -> None:
     r = Robot(Pose2D(2.0, 3.0, 0.0))
     assert r.step(costmap(room())) == NavCommand(0.0, 0.0, False)
-    assert r.nav.status.state == "idle" and r.nav.status.mode == "none"
+    assert r.nav.status.state == r.nav.state == "idle" and r.nav.status.mode == "none"
 
 
 def test_go_to_reaches_the_goal_pose_and_succeeds() -> None:
