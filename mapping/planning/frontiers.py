@@ -21,7 +21,7 @@ import numpy.typing as npt
 from scipy import ndimage
 
 from mapping.planning.costmap import Costmap
-from mapping.planning.planner import cost_field
+from mapping.planning.planner import capped_cost_field
 
 BoolArray = npt.NDArray[np.bool_]
 
@@ -60,18 +60,28 @@ def find_frontiers(
     *,
     min_cells: int = 3,
     field: npt.NDArray[np.float64] | None = None,
+    first_cap_m: float = 16.0,
 ) -> list[Frontier]:
     """Frontier clusters of the costmap's grid, reachable ones first, by path cost.
 
     ``robot_xy`` (or a precomputed ``field`` from ``planner.cost_field``) gives the path
-    costs; without either every cluster is unreachable (inf) and order is by size.
+    costs; without either every cluster is unreachable (inf) and order is by size. With
+    ``robot_xy`` the search through known space is capped at ``first_cap_m`` cost-metres
+    and the cap doubled until a frontier is reached or the known space is exhausted, so
+    on a large map only the near part is searched; frontiers beyond the cap that found
+    one count as unreachable for this ranking.
     """
     mask = frontier_mask(costmap.free, costmap.unknown)
     labels, n = ndimage.label(mask, structure=np.ones((3, 3), dtype=bool))
     if n == 0:
         return []
     if field is None and robot_xy is not None:
-        field = cost_field(costmap, robot_xy)
+        cap = first_cap_m
+        while True:
+            field, capped = capped_cost_field(costmap, robot_xy, cap, True)
+            if field is None or not capped or np.isfinite(field[mask]).any():
+                break
+            cap *= 2.0
     rows, cols = np.nonzero(labels)
     lab = labels[rows, cols]
     order = np.argsort(lab, kind="stable")

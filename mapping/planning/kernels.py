@@ -124,13 +124,16 @@ def grid_search(
     g: npt.NDArray[np.float64],
     parent: npt.NDArray[np.int32],
     band: npt.NDArray[np.uint8],
+    max_g: float,
 ) -> int:  # pragma: no cover - compiled
     """A* from ``start`` to ``goal`` (flat indices), or Dijkstra over everything reachable
     when ``goal < 0``. Fills ``g`` (cost to reach, in cell units; inf where not reached) and
     ``parent`` (-1 at the start and where not reached). Returns the cells expanded.
 
     ``band``: a uint8 array of ``cost``'s shape, 0 = treat the cell as impassable (the
-    corridor of a coarse-to-fine search); a 1 x 1 array means no band."""
+    corridor of a coarse-to-fine search); a 1 x 1 array means no band. ``max_g``: stop
+    once the cheapest open cell costs more (cells beyond stay inf); the return value is
+    then negative (minus the cells expanded)."""
     h, w = cost.shape
     flat = cost.ravel()
     use_band = band.size == h * w
@@ -153,6 +156,8 @@ def grid_search(
         size -= 1
         if closed[i]:
             continue
+        if g[i] > max_g:
+            return -expanded
         closed[i] = True
         expanded += 1
         if i == goal:

@@ -156,12 +156,19 @@ def _cut_off(costmap: Costmap, cost: npt.NDArray[np.float32]) -> str:
 
 
 def _search(
-    cost: npt.NDArray[np.float32], start_idx: int, goal_idx: int, band: npt.NDArray[np.uint8]
+    cost: npt.NDArray[np.float32],
+    start_idx: int,
+    goal_idx: int,
+    band: npt.NDArray[np.uint8],
+    max_g: float = math.inf,
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int32], int]:
+    """(g, parent, expanded); ``expanded`` is negative when ``max_g`` cut the search."""
     n = cost.size
     g = np.empty(n, dtype=np.float64)
     parent = np.empty(n, dtype=np.int32)
-    expanded = int(kernels.grid_search(np.ascontiguousarray(cost), start_idx, goal_idx, g, parent, band))
+    expanded = int(
+        kernels.grid_search(np.ascontiguousarray(cost), start_idx, goal_idx, g, parent, band, max_g)
+    )
     return g, parent, expanded
 
 
@@ -197,21 +204,41 @@ def _trace(parent: npt.NDArray[np.int32], goal_idx: int, width: int) -> CellArra
     return np.column_stack((idx % width, idx // width))
 
 
-def cost_field(costmap: Costmap, start_xy: tuple[float, float]) -> npt.NDArray[np.float64] | None:
-    """Dijkstra from ``start_xy`` over everything reachable: cost-metres per cell
-    ``[height, width]`` (inf where unreachable); None when the start is off the map."""
+def cost_field(
+    costmap: Costmap,
+    start_xy: tuple[float, float],
+    *,
+    max_cost_m: float = math.inf,
+    known_only: bool = False,
+) -> npt.NDArray[np.float64] | None:
+    """Dijkstra from ``start_xy``: cost-metres per cell ``[height, width]``, inf where
+    unreachable (or beyond ``max_cost_m``); None when the start is off the map or stuck.
+    ``known_only`` keeps the search out of unknown cells (frontier ranking: frontiers are
+    reached through known space, and flooding unknown space costs time)."""
+    return capped_cost_field(costmap, start_xy, max_cost_m, known_only)[0]
+
+
+def capped_cost_field(
+    costmap: Costmap, start_xy: tuple[float, float], max_cost_m: float, known_only: bool
+) -> tuple[npt.NDArray[np.float64] | None, bool]:
+    """(field, capped): ``capped`` when ``max_cost_m`` cut the search short."""
     start = costmap.world_to_cell(*start_xy)
     if start is None:
-        return None
+        return None, False
     sc, sr = start
     cost = costmap.cost
     if not math.isfinite(float(cost[sr, sc])):
         if int(costmap.layer[sr, sc]) not in _ESCAPABLE:
-            return None
+            return None, False
         cost = _escape_costs(costmap, sc, sr, 0.6, 50.0)
+    if known_only:
+        cost = cost.copy() if cost is costmap.cost else cost
+        keep = cost[sr, sc]
+        cost[costmap.unknown] = np.inf
+        cost[sr, sc] = keep  # the robot's own cell may not have been seen yet
     w = costmap.width
-    g, _, _ = _search(cost, sr * w + sc, -1, _NO_BAND)
-    return (g * costmap.resolution_m).reshape(costmap.height, w)
+    g, _, expanded = _search(cost, sr * w + sc, -1, _NO_BAND, max_cost_m / costmap.resolution_m)
+    return (g * costmap.resolution_m).reshape(costmap.height, w), expanded < 0
 
 
 def first_blocked(costmap: Costmap, path_xy: npt.ArrayLike, from_index: int = 0) -> int | None:

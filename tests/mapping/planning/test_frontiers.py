@@ -78,6 +78,15 @@ def test_small_clusters_are_noise_and_nearer_frontiers_win() -> None:
     assert len(with_noise) == 3
 
 
+def test_the_capped_search_widens_until_it_reaches_a_frontier() -> None:
+    occ = np.zeros((10, 300), dtype=np.int8)
+    occ[:, 299] = -1  # the only frontier, 29 m away along a corridor
+    cm = build_costmap(occ, RES, 0.0, 0.0)
+    fronts = find_frontiers(cm, (0.5, 0.5), first_cap_m=2.0)
+    assert len(fronts) == 1 and fronts[0].reachable
+    assert 28.0 < fronts[0].path_cost < 30.0
+
+
 def test_without_a_robot_position_nothing_is_reachable() -> None:
     cm = build_costmap(two_rooms(), RES, 0.0, 0.0)
     fronts = find_frontiers(cm)

@@ -51,9 +51,18 @@ def test_grid_search_band_confines_the_search() -> None:
     parent = np.empty(cost.size, dtype=np.int32)
     band = np.zeros((5, 9), dtype=np.uint8)
     band[2, :] = 1
-    kernels.grid_search(cost, 2 * 9 + 0, -1, g, parent, band)
+    kernels.grid_search(cost, 2 * 9 + 0, -1, g, parent, band, np.inf)
     reached = np.isfinite(g).reshape(5, 9)
     assert np.array_equal(reached, band.astype(bool))
     assert g[2 * 9 + 8] == 8.0
-    kernels.grid_search(cost, 0, -1, g, parent, np.ones((1, 1), dtype=np.uint8))
+    assert kernels.grid_search(cost, 0, -1, g, parent, np.ones((1, 1), dtype=np.uint8), np.inf) == 45
     assert np.isfinite(g).all() and parent[0] == -1
+
+
+def test_grid_search_stops_at_the_cost_cap() -> None:
+    cost = np.ones((1, 20), dtype=np.float32)
+    g = np.empty(cost.size)
+    parent = np.empty(cost.size, dtype=np.int32)
+    expanded = kernels.grid_search(cost, 0, -1, g, parent, np.ones((1, 1), dtype=np.uint8), 5.5)
+    assert expanded == -6  # cells 0..5 settled, then the cap
+    assert np.isfinite(g[:7]).all() and np.isinf(g[7:]).all()
