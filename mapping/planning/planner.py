@@ -60,17 +60,27 @@ def _no_path(reason: str, expanded: int = 0) -> Plan:
 
 
 def _escape_costs(
-    costmap: Costmap, col: int, row: int, radius_m: float, escape_cost: float
+    costmap: Costmap,
+    col: int,
+    row: int,
+    radius_m: float,
+    escape_cost: float,
+    base: npt.NDArray[np.float32] | None = None,
 ) -> npt.NDArray[np.float32]:
-    cost = costmap.cost.copy()
+    """A copy of ``base`` (default: the costmap's costs) where the lethal and unknown cells
+    within ``radius_m`` of (col, row) are passable: at their own cost when they have a
+    finite one in the costmap, else at ``escape_cost``."""
+    cost = (costmap.cost if base is None else base).copy()
     reach = math.ceil(radius_m / costmap.resolution_m)
     r0, r1 = max(0, row - reach), min(costmap.height, row + reach + 1)
     c0, c1 = max(0, col - reach), min(costmap.width, col + reach + 1)
     rr, cc = np.mgrid[r0:r1, c0:c1]
     disc = np.hypot(rr - row, cc - col) * costmap.resolution_m <= radius_m
     sub_layer = costmap.layer[r0:r1, c0:c1]
+    own = costmap.cost[r0:r1, c0:c1]
     sub = cost[r0:r1, c0:c1]
-    sub[disc & ((sub_layer == LETHAL) | (sub_layer == UNKNOWN))] = escape_cost
+    pick = disc & ((sub_layer == LETHAL) | (sub_layer == UNKNOWN))
+    sub[pick] = np.where(np.isfinite(own[pick]), own[pick], np.float32(escape_cost))
     return cost
 
 
@@ -227,15 +237,15 @@ def capped_cost_field(
         return None, False
     sc, sr = start
     cost = costmap.cost
-    if not math.isfinite(float(cost[sr, sc])):
-        if int(costmap.layer[sr, sc]) not in _ESCAPABLE:
-            return None, False
-        cost = _escape_costs(costmap, sc, sr, 0.6, 50.0)
+    if not math.isfinite(float(cost[sr, sc])) and int(costmap.layer[sr, sc]) not in _ESCAPABLE:
+        return None, False
+    base = None
     if known_only:
-        cost = cost.copy() if cost is costmap.cost else cost
-        keep = cost[sr, sc]
-        cost[costmap.unknown] = np.inf
-        cost[sr, sc] = keep  # the robot's own cell may not have been seen yet
+        base = cost.copy()
+        base[costmap.unknown] = np.inf
+    if known_only or not math.isfinite(float(cost[sr, sc])):
+        # The cells round the robot may not have been seen yet (the laser is ahead of them).
+        cost = _escape_costs(costmap, sc, sr, 0.6, 50.0, base)
     w = costmap.width
     g, _, expanded = _search(cost, sr * w + sc, -1, _NO_BAND, max_cost_m / costmap.resolution_m)
     return (g * costmap.resolution_m).reshape(costmap.height, w), expanded < 0

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from mapping.planning.costmap import build_costmap
+from mapping.planning.costmap import CostmapConfig, build_costmap
 from mapping.planning.frontiers import choose_frontier, find_frontiers, frontier_mask
 
 RES = 0.1
@@ -93,3 +93,16 @@ def test_without_a_robot_position_nothing_is_reachable() -> None:
     assert fronts and not any(f.reachable for f in fronts)
     assert choose_frontier(fronts) is None
     assert find_frontiers(build_costmap(np.zeros((5, 5), dtype=np.int8), RES, 0, 0), (0.2, 0.2)) == []
+
+
+def test_a_robot_standing_on_unseen_cells_still_reaches_the_frontiers() -> None:
+    # The laser is ahead of the robot: the cells under and behind it are still unknown.
+    occ = np.zeros((30, 60), dtype=np.int8)
+    occ[:, 40:] = -1
+    occ[10:20, 0:14] = -1  # round the robot at (1.0, 1.5)
+    cm = build_costmap(occ, RES, 0.0, 0.0, CostmapConfig(unknown="forbidden"))
+    near, far = find_frontiers(cm, (1.0, 1.5))
+    assert near.reachable and near.size == 38  # the ring round its own blind spot
+    # The capped search stopped once it had a frontier; an uncapped one reaches both.
+    assert not far.reachable
+    assert all(f.reachable for f in find_frontiers(cm, (1.0, 1.5), first_cap_m=1000.0))
