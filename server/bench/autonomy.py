@@ -72,7 +72,7 @@ def _mcp(mcp_class: Any, cost: Any, start: tuple[int, int], end: tuple[int, int]
     return m.traceback(end)
 
 
-def planning(quick: bool, seed: int = 0) -> dict[str, Any]:
+def planning(quick: bool, seed: int = 0, pairs: int | None = None) -> dict[str, Any]:
     from mapping.planning.planner import cost_field, plan
     from sim.autonomy_eval import world_costmap
     from sim.world import office_floor_world
@@ -82,7 +82,8 @@ def planning(quick: bool, seed: int = 0) -> dict[str, Any]:
     except ImportError:  # not a dependency: measured when installed
         MCP_Geometric = None
 
-    pairs = 5 if quick else 20
+    if pairs is None:
+        pairs = 5 if quick else 20
     out: dict[str, Any] = {}
     for label, res in (("480x360@0.2", 0.2), ("1920x1440@0.05", 0.05)):
         world = office_floor_world(96.0, 72.0, res, seed)
@@ -157,13 +158,30 @@ def explore(quick: bool, pose_source: str, seed: int = 0) -> dict[str, Any]:
 
 def run(quick: bool) -> dict[str, Any]:
     """The autonomy figures (see the module docstring)."""
+    from server.bench.inputs import with_inputs
+
     results = planning(quick)
     sources = ("truth",) if quick else ("truth", "scanmatch")
+    n_goals = 10 if quick else 50
+    minutes = "5" if quick else "5 and 10"
     for source in sources:
         results.update(goals(quick, source))
         results.update(explore(quick, source))
     results["autonomy_bench_load_avg_1min"] = round(float(_load()), 2)
-    return results
+    world = "the default corridor-and-office world, SimConfig(seed=0), through SafetySupervisor"
+    return with_inputs(
+        "autonomy",
+        results,
+        {
+            "autonomy_plan_*": "sim.world.office_floor_world(96 m x 72 m, seed 0) at 0.2 m and 0.05 m, "
+            f"{results['autonomy_plan_pairs']} random pairs of reachable cells (numpy default_rng(0))",
+            "autonomy_goals_*": f"sim.autonomy_eval.run_goals: {n_goals} random goals (seed 0) in {world}, "
+            f"pose sources {', '.join(sources)}",
+            "autonomy_explore_*": f"sim.autonomy_eval.run_explore: {minutes} simulated minutes from "
+            f"the start pose in {world}, pose sources {', '.join(sources)}",
+            "autonomy_bench_load_avg_1min": "os.getloadavg() after the runs",
+        },
+    )
 
 
 def _load() -> float:

@@ -54,3 +54,17 @@ def test_an_estop_stops_autonomy_and_refuses_its_requests() -> None:
     gate.request(0.3, 0.0, True)
     assert advance(sim, gate, 1) == (0.0, 0.0)
     assert gate.refusals == 1
+
+
+def test_planning_figures_for_both_map_sizes() -> None:
+    from server.bench.autonomy import planning
+
+    out = planning(True, pairs=2)
+    sizes = {"480x360@0.2", "1920x1440@0.05"}
+    for name in ("shipped", "fine"):
+        for kind in ("ms", "cpu_ms"):
+            figures = out[f"autonomy_plan_{name}_{kind}"]
+            assert set(figures) == sizes and all(v > 0 for v in figures.values())
+    # The coarse-to-fine path is never cheaper than the optimum, and close to it.
+    assert all(1.0 - 1e-6 <= r <= 1.25 for r in out["autonomy_plan_coarse_cost_ratio"].values())
+    assert out["autonomy_plan_pairs"] == 2
