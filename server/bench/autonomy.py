@@ -74,7 +74,7 @@ def _mcp(mcp_class: Any, cost: Any, start: tuple[int, int], end: tuple[int, int]
 
 def planning(quick: bool, seed: int = 0, pairs: int | None = None) -> dict[str, Any]:
     from mapping.planning.planner import cost_field, plan
-    from sim.autonomy_eval import world_costmap
+    from sim.autonomy_truth import world_costmap
     from sim.world import office_floor_world
 
     try:

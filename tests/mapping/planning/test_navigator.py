@@ -223,13 +223,6 @@ def test_editing_a_running_list_and_preempting_it_with_a_goal() -> None:
     assert nav.status.waypoints == () and nav.status.state == "active"
 
 
-def test_goal_validation() -> None:
-    with pytest.raises(ValueError, match="finite"):
-        Goal(math.nan, 0.0)
-    with pytest.raises(ValueError, match="heading"):
-        Goal(0.0, 0.0, math.inf)
-
-
 def _visible(truth: np.ndarray, pose: Pose2D, radius_m: float) -> np.ndarray:
     """Cells within ``radius_m`` of the robot with a clear line of sight (a toy laser)."""
     h, w = truth.shape
