@@ -270,7 +270,11 @@ def test_link_loss_is_shown_and_a_restart_keeps_the_login(browser: Any, tmp_path
         restart_to_live_s = time.monotonic() - t0
         assert ready.wait(60_000 * MS)
         assert page.url == f"{base}/"  # no login page
-        assert page.get_attribute("#link-banner", "data-kind") == "info"
+        # Until the first pose/telemetry after the restart arrives those panels are honestly
+        # stale (the banner says so first); then the restart note shows.
+        page.wait_for_function(
+            "document.getElementById('link-banner').dataset.kind === 'info'", timeout=WAIT_MS
+        )
         assert (
             page.text_content("#link-banner-title") == "Robot server restarted: reconnected, still logged in."
         )
