@@ -4,9 +4,9 @@ The lifespan builds, in order: auth (users file, session secret, the persisted s
 the mapper (continuing the autosaved map when there is one), the map revisions, the map
 stream and hub, the robot runtime with its safety supervisor and lease, the devices (the
 simulator and emulators in sim mode, or the hardware links), the autosaver; and tears them
-down in reverse, saving the map last. Handlers reach them through ``app.state`` (``auth``,
-``hub``, ``runtime``, ``revisions``, ``autosaver``, ``settings``, ``server_id``, ``events``); there are
-no module globals.
+down in reverse, saving the map last. Handlers reach them through the typed
+``server.app_state.AppState`` on ``app.state`` (``get_state(request).need_runtime()`` ...);
+there are no module globals.
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ from starlette.requests import HTTPConnection
 
 from mapping.config import RobotConfig, robot_config_from_dict
 from mapping.mapper import Mapper
+from server.app_state import get_state
 from server.control.estop_store import ESTOP_FILE, EStopStore
 from server.control.runtime import RobotRuntime
 from server.control.safety import SafetyEvent
@@ -97,7 +98,8 @@ def create_app(
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         state_dir = settings.state_dir
         state_dir.mkdir(parents=True, exist_ok=True)
-        app.state.settings = settings
+        shared = get_state(app)
+        shared.settings = settings
         users = UserStore(state_dir / USERS_FILE)
         app.state.server_id = secrets.token_hex(8)  # tells the console a restart happened
         app.state.auth = Auth(
@@ -153,6 +155,11 @@ def create_app(
         app.state.revisions, app.state.autosaver = revisions, autosaver
         app.state.viz = None
         app.state.exports = BoundedPool("map-export", workers=1, max_pending=4)
+        # The typed view (server.app_state) of the same objects; the plain app.state
+        # attributes above stay for the handlers not moved to it yet.
+        shared.auth, shared.server_id, shared.events = auth, app.state.server_id, events
+        shared.hub, shared.runtime = hub, runtime
+        shared.revisions, shared.autosaver = revisions, autosaver
         async with contextlib.AsyncExitStack() as stack:
             if settings.server.viz3d:
                 from server.sinks.viser_gate import ViserGateError
@@ -165,14 +172,14 @@ def create_app(
                     log.error("3D view off: %s", exc)
                 else:
                     stack.push_async_callback(asyncio.to_thread, viz.stop)
-                    app.state.viz = runtime.viz = viz
+                    app.state.viz = shared.viz = runtime.viz = viz
             if settings.server.foxglove_port is not None:
                 from server.sinks.foxglove_bridge import FoxgloveBridge
 
                 bridge = FoxgloveBridge(port=settings.server.foxglove_port, laser_mount=_mount_pose(config))
                 await asyncio.to_thread(bridge.start)
                 stack.push_async_callback(asyncio.to_thread, bridge.stop)
-                app.state.foxglove = runtime.foxglove = bridge
+                app.state.foxglove = shared.foxglove = runtime.foxglove = bridge
                 log.info("foxglove websocket: %s", bridge.url)
             if start_devices is None:
                 from server.devices.wiring import start_devices as default_devices
@@ -304,17 +311,17 @@ def _viser_router(app: FastAPI) -> Any:
     from server.sinks.viser_proxy import make_viser_router
 
     def http_ok(request: Request) -> bool:
-        auth: Auth = request.app.state.auth
+        auth = get_state(request).need_auth()
         return auth.principal(request.cookies.get(COOKIE_NAME)) is not None
 
     def ws_ok(websocket: WebSocket) -> bool:
-        auth: Auth = websocket.app.state.auth
+        auth = get_state(websocket).need_auth()
         return auth.origin_ok(websocket.headers.get("origin")) and (
             auth.principal(websocket.cookies.get(COOKIE_NAME)) is not None
         )
 
     def get_port() -> int | None:
-        viz = getattr(app.state, "viz", None)
+        viz = get_state(app).viz
         return None if viz is None else int(viz.port)
 
     def get_secret() -> str | None:

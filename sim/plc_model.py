@@ -40,6 +40,8 @@ class SimPlcModel:
         self.ir_count = ir_count
         self.clock = clock
         self.last_commands = PlcCommands()
+        #: the ``faults`` word the PLCs report (a fault hook for tests: ``PlcFault`` bits)
+        self.faults = 0
         self._front_target = 0.0
         self._rear_target = 0.0
 
@@ -108,6 +110,6 @@ class SimPlcModel:
             ir_counts=ir,
             camera=commands.camera,
             status=int(status),
-            faults=0,
+            faults=self.faults,
             gps=gps,
         )

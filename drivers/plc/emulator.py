@@ -6,15 +6,9 @@ task at ``step_hz`` reads the holding registers, applies the PLC-side safety log
 ``model.step(commands, dt_s)`` and writes the telemetry into the input registers.
 
 Safety logic of the emulated PLCs (what the real PLC program must do too; see
-docs/plc-registers.md):
-
-* **Watchdog** (PLC2): if ``heartbeat`` has not changed for ``watchdog_timeout_ms`` the
-  tracks are stopped and ``WATCHDOG_TRIPPED`` is set. It re-arms only when the heartbeat
-  moves again *and* both track setpoints are zero, so a link that comes back never
-  restarts the tracks on a stale setpoint. At power-up the watchdog is tripped.
-* **E-stop**: the ``ESTOP`` control bit stops tracks and arms and latches ``ESTOP`` until
-  the control word is written with both ``ENABLE`` and ``ESTOP`` clear.
-* **Enable**: without ``ENABLE`` nothing moves.
+docs/plc-registers.md) is :class:`drivers.plc.safety_logic.PlcSafetyLogic`: the heartbeat
+watchdog (tracks stop, arm jogs 0 and arms hold on heartbeat loss), the e-stop latch and
+the enable bit.
 
 Fault hooks for the simulator and tests: ``stall()``/``resume()`` (stop answering
 entirely, requests are lost) and ``set_absent(unit)`` (one PLC stops answering).
@@ -44,6 +38,7 @@ from drivers.plc.messages import (
     encode_telemetry,
 )
 from drivers.plc.registers import COMMAND_FIELDS, PlcRegisterMap
+from drivers.plc.safety_logic import PlcSafetyLogic
 
 FC_HOLDING = 3
 FC_INPUT = 4
@@ -165,11 +160,18 @@ class PlcEmulator:
         self._server: Any = None
         self._relay: PtyRelay | TcpRelay | None = None
         self._task: asyncio.Task[None] | None = None
-        self._last_heartbeat: int | None = None
-        self._heartbeat_ns = 0
-        self.watchdog_tripped = True
-        self.estop_latched = False
+        self.logic = PlcSafetyLogic(register_map.watchdog_timeout_ms, clock)
         self.url = ""
+
+    @property
+    def watchdog_tripped(self) -> bool:
+        """The PLC's heartbeat watchdog has stopped tracks and arms."""
+        return self.logic.watchdog_tripped
+
+    @property
+    def estop_latched(self) -> bool:
+        """The e-stop bit was seen and not yet cleared by a disable."""
+        return self.logic.estop_latched
 
     # --- hooks --------------------------------------------------------------------------
 
@@ -258,7 +260,7 @@ class PlcEmulator:
         self._server = server
         sockets: Any = getattr(server.transport, "sockets", None)  # an asyncio.Server
         port = int(sockets[0].getsockname()[1])
-        await self._write_telemetry(self.model.step(self._gate(PlcCommands()), 0.0))
+        await self._write_telemetry(self.model.step(self.logic.gate(PlcCommands()), 0.0))
         if listen is not None:
             from drivers.io.emulator_host import parse_listen
 
@@ -327,27 +329,6 @@ class PlcEmulator:
             values = [regs.get(a, 0) for a in range(start, max(regs) + 1)]
             await server.async_setValues(unit, FC_INPUT, start, values)
 
-    def _gate(self, cmds: PlcCommands) -> PlcCommands:
-        """What the motors actually get after the PLC's own safety logic."""
-        now = self.clock()
-        if cmds.heartbeat != self._last_heartbeat:
-            if self._last_heartbeat is not None and cmds.left_speed_mps == 0 and cmds.right_speed_mps == 0:
-                self.watchdog_tripped = False  # re-arm: live heartbeat and zero setpoints
-            self._last_heartbeat = cmds.heartbeat
-            self._heartbeat_ns = now
-        elif now - self._heartbeat_ns > self.map.watchdog_timeout_ms * 1_000_000:
-            self.watchdog_tripped = True
-        if cmds.estop:
-            self.estop_latched = True
-        elif not cmds.enabled:
-            self.estop_latched = False
-        stopped = PlcCommands(camera=cmds.camera, heartbeat=cmds.heartbeat, enabled=cmds.enabled)
-        if self.estop_latched or not cmds.enabled:
-            return replace(stopped, estop=cmds.estop)
-        if self.watchdog_tripped:
-            return replace(cmds, left_speed_mps=0.0, right_speed_mps=0.0)
-        return cmds
-
     async def _run(self) -> None:
         last = self.clock()
         while True:
@@ -359,7 +340,7 @@ class PlcEmulator:
                 self._commands = await self.read_holding_commands()
             except ValueError:
                 continue  # a junk register value: keep the previous commands
-            telemetry = self.model.step(self._gate(self._commands), dt_s)
+            telemetry = self.model.step(self.logic.gate(self._commands), dt_s)
             try:
                 await self._write_telemetry(telemetry)
             except ValueError as exc:

@@ -32,6 +32,7 @@ from typing import Any
 import httpx
 import numpy as np
 
+from server.app_state import get_state
 from server.bench.inputs import with_inputs
 
 _TILES_VERSION = struct.Struct("<q")
@@ -136,8 +137,12 @@ def _pct(values: list[float]) -> dict[str, float]:
 
 
 async def _operator_turning(conn: Any, stop: asyncio.Event) -> None:
-    seq = 1
     await conn.send(json.dumps({"type": "TakeLease"}))
+    # a new holder starts disarmed: release the deadman first
+    await conn.send(
+        json.dumps({"type": "Drive", "seq": 1, "deadman": False, "linear_mps": 0, "angular_radps": 0})
+    )
+    seq = 2
     while not stop.is_set():
         msg = {"type": "Drive", "seq": seq, "deadman": True, "linear_mps": 0.0, "angular_radps": 0.4}
         await conn.send(json.dumps(msg))
@@ -152,7 +157,7 @@ async def _scan_to_delta(srv: _Server, viewers: int, seconds: float) -> tuple[li
     """Latencies (ms) over all viewers; bytes received by viewer 0 (all, map frames only);
     scans integrated."""
     integrated: dict[int, int] = {}
-    runtime = srv.app.state.runtime
+    runtime = get_state(srv.app).need_runtime()
 
     def hook(_stamp: int) -> None:
         integrated[runtime.hub.stream.version] = time.monotonic_ns()
@@ -203,8 +208,10 @@ async def _scan_to_delta(srv: _Server, viewers: int, seconds: float) -> tuple[li
 
 
 async def _drive_to_register(srv: _Server, cycles: int) -> list[float]:
-    runtime = srv.app.state.runtime
-    emulator = runtime.sim.plc_emulator
+    runtime = get_state(srv.app).need_runtime()
+    emulator = runtime.sim.plc_emulator if runtime.sim is not None else None
+    if emulator is None:
+        raise RuntimeError("drive -> register needs the pty feed (the PLC emulator)")
     received: dict[int, int] = {}
     original = runtime.handle
 
@@ -226,7 +233,17 @@ async def _drive_to_register(srv: _Server, cycles: int) -> list[float]:
     async with _clients(srv, 1) as (conn,):
         drain = asyncio.create_task(_drain(conn))
         await conn.send(json.dumps({"type": "TakeLease"}))
-        seq = 1
+        # A new holder starts disarmed, and a device still connecting counts as faulted:
+        # wait for the devices, then release the deadman once.
+        deadline = time.monotonic() + 15
+        while any("fault" in r for r in srv.call(lambda: runtime.safety.state.reasons)):
+            if time.monotonic() > deadline:
+                raise RuntimeError("devices not up")
+            await asyncio.sleep(0.02)
+        await conn.send(
+            json.dumps({"type": "Drive", "seq": 1, "deadman": False, "linear_mps": 0, "angular_radps": 0})
+        )
+        seq = 2
         for _ in range(cycles):
             for _ in range(8):  # hold the deadman 0.4 s: the tracks move
                 msg = {"type": "Drive", "seq": seq, "deadman": True, "linear_mps": 0.3, "angular_radps": 0.0}
@@ -268,8 +285,8 @@ def run(quick: bool, *, seconds: float | None = None, cycles: int | None = None)
         with _serve(Path(tmp) / "direct", "direct") as srv:
             lat1, (all1, map1), scans = asyncio.run(_scan_to_delta(srv, 1, seconds))
             lat20, _, _ = asyncio.run(_scan_to_delta(srv, 20, seconds))
-            snapshot = len(srv.call(lambda: srv.app.state.hub.stream.snapshot_frame()))
-            grid = srv.app.state.runtime.mapper.grid
+            snapshot = len(srv.call(lambda: get_state(srv.app).need_hub().stream.snapshot_frame()))
+            grid = get_state(srv.app).need_runtime().mapper.grid
             raw = grid.width * grid.height
         out["server_scan_to_delta_ms"] = {"1_viewer": _pct(lat1), "20_viewers": _pct(lat20)}
         map_bps = map1 / seconds

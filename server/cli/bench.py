@@ -31,6 +31,7 @@ SECTIONS = {
     "control": "server.bench.control",
     "video": "server.bench.video",
     "autonomy": "server.bench.autonomy",
+    "safety": "server.bench.safety",
 }
 
 

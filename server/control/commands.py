@@ -55,13 +55,19 @@ def handle_command(rt: RobotRuntime, ch: ClientChannel, msg: p.ClientMessage) ->
         if not msg.visible and holder:
             rt.safety.on_operator_lost(ch.user)
             rt.apply_tracks(rt.safety.tick())
+            rt.publish_safety()
         return None
     if isinstance(msg, p.TakeLease):
         previous = rt.lease.holder_user
         reason = rt.lease.take(ch.id, ch.user, ch.role)
-        if reason is None and previous is not None and not holder:
-            rt.safety.on_operator_lost(previous)  # motion never carries over
+        if reason is None and not holder:
+            # Motion never carries over: a new holder starts stopped and disarmed (release first).
+            if previous is not None:
+                rt.safety.on_operator_lost(previous)
+            else:
+                rt.safety.on_lease_change()
             rt.apply_tracks(rt.safety.tick())
+            rt.publish_safety()
         rt.publish_lease()
         return reason
     if isinstance(msg, p.VideoOffer | p.VideoFallback | p.VideoStop):
@@ -106,19 +112,22 @@ def _video_command(
 
 def _holder_command(rt: RobotRuntime, ch: ClientChannel, msg: p.ClientMessage) -> str | None:
     if isinstance(msg, p.StairMode):
-        rt.safety.set_stair_mode(msg.on, ch.user)
+        reason = rt.safety.set_stair_mode(msg.on, ch.user)
         rt.publish_safety()
-        return None
+        return reason
+    if isinstance(msg, p.Arms):
+        # Arm motion is governed like track motion: the supervisor decides, hold-to-run.
+        front, rear = msg.front_target_rad, msg.rear_target_rad
+        if msg.preset is not None:
+            front, rear = ARM_PRESETS[msg.preset]
+        reason = rt.safety.arms(True, front, rear, msg.front_jog, msg.rear_jog, ch.user)
+        rt.apply_tracks(rt.safety.tick())
+        rt.publish_safety()
+        return reason
     if rt.safety.state.estop:
         return "e-stop latched"
     if rt.plc is None:
         return "the PLC is not connected"
-    if isinstance(msg, p.Arms):
-        front, rear = msg.front_target_rad, msg.rear_target_rad
-        if msg.preset is not None:
-            front, rear = ARM_PRESETS[msg.preset]
-        rt.plc.set_arms(front, rear, msg.front_jog, msg.rear_jog)
-        return None
     if isinstance(msg, p.Camera):
         rt.plc.set_camera(msg.n)
         rt.show_camera(msg.n)

@@ -24,26 +24,43 @@ import logging
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
+import numpy.typing as npt
 
+from drivers.compass.types import CompassMsg
+from drivers.laser.messages import LaserScanMsg
 from drivers.plc.infrared import AdcConfig
+from drivers.plc.messages import PlcCommands, PlcStatus, PlcTelemetry
 from drivers.state import DeviceState, LinkState
 from mapping.config import robot_config_to_dict
 from mapping.frames import beams_to_laser_points, laser_to_robot
+from mapping.grid import OccupancyGrid
 from mapping.mapper import Mapper, MapUpdate
 from mapping.preprocess import preprocess_urg
 from mapping.types import Beams, CompassSample, EncoderSample, Pose2D
 from server.control.commands import handle_command
 from server.control.lease import ControlLease
 from server.control.pose_worker import PoseWorker
-from server.control.safety import SafetyConfig, SafetyEvent, SafetySupervisor, TrackCommand
-from server.control.telemetry import LatestTelemetry, fault_names, infrared_ring, telemetry_message
+from server.control.safety import ArmCommand, SafetyConfig, SafetyEvent, SafetySupervisor, TrackCommand
+from server.control.telemetry import (
+    LatestTelemetry,
+    fault_names,
+    infrared_ring,
+    safety_fault_names,
+    telemetry_message,
+)
 from server.settings import InfraredSettings
 from server.stream import protocol as p
 from server.stream import protocol_binary as pb
 from server.stream.hub import ClientChannel, Hub
+
+if TYPE_CHECKING:
+    from collections import deque
+
+    from drivers.plc.emulator import PlcEmulator
+    from sim.simulation import Simulation
 
 log = logging.getLogger("amr.runtime")
 
@@ -83,10 +100,93 @@ class PlcOutput(Protocol):
     def set_camera(self, n: int) -> None: ...
 
 
-class Recorder(Protocol):
-    """What the runtime needs of ``server.sinks.recorder.Recorder`` (optional)."""
+class RecorderSink(Protocol):
+    """What the runtime uses of ``server.sinks.recorder.Recorder`` while recording."""
+
+    @property
+    def path(self) -> Path: ...
+
+    def record_scan(self, scan: LaserScanMsg) -> None: ...
+
+    def record_encoders(self, stamp_ns: int, left_count: int, right_count: int) -> None: ...
+
+    def record_compass(self, stamp_ns: int, yaw_rad: float, pitch_rad: float, roll_rad: float) -> None: ...
+
+    def record_telemetry(self, stamp_ns: int, telemetry: object) -> None: ...
+
+    def record_command(self, stamp_ns: int, command: object) -> None: ...
+
+    def record_pose(self, stamp_ns: int, pose: Pose2D) -> None: ...
+
+    def record_grid(self, stamp_ns: int, grid: OccupancyGrid, *, force: bool = False) -> bool: ...
 
     def stop(self) -> None: ...
+
+
+class View3D(Protocol):
+    """What the runtime uses of ``server.sinks.viz3d.Viz3D`` (the 3D view)."""
+
+    def update_pose(self, pose: Pose2D) -> None: ...
+
+    def update_scan(self, points_robot_xy: npt.NDArray[np.float32]) -> None: ...
+
+    def update_map(self, frame: Any) -> None: ...
+
+
+class FoxgloveSink(Protocol):
+    """What the runtime uses of ``server.sinks.foxglove_bridge.FoxgloveBridge``."""
+
+    def publish_scan(self, scan: LaserScanMsg) -> None: ...
+
+    def publish_pose(self, stamp_ns: int, pose: Pose2D) -> None: ...
+
+    def publish_grid(self, stamp_ns: int, grid: OccupancyGrid, *, force: bool = False) -> bool: ...
+
+
+class VideoSelect(Protocol):
+    """What the runtime and the commands use of ``server.video.service.VideoService``."""
+
+    def select(self, camera: int) -> None: ...
+
+    def offer(self, ch: ClientChannel, sdp: str) -> str | None: ...
+
+    def set_fallback(self, ch: ClientChannel, on: bool) -> None: ...
+
+    def stop_client(self, client_id: str) -> None: ...
+
+
+class SimFaults(Protocol):
+    """Fault hooks of the simulated robot (``sim.embedded.SimFaults`` or the direct feed)."""
+
+    def drop_laser(self) -> None: ...
+
+    def restore_laser(self) -> None: ...
+
+    def drop_compass(self) -> None: ...
+
+    def restore_compass(self) -> None: ...
+
+    def stall_plc(self) -> None: ...
+
+    def resume_plc(self) -> None: ...
+
+
+class SimulatedRobot(SimFaults, Protocol):
+    """The simulated robot as tests and the console's fault tools see it (``runtime.sim``;
+    built by ``server.devices.wiring``). The runtime itself never uses it."""
+
+    @property
+    def simulation(self) -> Simulation: ...
+
+    @property
+    def plc_emulator(self) -> PlcEmulator | None: ...
+
+    @property
+    def track_history(self) -> deque[tuple[int, float, float]]: ...
+
+    def true_pose(self) -> Pose2D: ...
+
+    def plc_commands(self) -> PlcCommands: ...
 
 
 class RobotRuntime:
@@ -117,6 +217,7 @@ class RobotRuntime:
         # Scan matching runs off the event loop; the cheap pose sources run inline.
         self.pose_worker = PoseWorker(mapper, threaded=mapper.config.pose_source == "scanmatch")
         self.hub = hub
+        # The supervisor starts with the laser and the PLC faulted: never connected is faulted.
         self.safety = SafetySupervisor(safety_config, clock, self)
         self.lease = ControlLease(clock, self)
         self._ir_bearings = infrared.bearings_rad
@@ -124,34 +225,36 @@ class RobotRuntime:
         self._clock = clock
         self.clock = clock
         # The PLC re-arms its watchdog only on a live heartbeat at standstill, so after the
-        # heartbeat (re)starts the setpoints stay zero for two PLC poll periods.
+        # heartbeat (re)starts the setpoints stay zero for two PLC poll periods, and for as
+        # long as the PLC's telemetry still reports its watchdog tripped.
         self.rearm_hold_ns = 100_000_000
         self._heartbeat_since_ns: int | None = None
         self._periods = (1.0 / control_hz, 1.0 / pose_hz, 1.0 / telemetry_hz)
         self.plc: PlcOutput | None = None
         self.devices: dict[str, DeviceState] = {}
-        self._ever_connected: set[str] = set()
         self._latest = LatestTelemetry()
         self._last_cmd = TrackCommand(0.0, 0.0, False, True)
+        self._plc_faults: set[str] = set()
+        self._plc_watchdog_tripped = False  # as the PLC's last telemetry reported it
         self._last_safety: p.SafetyState | None = None
         self._pose_stamp_ns = 0
         self._tasks: list[asyncio.Task[None]] = []
         self.recording: p.RecordingState = p.RecordingState(False, None)
-        self.on_save_map: Callable[[], Any] | None = None
+        self.on_save_map: Callable[[], object] | None = None
         #: (kind, message, user) of every safety event, for the shared history (app wiring).
-        self.on_event: Callable[[str, str, str | None], Any] | None = None
+        self.on_event: Callable[[str, str, str | None], object] | None = None
         self.recordings_dir: Path | None = None
-        self.scan_listeners: list[Callable[[int], None]] = []  # benchmarks: called after each scan
-        self.plc_write_listeners: list[Callable[[TrackCommand], None]] = []
-        self.safety_event_hooks: list[Callable[[SafetyEvent], None]] = []
+        #: called with the map stamp after each integrated scan (the server benchmark's probe)
+        self.scan_listeners: list[Callable[[int], None]] = []
         self.scans_integrated = 0
         self.scan_errors = 0
         self.callback_errors = 0
-        self.sim: Any = None  # the simulated robot in sim mode (fault hooks, ground truth)
-        self.recorder: Any = None  # a server.sinks.recorder.Recorder while recording
-        self.viz: Any = None  # server.sinks.viz3d.Viz3D when the 3D view runs
-        self.foxglove: Any = None  # server.sinks.foxglove_bridge.FoxgloveBridge when enabled
-        self.video: Any = None  # server.video.service.VideoService when there is video
+        self.sim: SimulatedRobot | None = None  # the simulated robot in sim mode
+        self.recorder: RecorderSink | None = None  # while recording
+        self.viz: View3D | None = None  # when the 3D view runs
+        self.foxglove: FoxgloveSink | None = None  # when the Foxglove bridge is enabled
+        self.safety_event_hooks: list[Callable[[SafetyEvent], None]] = []
+        self.video: VideoSelect | None = None  # server.video.service.VideoService when there is video
         self._reported_camera: int | None = None
         self._viz_map_ns = 0
 
@@ -208,24 +311,36 @@ class RobotRuntime:
         self._adc = adc
 
     def apply_tracks(self, cmd: TrackCommand) -> None:
+        """Write one supervisor output (tracks, arms, heartbeat, enable) to the PLC."""
         now = self._clock()
         if not cmd.heartbeat:
             self._heartbeat_since_ns = None
         elif self._heartbeat_since_ns is None:
             self._heartbeat_since_ns = now
-        if self._heartbeat_since_ns is not None and now - self._heartbeat_since_ns < self.rearm_hold_ns:
-            cmd = TrackCommand(0.0, 0.0, cmd.heartbeat, cmd.enabled)
+        rearming = (
+            self._heartbeat_since_ns is not None and now - self._heartbeat_since_ns < self.rearm_hold_ns
+        )
+        # While the PLC reports its own watchdog tripped it re-arms only on a live heartbeat
+        # with nothing commanded to move, so hold still until it says it has re-armed.
+        if rearming or (cmd.heartbeat and self._plc_watchdog_tripped):
+            cmd = TrackCommand(0.0, 0.0, cmd.heartbeat, cmd.enabled, _held(cmd.arms))
         self._last_cmd = cmd
-        if self.plc is not None:
-            self.plc.set_enabled(cmd.enabled)
-            self.plc.set_heartbeat(cmd.heartbeat)
-            try:
-                self.plc.set_tracks(cmd.left_mps, cmd.right_mps)
-            except ValueError as exc:  # beyond what the PLC registers carry: stop instead
-                log.error("track command refused by the PLC driver: %s", exc)
-                self.plc.set_tracks(0.0, 0.0)
-        for cb in self.plc_write_listeners:
-            cb(cmd)
+        plc = self.plc
+        if plc is None:
+            return
+        plc.set_enabled(cmd.enabled)
+        plc.set_heartbeat(cmd.heartbeat)
+        try:
+            plc.set_tracks(cmd.left_mps, cmd.right_mps)
+        except ValueError as exc:  # beyond what the PLC registers carry: stop instead
+            log.error("track command refused by the PLC driver: %s", exc)
+            plc.set_tracks(0.0, 0.0)
+        a = cmd.arms
+        try:
+            plc.set_arms(a.front_target_rad, a.rear_target_rad, a.front_jog, a.rear_jog)
+        except ValueError as exc:  # the supervisor validated it; a driver limit refused it
+            log.error("arm command refused by the PLC driver: %s", exc)
+            plc.set_arms(None, None, 0, 0)
 
     def _control_step(self) -> None:
         self.apply_tracks(self.safety.tick())
@@ -233,7 +348,7 @@ class RobotRuntime:
 
     # ------------------------------------------------------------------ driver listener
     @_guarded
-    def on_scan(self, msg: Any) -> None:
+    def on_scan(self, msg: LaserScanMsg) -> None:
         """A ``LaserScanMsg``: preprocess, estimate the pose, integrate, stream tiles, pose, scan.
 
         With scan matching the estimate runs on the pose worker's thread and the rest follows
@@ -269,71 +384,72 @@ class RobotRuntime:
         self.hub.publish("Scan", pb.encode(scan))
         self._publish_pose()
         if self.viz is not None:
-            self._feed_viz(pose, robot_pts)
+            self._feed_viz(self.viz, pose, robot_pts)
         if self.foxglove is not None:
             self.foxglove.publish_pose(update.stamp_ns, pose)
             self.foxglove.publish_grid(update.stamp_ns, self.mapper.grid)
         for cb in self.scan_listeners:
             cb(update.stamp_ns)
 
-    def _feed_viz(self, pose: Pose2D, robot_pts: Any) -> None:
+    def _feed_viz(self, viz: View3D, pose: Pose2D, robot_pts: npt.NDArray[np.float64]) -> None:
         from server.sinks.viz3d import MapFrame
 
-        self.viz.update_pose(pose)
-        self.viz.update_scan(np.asarray(robot_pts, dtype=np.float32))
+        viz.update_pose(pose)
+        viz.update_scan(np.asarray(robot_pts, dtype=np.float32))
         now = self._clock()
         if now - self._viz_map_ns >= 1_000_000_000:  # a whole-map copy at most once a second
             self._viz_map_ns = now
             g = self.mapper.grid
-            self.viz.update_map(
-                MapFrame(self.hub.stream.occupancy(), g.origin_x_m, g.origin_y_m, g.resolution_m)
-            )
+            viz.update_map(MapFrame(self.hub.stream.occupancy(), g.origin_x_m, g.origin_y_m, g.resolution_m))
 
     @_guarded
-    def on_compass(self, msg: Any) -> None:
-        """A ``CompassMsg``: feed the mapper (heading) and the tip guard (pitch, roll)."""
+    def on_compass(self, msg: CompassMsg) -> None:
+        """A ``CompassMsg``: the tip guard first (pitch, roll), then the mapper and the recorder."""
+        self.safety.on_attitude(msg.pitch_rad, msg.roll_rad)
+        self._latest.pitch_rad = msg.pitch_rad
+        self._latest.roll_rad = msg.roll_rad
         self.pose_worker.compass(CompassSample(msg.host_stamp_ns, msg.yaw_rad, msg.pitch_rad, msg.roll_rad))
         if self.recorder is not None:
             self.recorder.record_compass(msg.host_stamp_ns, msg.yaw_rad, msg.pitch_rad, msg.roll_rad)
-        self._latest.pitch_rad = msg.pitch_rad
-        self._latest.roll_rad = msg.roll_rad
-        self.safety.on_attitude(msg.pitch_rad, msg.roll_rad)
 
     @_guarded
-    def on_telemetry(self, t: Any) -> None:
-        """A ``PlcTelemetry``: encoders to the mapper, infrared to the guard, the rest shown."""
-        self.pose_worker.encoders(EncoderSample(t.host_stamp_ns, t.left_count, t.right_count))
-        if self.recorder is not None:
-            self.recorder.record_encoders(t.host_stamp_ns, t.left_count, t.right_count)
-            self.recorder.record_telemetry(t.host_stamp_ns, t)
+    def on_telemetry(self, t: PlcTelemetry) -> None:
+        """A ``PlcTelemetry``: the guards first (infrared, PLC faults, arm angles), then the
+        encoders to the mapper, the recorder and the console."""
+        ir, distances = infrared_ring(t.ir_counts, self._ir_bearings, self._adc)
+        self.safety.on_ir(distances, self._ir_bearings)
+        self.safety.on_arm_angles(t.front_arm_rad, t.rear_arm_rad)
+        reported = set(safety_fault_names(t.faults))
+        for name in reported | self._plc_faults:
+            self.safety.on_device_fault(f"plc {name}", name in reported)
+        self._plc_faults = reported
+        self._plc_watchdog_tripped = bool(t.status & PlcStatus.WATCHDOG_TRIPPED)
         lat = self._latest
+        lat.ir = ir
+        lat.plc_faults = fault_names(t.faults)
         lat.left_mps, lat.right_mps = t.left_speed_mps, t.right_speed_mps
         lat.front_arm_rad, lat.rear_arm_rad = t.front_arm_rad, t.rear_arm_rad
-        lat.camera = int(t.camera) if 1 <= int(t.camera) <= 3 else lat.camera
+        lat.camera = t.camera if 1 <= t.camera <= 3 else lat.camera
         if lat.camera != self._reported_camera:
             self._reported_camera = lat.camera
             if self.video is not None:  # per-camera wiring: capture from the camera now selected
                 self.video.select(lat.camera)
-        ir, distances = infrared_ring(t.ir_counts, self._ir_bearings, self._adc)
-        lat.ir = ir
-        self.safety.on_ir(distances, self._ir_bearings)
-        lat.plc_faults = fault_names(int(getattr(t, "faults", 0)))
-        gps = getattr(t, "gps", None)
-        if gps is not None and getattr(gps, "valid", False):
-            lat.gps = p.GpsFix(gps.latitude_deg, gps.longitude_deg, gps.fix_quality, gps.satellites or 0)
+        if t.gps is not None and t.gps.valid:
+            g = t.gps
+            lat.gps = p.GpsFix(g.latitude_deg, g.longitude_deg, g.fix_quality, g.satellites or 0)
+        self.pose_worker.encoders(EncoderSample(t.host_stamp_ns, t.left_count, t.right_count))
+        if self.recorder is not None:
+            self.recorder.record_encoders(t.host_stamp_ns, t.left_count, t.right_count)
+            self.recorder.record_telemetry(t.host_stamp_ns, t)
 
     @_guarded
     def on_state(self, state: DeviceState) -> None:
-        """A driver's health: shown in the console; a laser or PLC fault stops the tracks."""
+        """A driver's health: shown in the console; a laser or PLC that is not connected
+        (never yet, lost or faulted) stops the tracks and arms."""
         previous = self.devices.get(state.name)
         self.devices[state.name] = state
-        if state.link == LinkState.CONNECTED:
-            self._ever_connected.add(state.name)
         if state.name in ("laser", "plc"):
-            faulted = state.link == LinkState.FAULTED or (
-                state.link != LinkState.CONNECTED and state.name in self._ever_connected
-            )
-            self.safety.on_device_fault(state.name, faulted)
+            self.safety.on_device_fault(state.name, state.link != LinkState.CONNECTED)
             self.publish_safety()
         if previous is None or previous.link != state.link or previous.last_error != state.last_error:
             self._publish_health()
@@ -465,3 +581,7 @@ class RobotRuntime:
         if self.recorder is not None:
             self.recorder.record_command(self._clock(), {"user": ch.user, **p.client_to_dict(msg)})
         return handle_command(self, ch, msg)
+
+
+def _held(arms: ArmCommand) -> ArmCommand:
+    return arms if not arms.moving else ArmCommand()

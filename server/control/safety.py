@@ -1,26 +1,45 @@
-"""The safety supervisor: the last software gate between an operator's browser and the tracks.
+"""The safety supervisor: the last software gate between an operator's browser and the
+tracks and track arms.
 
-It is sans-I/O and clock-driven: the runtime feeds it drive requests, sensor readings and
-device faults, and calls :meth:`SafetySupervisor.tick` at a fixed rate (>= 50 Hz) and after
-every accepted drive request; ``tick`` returns the :class:`TrackCommand` to write to the PLC.
+It is sans-I/O and clock-driven: the runtime feeds it drive and arm requests, sensor
+readings and device faults, and calls :meth:`SafetySupervisor.tick` at a fixed rate
+(>= 50 Hz) and after every request; ``tick`` returns the :class:`TrackCommand` (with its
+:class:`ArmCommand`) to write to the PLC.
 
 Rules (the robot moves; every one of these is enforced here, never trusted from a browser):
 
-* Only the lease holder drives (the caller says so with ``holder_ok``).
-* A drive request carries a deadman flag and a sequence number. Without the deadman the
-  target is zero. A sequence number not newer than the last one is refused (replay/reorder).
-* Watchdog: if no fresh drive request arrives for ``watchdog_s`` the tracks are commanded to
-  zero at once and the PLC heartbeat stops, so the PLC's own watchdog trips as well.
+* Only the lease holder moves the robot (the caller says so with ``holder_ok``).
+* Deadman. A drive request carries a deadman flag and a sequence number; a sequence number
+  not newer than the last one is refused (replay/reorder). Without the deadman the target
+  is zero: that message is the *release*. An arm request is hold-to-run: each one with a
+  jog or a target is a press of the arm's deadman, and one with neither is its release.
+* Watchdog. While a deadman is pressed, presses must keep coming within ``watchdog_s``;
+  if they stop, that is a *trip*: tracks and arms stop at once and the PLC heartbeat stops
+  when no message at all arrives within ``watchdog_s`` (so the PLC's own watchdog trips too).
+  A quiet link after a release is no trip: nothing was moving.
+* Re-arm only on an explicit release. After any trip (watchdog, e-stop, e-stop reset,
+  device fault and its recovery, tip alarm and its clearing, operator loss, lease change)
+  nothing moves until a release arrives and then a new press. At start-up the supervisor is
+  disarmed as well. A pause never counts as a release.
+* Hard stops are immediate. E-stop, watchdog trip, device fault, operator loss, tip alarm
+  and lease change command zero at once, without a ramp, and hold the arms where they are
+  (jogs 0, targets at the last reported angles). Normal speed changes are ramped
+  (``max_*_accel`` speeding up, ``max_*_decel`` slowing down), and so is the deadman
+  release unless ``ramp_release`` is off.
 * The e-stop latches; any client may press it. Only an operator resets it, and a reset never
-  restarts motion: after a reset (and after any guard trip) motion needs the deadman to be
-  released first (a request without deadman, or a pause longer than the watchdog period).
-* Speed is clamped to the configured limits; acceleration is limited when speeding up,
-  while slowing down and stopping are immediate.
+  restarts motion (it is a trip: release, then press).
+* Speed is clamped to the configured limits.
 * Infrared guard: no motion toward an obstacle closer than ``ir_stop_distance_m`` (turning in
-  place and moving away stay allowed).
-* Tip guard: past the pitch/roll limits the tracks stop and an alarm is raised; stair mode
-  raises the pitch limit.
-* A faulted laser or PLC stops the tracks until it recovers (then re-arm as above).
+  place and moving away stay allowed); an obstacle appearing stops that motion at once.
+* Tip guard: past the pitch/roll limits the tracks and arms stop and an alarm is raised;
+  stair mode raises the pitch limit. Past the *warning* limit (``tip_warning_margin_rad``
+  inside a limit) arm motions that reduce the tip margin are refused: only motion toward
+  flat is accepted (the rule is in :mod:`server.control.safety_arms`).
+* Guards fail safe. No attitude for ``attitude_timeout_s`` (or none yet) is a lost compass:
+  speed is limited to ``attitude_lost_max_*``, stair mode and arm motion are refused. A
+  device needed for safe driving (laser, PLC) is faulted until it has connected, and while
+  it is lost or the PLC reports a fault; then tracks and arms stop.
+* Arm targets are validated against ``arm_min_rad``..``arm_max_rad``.
 
 Every state change is reported as a :class:`SafetyEvent` to the listener.
 """
@@ -28,10 +47,12 @@ Every state change is reported as a :class:`SafetyEvent` to the listener.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
 
+from server.control.safety_arms import ArmIntent, ArmState, check_target
 from server.control.safety_types import (
+    ArmCommand,
     SafetyConfig,
     SafetyEvent,
     SafetyListener,
@@ -40,6 +61,7 @@ from server.control.safety_types import (
 )
 
 __all__ = [
+    "ArmCommand",
     "SafetyConfig",
     "SafetyEvent",
     "SafetyListener",
@@ -49,6 +71,12 @@ __all__ = [
 ]
 
 NS_PER_S = 1_000_000_000
+#: Starting from standstill the first ramp step is at least this long, so the tick right
+#: after a press already commands motion (a step of ``accel * dt`` with dt ~ 0 would round
+#: to a zero register and wait for the next control tick).
+START_STEP_S = 0.02
+#: Devices needed for safe driving; faulted until they report connected.
+REQUIRED_DEVICES = ("laser", "plc")
 
 
 @dataclass(slots=True)
@@ -62,6 +90,7 @@ class _Guards:
     tip: bool = False
     ir_front: bool = False
     ir_rear: bool = False
+    attitude_lost: bool = True
     faults: set[str] = field(default_factory=set)
 
 
@@ -72,10 +101,10 @@ def _clamp(value: float, limit: float) -> float:
 
 
 class SafetySupervisor:
-    """Turns operator requests and sensor state into safe track commands.
+    """Turns operator requests and sensor state into safe track and arm commands.
 
-    Call order: construct; feed ``drive``/``estop``/``on_*`` as they happen; call ``tick``
-    at >= 50 Hz (and after each accepted ``drive``) and write its result to the PLC.
+    Call order: construct; feed ``drive``/``arms``/``estop``/``on_*`` as they happen; call
+    ``tick`` at >= 50 Hz (and after each request) and write its result to the PLC.
     """
 
     def __init__(
@@ -83,6 +112,7 @@ class SafetySupervisor:
         config: SafetyConfig,
         clock: Callable[[], int],
         listener: SafetyListener | None = None,
+        required_devices: Iterable[str] = REQUIRED_DEVICES,
     ) -> None:
         config.check()
         self._cfg = config
@@ -90,13 +120,20 @@ class SafetySupervisor:
         self._listener = listener
         self._target = _Target()
         self._out = _Target()
-        self._guards = _Guards()
+        self._guards = _Guards(faults=set(required_devices))
         self._estop = False
         self._estop_reason: str | None = None
         self._stair_mode = False
-        self._armed = True
+        self._armed = False
         self._last_seq: int | None = None
-        self._last_cmd_ns: int | None = None
+        self._last_msg_ns: int | None = None  # any accepted request of the holder
+        self._deadman_held = False
+        self._drive_press_ns = 0
+        self._arm_held = False
+        self._arm_press_ns = 0
+        self._arms = ArmState()
+        self._attitude_ns: int | None = None
+        self._pitch_roll = (math.nan, math.nan)
         self._last_tick_ns: int | None = None
         self._watchdog_tripped = False
         self._ir_distances: tuple[float | None, ...] = ()
@@ -114,53 +151,88 @@ class SafetySupervisor:
     ) -> str | None:
         """Offer a drive request. Returns None if accepted, else the refusal reason.
 
-        An accepted request without the deadman sets a zero target (and re-arms motion
-        after a trip); it still counts as fresh for the watchdog.
+        A request without the deadman is the release: a zero target, and it re-arms motion
+        after a trip. Every accepted request counts as fresh for the heartbeat.
         """
         if not holder_ok:
             return "not the control lease holder"
         if self._last_seq is not None and seq <= self._last_seq:
             return f"stale sequence number {seq} (last {self._last_seq})"
         now = self._clock()
-        if not self._armed and (self._last_cmd_ns is None or now - self._last_cmd_ns > self._watchdog_ns()):
-            # A pause longer than the watchdog period (or a new operator) means the deadman
-            # was let go since the trip.
-            self._rearm(user, "deadman released (pause)")
         self._last_seq = seq
-        self._last_cmd_ns = now
-        if self._watchdog_tripped:
-            self._watchdog_tripped = False
-            self._emit("watchdog_clear", "fresh drive commands again", user)
+        self._fresh(now, user)
         if not deadman:
+            self._deadman_held = False
             self._target = _Target()
-            if not self._armed:
-                self._rearm(user, "deadman released")
+            if not self._cfg.ramp_release:
+                self._out = _Target()
+            self._release(user)
             return None
-        if self._estop:
+        self._deadman_held = True
+        self._drive_press_ns = now
+        self._update_attitude(now)
+        refusal = self._motion_refusal()
+        if refusal is not None:
             self._target = _Target()
-            return "e-stop latched"
-        blocked = self._blocking_reasons()
-        if blocked:
-            self._target = _Target()
-            return "motion blocked: " + ", ".join(blocked)
-        if not self._armed:
-            self._target = _Target()
-            return "release the deadman before driving again"
-        self._target = _Target(
-            _clamp(linear_mps, self._cfg.max_linear_mps),
-            _clamp(angular_radps, self._cfg.max_angular_radps),
-        )
+            return refusal
+        lin_limit, ang_limit = self._speed_limits()
+        self._target = _Target(_clamp(linear_mps, lin_limit), _clamp(angular_radps, ang_limit))
+        return None
+
+    def arms(
+        self,
+        holder_ok: bool,
+        front_target_rad: float | None,
+        rear_target_rad: float | None,
+        front_jog: int,
+        rear_jog: int,
+        user: str,
+    ) -> str | None:
+        """Offer an arm request (hold-to-run: repeat it within ``watchdog_s`` while held).
+
+        One with neither target nor jog is the arms' release (it re-arms like a drive
+        release). Returns None if accepted, else the refusal reason; a refused press holds
+        the arms.
+        """
+        if not holder_ok:
+            return "not the control lease holder"
+        for name, jog in (("front_jog", front_jog), ("rear_jog", rear_jog)):
+            if jog not in (-1, 0, 1):
+                return f"{name}: expected -1, 0 or 1, got {jog!r}"
+        lo, hi = self._cfg.arm_min_rad, self._cfg.arm_max_rad
+        for name, target in (("front_target_rad", front_target_rad), ("rear_target_rad", rear_target_rad)):
+            reason = check_target(name, target, lo, hi)
+            if reason is not None:
+                return reason
+        now = self._clock()
+        self._fresh(now, user)
+        if front_target_rad is None and rear_target_rad is None and front_jog == 0 and rear_jog == 0:
+            self._arm_held = False
+            self._arm_hold()
+            self._release(user)
+            return None
+        self._arm_held = True
+        self._arm_press_ns = now
+        self._update_attitude(now)
+        refusal = self._motion_refusal("arm motion")
+        if refusal is None and self._guards.attitude_lost:
+            refusal = "arm motion refused: attitude unknown (compass lost)"
+        intent = ArmIntent(front_target_rad, rear_target_rad, front_jog, rear_jog)
+        if refusal is None and not self._tip_margin_ok(intent):
+            refusal = "arm motion refused: tilted past the warning limit; only moves toward flat are allowed"
+        if refusal is not None:
+            self._arm_hold()
+            return refusal
+        self._arms.intent = intent
         return None
 
     def estop(self, user: str | None, reason: str) -> None:
-        """Latch the e-stop (any client may). Stops the tracks at once."""
-        self._target = _Target()
-        self._out = _Target()
+        """Latch the e-stop (any client may). Stops tracks and arms at once."""
         if not self._estop:
             self._estop = True
             self._estop_reason = reason
             self._emit("estop", f"e-stop pressed: {reason}", user)
-        self._disarm()
+        self._trip()
 
     def reset_estop(self, user: str, role: str) -> str | None:
         """Reset a latched e-stop. Operators only; never restarts motion."""
@@ -170,19 +242,20 @@ class SafetySupervisor:
             return "e-stop is not latched"
         self._estop = False
         self._estop_reason = None
-        self._target = _Target()
-        self._out = _Target()
-        self._disarm()
+        self._trip()
         self._emit("estop_reset", "e-stop reset; release the deadman before driving", user)
         return None
 
     def on_operator_lost(self, user: str) -> None:
         """The lease holder's socket closed or its tab was hidden: stop now."""
-        self._target = _Target()
-        self._out = _Target()
+        self.on_lease_change()
+        self._emit("operator_lost", f"operator {user} lost: tracks and arms stopped", user)
+
+    def on_lease_change(self) -> None:
+        """The lease was taken, handed over or given up: stop, and start the sequence again."""
+        self._trip()
         self._last_seq = None
-        self._last_cmd_ns = None
-        self._emit("operator_lost", f"operator {user} lost: tracks stopped", user)
+        self._last_msg_ns = None
 
     def on_ir(self, distances_m: Sequence[float | None], bearings_rad: Sequence[float]) -> None:
         """Update the infrared ring: one distance per sensor (None = nothing in range;
@@ -206,7 +279,10 @@ class SafetySupervisor:
         self._apply_guards_to_target()
 
     def on_attitude(self, pitch_rad: float, roll_rad: float) -> None:
-        """Update pitch and roll for the tip guard."""
+        """Update pitch and roll for the tip guard (and the compass-lost timeout)."""
+        self._attitude_ns = self._clock()
+        self._pitch_roll = (pitch_rad, roll_rad)
+        self._update_attitude(self._attitude_ns)
         pitch_limit = self._pitch_limit()
         if self._guards.tip:
             hyst = self._cfg.tip_hysteresis_rad
@@ -217,8 +293,8 @@ class SafetySupervisor:
             tip = True
         if tip != self._guards.tip:
             self._guards.tip = tip
+            self._trip()
             if tip:
-                self._stop_and_disarm()
                 self._emit(
                     "tip_alarm",
                     f"tip alarm: pitch {math.degrees(pitch_rad):.1f} deg, roll "
@@ -226,23 +302,33 @@ class SafetySupervisor:
                     f"{math.degrees(self._cfg.roll_limit_rad):.0f} deg)",
                 )
             else:
-                self._emit("tip_clear", "attitude back within limits")
+                self._emit("tip_clear", "attitude back within limits; release the deadman before driving")
 
-    def set_stair_mode(self, on: bool, user: str) -> None:
-        """Stair mode raises the pitch limit of the tip guard."""
+    def on_arm_angles(self, front_rad: float, rear_rad: float) -> None:
+        """The arm angles the PLC reports (for holds and the tip-margin rule)."""
+        self._arms.angles = (front_rad, rear_rad)
+
+    def set_stair_mode(self, on: bool, user: str) -> str | None:
+        """Stair mode raises the pitch limit of the tip guard. Refused (reason returned)
+        while the compass is lost."""
+        self._update_attitude(self._clock())
+        if on and self._guards.attitude_lost:
+            return "stair mode refused: attitude unknown (compass lost)"
         if on != self._stair_mode:
             self._stair_mode = on
             self._emit("stair_mode", f"stair mode {'on' if on else 'off'}", user)
+        return None
 
     def on_device_fault(self, device: str, faulted: bool) -> None:
         """A device needed for safe driving (laser, PLC) faulted or recovered."""
         if faulted and device not in self._guards.faults:
             self._guards.faults.add(device)
-            self._stop_and_disarm()
-            self._emit("device_fault", f"{device} faulted: tracks stopped")
+            self._trip()
+            self._emit("device_fault", f"{device} faulted: tracks and arms stopped")
         elif not faulted and device in self._guards.faults:
             self._guards.faults.discard(device)
-            self._emit("device_recovered", f"{device} recovered")
+            self._trip()
+            self._emit("device_recovered", f"{device} recovered; release the deadman before driving")
 
     # ----------------------------------------------------------------- output
     def tick(self) -> TrackCommand:
@@ -250,28 +336,59 @@ class SafetySupervisor:
         now = self._clock()
         dt_s = 0.0 if self._last_tick_ns is None else max(0.0, (now - self._last_tick_ns) / NS_PER_S)
         self._last_tick_ns = now
-        fresh = self._last_cmd_ns is not None and now - self._last_cmd_ns <= self._watchdog_ns()
-        if not fresh:
-            if self._last_cmd_ns is not None and not self._watchdog_tripped:
+        wd = self._watchdog_ns()
+        fresh = self._last_msg_ns is not None and now - self._last_msg_ns <= wd
+        stale_press = (self._deadman_held and now - self._drive_press_ns > wd) or (
+            self._arm_held and now - self._arm_press_ns > wd
+        )
+        if stale_press:
+            moving = self._out.linear_mps != 0.0 or self._out.angular_radps != 0.0 or self._arm_moving()
+            self._trip()
+            if not self._watchdog_tripped:
                 self._watchdog_tripped = True
-                if self._out.linear_mps != 0.0 or self._out.angular_radps != 0.0 or self._target_moving():
-                    self._emit("watchdog", "no fresh drive command: tracks stopped, heartbeat stopped")
+                what = "tracks and arms stopped" + (", heartbeat stopped" if not fresh else "")
+                self._emit(
+                    "watchdog",
+                    f"no fresh command while the deadman was held{'' if moving else ' (idle)'}: {what}",
+                )
+        if not fresh:
             self._target = _Target()
             self._out = _Target()
+        self._update_attitude(now)
         if self._estop or self._blocking_reasons():
-            self._target = _Target()
-            self._out = _Target()
+            self._stop_now()
+        lin_limit, ang_limit = self._speed_limits()
+        self._target = _Target(
+            _clamp(self._target.linear_mps, lin_limit), _clamp(self._target.angular_radps, ang_limit)
+        )
         self._apply_guards_to_target()
+        cfg = self._cfg
         self._out = _Target(
-            self._ramp(self._out.linear_mps, self._target.linear_mps, self._cfg.max_linear_accel_mps2, dt_s),
             self._ramp(
-                self._out.angular_radps, self._target.angular_radps, self._cfg.max_angular_accel_radps2, dt_s
+                self._out.linear_mps,
+                self._target.linear_mps,
+                cfg.max_linear_accel_mps2,
+                cfg.max_linear_decel_mps2,
+                dt_s,
+            ),
+            self._ramp(
+                self._out.angular_radps,
+                self._target.angular_radps,
+                cfg.max_angular_accel_radps2,
+                cfg.max_angular_decel_radps2,
+                dt_s,
             ),
         )
-        half = self._cfg.tread_m / 2.0
+        half = cfg.tread_m / 2.0
         left = self._out.linear_mps - self._out.angular_radps * half
         right = self._out.linear_mps + self._out.angular_radps * half
-        return TrackCommand(left, right, heartbeat=fresh and not self._estop, enabled=not self._estop)
+        return TrackCommand(
+            left,
+            right,
+            heartbeat=fresh and not self._estop,
+            enabled=not self._estop,
+            arms=self._arm_command(),
+        )
 
     @property
     def state(self) -> SafetyState:
@@ -285,6 +402,12 @@ class SafetySupervisor:
             reasons.append("infrared: obstacle ahead")
         if self._guards.ir_rear:
             reasons.append("infrared: obstacle behind")
+        if self._guards.attitude_lost:
+            reasons.append(
+                "attitude unknown (compass lost): speed limited to "
+                f"{self._cfg.attitude_lost_max_linear_mps:.2f} m/s, no stair mode or arm motion"
+            )
+        lin_limit, ang_limit = self._speed_limits()
         return SafetyState(
             estop=self._estop,
             estop_reason=self._estop_reason,
@@ -295,8 +418,10 @@ class SafetySupervisor:
             angular_radps=self._out.angular_radps,
             pitch_limit_rad=self._pitch_limit(),
             roll_limit_rad=self._cfg.roll_limit_rad,
-            max_linear_mps=self._cfg.max_linear_mps,
-            max_angular_radps=self._cfg.max_angular_radps,
+            max_linear_mps=lin_limit,
+            max_angular_radps=ang_limit,
+            attitude_ok=not self._guards.attitude_lost,
+            arms_moving=self._arm_moving(),
         )
 
     @property
@@ -304,18 +429,66 @@ class SafetySupervisor:
         """The limits in force."""
         return self._cfg
 
-    def with_limits(self, **changes: float) -> None:
-        """Replace some limits at run time (validated)."""
-        cfg = replace(self._cfg, **changes)
-        cfg.check()
-        self._cfg = cfg
-
     # ---------------------------------------------------------------- helpers
     def _watchdog_ns(self) -> int:
         return int(self._cfg.watchdog_s * NS_PER_S)
 
+    def _fresh(self, now: int, user: str) -> None:
+        self._last_msg_ns = now
+        if self._watchdog_tripped:
+            self._watchdog_tripped = False
+            self._emit("watchdog_clear", "fresh commands again", user)
+
+    def _release(self, user: str) -> None:
+        if not self._armed and not self._deadman_held and not self._arm_held:
+            self._armed = True
+            self._emit("armed", "motion re-armed: deadman released", user)
+
+    def _motion_refusal(self, what: str = "motion") -> str | None:
+        if self._estop:
+            return "e-stop latched"
+        blocked = self._blocking_reasons()
+        if blocked:
+            return f"{what} blocked: " + ", ".join(blocked)
+        if not self._armed:
+            return "release the deadman before driving again"
+        return None
+
+    def _speed_limits(self) -> tuple[float, float]:
+        cfg = self._cfg
+        if self._guards.attitude_lost:
+            return (
+                min(cfg.max_linear_mps, cfg.attitude_lost_max_linear_mps),
+                min(cfg.max_angular_radps, cfg.attitude_lost_max_angular_radps),
+            )
+        return cfg.max_linear_mps, cfg.max_angular_radps
+
+    def _update_attitude(self, now: int) -> None:
+        timeout_ns = int(self._cfg.attitude_timeout_s * NS_PER_S)
+        lost = self._attitude_ns is None or now - self._attitude_ns > timeout_ns
+        if lost != self._guards.attitude_lost:
+            self._guards.attitude_lost = lost
+            if lost:
+                self._arm_hold()
+                self._emit(
+                    "attitude_lost",
+                    "no attitude from the compass: speed limited, no stair mode or arm motion",
+                )
+            else:
+                self._emit("attitude_back", "attitude from the compass again")
+
     def _pitch_limit(self) -> float:
         return self._cfg.stair_pitch_limit_rad if self._stair_mode else self._cfg.pitch_limit_rad
+
+    def _tip_warning(self) -> bool:
+        if self._attitude_ns is None:
+            return True
+        pitch, roll = self._pitch_roll
+        m = self._cfg.tip_warning_margin_rad
+        return abs(pitch) > self._pitch_limit() - m or abs(roll) > self._cfg.roll_limit_rad - m
+
+    def _tip_margin_ok(self, intent: ArmIntent) -> bool:
+        return not self._tip_warning() or self._arms.toward_flat(intent)
 
     def _blocking_reasons(self) -> tuple[str, ...]:
         reasons: list[str] = []
@@ -324,11 +497,19 @@ class SafetySupervisor:
         reasons.extend(f"{d} fault" for d in sorted(self._guards.faults))
         return tuple(reasons)
 
-    def _target_moving(self) -> bool:
-        return self._target.linear_mps != 0.0 or self._target.angular_radps != 0.0
+    def _arm_moving(self) -> bool:
+        return self._arms.moving
+
+    def _arm_command(self) -> ArmCommand:
+        if self._arms.moving and not self._tip_margin_ok(self._arms.intent):
+            self._arm_hold()  # e.g. a jog toward flat went through flat and now lifts the arm
+        return self._arms.command()
+
+    def _arm_hold(self) -> None:
+        self._arms.hold()
 
     def _apply_guards_to_target(self) -> None:
-        # The infrared guard removes only the motion component toward the obstacle.
+        # The infrared guard removes only the motion component toward the obstacle, at once.
         if self._guards.ir_front and self._target.linear_mps > 0.0:
             self._target.linear_mps = 0.0
             self._out.linear_mps = min(self._out.linear_mps, 0.0)
@@ -337,29 +518,29 @@ class SafetySupervisor:
             self._out.linear_mps = max(self._out.linear_mps, 0.0)
 
     @staticmethod
-    def _ramp(current: float, target: float, accel: float, dt_s: float) -> float:
-        # Slowing down (toward zero or reversing through zero) is immediate; speeding up is
-        # limited by the acceleration bound.
-        if abs(target) <= abs(current) and (target == 0.0 or (target > 0) == (current > 0)):
+    def _ramp(current: float, target: float, accel: float, decel: float, dt_s: float) -> float:
+        if current == target:
             return target
-        if current != 0.0 and (target > 0) != (current > 0):
-            current = 0.0
-        step = accel * dt_s
-        if target > current:
-            return min(target, current + step)
-        return max(target, current - step)
+        if current != 0.0 and (target * current <= 0.0 or abs(target) < abs(current)):
+            # Slowing down (toward zero first when reversing): the deceleration limit.
+            floor = target if target * current > 0.0 else 0.0
+            step = decel * dt_s
+            return max(floor, current - step) if current > 0.0 else min(floor, current + step)
+        step = accel * (max(dt_s, START_STEP_S) if current == 0.0 else dt_s)
+        return min(target, current + step) if target > current else max(target, current - step)
 
-    def _stop_and_disarm(self) -> None:
+    def _stop_now(self) -> None:
+        """A hard stop: zero at once, no ramp; the arms hold."""
         self._target = _Target()
         self._out = _Target()
-        self._disarm()
+        self._arm_hold()
 
-    def _disarm(self) -> None:
+    def _trip(self) -> None:
+        """A hard stop that also needs a release before anything moves again."""
+        self._stop_now()
         self._armed = False
-
-    def _rearm(self, user: str, why: str) -> None:
-        self._armed = True
-        self._emit("armed", f"motion re-armed: {why}", user)
+        self._deadman_held = False
+        self._arm_held = False
 
     def _set_guard(self, name: str, value: bool, message: str) -> None:
         if getattr(self._guards, name) != value:

@@ -34,6 +34,16 @@ def fault_names(word: int) -> tuple[str, ...]:
     return tuple(f.name or str(f.value) for f in PlcFault if word & f.value)
 
 
+#: PLC fault bits that do not affect safe motion (PLC4 only forwards the GPS fix).
+NON_SAFETY_FAULTS = PlcFault.PLC4_LINK
+
+
+def safety_fault_names(word: int) -> tuple[str, ...]:
+    """Names of the PLC fault bits in ``word`` that stop the tracks and arms (all but the
+    GPS PLC's link)."""
+    return fault_names(word & ~int(NON_SAFETY_FAULTS))
+
+
 def infrared_ring(
     ir_counts: Sequence[int], bearings_rad: Sequence[float], adc: AdcConfig
 ) -> tuple[tuple[p.IrDistance, ...], list[float | None]]:

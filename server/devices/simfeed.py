@@ -6,61 +6,89 @@ time the server alone (scan integrated -> websocket delta) without pty noise.
 
 It steps ``sim.simulation.Simulation`` on the event loop at real time and calls the
 runtime's listener methods at the devices' rates: laser 10 Hz (steps 44..725, cluster 3),
-compass 12 Hz, PLC telemetry 20 Hz, with the drivers' own message types (``CompassMsg``,
-``PlcTelemetry``). The PLC side (:class:`SimPlc`) implements the PLC's
-own watchdog: if the heartbeat stops advancing for ``plc_watchdog_s`` the tracks go to zero.
+compass 12 Hz, PLC telemetry 20 Hz. The PLC side (:class:`SimPlc`) is the same PLC as the
+bus emulator's, without the bus: the PLC program's safety logic
+(:class:`drivers.plc.safety_logic.PlcSafetyLogic`: heartbeat watchdog, e-stop latch, enable)
+gates the commands, and the machine behind it is :class:`sim.plc_model.SimPlcModel`
+(arm jogs move toward the limit while they last; telemetry is ``PlcTelemetry``).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import math
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import replace
 
 from drivers.compass.types import CompassMsg
 from drivers.plc.infrared import AdcConfig
-from drivers.plc.messages import PlcTelemetry
+from drivers.plc.messages import PlcCommands, PlcStatus, PlcTelemetry
+from drivers.plc.registers import PlcRegisterMap
+from drivers.plc.safety_logic import PlcSafetyLogic
 from drivers.state import DeviceState, LinkState
 from server.control.runtime import RobotRuntime
 from sim.links import direct_links
+from sim.plc_model import SimPlcModel
 from sim.simulation import SimConfig, Simulation
 
 
-@dataclass(slots=True)
 class SimPlc:
-    """The PLC as the runtime sees it, applying commands to the simulation."""
+    """The PLC as the runtime sees it (``PlcOutput``), commanding the simulated robot.
 
-    sim: Simulation
-    clock: Callable[[], int]
-    watchdog_s: float = 0.5
-    left_mps: float = 0.0
-    right_mps: float = 0.0
-    enabled: bool = True
-    heartbeat: bool = False
-    camera: int = 1
-    arm_targets: list[float] = field(default_factory=lambda: [0.0, 0.0])
-    _last_beat_ns: int = 0
-    writes: int = 0
-    #: (stamp_ns, left_mps, right_mps) of every track write, newest last (bounded).
-    history: deque[tuple[int, float, float]] = field(default_factory=lambda: deque(maxlen=4096))
+    The heartbeat counter advances once per :meth:`step` while running, as the PLC driver
+    advances it once per poll.
+
+    Args:
+        sim: the simulated robot.
+        clock: the PLC's clock.
+        register_map: its watchdog timeout, infrared ring and A/D converter.
+    """
+
+    def __init__(
+        self, sim: Simulation, clock: Callable[[], int], register_map: PlcRegisterMap | None = None
+    ) -> None:
+        rmap = register_map if register_map is not None else PlcRegisterMap()
+        self.clock = clock
+        self.model = SimPlcModel(sim, rmap.adc, rmap.ir_count, clock)
+        self.logic = PlcSafetyLogic(rmap.watchdog_timeout_ms, clock)
+        self.commands = PlcCommands()
+        self._heartbeat_running = False
+        self.writes = 0
+        #: (stamp_ns, left_mps, right_mps) of every track write, newest last (bounded).
+        self.history: deque[tuple[int, float, float]] = deque(maxlen=4096)
+
+    @property
+    def left_mps(self) -> float:
+        """The left track setpoint the PLC holds."""
+        return self.commands.left_speed_mps
+
+    @property
+    def right_mps(self) -> float:
+        """The right track setpoint the PLC holds."""
+        return self.commands.right_speed_mps
+
+    @property
+    def camera(self) -> int:
+        """The selected camera."""
+        return self.commands.camera
+
+    def _set(self, cmds: PlcCommands) -> None:
+        cmds.check()
+        self.commands = cmds
+        self.model.apply(self.logic.gate(cmds))
 
     def set_tracks(self, left_mps: float, right_mps: float) -> None:
-        self.left_mps, self.right_mps = left_mps, right_mps
         self.writes += 1
         self.history.append((self.clock(), left_mps, right_mps))
-        self._command()
+        self._set(replace(self.commands, left_speed_mps=left_mps, right_speed_mps=right_mps))
 
     def set_heartbeat(self, running: bool) -> None:
-        self.heartbeat = running
-        if running:
-            self._last_beat_ns = self.clock()
+        self._heartbeat_running = running
 
     def set_enabled(self, enabled: bool) -> None:
-        self.enabled = enabled
+        self._set(replace(self.commands, enabled=enabled))
 
     def set_arms(
         self,
@@ -69,31 +97,46 @@ class SimPlc:
         front_jog: int = 0,
         rear_jog: int = 0,
     ) -> None:
-        jog = math.radians(5.0)
-        if front_target_rad is not None:
-            self.arm_targets[0] = front_target_rad
-        if rear_target_rad is not None:
-            self.arm_targets[1] = rear_target_rad
-        self.arm_targets[0] += front_jog * jog
-        self.arm_targets[1] += rear_jog * jog
-        self.sim.command_arms(self.arm_targets[0], self.arm_targets[1])
+        self._set(
+            replace(
+                self.commands,
+                front_arm_target_rad=front_target_rad,
+                rear_arm_target_rad=rear_target_rad,
+                front_arm_jog=front_jog,
+                rear_arm_jog=rear_jog,
+            )
+        )
 
     def set_camera(self, n: int) -> None:
-        self.camera = n
+        self._set(replace(self.commands, camera=n))
 
-    def _command(self) -> None:
-        alive = self.enabled and (self.clock() - self._last_beat_ns) <= self.watchdog_s * 1e9
-        if alive:
-            self.sim.command_tracks(self.left_mps, self.right_mps)
-        else:
-            self.sim.command_tracks(0.0, 0.0)
+    def step(self) -> None:
+        """One PLC scan: advance the heartbeat if running, gate and apply the commands."""
+        if self._heartbeat_running:
+            self.commands = replace(self.commands, heartbeat=(self.commands.heartbeat + 1) & 0xFFFF)
+        self.model.apply(self.logic.gate(self.commands))
+
+    def stop_all(self) -> None:
+        """What a PLC without a bus does: its watchdog stops tracks and arms."""
+        self.logic.watchdog_tripped = True
+        self.model.apply(self.logic.gate(self.commands))
+
+    def telemetry(self) -> PlcTelemetry:
+        """The robot's state as the PLCs report it now (with the watchdog and e-stop bits)."""
+        t = self.model.telemetry()
+        status = PlcStatus(t.status)
+        if self.logic.watchdog_tripped:
+            status |= PlcStatus.WATCHDOG_TRIPPED
+        if self.logic.estop_latched:
+            status |= PlcStatus.ESTOP
+        return replace(t, status=int(status))
 
 
 class InProcessSim:
     """Runs a simulated robot feeding ``runtime``. ``await start()``, ``await stop()``.
 
     Fault hooks (as ``EmbeddedSim.faults``): :meth:`drop_laser`, :meth:`restore_laser`,
-    :meth:`stall_plc`, :meth:`resume_plc`.
+    :meth:`drop_compass`, :meth:`restore_compass`, :meth:`stall_plc`, :meth:`resume_plc`.
     """
 
     def __init__(
@@ -111,9 +154,9 @@ class InProcessSim:
         self._adc = AdcConfig()
         self._laser_period_ns = int(1e9 / laser_hz)
         self._laser_up = True
+        self._compass_up = True
         self._plc_up = True
         self._task: asyncio.Task[None] | None = None
-        self._prev_counts: tuple[int, int] | None = None
 
     def true_pose(self) -> tuple[float, float, float]:
         p = self.sim.true_pose()
@@ -145,9 +188,17 @@ class InProcessSim:
         self._laser_up = True
         self._state("laser", LinkState.CONNECTED, None)
 
+    def drop_compass(self) -> None:
+        self._compass_up = False
+        self._state("compass", LinkState.FAULTED, "simulated compass unplugged")
+
+    def restore_compass(self) -> None:
+        self._compass_up = True
+        self._state("compass", LinkState.CONNECTED, None)
+
     def stall_plc(self) -> None:
         self._plc_up = False
-        self.sim.command_tracks(0.0, 0.0)  # the PLC's own watchdog: no bus, no motion
+        self.plc.stop_all()  # the PLC's own watchdog: no bus, no motion
         self._state("plc", LinkState.FAULTED, "simulated PLC not answering")
 
     def resume_plc(self) -> None:
@@ -163,16 +214,19 @@ class InProcessSim:
             now = self.clock()
             rel = now - t0_ns
             if self._plc_up:
-                self.plc._command()
+                self.plc.step()
+            else:
+                self.plc.stop_all()
             self.sim.advance_to(rel)
             if rel >= next_plc:
                 next_plc = rel + plc_ns
                 if self._plc_up:
-                    self.runtime.on_telemetry(self._telemetry(now))
+                    self.runtime.on_telemetry(self.plc.telemetry())
             if rel >= next_compass:
                 next_compass = rel + compass_ns
-                yaw, pitch, roll = self.sim.compass_reading()
-                self.runtime.on_compass(CompassMsg(now, yaw, pitch, roll))
+                if self._compass_up:
+                    yaw, pitch, roll = self.sim.compass_reading()
+                    self.runtime.on_compass(CompassMsg(now, yaw, pitch, roll))
             if rel >= next_laser:
                 next_laser = rel + self._laser_period_ns
                 scan = self.links.scan(now)
@@ -180,23 +234,3 @@ class InProcessSim:
                     self.runtime.on_scan(scan)
             wake = min(next_laser, next_compass, next_plc, rel + 10_000_000)
             await asyncio.sleep(max(0.0, (wake - (self.clock() - t0_ns)) / 1e9))
-
-    def _telemetry(self, now: int) -> PlcTelemetry:
-        enc = self.links.encoders(now)
-        volts = self.sim.infrared_volts()
-        counts = tuple(self._adc.volts_to_counts(v) for v in volts)
-        front, rear = self.sim.arm_angles_rad()
-        robot = self.sim.robot
-        return PlcTelemetry(
-            now,
-            enc.left_count,
-            enc.right_count,
-            robot.left_speed_mps,
-            robot.right_speed_mps,
-            front,
-            rear,
-            counts,
-            self.plc.camera,
-            status=0,
-            faults=0,
-        )

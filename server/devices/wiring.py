@@ -22,11 +22,16 @@ import contextlib
 from collections import deque
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+from drivers.plc.messages import PlcCommands
 from drivers.state import DeviceState, LinkState
 from mapping.types import Pose2D
-from server.control.runtime import RobotRuntime
+from server.control.runtime import RobotRuntime, SimFaults
+
+if TYPE_CHECKING:
+    from drivers.plc.emulator import PlcEmulator
+    from sim.simulation import Simulation
 from server.settings import Settings
 from server.video.source import DeviceSpec
 
@@ -35,7 +40,8 @@ REGISTER_SAMPLE_S = 0.005
 
 
 class SimHandle:
-    """The simulated robot as tests and the console's fault tools see it.
+    """The simulated robot as tests and the console's fault tools see it
+    (``server.control.runtime.SimulatedRobot``).
 
     ``track_history`` holds ``(stamp_ns, left_mps, right_mps)`` as found in the PLC's command
     registers (sampled every ``REGISTER_SAMPLE_S`` for the pty feed; every write for the
@@ -44,21 +50,25 @@ class SimHandle:
 
     def __init__(
         self,
-        faults: Any,
+        faults: SimFaults,
         true_pose: Callable[[], Pose2D],
-        simulation: Any,
+        simulation: Simulation,
         track_history: deque[tuple[int, float, float]],
-        plc_state: Callable[[], Any],
+        plc_state: Callable[[], PlcCommands],
+        plc_emulator: PlcEmulator | None = None,
     ) -> None:
         self.faults = faults
-        self.true_pose = true_pose
+        self._true_pose = true_pose
         self.simulation = simulation
-        self.plc_emulator: Any = None
+        self.plc_emulator = plc_emulator
         self.track_history = track_history
         self._plc_state = plc_state
 
-    def plc_commands(self) -> Any:
-        """The latest PLC commands (``drivers.plc.messages.PlcCommands``-like)."""
+    def true_pose(self) -> Pose2D:
+        return self._true_pose()
+
+    def plc_commands(self) -> PlcCommands:
+        """The latest PLC commands as the PLC holds them."""
         return self._plc_state()
 
     def drop_laser(self) -> None:
@@ -66,6 +76,12 @@ class SimHandle:
 
     def restore_laser(self) -> None:
         self.faults.restore_laser()
+
+    def drop_compass(self) -> None:
+        self.faults.drop_compass()
+
+    def restore_compass(self) -> None:
+        self.faults.restore_compass()
 
     def stall_plc(self) -> None:
         self.faults.stall_plc()
@@ -116,8 +132,9 @@ async def start_devices(settings: Settings, runtime: RobotRuntime, stack: contex
         emulator = sim.faults.plc_emulator  # its registers are the ground truth
         task = asyncio.create_task(_sample_registers(emulator, history, clock), name="plc registers")
         stack.push_async_callback(_cancel, task)
-        runtime.sim = SimHandle(sim.faults, sim.true_pose, sim.simulation, history, emulator.commands)
-        runtime.sim.plc_emulator = emulator
+        runtime.sim = SimHandle(
+            sim.faults, sim.true_pose, sim.simulation, history, emulator.commands, emulator
+        )
         specs = [DeviceSpec(cam.url, "rawvideo", cam.options) for cam in sim.cameras]
     else:
         v = devices.video
@@ -216,7 +233,7 @@ async def _start_direct(runtime: RobotRuntime, config: Any, stack: contextlib.As
     feed = InProcessSim(runtime, config, runtime.clock)
     await feed.start()
     stack.push_async_callback(feed.stop)
-    runtime.sim = SimHandle(feed, feed.sim.true_pose, feed.sim, feed.plc.history, lambda: feed.plc)
+    runtime.sim = SimHandle(feed, feed.sim.true_pose, feed.sim, feed.plc.history, lambda: feed.plc.commands)
 
 
 async def _sample_registers(

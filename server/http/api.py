@@ -13,6 +13,7 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Depends, HTTPException, Request, Response, status
 from pydantic import BaseModel, ConfigDict, Field
 
+from server.app_state import get_state
 from server.control.runtime import RobotRuntime
 from server.http.auth import (
     COOKIE_NAME,
@@ -82,13 +83,11 @@ class RecordingOut(BaseModel):
 
 
 def _auth(request: Request) -> Auth:
-    auth: Auth = request.app.state.auth
-    return auth
+    return get_state(request).need_auth()
 
 
 def _runtime(request: Request) -> RobotRuntime:
-    runtime: RobotRuntime = request.app.state.runtime
-    return runtime
+    return get_state(request).need_runtime()
 
 
 UserDep = Annotated[Principal, Depends(require_user)]

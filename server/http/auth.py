@@ -14,7 +14,7 @@
   websocket endpoint runs the same check before accepting.
 
 FastAPI dependencies for routes: :func:`require_user`, :func:`require_operator`,
-:func:`check_origin`. They find the :class:`Auth` at ``request.app.state.auth``.
+:func:`check_origin`. They find the :class:`Auth` in ``server.app_state.get_state(request)``.
 """
 
 from __future__ import annotations
@@ -216,7 +216,7 @@ def load_or_create_secret(path: Path) -> bytes:
 
 
 class Auth:
-    """Sessions and checks for one app. Owned by the lifespan (``app.state.auth``).
+    """Sessions and checks for one app. Owned by the lifespan (``AppState.auth``).
 
     Sessions live in ``sessions`` (:class:`server.http.sessions.SessionStore`); each use
     re-checks the session against the user file, so a changed password, a changed role or a
@@ -336,10 +336,9 @@ class Auth:
 
 
 def _auth(conn: HTTPConnection) -> Auth:
-    auth = getattr(conn.app.state, "auth", None)
-    if not isinstance(auth, Auth):
-        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "authentication is not ready")
-    return auth
+    from server.app_state import get_state
+
+    return get_state(conn).need_auth()
 
 
 async def require_user(request: Request) -> Principal:

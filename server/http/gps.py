@@ -7,11 +7,10 @@ is online); without it the console draws a plain latitude/longitude grid under t
 
 from __future__ import annotations
 
-from typing import Any
-
 from fastapi import APIRouter, Depends, Request
 from pydantic import BaseModel
 
+from server.app_state import get_state
 from server.http.auth import require_user
 
 router = APIRouter()
@@ -24,5 +23,5 @@ class GpsConfig(BaseModel):
 
 @router.get("/api/gps/config", dependencies=[Depends(require_user)])
 async def gps_config(request: Request) -> GpsConfig:
-    server: Any = request.app.state.settings.server
+    server = get_state(request).need_settings().server
     return GpsConfig(tile_url=server.gps_tile_url, attribution=server.gps_tile_attribution)

@@ -23,10 +23,11 @@ from pydantic import BaseModel
 
 from mapping import mapfiles
 from mapping.grid import OccupancyGrid
+from server.app_state import get_state
 from server.control.runtime import RobotRuntime
 from server.http.auth import Principal, check_origin, require_operator, require_user
 from server.http.pool import BoundedPool, PoolBusyError
-from server.maps.persistence import Autosaver, npz_bytes
+from server.maps.persistence import npz_bytes
 
 #: Largest accepted upload (bytes).
 MAX_UPLOAD_BYTES = 32 * 1024 * 1024
@@ -55,8 +56,7 @@ class SavedOut(BaseModel):
 
 
 def _runtime(request: Request) -> RobotRuntime:
-    rt: RobotRuntime = request.app.state.runtime
-    return rt
+    return get_state(request).need_runtime()
 
 
 def _exports(request: Request) -> BoundedPool:
@@ -206,7 +206,7 @@ async def upload_map(
 )
 async def save_map(request: Request, user: OperatorDep) -> SavedOut:
     del user
-    saver: Autosaver = request.app.state.autosaver
+    saver = get_state(request).need_autosaver()
     saved = await saver.save_now()
     if saver.last_error is not None:
         raise HTTPException(status.HTTP_507_INSUFFICIENT_STORAGE, saver.last_error)

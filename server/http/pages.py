@@ -13,7 +13,8 @@ from pathlib import Path
 from fastapi import APIRouter, HTTPException, Request, status
 from fastapi.responses import FileResponse, RedirectResponse, Response
 
-from server.http.auth import COOKIE_NAME, Auth
+from server.app_state import get_state
+from server.http.auth import COOKIE_NAME
 
 router = APIRouter(include_in_schema=False)
 
@@ -24,7 +25,7 @@ _NO_CACHE = {"Cache-Control": "no-cache"}
 
 
 def _logged_in(request: Request) -> bool:
-    auth: Auth = request.app.state.auth
+    auth = get_state(request).need_auth()
     return auth.principal(request.cookies.get(COOKIE_NAME)) is not None
 
 

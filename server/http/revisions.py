@@ -1,6 +1,6 @@
 """HTTP API of the map revisions under ``/api/revisions`` (docs/revisions-api.md).
 
-The store lives at ``request.app.state.revisions`` (a ``server.maps.revisions.RevisionStore``
+The store is ``get_state(request).revisions`` (``server.app_state``; a ``server.maps.revisions.RevisionStore``
 owned by the app's lifespan). Reading needs a session; changing needs an operator and an
 allowed Origin. Every refusal is a 4xx whose ``detail`` names the reason.
 
@@ -149,10 +149,9 @@ class RevisionChange(BaseModel):
 
 
 def _store(request: Request) -> RevisionStore:
-    store = getattr(request.app.state, "revisions", None)
-    if not isinstance(store, RevisionStore):
-        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "map revisions are not enabled")
-    return store
+    from server.app_state import get_state
+
+    return get_state(request).need_revisions()
 
 
 def _out(r: Revision) -> RevisionOut:

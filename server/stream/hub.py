@@ -165,7 +165,7 @@ class ClientChannel:
 
 
 class Hub:
-    """All connected clients. Owned by the app's lifespan (``app.state.hub``).
+    """All connected clients. Owned by the app's lifespan (``AppState.hub``).
 
     Connection caps: ``max_clients`` in all, ``max_per_user`` per user name and
     ``max_per_address`` per client address; the last ``operator_slots`` of ``max_clients``

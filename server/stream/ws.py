@@ -19,10 +19,10 @@ import time
 from fastapi import APIRouter, WebSocket
 from starlette.websockets import WebSocketDisconnect, WebSocketState
 
-from server.control.runtime import RobotRuntime
-from server.http.auth import COOKIE_NAME, Auth
+from server.app_state import get_state
+from server.http.auth import COOKIE_NAME
 from server.stream import protocol as p
-from server.stream.hub import ClientChannel, Hub
+from server.stream.hub import ClientChannel
 
 log = logging.getLogger("amr.ws")
 router = APIRouter()
@@ -74,9 +74,8 @@ async def _sender(ws: WebSocket, ch: ClientChannel) -> None:
 @router.websocket("/ws")
 async def websocket_endpoint(ws: WebSocket) -> None:
     """The console's live connection."""
-    auth: Auth = ws.app.state.auth
-    hub: Hub = ws.app.state.hub
-    runtime: RobotRuntime = ws.app.state.runtime
+    shared = get_state(ws)
+    auth, hub, runtime = shared.need_auth(), shared.need_hub(), shared.need_runtime()
     if not auth.origin_ok(ws.headers.get("origin")):
         await ws.close(code=1008, reason="origin not allowed")
         return
@@ -96,11 +95,11 @@ async def websocket_endpoint(ws: WebSocket) -> None:
     loop = asyncio.get_running_loop()
     sender = asyncio.create_task(_sender(ws, ch), name=f"ws-send-{ch.id}")
     release = loop.call_later(RESUME_WINDOW_S, ch.release_map)
-    server_id = str(getattr(ws.app.state, "server_id", ""))
+    server_id = shared.server_id or ""
     hello = p.Hello(principal.username, principal.role, ch.id, hub.stream.version, server_id=server_id)
     # Hello goes first: queue it ahead of the state topics the channel already holds.
     ch.push_event(p.encode_json(hello))
-    events = getattr(ws.app.state, "events", None)
+    events = shared.events
     if events is not None:  # the shared history, before anything live
         ch.push_event(p.encode_json(p.EventHistory(events.recent())))
     bucket = _Bucket(MAX_MESSAGES_PER_S, MAX_BURST)

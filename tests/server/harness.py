@@ -18,6 +18,7 @@ from websockets.asyncio.client import ClientConnection, connect
 from websockets.typing import Origin
 
 from server.app import USERS_FILE, create_app
+from server.app_state import get_state
 from server.cli.serve import WS_MAX_FRAME_BYTES
 from server.control.runtime import RobotRuntime
 from server.http.auth import COOKIE_NAME, UserStore
@@ -53,8 +54,7 @@ class Running:
 
     @property
     def runtime(self) -> RobotRuntime:
-        rt: RobotRuntime = self.app.state.runtime
-        return rt
+        return get_state(self.app).need_runtime()
 
     def http(self, **kw: Any) -> httpx.AsyncClient:
         headers = {"Origin": self.origin, **kw.pop("headers", {})}

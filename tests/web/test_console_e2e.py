@@ -153,6 +153,13 @@ def pose(page: Any) -> dict[str, float]:
 def take_lease(page: Any) -> None:
     page.click("#take-lease")
     page.wait_for_selector("#drive-panel", state="visible", timeout=WAIT_MS)
+    # A new holder starts disarmed; the console's release stream arms it once no device
+    # fault blocks motion (a laser or PLC still connecting counts as faulted).
+    page.wait_for_function(
+        "(() => { const s = window.amr.state.safety; return s && !s.reasons.some("
+        "(r) => r.includes('fault') || r.includes('release the deadman')); })()",
+        timeout=5 * WAIT_MS,
+    )
 
 
 def release(page: Any) -> None:
@@ -519,11 +526,18 @@ def test_camera_selector_and_arm_preset(browser: Any, console: Console, errors: 
         page.click("[data-camera='1']")
         page.wait_for_function("window.amr.state.telemetry.camera === 1", timeout=WAIT_MS)
         front = page.evaluate("window.amr.state.telemetry.front_arm_rad")
-        page.click("[data-preset='stairs_up']")
+        # Arm buttons are hold-to-run: the arm moves while the button is held down.
+        box = page.locator("[data-preset='stairs_up']").bounding_box()
+        page.mouse.move(box["x"] + 5, box["y"] + 5)
+        page.mouse.down()
         page.wait_for_function(
             f"Math.abs(window.amr.state.telemetry.front_arm_rad - {front}) > 0.05", timeout=WAIT_MS
         )
+        page.mouse.up()
+        moved = page.evaluate("window.amr.state.telemetry.front_arm_rad")
+        assert page.evaluate("window.amr.teleop.armHold") is None  # let go: the release went out
         page.click("[data-preset='flat']")
+        assert abs(moved - front) > 0.05
         release(page)
     finally:
         page.context.close()

@@ -175,28 +175,114 @@ def wait_sent(page: Any, n: int) -> None:
     page.wait_for_function(f"window.sent.length >= {n}", timeout=WAIT_MS)
 
 
+def presses(page: Any) -> list[dict[str, Any]]:
+    return [m for m in drives(page) if m["deadman"]]
+
+
 def test_keyboard_drives_only_with_the_deadman_at_a_fixed_rate(page: Any) -> None:
     hz = page.evaluate(TELEOP_SETUP)
     assert 10 <= hz <= 20
     page.keyboard.down("KeyW")
     wait_ticks(page, 5)
-    assert drives(page) == []  # W without the deadman: nothing
+    assert presses(page) == []  # W without the deadman: nothing but the release stream
+    idle = drives(page)
+    assert len(idle) >= 4 and all(m["linear_mps"] == 0 and m["angular_radps"] == 0 for m in idle)
     page.keyboard.down("Space")
-    wait_sent(page, 8)
-    sent = drives(page)
-    assert all(m["deadman"] and m["linear_mps"] == pytest.approx(0.2) for m in sent)
+    page.wait_for_function("window.sent.filter((m) => m.deadman).length >= 8", timeout=WAIT_MS)
+    sent = presses(page)
+    assert all(m["linear_mps"] == pytest.approx(0.2) for m in sent)
     assert all(m["angular_radps"] == 0 for m in sent)
-    gaps = np.diff([m["t"] for m in sent])
+    gaps = np.diff([m["t"] for m in sent[1:]])  # the first went out on the keydown itself
     assert 1000 / 20 * 0.5 < float(np.median(gaps)) < 1000 / 10 * 1.5
-    assert [m["seq"] for m in sent] == sorted({m["seq"] for m in sent})
+    seqs = [m["seq"] for m in drives(page)]
+    assert seqs == sorted(set(seqs))
     page.keyboard.up("Space")
-    page.wait_for_function("window.sent.filter((m) => !m.deadman).length >= 3", timeout=WAIT_MS)
+    page.wait_for_function(
+        "window.sent.length > 0 && !window.sent[window.sent.length - 1].deadman", timeout=WAIT_MS
+    )
     n = len(drives(page))
     wait_ticks(page, 5)
-    after = drives(page)
-    assert not after[-1]["deadman"] and after[-1]["linear_mps"] == 0
-    assert len(after) == n  # after the stop burst, silence
+    after = drives(page)[n:]
+    # after the release, the release goes on at the fixed rate (the server's re-arm signal)
+    assert len(after) >= 4 and all(not m["deadman"] and m["linear_mps"] == 0 for m in after)
     page.keyboard.up("KeyW")
+
+
+def test_first_command_goes_out_on_the_keydown_and_the_release_on_the_keyup(page: Any) -> None:
+    page.evaluate(TELEOP_SETUP)
+    page.keyboard.down("KeyW")
+    wait_ticks(page, 2)
+    for _ in range(5):
+        # Dispatch and read in one task: the press must be sent synchronously by the handler.
+        first = page.evaluate(
+            """() => {
+          const n = window.sent.length;
+          window.dispatchEvent(new KeyboardEvent('keydown', {code: 'Space'}));
+          return window.sent.slice(n);
+        }"""
+        )
+        assert [m["deadman"] for m in first if m["type"] == "Drive"] == [True]
+        assert first[0]["linear_mps"] == pytest.approx(0.2)
+        released = page.evaluate(
+            """() => {
+          const n = window.sent.length;
+          window.dispatchEvent(new KeyboardEvent('keyup', {code: 'Space'}));
+          return window.sent.slice(n);
+        }"""
+        )
+        assert [m["deadman"] for m in released if m["type"] == "Drive"] == [False]
+    page.keyboard.up("KeyW")
+
+
+def test_arm_buttons_are_hold_to_run(page: Any) -> None:
+    page.evaluate(TELEOP_SETUP)
+    page.evaluate("window.tp.holdArms({type: 'Arms', front_jog: 1}); window.sent = []")
+    wait_ticks(page, 5)
+    sent = page.evaluate("window.sent")
+    arms = [m for m in sent if m["type"] == "Arms"]
+    assert len(arms) >= 4 and all(m["front_jog"] == 1 for m in arms)
+    # no release goes out while the button is held: it would re-arm under a held button
+    assert [m for m in sent if m["type"] == "Drive"] == []
+    released = page.evaluate(
+        "(() => { const n = window.sent.length; window.tp.releaseArms(); return window.sent.slice(n); })()"
+    )
+    assert released[0] == {"type": "Arms", "t": released[0]["t"]}  # the arms' release, at once
+    assert released[1]["type"] == "Drive" and not released[1]["deadman"]
+    sent = page.evaluate(
+        "window.tp.holdArms({type: 'Arms', rear_jog: -1}); window.sent = [];"
+        " window.dispatchEvent(new Event('blur')); window.sent"
+    )
+    assert {"type": "Arms"}.items() <= sent[0].items() and len(sent[0]) == 2
+    wait_ticks(page, 3)
+    assert all(m["type"] == "Drive" for m in page.evaluate("window.sent")[1:])
+
+
+def test_drive_indicator_shows_the_commanded_speed_and_the_reason(page: Any) -> None:
+    page.evaluate("async () => { window.T = await import('/js/teleop.js'); }")
+    out = page.evaluate(
+        """() => T.describeDrive(
+          { deadman: true, source: 'keyboard', linear_mps: 0.25, angular_radps: 0 },
+          { left_cmd_mps: 0, right_cmd_mps: 0 },
+          { reasons: ['infrared: obstacle ahead'] }, null, 0)"""
+    )
+    assert out["text"] == "driving (keyboard): asked 0.25 m/s, commanded 0.00 m/s"
+    assert out["limited"] == "infrared: obstacle ahead"
+    ramp = page.evaluate(
+        """() => T.describeDrive(
+          { deadman: true, source: 'joystick', linear_mps: 0.4, angular_radps: 0 },
+          { left_cmd_mps: 0.1, right_cmd_mps: 0.1 }, { reasons: [] }, null, 0)"""
+    )
+    assert ramp == {
+        "text": "driving (joystick): asked 0.40 m/s, commanded 0.10 m/s",
+        "limited": "accelerating (ramp)",
+    }
+    refused = page.evaluate(
+        """() => T.describeDrive(
+          { deadman: true, source: 'keyboard', linear_mps: 0.2, angular_radps: 0 },
+          { left_cmd_mps: 0, right_cmd_mps: 0 }, { reasons: ['release the deadman'] },
+          { reason: 'release the deadman before driving again', t: 900 }, 1000)"""
+    )
+    assert refused["text"].startswith("held, but refused: release the deadman before driving again")
 
 
 def test_blur_stops_and_autorepeat_does_not_resume(page: Any) -> None:
@@ -262,9 +348,9 @@ def test_stubbed_gamepad_needs_its_deadman_and_has_an_estop(browser: Any, static
         page.evaluate(TELEOP_SETUP)
         page.evaluate("window.__pad.axes[1] = -1.0; window.__pad.axes[0] = 0.05")  # stick forward
         wait_ticks(page, 4)
-        assert drives(page) == []  # no deadman: nothing
+        assert presses(page) == []  # no deadman: nothing but the release stream
         page.evaluate("window.__pad.pressed.add(4)")
-        wait_sent(page, 3)
+        page.wait_for_function("window.sent.filter((m) => m.deadman).length >= 2", timeout=WAIT_MS)
         d = drives(page)[-1]
         assert d["deadman"] and d["linear_mps"] == pytest.approx(0.2)
         assert d["angular_radps"] == 0  # the stick's 0.05 sideways is inside the deadzone
@@ -368,7 +454,7 @@ def test_joystick_drives_while_pressed_and_stops_on_release(page: Any) -> None:
     page.mouse.move(50, 50)
     page.mouse.down()
     page.mouse.move(50, 0, steps=3)  # full forward
-    wait_sent(page, 3)
+    page.wait_for_function("window.sent.filter((m) => m.linear_mps > 0.19).length >= 2", timeout=WAIT_MS)
     d = drives(page)[-1]
     assert d["deadman"] and d["linear_mps"] == pytest.approx(0.2) and d["angular_radps"] == pytest.approx(0)
     page.mouse.move(100, 50, steps=3)  # full right: turn clockwise

@@ -6,7 +6,7 @@ import { api } from "./api.js";
 const $ = (id) => document.getElementById(id);
 const DEG = Math.PI / 180;
 
-export function installControls(send, { toast, onMapUploaded }) {
+export function installControls(send, { toast, onMapUploaded, arms }) {
   $("estop").addEventListener("click", () => send({ type: "EStop", reason: "console button" }));
   $("estop-reset").addEventListener("click", () => send({ type: "EStopReset" }));
   $("take-lease").addEventListener("click", () => send({ type: "TakeLease" }));
@@ -15,51 +15,47 @@ export function installControls(send, { toast, onMapUploaded }) {
   addEventListener("keydown", (ev) => {
     if (ev.code === "Escape" && !ev.repeat) send({ type: "EStop", reason: "Escape key" });
   });
-  const jogging = new Set();
-  const stopJog = (arm) => {
-    if (jogging.delete(arm)) send({ type: "Arms", [`${arm}_jog`]: 0 });
-  };
-  for (const b of document.querySelectorAll("[data-jog]")) {
-    const arm = b.dataset.arm;
-    const jog = Number(b.dataset.jog);
-    // Jog while held, like the seed's remote controller; letting go sends jog 0.
-    const startJog = () => {
-      jogging.add(arm);
-      showPreset(null);
-      send({ type: "Arms", [`${arm}_jog`]: jog });
+  // Arm buttons are hold-to-run, like the seed's remote controller: the request repeats while
+  // held (teleop.js sends it) and letting go sends the release; the server moves an arm only
+  // while the repeats keep coming (docs/websocket.md, "Arms"). Leaving the window or the tab
+  // releases them too (teleop.js releaseAll).
+  const holdWhilePressed = (b, msg, preset) => {
+    const start = () => {
+      const m = msg();
+      if (!m) return false;
+      showPreset(preset);
+      arms.hold(m);
+      return true;
     };
-    b.addEventListener("pointerdown", startJog);
-    b.addEventListener("pointerup", () => stopJog(arm));
-    b.addEventListener("pointercancel", () => stopJog(arm));
-    b.addEventListener("pointerleave", () => stopJog(arm));
+    b.addEventListener("pointerdown", (ev) => {
+      if (start()) b.setPointerCapture?.(ev.pointerId);
+    });
+    for (const type of ["pointerup", "pointercancel", "lostpointercapture"]) {
+      b.addEventListener(type, () => arms.release());
+    }
     // From the keyboard: hold Enter on the focused button; letting go or leaving it stops.
     // (Space is the drive deadman and stays with teleop.js.)
     b.addEventListener("keydown", (ev) => {
       if (ev.key !== "Enter") return;
       ev.preventDefault();
-      if (!ev.repeat) startJog();
+      if (!ev.repeat) start();
     });
-    b.addEventListener("keyup", (ev) => { if (ev.key === "Enter") stopJog(arm); });
-    b.addEventListener("blur", () => stopJog(arm));
+    b.addEventListener("keyup", (ev) => { if (ev.key === "Enter") arms.release(); });
+    b.addEventListener("blur", () => arms.release());
+  };
+  for (const b of document.querySelectorAll("[data-jog]")) {
+    holdWhilePressed(b, () => ({ type: "Arms", [`${b.dataset.arm}_jog`]: Number(b.dataset.jog) }), null);
   }
-  // Like the tracks: leaving the window or the tab stops a held jog.
-  const stopAll = () => { for (const arm of [...jogging]) stopJog(arm); };
-  addEventListener("blur", stopAll);
-  document.addEventListener("visibilitychange", () => { if (document.hidden) stopAll(); });
   for (const b of document.querySelectorAll("[data-target]")) {
     const arm = b.dataset.target;
-    b.addEventListener("click", () => {
+    holdWhilePressed(b, () => {
       const v = Number($(`${arm}-target`).value);
-      if (!Number.isFinite(v)) return toast("arm target must be a number of degrees");
-      showPreset(null);
-      send({ type: "Arms", [`${arm}_target_rad`]: v * DEG });
-    });
+      if (!Number.isFinite(v)) { toast("arm target must be a number of degrees"); return null; }
+      return { type: "Arms", [`${arm}_target_rad`]: v * DEG };
+    }, null);
   }
   for (const b of document.querySelectorAll("[data-preset]")) {
-    b.addEventListener("click", () => {
-      showPreset(b.dataset.preset);
-      send({ type: "Arms", preset: b.dataset.preset });
-    });
+    holdWhilePressed(b, () => ({ type: "Arms", preset: b.dataset.preset }), b.dataset.preset);
   }
   for (const b of document.querySelectorAll("[data-camera]")) {
     b.addEventListener("click", () => send({ type: "Camera", n: Number(b.dataset.camera) }));

@@ -3,7 +3,7 @@
 // (tests/web checks there is a case for each type in server/stream/protocol.py MESSAGE_TYPES).
 import { Connection } from "./socket.js";
 import { MapView } from "./mapview.js";
-import { Teleop } from "./teleop.js";
+import { Teleop, describeDrive } from "./teleop.js";
 import { Plots } from "./plots.js";
 import { RevisionEditor } from "./revisions.js";
 import { installControls, applyRole, renderCamera, renderRecording } from "./controls.js";
@@ -79,14 +79,11 @@ const teleop = new Teleop({
   limits: () => ({ linear: state.safety?.max_linear_mps ?? 0.3, angular: state.safety?.max_angular_radps ?? 0.6 }),
   onEStop: () => conn.send({ type: "EStop", reason: "gamepad button" }),
   onState: (s) => {
-    // While the deadman is held, a recent refusal from the server explains why nothing moves.
-    const refusal = state.driveRefusal;
-    const refused = s.deadman && refusal && performance.now() - refusal.t < 1000;
-    $("teleop-state").textContent = refused
-      ? `held, but refused: ${refusal.reason}`
-      : s.deadman
-        ? `driving (${s.source}): ${s.linear_mps.toFixed(2)} m/s, ${s.angular_radps.toFixed(2)} rad/s`
-        : `stopped${s.why ? ` (${s.why})` : ""}`;
+    // What the server actually commands, and why it is less than asked, next to the controls.
+    const d = describeDrive(s, state.telemetry, state.safety, state.driveRefusal, performance.now());
+    $("teleop-state").textContent = d.text;
+    $("drive-limit").textContent = d.limited;
+    $("drive-limit").hidden = !d.limited;
   },
 });
 teleop.attachJoystick($("joystick"), $("knob"));
@@ -140,7 +137,11 @@ installControls((m) => {
   toast(m.type === "EStop"
     ? "not connected: E-STOP not sent. The robot stops by itself on link loss (watchdog)."
     : "not connected: command not sent");
-}, { toast, onMapUploaded: () => editor.refresh() });
+}, {
+  toast,
+  onMapUploaded: () => editor.refresh(),
+  arms: { hold: (m) => teleop.holdArms(m), release: () => teleop.releaseArms() },
+});
 
 document.addEventListener("visibilitychange", () => {
   conn.send({ type: "Visibility", visible: !document.hidden });

@@ -9,6 +9,8 @@ from collections.abc import Callable
 
 import pytest
 
+from drivers.compass.types import CompassMsg
+from drivers.state import DeviceState, LinkState
 from mapping.config import RobotConfig
 from mapping.mapper import Mapper
 from server.control.commands import ARM_PRESETS, handle_command
@@ -33,11 +35,16 @@ class Robot:
         self.now_ns = 10**9
         clock: Callable[[], int] = lambda: self.now_ns  # noqa: E731
         mapper = Mapper(RobotConfig())
+        # A compass that never times out here (its loss has its own tests in test_safety.py).
+        safety = SafetyConfig(attitude_timeout_s=3600.0)
         self.rt = RobotRuntime(
-            mapper, Hub(MapStream(lambda: mapper.grid)), SafetyConfig(), InfraredSettings(), clock=clock
+            mapper, Hub(MapStream(lambda: mapper.grid)), safety, InfraredSettings(), clock=clock
         )
         self.plc = SimPlc(Simulation(SimConfig()), clock)
         self.rt.attach_plc(self.plc)
+        for name in ("laser", "plc"):  # never connected counts as faulted
+            self.rt.on_state(DeviceState(name, LinkState.CONNECTED, None, 10.0, 0, 0, 0, 0))
+        self.rt.on_compass(CompassMsg(self.now_ns, 0.0, 0.0, 0.0))
         self.ada = self.rt.hub.connect("ada", "operator")
         self.bob = self.rt.hub.connect("bob", "operator")
         self.eve = self.rt.hub.connect("eve", "viewer")
@@ -50,9 +57,14 @@ class Robot:
         self.seq += 1
         return self.send(ch, p.Drive(self.seq, deadman, linear_mps, 0.0))
 
+    def holding(self, ch: ClientChannel) -> None:
+        """``ch`` takes the lease and releases the deadman (a new holder starts disarmed)."""
+        assert self.send(ch, p.TakeLease()) is None
+        assert self.drive(ch, 0.0, deadman=False) is None
+
     def driving(self, ch: ClientChannel) -> None:
         """``ch`` takes the lease and drives forward until the tracks move."""
-        assert self.send(ch, p.TakeLease()) is None
+        self.holding(ch)
         assert self.drive(ch) is None
         self.now_ns += REARMED_NS
         assert self.drive(ch) is None
@@ -123,11 +135,19 @@ def test_anyone_may_estop_only_operators_reset_it(robot: Robot) -> None:
 
 def test_arms_presets_targets_and_jogs_reach_the_plc(robot: Robot) -> None:
     assert robot.send(robot.ada, p.Arms(preset="stairs_up")) == "take the control lease first"
-    robot.send(robot.ada, p.TakeLease())
+    robot.holding(robot.ada)
+    robot.now_ns += REARMED_NS
     assert robot.send(robot.ada, p.Arms(preset="stairs_up")) is None
-    assert robot.plc.arm_targets == list(ARM_PRESETS["stairs_up"])
+    cmds = robot.plc.commands
+    assert (cmds.front_arm_target_rad, cmds.rear_arm_target_rad) == ARM_PRESETS["stairs_up"]
     assert robot.send(robot.ada, p.Arms(front_target_rad=0.1, rear_target_rad=None)) is None
-    assert robot.plc.arm_targets == [0.1, ARM_PRESETS["stairs_up"][1]]  # None keeps the target
+    cmds = robot.plc.commands
+    assert (cmds.front_arm_target_rad, cmds.rear_arm_target_rad) == (0.1, None)  # None: no target
+    assert robot.send(robot.ada, p.Arms(front_jog=1)) is None
+    assert (robot.plc.commands.front_arm_jog, robot.plc.commands.front_arm_target_rad) == (1, None)
+    assert robot.send(robot.ada, p.Arms()) is None  # the button let go: the arms hold
+    assert robot.plc.commands.front_arm_jog == 0
+    assert "outside the arm limits" in (robot.send(robot.ada, p.Arms(front_target_rad=3.0)) or "")
 
 
 def test_camera_switch_reaches_the_plc_and_the_telemetry(robot: Robot) -> None:

@@ -36,7 +36,25 @@ async def holder(server: Running, user: tuple[str, str] = OPERATOR) -> WsClient:
     await ws.wait_for(
         lambda c: any(m["holder_session"] == hello["session_id"] for m in c.of("LeaseState")), 3000, "lease"
     )
+    await release_when_ready(ws)
     return ws
+
+
+def _last_reasons(c: WsClient) -> list[str] | None:
+    st = c.last("SafetyState")
+    return None if st is None else list(st["reasons"])
+
+
+async def release_when_ready(ws: WsClient, seq: int = 0) -> None:
+    """Wait until no device fault blocks motion, then release the deadman (a new holder starts
+    disarmed, and a device coming up is a trip of its own) and wait until armed."""
+    await ws.wait_for(
+        lambda c: (r := _last_reasons(c)) is not None and not any("fault" in x for x in r), 5000, "devices up"
+    )
+    await ws.send(drive(seq, 0.0, deadman=False))
+    await ws.wait_for(
+        lambda c: (r := _last_reasons(c)) is not None and "release the deadman" not in r, 3000, "armed"
+    )
 
 
 async def drive_for(ws: WsClient, seconds: float, start_seq: int = 1, lin: float = 0.3) -> int:
@@ -156,8 +174,11 @@ async def test_estop_latches_any_client_operator_resets_never_restarts(server: R
     await viewer.send({"type": "EStop", "reason": "viewer saw a person"})
     state = await op.wait_for(lambda c: [s for s in c.of("SafetyState") if s["estop"]], 2000, "estop state")
     assert "e-stop latched" in state[0]["reasons"]
-    await op.wait_for(lambda c: left(server) == 0.0, 1000, "tracks zero at the PLC")
-    assert server.runtime.sim.plc_commands().enabled is False
+    await op.wait_for(
+        lambda c: left(server) == 0.0 and not server.runtime.sim.plc_commands().enabled,  # type: ignore[union-attr]
+        1000,
+        "tracks zero and disabled at the PLC",
+    )
     mark = len(op.of("Error"))
     await op.send(drive(seq))
     seq += 1
@@ -249,11 +270,11 @@ async def test_infrared_guard_refuses_motion_toward_obstacle(fed: tuple[Running,
     )
     assert tele[-1]["ir"][1]["distance_m"] == pytest.approx(0.25, abs=0.03)
     seq = await drive_for(ws, 0.4, seq, lin=-0.2)  # moving away is allowed
-    assert devices.plc.left_mps < 0
+    assert devices.plc.commands.left_speed_mps < 0
     rt.on_telemetry(ir_telemetry(None))
     await ws.send(drive(seq, deadman=False))
     await drive_for(ws, 0.4, seq + 1, lin=0.2)
-    assert devices.plc.left_mps > 0
+    assert devices.plc.commands.left_speed_mps > 0
     await ws.close()
 
 
@@ -262,7 +283,7 @@ async def test_tip_guard_stops_and_alarms_stair_mode_raises_limit(fed: tuple[Run
     rt = server.runtime
     ws = await holder(server)
     seq = await drive_for(ws, 0.3)
-    assert devices.plc.left_mps > 0
+    assert devices.plc.commands.left_speed_mps > 0
     pitch = math.radians(30.0)  # past the 20 deg normal limit, inside the 40 deg stair limit
 
     class Att:
@@ -275,12 +296,12 @@ async def test_tip_guard_stops_and_alarms_stair_mode_raises_limit(fed: tuple[Run
     alarm = await ws.wait_for(lambda c: [e for e in c.of("SafetyEvent") if e["kind"] == "tip_alarm"], 2000)
     assert "pitch 30.0" in alarm[0]["message"]
     await asyncio.sleep(60 * MS)
-    assert devices.plc.left_mps == 0.0
+    assert devices.plc.commands.left_speed_mps == 0.0
     await ws.send({"type": "StairMode", "on": True})
     await ws.wait_for(lambda c: c.last("SafetyState") and c.last("SafetyState")["stair_mode"], 2000)
     assert ws.last("SafetyState")["pitch_limit_rad"] == pytest.approx(math.radians(40))  # type: ignore[index]
     rt.on_compass(Att())  # the same pitch is now within limits
     await ws.send(drive(seq, deadman=False))
     await drive_for(ws, 0.4, seq + 1)
-    assert devices.plc.left_mps > 0
+    assert devices.plc.commands.left_speed_mps > 0
     await ws.close()

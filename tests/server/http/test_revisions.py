@@ -14,6 +14,7 @@ import pytest
 import uvicorn
 from fastapi import FastAPI
 
+from server.app_state import get_state
 from server.http.auth import COOKIE_NAME, Auth, UserStore
 from server.http.revisions import router
 from server.maps.revisions import RevisionStore
@@ -43,8 +44,8 @@ async def site(tmp_path: Path) -> AsyncIterator[Site]:
     changes: list[tuple[float, float, float, float]] = []
     store = RevisionStore(tmp_path / "revisions.json", on_change=changes.append)
     app = FastAPI()
-    app.state.auth = auth
-    app.state.revisions = store
+    shared = get_state(app)
+    shared.auth, shared.revisions = auth, store
     app.include_router(router)
     config = uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="off")
     server = uvicorn.Server(config)

@@ -11,6 +11,7 @@ import numpy as np
 import websockets
 
 from mapping.types import Pose2D
+from server.app_state import get_state
 from server.sinks.foxglove_bridge import FoxgloveBridge
 from tests.util import MS
 
@@ -103,7 +104,7 @@ async def test_serve_streams_the_live_pose_and_map_to_foxglove(tmp_path: Any) ->
 
     settings = Settings(server=replace(ServerSettings(), foxglove_port=0))
     async with running_server(tmp_path / "state", settings) as server:
-        bridge = server.app.state.foxglove
+        bridge = get_state(server.app).foxglove
         assert bridge.host == "127.0.0.1" and bridge.running
         async with websockets.connect(bridge.url, subprotocols=["foxglove.sdk.v1"]) as ws:  # type: ignore[list-item]
             advertised: dict[str, dict[str, Any]] = {}

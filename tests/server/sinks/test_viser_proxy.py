@@ -6,13 +6,14 @@ from pathlib import Path
 
 import httpx
 
+from server.app_state import get_state
 from server.http.auth import COOKIE_NAME
 from tests.server.harness import VIEWER, running_server
 
 
 async def test_viser_behind_the_session(tmp_path: Path) -> None:
     async with running_server(tmp_path / "state", viz3d=True) as server:
-        viz = server.app.state.viz
+        viz = get_state(server.app).viz
         assert viz is not None and viz.port > 0
         async with httpx.AsyncClient(base_url=server.base) as anon:
             assert (await anon.get("/viser/")).status_code == 401
