@@ -35,13 +35,24 @@ from sim.simulation import Simulation
 class SupervisorGate:
     """The autonomy eval's velocity gate through the real ``SafetySupervisor``, on the
     simulation's clock: every request is a lease holder's drive request with the deadman
-    held while the navigator drives (released otherwise), every physics step a ``tick``."""
+    held while the navigator drives (released otherwise: that also re-arms it after a trip),
+    every physics step a ``tick`` fed with the terrain attitude for the tip guard."""
 
     def __init__(self, sim: Simulation, config: SafetyConfig | None = None) -> None:
         cfg = config if config is not None else SafetyConfig(tread_m=sim.config.tracks.tread_m)
-        self.supervisor = SafetySupervisor(cfg, clock=lambda: sim.now_ns)
+        # No device links here (the eval steps the simulation itself), so none can fault.
+        self.supervisor = SafetySupervisor(cfg, clock=lambda: sim.now_ns, required_devices=())
+        self._sim = sim
+        self._attitude()
+        self.supervisor.drive(True, 0, False, 0.0, 0.0, "autonomy")  # released once: armed
         self._seq = 0
         self.refusals = 0
+
+    def _attitude(self) -> None:
+        # The terrain attitude (what the compass reads, without its noise: no RNG is drawn).
+        pose = self._sim.true_pose()
+        pitch, roll = self._sim.world.attitude(pose.x_m, pose.y_m, pose.theta_rad)
+        self.supervisor.on_attitude(pitch, roll)
 
     def request(self, linear_mps: float, angular_radps: float, driving: bool) -> None:
         self._seq += 1
@@ -50,6 +61,7 @@ class SupervisorGate:
             self.refusals += 1
 
     def tick(self) -> tuple[float, float]:
+        self._attitude()
         cmd = self.supervisor.tick()
         return cmd.left_mps, cmd.right_mps
 

@@ -21,8 +21,9 @@ def test_requests_are_clamped_and_ramped_by_the_supervisor() -> None:
     sim = Simulation(SimConfig())
     gate = SupervisorGate(sim, SafetyConfig(tread_m=0.4, max_linear_mps=0.3, max_linear_accel_mps2=1.0))
     gate.request(2.0, 0.0, True)
-    first = advance(sim, gate, 2)  # 10 ms steps: the ramp allows 0.01 m/s per step
-    assert first[0] == pytest.approx(0.01) and first[0] == first[1]
+    first = advance(sim, gate, 2)  # 10 ms steps: the ramp allows 0.01 m/s per step ...
+    # ... after a first step from standstill of one 20 ms control tick (safety.START_STEP_S)
+    assert first[0] == pytest.approx(0.02 + 0.01) and first[0] == first[1]
     for _ in range(60):
         gate.request(2.0, 0.0, True)
         out = advance(sim, gate, 1)
@@ -36,7 +37,9 @@ def test_not_driving_releases_the_deadman_and_the_watchdog_stops_a_silent_naviga
         gate.request(0.2, 0.0, True)
         advance(sim, gate, 1)
     gate.request(0.2, 0.0, False)
-    assert advance(sim, gate, 1) == (0.0, 0.0)
+    slowing = advance(sim, gate, 1)  # the deadman release ramps down at the deceleration limit
+    assert 0.0 < slowing[0] < 0.2
+    assert advance(sim, gate, 13) == (0.0, 0.0)  # 0.2 m/s at 1.6 m/s^2: 125 ms
     gate.request(0.2, 0.0, True)
     assert advance(sim, gate, 20)[0] > 0.0
     # No request for longer than the watchdog period (0.3 s): the tracks stop.
