@@ -13,6 +13,7 @@ from mapping import mapfiles
 from mapping.grid import OccupancyGrid
 from server.http.auth import COOKIE_NAME
 from tests.server.attack.conftest import alive
+from tests.server.control.test_teleop import release_when_ready
 from tests.server.harness import OPERATOR, Running, WsClient
 
 
@@ -40,6 +41,7 @@ async def test_arm_target_beyond_the_registers_gets_an_error_and_keeps_the_lease
     err = await ws.wait_type("Error")
     assert err["msg_type"] == "Arms" and "front_target_rad" in err["reason"]
     assert not ws.closed.is_set() and server.runtime.lease.holder == sid
+    await release_when_ready(ws)  # a new holder starts disarmed (docs/websocket.md)
     mark = len(ws.received)
     await ws.send({"type": "Arms", "front_target_rad": 1.0})
     await ws.wait_type("Pose", after=mark)
