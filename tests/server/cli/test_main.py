@@ -12,7 +12,17 @@ from server.cli import main as cli
 
 def test_every_group_registers_its_commands() -> None:
     commands = cli.build_parser()._subparsers._group_actions[0].choices  # type: ignore[union-attr]
-    assert set(commands) == {"serve", "passwd", "replay", "evaluate", "emulate", "probe", "sim-eval", "bench"}
+    assert set(commands) == {
+        "serve",
+        "passwd",
+        "replay",
+        "evaluate",
+        "emulate",
+        "probe",
+        "sim-eval",
+        "sim-autonomy",
+        "bench",
+    }
 
 
 def test_device_options_only_for_the_device_commands() -> None:
