@@ -139,6 +139,9 @@ def create_app(
         )
         runtime.on_save_map = lambda: asyncio.get_running_loop().create_task(autosaver.save_now())
         runtime.recordings_dir = state_dir / "recordings"
+        from server.sinks.recorder import Recorder
+
+        runtime.recorder_factory = Recorder
         events = EventLog(state_dir / EVENTS_FILE)
         events.add("server", "robot server started", None)
         runtime.on_event = events.add

@@ -51,14 +51,7 @@ PLC_CALL_EXCEPTIONS: dict[str, str] = {
 }
 
 #: Known violations owned by another change, allowed until it lands (then delete the entry).
-_TYPED_RUNTIME = "the typed runtime (issue 10 item 4) gets its sinks through Protocols"
-KNOWN_IMPORT_VIOLATIONS: dict[tuple[str, str], str] = {
-    ("server/control/runtime.py", "server.sinks.recorder"): _TYPED_RUNTIME,
-    ("server/control/runtime.py", "server.sinks.recorder.Recorder"): _TYPED_RUNTIME,
-    ("server/control/runtime.py", "server.sinks.recorder.RecorderError"): _TYPED_RUNTIME,
-    ("server/control/runtime.py", "server.sinks.viz3d"): _TYPED_RUNTIME,
-    ("server/control/runtime.py", "server.sinks.viz3d.MapFrame"): _TYPED_RUNTIME,
-}
+KNOWN_IMPORT_VIOLATIONS: dict[tuple[str, str], str] = {}
 
 
 @dataclass(frozen=True)

@@ -43,7 +43,7 @@ from server.app_state import get_state
 from server.bench.server import PASSWORD, USER, _clients, _drain, _pct, _serve, _Server
 
 if TYPE_CHECKING:
-    from server.control.runtime import SimulatedRobot
+    from server.control.ports import SimulatedRobot
 
 CAUSES = ("estop", "watchdog", "operator_lost", "device_fault", "deadman_release")
 CHROMIUM = "/usr/bin/chromium"

@@ -24,7 +24,7 @@ import logging
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -32,16 +32,24 @@ import numpy.typing as npt
 from drivers.compass.types import CompassMsg
 from drivers.laser.messages import LaserScanMsg
 from drivers.plc.infrared import AdcConfig
-from drivers.plc.messages import PlcCommands, PlcStatus, PlcTelemetry
+from drivers.plc.messages import PlcStatus, PlcTelemetry
 from drivers.state import DeviceState, LinkState
 from mapping.config import robot_config_to_dict
 from mapping.frames import beams_to_laser_points, laser_to_robot
-from mapping.grid import OccupancyGrid
 from mapping.mapper import Mapper, MapUpdate
 from mapping.preprocess import preprocess_urg
 from mapping.types import Beams, CompassSample, EncoderSample, Pose2D
 from server.control.commands import handle_command
 from server.control.lease import ControlLease
+from server.control.ports import (
+    FoxgloveSink,
+    PlcOutput,
+    RecorderFactory,
+    RecorderSink,
+    SimulatedRobot,
+    VideoSelect,
+    View3D,
+)
 from server.control.pose_worker import PoseWorker
 from server.control.safety import ArmCommand, SafetyConfig, SafetyEvent, SafetySupervisor, TrackCommand
 from server.control.telemetry import (
@@ -51,16 +59,12 @@ from server.control.telemetry import (
     safety_fault_names,
     telemetry_message,
 )
+from server.errors import ServerError
+from server.maps.frame import MapFrame
 from server.settings import InfraredSettings
 from server.stream import protocol as p
 from server.stream import protocol_binary as pb
 from server.stream.hub import ClientChannel, Hub
-
-if TYPE_CHECKING:
-    from collections import deque
-
-    from drivers.plc.emulator import PlcEmulator
-    from sim.simulation import Simulation
 
 log = logging.getLogger("amr.runtime")
 
@@ -78,115 +82,6 @@ def _guarded(method: Callable[..., None]) -> Callable[..., None]:
             log.exception("runtime %s failed", method.__name__)
 
     return wrapper
-
-
-class PlcOutput(Protocol):
-    """The command side of ``drivers.plc.driver.PlcDriver`` the runtime uses."""
-
-    def set_tracks(self, left_mps: float, right_mps: float) -> None: ...
-
-    def set_heartbeat(self, running: bool) -> None: ...
-
-    def set_enabled(self, enabled: bool) -> None: ...
-
-    def set_arms(
-        self,
-        front_target_rad: float | None,
-        rear_target_rad: float | None,
-        front_jog: int = 0,
-        rear_jog: int = 0,
-    ) -> None: ...
-
-    def set_camera(self, n: int) -> None: ...
-
-
-class RecorderSink(Protocol):
-    """What the runtime uses of ``server.sinks.recorder.Recorder`` while recording."""
-
-    @property
-    def path(self) -> Path: ...
-
-    def record_scan(self, scan: LaserScanMsg) -> None: ...
-
-    def record_encoders(self, stamp_ns: int, left_count: int, right_count: int) -> None: ...
-
-    def record_compass(self, stamp_ns: int, yaw_rad: float, pitch_rad: float, roll_rad: float) -> None: ...
-
-    def record_telemetry(self, stamp_ns: int, telemetry: object) -> None: ...
-
-    def record_command(self, stamp_ns: int, command: object) -> None: ...
-
-    def record_pose(self, stamp_ns: int, pose: Pose2D) -> None: ...
-
-    def record_grid(self, stamp_ns: int, grid: OccupancyGrid, *, force: bool = False) -> bool: ...
-
-    def stop(self) -> None: ...
-
-
-class View3D(Protocol):
-    """What the runtime uses of ``server.sinks.viz3d.Viz3D`` (the 3D view)."""
-
-    def update_pose(self, pose: Pose2D) -> None: ...
-
-    def update_scan(self, points_robot_xy: npt.NDArray[np.float32]) -> None: ...
-
-    def update_map(self, frame: Any) -> None: ...
-
-
-class FoxgloveSink(Protocol):
-    """What the runtime uses of ``server.sinks.foxglove_bridge.FoxgloveBridge``."""
-
-    def publish_scan(self, scan: LaserScanMsg) -> None: ...
-
-    def publish_pose(self, stamp_ns: int, pose: Pose2D) -> None: ...
-
-    def publish_grid(self, stamp_ns: int, grid: OccupancyGrid, *, force: bool = False) -> bool: ...
-
-
-class VideoSelect(Protocol):
-    """What the runtime and the commands use of ``server.video.service.VideoService``."""
-
-    def select(self, camera: int) -> None: ...
-
-    def offer(self, ch: ClientChannel, sdp: str) -> str | None: ...
-
-    def set_fallback(self, ch: ClientChannel, on: bool) -> None: ...
-
-    def stop_client(self, client_id: str) -> None: ...
-
-
-class SimFaults(Protocol):
-    """Fault hooks of the simulated robot (``sim.embedded.SimFaults`` or the direct feed)."""
-
-    def drop_laser(self) -> None: ...
-
-    def restore_laser(self) -> None: ...
-
-    def drop_compass(self) -> None: ...
-
-    def restore_compass(self) -> None: ...
-
-    def stall_plc(self) -> None: ...
-
-    def resume_plc(self) -> None: ...
-
-
-class SimulatedRobot(SimFaults, Protocol):
-    """The simulated robot as tests and the console's fault tools see it (``runtime.sim``;
-    built by ``server.devices.wiring``). The runtime itself never uses it."""
-
-    @property
-    def simulation(self) -> Simulation: ...
-
-    @property
-    def plc_emulator(self) -> PlcEmulator | None: ...
-
-    @property
-    def track_history(self) -> deque[tuple[int, float, float]]: ...
-
-    def true_pose(self) -> Pose2D: ...
-
-    def plc_commands(self) -> PlcCommands: ...
 
 
 class RobotRuntime:
@@ -244,6 +139,8 @@ class RobotRuntime:
         #: (kind, message, user) of every safety event, for the shared history (app wiring).
         self.on_event: Callable[[str, str, str | None], object] | None = None
         self.recordings_dir: Path | None = None
+        # Set by the app (server.sinks.recorder.Recorder); None: recording is not configured.
+        self.recorder_factory: RecorderFactory | None = None
         #: called with the map stamp after each integrated scan (the server benchmark's probe)
         self.scan_listeners: list[Callable[[int], None]] = []
         self.scans_integrated = 0
@@ -392,8 +289,6 @@ class RobotRuntime:
             cb(update.stamp_ns)
 
     def _feed_viz(self, viz: View3D, pose: Pose2D, robot_pts: npt.NDArray[np.float64]) -> None:
-        from server.sinks.viz3d import MapFrame
-
         viz.update_pose(pose)
         viz.update_scan(np.asarray(robot_pts, dtype=np.float32))
         now = self._clock()
@@ -545,17 +440,20 @@ class RobotRuntime:
         return self.start_recording(self.recordings_dir / name)
 
     def start_recording(self, path: Path) -> str | None:
-        """Record to ``path`` (MCAP, ``server.sinks.recorder``); returns a refusal reason or None."""
-        from server.sinks.recorder import Recorder, RecorderError
-
+        """Record to ``path`` with ``recorder_factory`` (the app wires ``server.sinks.recorder``);
+        returns a refusal reason or None."""
+        if self.recorder_factory is None:
+            return "recording is not configured"
         mount = self.mapper.config.laser_mount
         # The robot configuration goes into the file, so replay rebuilds the map from it alone.
         recorded = {"robot_config": json.dumps(robot_config_to_dict(self.mapper.config))}
-        rec = Recorder(path, laser_mount=Pose2D(mount.x_m, mount.y_m, mount.yaw_rad), metadata=recorded)
         try:
+            rec = self.recorder_factory(
+                path, laser_mount=Pose2D(mount.x_m, mount.y_m, mount.yaw_rad), metadata=recorded
+            )
             path.parent.mkdir(parents=True, exist_ok=True)
             rec.start()
-        except (RecorderError, OSError) as exc:
+        except (ServerError, OSError) as exc:  # RecorderError is a ServerError
             return str(exc)
         self.recorder = rec
         self.set_recording(p.RecordingState(True, str(path)))

@@ -27,7 +27,8 @@ from typing import TYPE_CHECKING, Any
 from drivers.plc.messages import PlcCommands
 from drivers.state import DeviceState, LinkState
 from mapping.types import Pose2D
-from server.control.runtime import RobotRuntime, SimFaults
+from server.control.ports import SimFaults
+from server.control.runtime import RobotRuntime
 
 if TYPE_CHECKING:
     from drivers.plc.emulator import PlcEmulator

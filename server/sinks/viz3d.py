@@ -28,28 +28,18 @@ import contextlib
 import math
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from mapping.types import Pose2D
+from server.maps.frame import MapFrame
 from server.sinks.viser_gate import gated_viser
 
 # The PGM palette (map_server trinary), so the 3D map looks like the downloaded file.
 _FREE, _UNKNOWN, _OCCUPIED = 254, 205, 0
 _MAX_TEXTURE_PX = 2048
-
-
-@dataclass(frozen=True, slots=True)
-class MapFrame:
-    """One occupancy snapshot for the 3D view (int8: -1 unknown, 0..100 occupied %)."""
-
-    occupancy: npt.NDArray[np.int8]
-    origin_x_m: float
-    origin_y_m: float
-    resolution_m: float
 
 
 def occupancy_to_texture(
