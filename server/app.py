@@ -101,8 +101,8 @@ def create_app(
         shared = get_state(app)
         shared.settings = settings
         users = UserStore(state_dir / USERS_FILE)
-        app.state.server_id = secrets.token_hex(8)  # tells the console a restart happened
-        app.state.auth = Auth(
+        shared.server_id = secrets.token_hex(8)  # tells the console a restart happened
+        auth = shared.auth = Auth(
             users,
             load_or_create_secret(state_dir / SECRET_FILE),
             settings.origins(names),
@@ -145,22 +145,15 @@ def create_app(
         events = EventLog(state_dir / EVENTS_FILE)
         events.add("server", "robot server started", None)
         runtime.on_event = events.add
-        app.state.events = events
+        shared.events = events
         estop_hook = await _restore_estop(runtime, EStopStore(state_dir / ESTOP_FILE))
-        auth: Auth = app.state.auth
 
         # A revoked session (logout, password change, demotion, removal) closes its sockets.
         def close_sockets(session: Session, why: str) -> None:
             hub.close_session(session.sid, why)
 
         auth.sessions.listeners.append(close_sockets)
-        app.state.hub, app.state.runtime = hub, runtime
-        app.state.revisions, app.state.autosaver = revisions, autosaver
-        app.state.viz = None
-        app.state.exports = BoundedPool("map-export", workers=1, max_pending=4)
-        # The typed view (server.app_state) of the same objects; the plain app.state
-        # attributes above stay for the handlers not moved to it yet.
-        shared.auth, shared.server_id, shared.events = auth, app.state.server_id, events
+        exports = shared.exports = BoundedPool("map-export", workers=1, max_pending=4)
         shared.hub, shared.runtime = hub, runtime
         shared.revisions, shared.autosaver = revisions, autosaver
         async with contextlib.AsyncExitStack() as stack:
@@ -175,14 +168,14 @@ def create_app(
                     log.error("3D view off: %s", exc)
                 else:
                     stack.push_async_callback(asyncio.to_thread, viz.stop)
-                    app.state.viz = shared.viz = runtime.viz = viz
+                    shared.viz = runtime.viz = viz
             if settings.server.foxglove_port is not None:
                 from server.sinks.foxglove_bridge import FoxgloveBridge
 
                 bridge = FoxgloveBridge(port=settings.server.foxglove_port, laser_mount=_mount_pose(config))
                 await asyncio.to_thread(bridge.start)
                 stack.push_async_callback(asyncio.to_thread, bridge.stop)
-                app.state.foxglove = shared.foxglove = runtime.foxglove = bridge
+                shared.foxglove = runtime.foxglove = bridge
                 log.info("foxglove websocket: %s", bridge.url)
             if start_devices is None:
                 from server.devices.wiring import start_devices as default_devices
@@ -207,7 +200,7 @@ def create_app(
                 # The shutdown's own e-stop is not stored: the file keeps the operator's latch.
                 runtime.safety_event_hooks.remove(estop_hook)
                 auth.close()
-                app.state.exports.close()
+                exports.close()
                 await runtime.stop()
                 for ch in list(hub.clients.values()):
                     ch.close()
@@ -292,8 +285,8 @@ async def _watch_users(auth: Auth) -> None:
 
 
 def _has_session(conn: HTTPConnection) -> bool:
-    auth = getattr(conn.app.state, "auth", None)
-    return isinstance(auth, Auth) and auth.principal(conn.cookies.get(COOKIE_NAME)) is not None
+    auth = get_state(conn).auth
+    return auth is not None and auth.principal(conn.cookies.get(COOKIE_NAME)) is not None
 
 
 def _add_openapi_route(app: FastAPI) -> None:
@@ -328,8 +321,8 @@ def _viser_router(app: FastAPI) -> Any:
         return None if viz is None else int(viz.port)
 
     def get_secret() -> str | None:
-        viz = getattr(app.state, "viz", None)
-        return None if viz is None else viz.secret  # type: ignore[no-any-return]
+        viz = get_state(app).viz
+        return None if viz is None else viz.secret
 
     return make_viser_router(get_port, http_ok, ws_ok, get_secret)
 

@@ -18,6 +18,7 @@ from starlette.requests import HTTPConnection
 if TYPE_CHECKING:
     from server.control.runtime import RobotRuntime
     from server.http.auth import Auth
+    from server.http.pool import BoundedPool
     from server.maps.persistence import Autosaver
     from server.maps.revisions import RevisionStore
     from server.settings import Settings
@@ -46,6 +47,8 @@ class AppState:
     #: changes at every start: tells the console a restart happened
     server_id: str | None = None
     events: EventLog | None = None
+    #: the bounded pool map downloads and uploads are encoded on (never the event loop)
+    exports: BoundedPool | None = None
 
     def need_settings(self) -> Settings:
         return _need(self.settings, "the settings")
@@ -58,6 +61,9 @@ class AppState:
 
     def need_runtime(self) -> RobotRuntime:
         return _need(self.runtime, "the robot runtime")
+
+    def need_exports(self) -> BoundedPool:
+        return _need(self.exports, "map export")
 
     def need_autosaver(self) -> Autosaver:
         return _need(self.autosaver, "map saving")

@@ -36,6 +36,7 @@ from typing import Any
 import httpx
 import numpy as np
 
+from server.app_state import get_state
 from server.bench.inputs import with_inputs
 from server.bench.server import PASSWORD, USER, _clients, _cookie, _pct, _serve, _Server
 
@@ -52,7 +53,9 @@ def _rss_mib() -> float:
 
 async def _estop_cycles(srv: _Server, seconds: float) -> tuple[list[float], list[float], list[float]]:
     """E-STOP round trips (to register, to SafetyState) and viewer pose gaps, all in ms."""
-    emulator = srv.app.state.runtime.sim.plc_emulator
+    sim = get_state(srv.app).need_runtime().sim
+    emulator = None if sim is None else sim.plc_emulator
+    assert emulator is not None, "the control bench runs on the simulated robot's PLC emulator"
     to_reg: list[float] = []
     to_state: list[float] = []
     pose_t: list[int] = []

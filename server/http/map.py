@@ -5,7 +5,7 @@ Downloads show the live map with the map revisions applied (what the console sho
 mapping continues on a known map; anything else gets a 4xx naming the problem.
 
 All the work (the composite, the PNG/PGM/zip/npz encoding, decoding an upload and painting
-its revision layer) runs on the export pool (``app.state.exports``, a
+its revision layer) runs on the export pool (``AppState.exports``, a
 ``server.http.pool.BoundedPool``: one worker, a few waiting; 503 beyond), never on the
 event loop. Limits: an upload is at most ``MAX_UPLOAD_BYTES`` and its image at most
 ``MAX_MAP_CELLS`` cells, checked from the image header before decoding (memory budget
@@ -60,8 +60,7 @@ def _runtime(request: Request) -> RobotRuntime:
 
 
 def _exports(request: Request) -> BoundedPool:
-    pool: BoundedPool = request.app.state.exports
-    return pool
+    return get_state(request).need_exports()
 
 
 async def _off_loop(request: Request, fn: Callable[..., _T], *args: Any) -> _T:
@@ -185,7 +184,7 @@ async def upload_map(
     if len(payload) > MAX_UPLOAD_BYTES:
         raise HTTPException(status.HTTP_413_CONTENT_TOO_LARGE, f"upload exceeds {MAX_UPLOAD_BYTES} bytes")
     rt = _runtime(request)
-    store = request.app.state.revisions
+    store = get_state(request).revisions
 
     def load() -> OccupancyGrid:
         grid = mapfiles.load_zip_bytes(payload, rt.mapper.config.grid, MAX_MAP_CELLS)

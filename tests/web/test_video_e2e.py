@@ -28,11 +28,20 @@ from websockets.sync.client import connect
 from websockets.typing import Origin
 
 from server.app import create_app
+from server.app_state import get_state
 from server.http.auth import COOKIE_NAME
 from server.settings import ServerSettings, Settings
 from tests.server.harness import OPERATOR, VIEWER, make_users
 from tests.util import MS, free_port
 from tests.web.test_console_e2e import SHOTS
+
+
+def _sim(app: Any) -> Any:
+    """The simulated robot behind a running app."""
+    sim = get_state(app).need_runtime().sim
+    assert sim is not None
+    return sim
+
 
 pytestmark = pytest.mark.browser
 
@@ -56,7 +65,7 @@ class VideoServer:
         return fut.result(timeout=10)
 
     def plc_camera_register(self) -> int:
-        emulator = self.app.state.runtime.sim.plc_emulator
+        emulator = _sim(self.app).plc_emulator
         cmds = self.call(emulator.read_holding_commands)
         return int(cmds.camera)
 
@@ -255,7 +264,7 @@ def test_unplugged_camera_shows_a_fault_and_the_stream_resumes(browser: Any, ser
     page = open_console(browser, server, OPERATOR, errors)
     try:
         wait_frames(page, "webrtc", 5)
-        server.call(server.app.state.runtime.sim.faults.drop_camera)
+        server.call(_sim(server.app).faults.drop_camera)
         page.wait_for_selector("#video-stale", state="visible", timeout=WAIT_MS)
         page.wait_for_function(
             "document.getElementById('video-device').textContent.includes('faulted')", timeout=WAIT_MS
@@ -265,7 +274,7 @@ def test_unplugged_camera_shows_a_fault_and_the_stream_resumes(browser: Any, ser
         )
         assert "VIDEO STALE" in (page.text_content("#video-stale") or "")
         shot(page, "video-device-unplugged")
-        server.call(server.app.state.runtime.sim.faults.restore_camera)
+        server.call(_sim(server.app).faults.restore_camera)
         wait_frames(page, "webrtc", 10)
         page.wait_for_selector("#video-stale", state="hidden", timeout=WAIT_MS)
         page.wait_for_function(

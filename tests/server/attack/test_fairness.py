@@ -7,6 +7,7 @@ import asyncio
 import httpx
 from websockets.exceptions import InvalidStatus
 
+from server.app_state import get_state
 from tests.server.attack.conftest import alive
 from tests.server.harness import OPERATOR, VIEWER, Running
 
@@ -73,14 +74,14 @@ async def test_a_login_flood_is_bounded_and_refused_with_503(server: Running) ->
 
     codes = await asyncio.gather(*(one(i) for i in range(40)))
     assert set(codes) <= {200, 503} and 200 in codes
-    assert server.app.state.auth.hash_pool.pending == 0
-    pool = server.app.state.auth.hash_pool
+    assert get_state(server.app).need_auth().hash_pool.pending == 0
+    pool = get_state(server.app).need_auth().hash_pool
     assert pool.refused == codes.count(503)
     await alive(server)
 
 
 async def test_the_pool_refuses_beyond_its_bound(server: Running) -> None:
-    pool = server.app.state.auth.hash_pool
+    pool = get_state(server.app).need_auth().hash_pool
     gate = asyncio.Event()
     loop = asyncio.get_running_loop()
 
