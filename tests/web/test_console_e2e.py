@@ -80,7 +80,7 @@ def console(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Console]:
         assert proc.stdout is not None
         for line in proc.stdout:
             log.write(line)
-            if "Application startup complete" in line or "Uvicorn running" in line:
+            if "Uvicorn running on" in line:  # logged after the bind ("startup complete" is before)
                 ready.set()
         ready.set()
 

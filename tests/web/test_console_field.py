@@ -46,7 +46,8 @@ def _serve(
         assert proc.stdout is not None
         for line in proc.stdout:
             lines.append(line)
-            if "Application startup complete" in line:
+            # uvicorn logs "startup complete" before it binds; "running on" comes after the bind
+            if "Uvicorn running on" in line:
                 ready.set()
         ready.set()
 

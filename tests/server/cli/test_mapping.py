@@ -9,6 +9,7 @@ import io
 import json
 import math
 import os
+import select
 import struct
 import sys
 import termios
@@ -168,7 +169,16 @@ def test_on_a_terminal_the_bar_is_redrawn(tmp_path: Path, monkeypatch: pytest.Mo
             events = _scans(60)
             assert list(cli_mapping._progress(iter(events), 60)) == events
             tty.flush()
-        data = os.read(master, 65536).decode()
+        # The pty hands the output over in pieces: read until nothing more is waiting.
+        chunks = []
+        while select.select([master], [], [], 1.0)[0]:
+            chunk = os.read(master, 65536)
+            if not chunk:
+                break
+            chunks.append(chunk)
+            if b"60/60" in b"".join(chunks):
+                break
+        data = b"".join(chunks).decode()
     finally:
         os.close(master)
         os.close(slave)
