@@ -65,3 +65,13 @@ class DeviceTimeout(DriverError):
 
 class DeviceMismatch(DriverError):
     """A device answered but speaks another protocol or is another model."""
+
+
+#: Longest user value quoted in an error message (a huge value is never echoed back).
+QUOTE_MAX = 40
+
+
+def quote(value: object) -> str:
+    """A short printable form of a user value for an error message (``repr`` for strings)."""
+    text = repr(value) if isinstance(value, str) else str(value)
+    return text if len(text) <= QUOTE_MAX else text[: QUOTE_MAX - 3] + "..."

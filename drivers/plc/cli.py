@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 from drivers.plc.driver import LinkError, ModbusExceptionError, PlcDriver, PlcListener
 from drivers.plc.infrared import counts_to_reading
 from drivers.plc.messages import PlcFault, PlcStatus
-from drivers.plc.registers import PlcRegisterMap, RegisterMapError, load_register_map
+from drivers.plc.registers import PlcRegisterMap, RegisterMapError
 
 if TYPE_CHECKING:
     from drivers.plc.emulator import PlcEmulator
@@ -26,8 +26,10 @@ def _map_arg(parser: argparse.ArgumentParser) -> None:
 
 
 def _load_map(args: argparse.Namespace) -> PlcRegisterMap:
+    """The ``--map`` file read by ``args.load_register_map`` (handed in by the CLI that
+    registered these arguments, ``server.cli.devices``: settings files are read there)."""
     path = getattr(args, "map", None)
-    return load_register_map(path) if path else PlcRegisterMap()
+    return args.load_register_map(path) if path else PlcRegisterMap()  # type: ignore[no-any-return]
 
 
 def add_emulate_args(parser: argparse.ArgumentParser) -> None:

@@ -4,20 +4,18 @@ PLC1..PLC4 are Modbus RTU unit ids on one line (PLC1 relays to 2..4 over RS-485)
 live in holding registers (function 16 writes), telemetry in input registers (function 4
 reads). Every field is a named :class:`RegisterRef` (unit, address); its width and
 signedness are fixed by its meaning (``COMMAND_FIELDS`` / ``TELEMETRY_FIELDS``), so a map
-only moves fields around. Build one with :func:`register_map_from_dict` (errors name the
-key; the table is validated by ``drivers.config_schema``, pydantic) or
-:func:`load_register_map` (a TOML file with a ``[plc]`` table).
+only moves fields around. A map written in a settings file (the ``[plc]`` table) is read by
+``server.devices.plc_map`` with the project's one settings mechanism; here the map checks
+its own consistency (overlaps, widths), naming the key.
 """
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
-from drivers.config_schema import build, key_name, quote, shorten
+from drivers.errors import quote
 from drivers.plc.infrared import AdcConfig
 
 WordOrder = Literal["high_first", "low_first"]
@@ -85,7 +83,7 @@ GPS_REGISTER_FIELDS = ("gps_lat_e7", "gps_lon_e7", "gps_quality", "gps_satellite
 GPS_NMEA_FIELDS = ("gps_nmea_length", "gps_nmea_text")
 
 
-def _defaults(specs: Mapping[str, FieldSpec]) -> dict[str, RegisterRef]:
+def default_refs(specs: Mapping[str, FieldSpec]) -> dict[str, RegisterRef]:
     return {name: spec.default for name, spec in specs.items()}
 
 
@@ -106,8 +104,8 @@ class PlcRegisterMap:
         max_track_speed_mm_s: setpoints beyond this are refused by the driver.
     """
 
-    commands: dict[str, RegisterRef] = field(default_factory=lambda: _defaults(COMMAND_FIELDS))
-    telemetry: dict[str, RegisterRef] = field(default_factory=lambda: _defaults(TELEMETRY_FIELDS))
+    commands: dict[str, RegisterRef] = field(default_factory=lambda: default_refs(COMMAND_FIELDS))
+    telemetry: dict[str, RegisterRef] = field(default_factory=lambda: default_refs(TELEMETRY_FIELDS))
     word_order: WordOrder = "high_first"
     ir_count: int = 8
     adc: AdcConfig = field(default_factory=AdcConfig)
@@ -192,91 +190,6 @@ class PlcRegisterMap:
             lo[ref.unit] = min(lo.get(ref.unit, ref.address), ref.address)
             hi[ref.unit] = max(hi.get(ref.unit, end), end)
         return [(unit, lo[unit], hi[unit] - lo[unit]) for unit in sorted(lo)]
-
-
-@dataclass(frozen=True, slots=True)
-class RefTable:
-    """``{unit = N, address = N}`` in a file; ``unit`` omitted keeps the field's default unit."""
-
-    address: int
-    unit: int | None = None
-
-
-@dataclass(frozen=True, slots=True)
-class PlcTable:
-    """The ``[plc]`` table as written in a file (None: keep the map's default).
-
-    Validated by ``drivers.config_schema`` (pydantic), then turned into a
-    :class:`PlcRegisterMap` by :func:`register_map_from_dict`.
-    """
-
-    commands: dict[str, RefTable] | None = None
-    telemetry: dict[str, RefTable] | None = None
-    word_order: WordOrder | None = None
-    ir_count: int | None = None
-    adc_bits: int | None = None
-    adc_vref_v: float | None = None
-    gps: GpsMode | None = None
-    gps_poll_divider: int | None = None
-    watchdog_timeout_ms: int | None = None
-    max_track_speed_mm_s: int | None = None
-
-
-_MAP_KEYS = (
-    "word_order",
-    "ir_count",
-    "gps",
-    "gps_poll_divider",
-    "watchdog_timeout_ms",
-    "max_track_speed_mm_s",
-)
-
-
-def register_map_from_dict(d: Mapping[str, Any]) -> PlcRegisterMap:
-    """Build a map from a ``plc`` table; missing keys keep their defaults.
-
-    ``commands``/``telemetry`` sub-tables override single fields
-    (``heartbeat = {unit = 2, address = 0}``; ``unit`` may be omitted to keep the default).
-
-    Raises:
-        RegisterMapError: unknown key, wrong type or inconsistent map (message names the key).
-    """
-    t = build(PlcTable, d, RegisterMapError, prefix="plc")
-    tables: dict[str, dict[str, RegisterRef]] = {}
-    for table, specs, overrides in (
-        ("commands", COMMAND_FIELDS, t.commands),
-        ("telemetry", TELEMETRY_FIELDS, t.telemetry),
-    ):
-        refs = _defaults(specs)
-        for name, ref in (overrides or {}).items():
-            if name not in specs:
-                known = ", ".join(sorted(specs))
-                raise RegisterMapError(f"plc.{table}.{key_name(name)}: unknown field (known: {known})")
-            refs[name] = RegisterRef(specs[name].default.unit if ref.unit is None else ref.unit, ref.address)
-        tables[table] = refs
-    default_adc = AdcConfig()
-    try:
-        adc = AdcConfig(
-            default_adc.bits if t.adc_bits is None else t.adc_bits,
-            default_adc.vref_v if t.adc_vref_v is None else t.adc_vref_v,
-        )
-    except ValueError as exc:
-        raise RegisterMapError(shorten(f"plc.adc: {exc}")) from exc
-    given = {key: value for key in _MAP_KEYS if (value := getattr(t, key)) is not None}
-    try:
-        return PlcRegisterMap(commands=tables["commands"], telemetry=tables["telemetry"], adc=adc, **given)
-    except RegisterMapError as exc:
-        raise RegisterMapError(shorten(str(exc))) from None  # the checks print the values given
-
-
-def load_register_map(path: str | Path) -> PlcRegisterMap:
-    """Read the ``[plc]`` table of a TOML file (the whole file when it has none)."""
-    with open(path, "rb") as f:
-        doc = tomllib.load(f)
-    table = doc.get("plc", doc)
-    if not isinstance(table, dict):
-        raise RegisterMapError(f"{path}: [plc] must be a table")
-    return register_map_from_dict(table)
 
 
 # --- register <-> value packing ------------------------------------------------------------

@@ -34,6 +34,13 @@ def _probe(args: argparse.Namespace) -> int:
     return int(module.probe(args))
 
 
+def _load_register_map(path: str) -> Any:
+    """``--map`` of the PLC commands (a settings file, read with the settings mechanism)."""
+    from server.devices.plc_map import load_register_map
+
+    return load_register_map(path)
+
+
 def register(sub: argparse._SubParsersAction[Any], *, detailed: bool = True) -> None:
     """Register ``emulate`` and ``probe``; ``detailed`` adds each device's own arguments
     (importing its driver modules)."""
@@ -46,11 +53,11 @@ def register(sub: argparse._SubParsersAction[Any], *, detailed: bool = True) -> 
         where = e.add_mutually_exclusive_group()
         where.add_argument("--pty", action="store_true", help="listen on a new pseudo-terminal")
         where.add_argument("--listen", metavar="URL", help="listen on tcp://127.0.0.1:PORT")
-        e.set_defaults(func=_emulate)
+        e.set_defaults(func=_emulate, load_register_map=_load_register_map)
         p = probe_devices.add_parser(device, help=f"probe the {device}")
         p.add_argument("--port", required=True, metavar="URL", help="device path or socket://host:port")
         p.add_argument("--json", action="store_true", help="print one JSON object")
-        p.set_defaults(func=_probe)
+        p.set_defaults(func=_probe, load_register_map=_load_register_map)
         if not detailed:
             continue
         try:

@@ -97,7 +97,8 @@ def _absent(runtime: RobotRuntime, name: str) -> None:
 
 async def start_devices(settings: Settings, runtime: RobotRuntime, stack: contextlib.AsyncExitStack) -> None:
     """Start the devices for ``settings`` feeding ``runtime`` (see the module docstring)."""
-    from drivers.plc.registers import PlcRegisterMap, register_map_from_dict
+    from drivers.plc.registers import PlcRegisterMap
+    from server.devices.plc_map import register_map_from_dict
 
     clock = runtime.clock
     devices = settings.devices

@@ -15,10 +15,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import drivers.config_schema
 import mapping.config_schema
 
-COPIES = [mapping.config_schema, drivers.config_schema]
+COPIES = [mapping.config_schema]
 
 
 class DemoError(ValueError):

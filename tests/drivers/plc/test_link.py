@@ -16,7 +16,7 @@ from drivers.plc.emulator import IntegratingModel, PlcEmulator
 from drivers.plc.gps import GpsFix
 from drivers.plc.infrared import counts_to_reading
 from drivers.plc.messages import PlcCommands, PlcStatus, PlcTelemetry
-from drivers.plc.registers import PlcRegisterMap, RegisterRef, register_map_from_dict
+from drivers.plc.registers import PlcRegisterMap, RegisterRef
 from drivers.state import DeviceState, LinkState
 from tests.util import MS
 
@@ -236,7 +236,7 @@ async def test_gps_unit_can_be_left_out() -> None:
 
 
 async def test_gps_from_forwarded_nmea_text() -> None:
-    rmap = register_map_from_dict({"gps": "nmea", "gps_poll_divider": 2})
+    rmap = PlcRegisterMap(gps="nmea", gps_poll_divider=2)
     rec = Recorder()
     async with PlcEmulator(rmap, nmea_text=lambda: GGA) as emu, PlcDriver(emu.url, rmap, rec, poll_hz=50.0):
         await rec.wait_for(lambda: bool(rec.telemetry) and rec.last.gps is not None)
