@@ -19,11 +19,10 @@ says briefly what was expected: ``server.port: expected an integer, got '80'``,
 (``p_hit: ...``); the section's path is put in front (``grid.p_hit: ...``). Quoted input is
 cut to :data:`QUOTE_MAX` characters, so a huge value is never echoed back.
 
-The module exists twice, byte for byte: ``mapping/config_schema.py`` and
-``drivers/config_schema.py``. ``mapping`` and ``drivers`` may not import each other
-(docs/architecture.md) and there is no lower shared package, so each leaf package owns one
-copy; ``tests/mapping/test_config_schema.py`` checks they stay identical. ``server`` uses the
-``mapping`` copy.
+It is the one settings mechanism: ``mapping`` uses it for the robot and scan-matcher
+configs, ``server`` for the settings file and the PLC register table
+(``server.devices.plc_map``; ``drivers`` may not import ``mapping``, so the register map's
+file form is read on the server side and the drivers keep only the map itself).
 """
 
 from __future__ import annotations

@@ -1,7 +1,6 @@
 """The settings mechanism: strict leaves, tables for sections, dotted-key errors, cut quotes.
 
-``mapping/config_schema.py`` and ``drivers/config_schema.py`` are one module kept twice (the
-import rules give the two leaf packages no shared home); every test runs on both copies.
+(``mapping/config_schema.py``, used by mapping's configs and the server's settings.)
 """
 
 from __future__ import annotations
