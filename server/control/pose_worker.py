@@ -49,9 +49,14 @@ class PoseWorker:
         self.errors = 0
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="pose") if threaded else None
         self._loop: asyncio.AbstractEventLoop | None = None
+        # After close() (server shutdown) the drivers may still deliver a last reading: it is
+        # dropped, not an error.
+        self.closed = False
 
     def encoders(self, sample: EncoderSample) -> None:
         """Feed encoder counts (in arrival order)."""
+        if self.closed:
+            return
         if self._executor is None:
             self.mapper.on_encoders(sample)
         else:
@@ -59,6 +64,8 @@ class PoseWorker:
 
     def compass(self, sample: CompassSample) -> None:
         """Feed a compass reading (in arrival order)."""
+        if self.closed:
+            return
         if self._executor is None:
             self.mapper.on_compass(sample)
         else:
@@ -70,6 +77,8 @@ class PoseWorker:
         Inline, ``done`` runs before this returns. Returns False when the scan was dropped
         because estimates are behind. Raises ValueError (inline) for beams the grid refuses.
         """
+        if self.closed:
+            return False
         if self._executor is None:
             done(self.mapper.on_scan(beams))
             return True
@@ -83,6 +92,8 @@ class PoseWorker:
 
         def finish(fut: Future[tuple[Pose2D, Covariance | None]]) -> None:
             self.pending_scans -= 1
+            if self.closed or fut.cancelled():
+                return
             try:
                 pose, covariance = fut.result()
                 update = self.mapper.integrate(beams, pose, covariance)
@@ -92,11 +103,16 @@ class PoseWorker:
                 return
             done(update)
 
-        future.add_done_callback(lambda fut: loop.call_soon_threadsafe(finish, fut))
+        def hand_back(fut: Future[tuple[Pose2D, Covariance | None]]) -> None:
+            if not loop.is_closed():
+                loop.call_soon_threadsafe(finish, fut)
+
+        future.add_done_callback(hand_back)
         return True
 
     def close(self) -> None:
-        """Stop the worker thread (pending inputs are discarded)."""
+        """Stop the worker thread (pending inputs are discarded, later ones dropped)."""
+        self.closed = True
         if self._executor is not None:
             self._executor.shutdown(wait=False, cancel_futures=True)
 

@@ -6,6 +6,7 @@ import asyncio
 import threading
 
 import numpy as np
+import pytest
 
 from mapping.config import robot_config_from_dict
 from mapping.frames import LaserMount
@@ -109,3 +110,17 @@ async def test_threaded_mode_keeps_the_loop_free_and_the_order() -> None:
     assert source.inputs == ["enc10", "scan20", "cmp30", "scan40"]
     assert mapper.grid.version > version_before
     worker.close()
+
+
+@pytest.mark.parametrize("threaded", [False, True])
+async def test_inputs_after_close_are_dropped_not_errors(threaded: bool) -> None:
+    """At shutdown the drivers may still deliver a reading after the worker closed."""
+    mapper, source = make()
+    source.gate.set()
+    worker = PoseWorker(mapper, threaded=threaded)
+    worker.close()
+    done: list[MapUpdate] = []
+    worker.encoders(EncoderSample(1, 10, 10))
+    worker.compass(CompassSample(2, 0.1, 0.0, 0.0))
+    assert worker.scan(beams(3), done.append) is False
+    assert source.inputs == [] and done == [] and worker.errors == 0
