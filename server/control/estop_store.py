@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 from pathlib import Path
+
+from server.atomic import atomic_write
 
 log = logging.getLogger("amr.estop")
 
@@ -73,15 +74,5 @@ class EStopStore:
 
     def _write(self) -> None:
         doc = {"latched": self._latched, "reason": self._reason, "running": self._running}
-        tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
-        with open(tmp, "w", encoding="utf-8") as f:
-            json.dump(doc, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, self.path)
-        fd = os.open(self.path.parent, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+        atomic_write(self.path, json.dumps(doc), 0o644)
         self.saves += 1

@@ -23,7 +23,6 @@ import base64
 import hashlib
 import hmac
 import json
-import os
 import re
 import secrets
 import time
@@ -36,6 +35,7 @@ from fastapi import HTTPException, Request, status
 from itsdangerous import BadSignature, URLSafeTimedSerializer
 from starlette.requests import HTTPConnection
 
+from server.atomic import atomic_write
 from server.errors import AuthError
 from server.http.pool import BoundedPool
 from server.http.sessions import Session, SessionStore, credential_of
@@ -90,25 +90,6 @@ class Principal:
     username: str
     role: Role
     session_id: str
-
-
-def _atomic_write(path: Path, text: str, mode: int = 0o600) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, mode)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    dfd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dfd)
-    finally:
-        os.close(dfd)
 
 
 class UserStore:
@@ -182,7 +163,7 @@ class UserStore:
     def _write(self, users: dict[str, User]) -> None:
         doc = {"users": {u.username: {"role": u.role, "hash": u.password_hash} for u in users.values()}}
         self._path.parent.mkdir(parents=True, exist_ok=True)
-        _atomic_write(self._path, json.dumps(doc, indent=1, sort_keys=True) + "\n")
+        atomic_write(self._path, json.dumps(doc, indent=1, sort_keys=True) + "\n")
         st = self._path.stat()
         self._users, self._stamp = users, (st.st_mtime_ns, st.st_ino, st.st_size)
 
@@ -211,7 +192,7 @@ def load_or_create_secret(path: Path) -> bytes:
         pass
     path.parent.mkdir(parents=True, exist_ok=True)
     secret = secrets.token_urlsafe(48).encode()
-    _atomic_write(path, secret.decode() + "\n")
+    atomic_write(path, secret.decode() + "\n")
     return secret
 
 

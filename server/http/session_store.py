@@ -21,11 +21,11 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import time
 from collections.abc import Callable
 from pathlib import Path
 
+from server.atomic import atomic_write
 from server.http.sessions import Session, SessionStore
 
 log = logging.getLogger("amr.sessions")
@@ -104,16 +104,9 @@ class SessionFile(SessionStore):
             for s in self.items()
         }
         text = json.dumps({"sessions": rows}, sort_keys=True) + "\n"
-        self._path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self._path.with_name(f".{self._path.name}.{os.getpid()}.tmp")
         try:
-            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                f.write(text)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, self._path)
+            self._path.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write(self._path, text, 0o600)
         except OSError as exc:
             # The sessions stay valid in memory; only a restart would forget them.
-            tmp.unlink(missing_ok=True)
             log.warning("cannot save %s: %s", self._path, exc)

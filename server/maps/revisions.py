@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from server.atomic import atomic_write
 from server.errors import RevisionConflict, RevisionError, RevisionNotFound
 from server.maps.revision_layer import Geometry, RevisionLayer
 from server.maps.revision_shapes import (
@@ -400,13 +401,7 @@ class RevisionStore:
             "redo": self._redo,
             "revisions": [revision_to_json(r) for r in self._revisions],
         }
-        tmp = self._path.with_name(self._path.name + ".tmp")
-        with open(tmp, "w", encoding="utf-8") as f:
-            json.dump(doc, f, separators=(",", ":"))
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, self._path)
-        _fsync_dir(self._path.parent)
+        atomic_write(self._path, json.dumps(doc, separators=(",", ":")), 0o644)
 
     def _load(self) -> None:
         if not self._path.exists():
@@ -466,16 +461,3 @@ class RevisionStore:
 
 def _points(shape: Shape) -> int:
     return 2 if isinstance(shape, Rect) else len(shape.points_m)
-
-
-def _fsync_dir(folder: Path) -> None:
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
