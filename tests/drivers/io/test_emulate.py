@@ -12,7 +12,7 @@ from collections.abc import AsyncIterator, Callable
 
 import pytest
 
-from drivers.compass.codec import NmeaCompassParser
+from drivers.compass.codec import HprSentence, NmeaCompassParser
 from drivers.compass.emulator import CompassEmulator, FixedAttitude
 from drivers.io.emulate import EXIT_CANNOT_START, Emulator, SelfHosted, host, run
 from drivers.io.transport import open_transport
@@ -73,12 +73,17 @@ async def test_a_sans_io_emulator_is_served_on_a_pty(monkeypatch: pytest.MonkeyP
     async with hosting(emulator, monkeypatch, pty=True) as path:
         transport = await open_transport(path)
         parser = NmeaCompassParser()
+        messages: list[object] = []
         try:
             async with asyncio.timeout(3000 * MS):
-                while not parser.feed(await transport.read(4096)):
-                    pass
+                while not messages:
+                    messages = list(parser.feed(await transport.read(4096)))
         finally:
             await transport.close()
+    # the HMR3000 sentence the emulator was configured for, with the attitude it was given
+    hpr = [m for m in messages if isinstance(m, HprSentence)]
+    assert hpr and hpr[0].heading_deg is not None
+    assert hpr[0].pitch_deg == pytest.approx(0.0, abs=0.1) and hpr[0].roll_deg == pytest.approx(0.0, abs=0.1)
 
 
 async def test_a_self_hosted_emulator_serves_on_tcp_and_closes_when_cancelled(
