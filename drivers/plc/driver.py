@@ -33,6 +33,7 @@ from dataclasses import replace
 from typing import Any
 
 from drivers.link_health import BackgroundDriver, LinkHealth
+from drivers.plc.command_setters import PlcCommandSetters
 from drivers.plc.gps import GpsFix, NmeaGpsReader
 from drivers.plc.link import (
     DEFAULT_BAUD,
@@ -70,7 +71,7 @@ class PlcListener:
         """Link health changed (and about once per second)."""
 
 
-class PlcDriver(BackgroundDriver):
+class PlcDriver(BackgroundDriver, PlcCommandSetters):
     """Polls the PLC bus and forwards commands.
 
     Args:
@@ -149,6 +150,9 @@ class PlcDriver(BackgroundDriver):
         """What the driver is commanding now."""
         return self._commands
 
+    def _commands_now(self) -> PlcCommands:
+        return self._commands
+
     def _set(self, cmds: PlcCommands) -> None:
         cmds.check()
         if cmds != self._commands:
@@ -167,32 +171,6 @@ class PlcDriver(BackgroundDriver):
             if not (math.isfinite(v) and abs(v) <= limit):
                 raise ValueError(f"{name}={v} outside +-{limit} m/s")
         self._set(replace(self._commands, left_speed_mps=left_mps, right_speed_mps=right_mps))
-
-    def set_arms(
-        self,
-        front_target_rad: float | None,
-        rear_target_rad: float | None,
-        front_jog: int = 0,
-        rear_jog: int = 0,
-    ) -> None:
-        """Arm commands: a target angle (None = no target) and/or a jog direction -1/0/+1."""
-        self._set(
-            replace(
-                self._commands,
-                front_arm_target_rad=front_target_rad,
-                rear_arm_target_rad=rear_target_rad,
-                front_arm_jog=front_jog,
-                rear_arm_jog=rear_jog,
-            )
-        )
-
-    def set_camera(self, n: int) -> None:
-        """Select camera 1..3."""
-        self._set(replace(self._commands, camera=n))
-
-    def set_enabled(self, enabled: bool) -> None:
-        """Drive enable; False stops tracks and arms in the PLC."""
-        self._set(replace(self._commands, enabled=enabled))
 
     def set_estop(self, estop: bool) -> None:
         """Assert or release the e-stop bit (the PLC latches it until enable is cleared)."""

@@ -23,6 +23,7 @@ from collections.abc import Callable
 from dataclasses import replace
 
 from drivers.compass.types import CompassMsg
+from drivers.plc.command_setters import PlcCommandSetters
 from drivers.plc.infrared import AdcConfig
 from drivers.plc.messages import PlcCommands, PlcStatus, PlcTelemetry
 from drivers.plc.registers import PlcRegisterMap
@@ -34,7 +35,7 @@ from sim.plc_model import SimPlcModel
 from sim.simulation import SimConfig, Simulation
 
 
-class SimPlc:
+class SimPlc(PlcCommandSetters):
     """The PLC as the runtime sees it (``PlcOutput``), commanding the simulated robot.
 
     The heartbeat counter advances once per :meth:`step` while running, as the PLC driver
@@ -74,6 +75,9 @@ class SimPlc:
         """The selected camera."""
         return self.commands.camera
 
+    def _commands_now(self) -> PlcCommands:
+        return self.commands
+
     def _set(self, cmds: PlcCommands) -> None:
         cmds.check()
         self.commands = cmds
@@ -86,29 +90,6 @@ class SimPlc:
 
     def set_heartbeat(self, running: bool) -> None:
         self._heartbeat_running = running
-
-    def set_enabled(self, enabled: bool) -> None:
-        self._set(replace(self.commands, enabled=enabled))
-
-    def set_arms(
-        self,
-        front_target_rad: float | None,
-        rear_target_rad: float | None,
-        front_jog: int = 0,
-        rear_jog: int = 0,
-    ) -> None:
-        self._set(
-            replace(
-                self.commands,
-                front_arm_target_rad=front_target_rad,
-                rear_arm_target_rad=rear_target_rad,
-                front_arm_jog=front_jog,
-                rear_arm_jog=rear_jog,
-            )
-        )
-
-    def set_camera(self, n: int) -> None:
-        self._set(replace(self.commands, camera=n))
 
     def step(self) -> None:
         """One PLC scan: advance the heartbeat if running, gate and apply the commands."""
