@@ -57,9 +57,10 @@ def package_exceptions(package: str) -> dict[str, type[BaseException]]:
     return found
 
 
-def check_tree(package: str, outside: set[str]) -> None:
+def check_tree(package: str, outside: set[str]) -> str:
     """The drawn tree is the real one: every public exception class of ``package`` is drawn
-    under its real parent, except the ``outside`` ones, which the docstring names apart."""
+    under its real parent, except the ``outside`` ones, which the docstring names apart.
+    Returns the drawn root's name."""
     import importlib
 
     errors = importlib.import_module(f"{package}.errors")
@@ -80,3 +81,4 @@ def check_tree(package: str, outside: set[str]) -> None:
     for name in outside:
         assert name in real and name in doc, f"{name} is neither defined nor named in the docstring"
         assert not issubclass(real[name], real[root]), f"{name} joined the tree: draw it there"
+    return root

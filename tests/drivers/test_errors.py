@@ -6,4 +6,4 @@ from tests.errors_tree import check_tree
 
 
 def test_the_docstring_tree_matches_the_classes() -> None:
-    check_tree("drivers", {"RegisterMapError"})
+    assert check_tree("drivers", {"RegisterMapError"}) == "DriverError"

@@ -12,7 +12,7 @@ from tests.errors_tree import check_tree
 
 
 def test_the_docstring_tree_matches_the_classes() -> None:
-    check_tree("mapping", {"ConfigError", "ScanMatchConfigError"})
+    assert check_tree("mapping", {"ConfigError", "ScanMatchConfigError"}) == "MappingError"
 
 
 def test_a_bad_map_file_is_a_mapping_error_and_still_a_value_error(tmp_path: Path) -> None:

@@ -6,7 +6,7 @@ from tests.errors_tree import check_tree
 
 
 def test_the_docstring_tree_matches_the_classes() -> None:
-    check_tree("server", {"SettingsError"})
+    assert check_tree("server", {"SettingsError"}) == "ServerError"
 
 
 def test_a_bad_client_message_raises_the_renamed_error_with_its_reason() -> None:
