@@ -201,14 +201,18 @@ def draw_code(img: RgbImage, stamp_ms: int, camera: int) -> None:
     img[: CODE_ROWS * c, : CODE_COLS * c] = np.kron(cells, np.ones((c, c), dtype=np.uint8))[:, :, None]
 
 
-def read_code(img: npt.NDArray[np.uint8]) -> tuple[int, int] | None:
+def read_code(img: npt.NDArray[np.uint8], scale: float = 1.0) -> tuple[int, int] | None:
     """(stamp_ms mod 2^32, camera) from a frame's code, or None when the check fails.
 
-    ``img`` is RGB (or grey) at the rendered size; each cell is read at its centre.
+    ``img`` is RGB (or grey); each cell is read at its centre. ``scale``: the picture's size
+    over the rendered size (0.25 for a 640x480 frame sent at 160x120, where the cells are
+    2.5 px: the pixel under each centre still lies wholly inside its cell).
     """
     c = CODE_CELL_PX
     grey = img if img.ndim == 2 else img[:, :, :3].mean(axis=2)
-    centres = grey[c // 2 : CODE_ROWS * c : c, c // 2 : CODE_COLS * c : c]
+    ys = [int((r * c + c / 2) * scale) for r in range(CODE_ROWS)]
+    xs = [int((k * c + c / 2) * scale) for k in range(CODE_COLS)]
+    centres = grey[np.ix_(ys, xs)]
     bits = (centres.reshape(-1) >= 128).astype(int).tolist()
     data = [int("".join(map(str, bits[i : i + 8])), 2) for i in range(0, CODE_BITS, 8)]
     if (sum(data[:5]) & 0xFF) ^ _CHECK_XOR != data[5]:

@@ -70,7 +70,7 @@ def handle_command(rt: RobotRuntime, ch: ClientChannel, msg: p.ClientMessage) ->
             rt.publish_safety()
         rt.publish_lease()
         return reason
-    if isinstance(msg, p.VideoOffer | p.VideoFallback | p.VideoStop):
+    if isinstance(msg, p.VideoOffer | p.VideoFallback | p.VideoAck | p.VideoStop):
         return _video_command(rt, ch, msg)  # viewers may watch
     if isinstance(msg, p.ReleaseLease):
         if holder:
@@ -94,7 +94,7 @@ def handle_command(rt: RobotRuntime, ch: ClientChannel, msg: p.ClientMessage) ->
 
 
 def _video_command(
-    rt: RobotRuntime, ch: ClientChannel, msg: p.VideoOffer | p.VideoFallback | p.VideoStop
+    rt: RobotRuntime, ch: ClientChannel, msg: p.VideoOffer | p.VideoFallback | p.VideoAck | p.VideoStop
 ) -> str | None:
     video = rt.video
     if isinstance(msg, p.VideoStop):
@@ -105,6 +105,9 @@ def _video_command(
         return "no video on this server"
     if isinstance(msg, p.VideoFallback):
         video.set_fallback(ch, msg.on)
+        return None
+    if isinstance(msg, p.VideoAck):
+        video.ack(ch.id, msg.seq)
         return None
     reason: str | None = video.offer(ch, msg.sdp)
     return reason

@@ -68,6 +68,10 @@ class ClientChannel:
         self._state[topic] = frame
         self._wake.set()
 
+    def has_unsent(self, topic: str) -> bool:
+        """Does a value of the state topic still wait to be sent?"""
+        return topic in self._state
+
     def push_event(self, frame: Frame) -> None:
         """Queue an event (bounded; the oldest are dropped and counted)."""
         if len(self._events) >= self._max_events:

@@ -17,8 +17,9 @@ Then, per kind (all little-endian, no padding):
   is T_world_robot at the scan's time. 40 is a multiple of 4, so a ``Float32Array`` can view
   the points in place.
 * VideoFrame (20-byte header): ``stamp_ns i64`` (when the frame was captured, the server's
-  monotonic clock), ``width u16, height u16, camera u8, reserved u8, reserved u16``, then
-  one JPEG image. Sent only on the JPEG fallback lane (``docs/video.md``).
+  monotonic clock), ``width u16, height u16, camera u8, reserved u8, seq u16`` (the lane's
+  frame number, acknowledged by ``VideoAck``), then one JPEG image. Sent only on the JPEG
+  fallback lane (``docs/video.md``).
 
 Decoders enforce size limits and raise ``BinaryFrameError``; encoders are pure.
 """
@@ -123,6 +124,8 @@ class VideoFrame:
     height: int
     camera: int
     jpeg: bytes
+    #: The lane's frame number (mod 2^16) the console acknowledges with ``VideoAck``.
+    seq: int = 0
 
 
 BinaryMessage = MapSnapshot | MapTiles | Scan | VideoFrame
@@ -166,8 +169,10 @@ def encode(msg: BinaryMessage, level: int = 6) -> bytes:
     if isinstance(msg, VideoFrame):
         if len(msg.jpeg) > MAX_JPEG_BYTES:
             raise ValueError("JPEG frame exceeds the size limit")
+        if not 0 <= msg.seq < 1 << 16:
+            raise ValueError("VideoFrame seq must be 0..65535")
         head = _COMMON.pack(FrameKind.VIDEO_FRAME, FORMAT, 0)
-        return head + _VIDEO.pack(msg.stamp_ns, msg.width, msg.height, msg.camera, 0, 0) + msg.jpeg
+        return head + _VIDEO.pack(msg.stamp_ns, msg.width, msg.height, msg.camera, 0, msg.seq) + msg.jpeg
     if len(msg.points_xy) % 8:
         raise ValueError("scan points must be float32 pairs")
     head = _COMMON.pack(FrameKind.SCAN, FORMAT, 0) + _SCAN.pack(
@@ -240,11 +245,11 @@ def decode(frame: bytes) -> BinaryMessage:
     if kind == FrameKind.VIDEO_FRAME:
         if len(frame) < off + _VIDEO.size:
             raise BinaryFrameError("truncated video frame header")
-        stamp, w, h, camera, _, _ = _VIDEO.unpack_from(frame, off)
+        stamp, w, h, camera, _, seq = _VIDEO.unpack_from(frame, off)
         jpeg = frame[off + _VIDEO.size :]
         if len(jpeg) > MAX_JPEG_BYTES:
             raise BinaryFrameError("JPEG frame exceeds the size limit")
-        return VideoFrame(stamp, w, h, camera, jpeg)
+        return VideoFrame(stamp, w, h, camera, jpeg, seq)
     raise BinaryFrameError(f"unknown binary frame kind {kind}")
 
 

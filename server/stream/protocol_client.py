@@ -139,6 +139,14 @@ class VideoFallback:
 
 
 @dataclass(frozen=True, slots=True)
+class VideoAck:
+    """The console drew JPEG-lane frame ``seq`` (the ``VideoFrame`` header's number): the
+    lane's flow control and its delay measurement (``server.video.jpeg_lane``)."""
+
+    seq: int  # 0..65535
+
+
+@dataclass(frozen=True, slots=True)
 class VideoStop:
     """Stop this client's video (closes its WebRTC peer and leaves the JPEG lane)."""
 
@@ -158,6 +166,7 @@ ClientMessage = (
     | Visibility
     | VideoOffer
     | VideoFallback
+    | VideoAck
     | VideoStop
 )
 
@@ -178,6 +187,7 @@ CLIENT_TYPES: dict[str, type[Any]] = {
         Visibility,
         VideoOffer,
         VideoFallback,
+        VideoAck,
         VideoStop,
     )
 }
@@ -256,7 +266,12 @@ def _check_value(name: str, hint: Any, value: Any) -> Any:
 _RANGES: dict[tuple[str, str], tuple[float, float]] = {
     ("Arms", "front_target_rad"): (-ARM_TARGET_LIMIT_RAD, ARM_TARGET_LIMIT_RAD),
     ("Arms", "rear_target_rad"): (-ARM_TARGET_LIMIT_RAD, ARM_TARGET_LIMIT_RAD),
+    ("VideoAck", "seq"): (0, 65535),
 }
+
+
+def _bound(v: float) -> str:
+    return str(v) if isinstance(v, int) else f"{v:.4g}"
 
 
 def json_depth(raw: bytes) -> int:
@@ -335,7 +350,7 @@ def parse_client(text: str | bytes, max_bytes: int = MAX_CLIENT_MESSAGE_BYTES) -
             bounds = _RANGES.get((msg_type, f.name))
             if bounds is not None and value is not None and not bounds[0] <= value <= bounds[1]:
                 raise ClientMessageError(
-                    f"{f.name}: must be within [{bounds[0]:.4g}, {bounds[1]:.4g}]", msg_type, seq
+                    f"{f.name}: must be within [{_bound(bounds[0])}, {_bound(bounds[1])}]", msg_type, seq
                 )
         elif f.default is dataclasses.MISSING:
             raise ClientMessageError(f"missing field {f.name!r}", msg_type, seq)

@@ -14,8 +14,10 @@ Nothing here writes to the PLC. The device's health is reported as the ``video``
 sends nothing for ``STALE_S`` is ``faulted`` and is retried until it comes back.
 
 The JPEG lane: clients that ask for it (``VideoFallback``) get ``VideoFrame`` binary frames
-at most ``jpeg_fps`` per second through their hub channel's latest-value buffer, so a slow
-client gets the newest frame, never a queue. While an MCAP recording runs, every frame is
+at most ``jpeg_fps`` per second, each client with its own :class:`JpegFlow`: at most a few
+frames unacknowledged (``VideoAck``), and the size, quality and rate stepped down when the
+frames' delay grows (``server.video.jpeg_lane``), so a slow link gets the newest frame a
+little later, never a queue. While an MCAP recording runs, every frame is
 encoded once and recorded (``record_image`` on the recorder, ``foxglove.CompressedImage``).
 """
 
@@ -37,8 +39,9 @@ from server.settings import VideoSettings
 from server.stream import protocol as p
 from server.stream import protocol_binary as pb
 from server.stream.hub import ClientChannel, Hub
+from server.video.jpeg_lane import JpegFlow
 from server.video.source import CaptureSource, DeviceSpec, Frame, FrameSlot
-from server.video.webrtc import WebRtcPeers
+from server.video.webrtc import WebRtcPeers, scaled_size
 
 log = logging.getLogger("amr.video")
 
@@ -53,6 +56,14 @@ def encode_jpeg(image: av.VideoFrame, quality: int) -> bytes:
     buf = io.BytesIO()
     image.to_image().save(buf, format="JPEG", quality=quality)  # type: ignore[no-untyped-call]
     return buf.getvalue()
+
+
+def encode_scaled_jpeg(image: av.VideoFrame, width: int, height: int, quality: int) -> bytes:
+    """The frame scaled to ``width`` x ``height`` (AREA, which keeps the frame code's cells
+    readable) as JPEG; the JPEG lane's rungs (worker thread)."""
+    if (width, height) != (image.width, image.height):
+        image = image.reformat(width=width, height=height, interpolation="AREA")
+    return encode_jpeg(image, quality)
 
 
 class VideoService:
@@ -88,7 +99,7 @@ class VideoService:
         self.slot = FrameSlot()
         self.peers = WebRtcPeers(self.slot, settings.max_webrtc_viewers)
         self.camera = 1
-        self.fallback: dict[str, ClientChannel] = {}
+        self.fallback: dict[str, tuple[ClientChannel, JpegFlow]] = {}
         self.link = LinkState.CONNECTING
         self.last_error: str | None = None
         self.reconnects = 0
@@ -243,9 +254,16 @@ class VideoService:
 
     def set_fallback(self, ch: ClientChannel, on: bool) -> None:
         if on:
-            self.fallback[ch.id] = ch
+            if ch.id not in self.fallback:
+                self.fallback[ch.id] = (ch, JpegFlow(max_fps=self.settings.jpeg_fps))
         else:
             self.fallback.pop(ch.id, None)
+
+    def ack(self, client_id: str, seq: int) -> None:
+        """The client drew JPEG-lane frame ``seq`` (``VideoAck``)."""
+        entry = self.fallback.get(client_id)
+        if entry is not None:
+            entry[1].on_ack(seq, self._clock())
 
     def stop_client(self, client_id: str) -> None:
         """The client stopped watching or went away: close its peer, leave the JPEG lane."""
@@ -256,26 +274,19 @@ class VideoService:
             task.add_done_callback(self._negotiations.discard)
 
     async def _jpeg_lane(self) -> None:
-        period_ns = int(1e9 / self.settings.jpeg_fps)
-        last_sent = -period_ns
         seq = 0
         while True:
             frame = await self.slot.next_after(seq)
             seq = frame.seq
             recorder = self._recorder()
-            due = bool(self.fallback) and frame.stamp_ns - last_sent >= period_ns
-            if recorder is None and not due:
-                continue
-            try:
-                jpeg = await asyncio.to_thread(encode_jpeg, frame.image, self.settings.jpeg_quality)
-            except (ValueError, OSError) as exc:
-                log.warning("JPEG encoding failed: %s", exc)
-                continue
             if recorder is not None:
-                self._record(recorder, frame, jpeg)
-            if due:
-                last_sent = frame.stamp_ns
-                self._send_jpeg(frame, jpeg)
+                try:
+                    jpeg = await asyncio.to_thread(encode_jpeg, frame.image, self.settings.jpeg_quality)
+                except (ValueError, OSError) as exc:
+                    log.warning("JPEG encoding failed: %s", exc)
+                else:
+                    self._record(recorder, frame, jpeg)
+            await self._send_jpeg(frame)
 
     def _record(self, recorder: Any, frame: Frame, jpeg: bytes) -> None:
         try:
@@ -284,13 +295,28 @@ class VideoService:
         except Exception:  # a recorder failure must not stop the video
             log.exception("recording a camera frame failed")
 
-    def _send_jpeg(self, frame: Frame, jpeg: bytes) -> None:
-        data = pb.encode(
-            pb.VideoFrame(frame.stamp_ns, frame.image.width, frame.image.height, frame.camera, jpeg)
-        )
-        for cid, ch in list(self.fallback.items()):
+    async def _send_jpeg(self, frame: Frame) -> None:
+        """The frame to every fallback client whose flow admits it, at its rung (each size
+        and quality encoded once per frame)."""
+        encoded: dict[tuple[int, int, int], bytes] = {}
+        for cid, (ch, flow) in list(self.fallback.items()):
             if ch.closed:
                 self.fallback.pop(cid, None)
                 continue
-            ch.put(VIDEO_TOPIC, data)
+            # The previous frame still waits in the channel (the socket is slow): skip.
+            if ch.has_unsent(VIDEO_TOPIC) or not flow.admit(frame.stamp_ns, self._clock()):
+                continue
+            rung = flow.rung
+            w, h = scaled_size(frame.image.width, frame.image.height, rung)
+            key = (w, h, rung.quality)
+            if key not in encoded:
+                try:
+                    jpeg = await asyncio.to_thread(encode_scaled_jpeg, frame.image, w, h, rung.quality)
+                except (ValueError, OSError) as exc:
+                    log.warning("JPEG encoding failed: %s", exc)
+                    return
+                encoded[key] = jpeg
+            jpeg = encoded[key]
+            n = flow.on_sent(len(jpeg), self._clock())
+            ch.put(VIDEO_TOPIC, pb.encode(pb.VideoFrame(frame.stamp_ns, w, h, frame.camera, jpeg, n)))
             self.jpeg_frames_sent += 1

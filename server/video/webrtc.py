@@ -9,7 +9,9 @@ Each peer gets a :class:`LatestFrameTrack` on the shared :class:`~server.video.s
 ``recv`` returns the newest frame not yet sent, so when the encoder or the link falls
 behind, frames are skipped, never queued (no growing delay). aiortc encodes on a worker
 thread and sets the VP8 encoder's target bitrate from the browser's REMB feedback
-(congestion control; between aiortc's 250 kbit/s and 1.5 Mbit/s).
+(congestion control; between aiortc's 250 kbit/s and 1.5 Mbit/s); the same estimates pick
+the track's resolution and frame rate (``server.video.adapt``), so a link slower than the
+encoder's floor gets a smaller picture at fewer frames per second.
 """
 
 from __future__ import annotations
@@ -18,13 +20,16 @@ import asyncio
 import contextlib
 import fractions
 import logging
+import time
 from collections.abc import Callable
 from typing import Any
 
 import av
 from aiortc import RTCConfiguration, RTCPeerConnection, RTCRtpSender, RTCSessionDescription
 from aiortc.mediastreams import MediaStreamTrack
+from aiortc.rtp import RTCP_PSFB_APP, RtcpPsfbPacket, unpack_remb_fci
 
+from server.video.adapt import AdaptPolicy, FramePacer, Rung
 from server.video.source import FrameSlot
 
 log = logging.getLogger("amr.video.webrtc")
@@ -48,27 +53,53 @@ def without_mdns(sdp: str) -> str:
 
 
 class LatestFrameTrack(MediaStreamTrack):  # type: ignore[misc]  # aiortc is untyped
-    """A video track that always sends the newest captured frame (see the module docstring)."""
+    """A video track that always sends the newest captured frame (see the module docstring),
+    scaled and paced to the rung its :class:`~server.video.adapt.AdaptPolicy` picks from the
+    receiver's congestion estimates (:meth:`on_estimate`)."""
 
     kind = "video"
 
-    def __init__(self, slot: FrameSlot) -> None:
+    def __init__(
+        self,
+        slot: FrameSlot,
+        policy: AdaptPolicy | None = None,
+        clock: Callable[[], int] = time.monotonic_ns,
+    ) -> None:
         super().__init__()
         self._slot = slot
+        self.policy = policy if policy is not None else AdaptPolicy()
+        self._clock = clock
+        self._pacer = FramePacer()
         self._seq = 0
         self._t0_ns: int | None = None
         self._pts = -1
         self.frames_sent = 0
         self.frames_skipped = 0
+        self.frames_paced = 0
+        self.size: tuple[int, int] | None = None
+
+    def on_estimate(self, bitrate_bps: int) -> None:
+        """The receiver's estimate of what the link carries (REMB), bit/s."""
+        self.policy.observe(bitrate_bps, self._clock())
 
     async def recv(self) -> av.VideoFrame:
-        frame = await self._slot.next_after(self._seq)
-        if self._seq:
-            self.frames_skipped += frame.seq - self._seq - 1
-        self._seq = frame.seq
+        while True:
+            frame = await self._slot.next_after(self._seq)
+            if self._seq:
+                self.frames_skipped += frame.seq - self._seq - 1
+            self._seq = frame.seq
+            rung = self.policy.update(self._clock())
+            if self._pacer.admit(frame.stamp_ns, rung.fps):
+                break
+            self.frames_paced += 1
+        width, height = scaled_size(frame.image.width, frame.image.height, rung)
         # A copy per viewer (each track stamps its own pts); the encoder wants yuv420p anyway.
         # Converted on a worker thread (PyAV releases the GIL): the event loop runs control.
-        out = await asyncio.to_thread(frame.image.reformat, format="yuv420p")
+        # AREA keeps the frame code's black/white cells readable at a quarter of the size.
+        out = await asyncio.to_thread(
+            frame.image.reformat, width=width, height=height, format="yuv420p", interpolation="AREA"
+        )
+        self.size = (width, height)
         if self._t0_ns is None:
             self._t0_ns = frame.stamp_ns
         pts = (frame.stamp_ns - self._t0_ns) * VIDEO_CLOCK_HZ // 1_000_000_000
@@ -79,12 +110,48 @@ class LatestFrameTrack(MediaStreamTrack):  # type: ignore[misc]  # aiortc is unt
         return out
 
 
+def scaled_size(width: int, height: int, rung: Rung) -> tuple[int, int]:
+    """The captured size shrunk (aspect kept, even numbers for yuv420p) to fit ``rung``."""
+    scale = min(1.0, rung.width / width, rung.height / height)
+    if scale >= 1.0:
+        return width, height
+    return max(2, round(width * scale / 2) * 2), max(2, round(height * scale / 2) * 2)
+
+
+def observe_remb(sender: RTCRtpSender, on_estimate: Callable[[int], None]) -> None:
+    """Call ``on_estimate`` with every REMB the receiver sends about ``sender``'s stream.
+
+    aiortc hands each RTCP packet for a sender to its ``_handle_rtcp_packet`` (where it sets
+    the encoder's bitrate from REMB); this wraps that method on the one sender so the same
+    estimates also pick the resolution and frame rate.
+    """
+    handle = sender._handle_rtcp_packet
+
+    async def observed(packet: Any) -> None:
+        if isinstance(packet, RtcpPsfbPacket) and packet.fmt == RTCP_PSFB_APP:
+            with contextlib.suppress(ValueError):
+                bitrate, ssrcs = unpack_remb_fci(packet.fci)
+                if sender._ssrc in ssrcs:
+                    on_estimate(int(bitrate))
+        await handle(packet)
+
+    sender._handle_rtcp_packet = observed  # type: ignore[method-assign]
+
+
 class WebRtcPeers:
     """The WebRTC peer connections, keyed by websocket client id (event loop thread)."""
 
-    def __init__(self, slot: FrameSlot, max_peers: int = 4) -> None:
+    def __init__(
+        self,
+        slot: FrameSlot,
+        max_peers: int = 4,
+        policy: Callable[[], AdaptPolicy] = AdaptPolicy,
+        clock: Callable[[], int] = time.monotonic_ns,
+    ) -> None:
         self._slot = slot
         self.max_peers = max_peers
+        self._policy = policy
+        self._clock = clock
         self.peers: dict[str, RTCPeerConnection] = {}
         self.tracks: dict[str, LatestFrameTrack] = {}
         self.on_state: Callable[[str, str], None] | None = None
@@ -111,8 +178,9 @@ class WebRtcPeers:
         try:
             # The transceiver exists before the offer is applied, so the VP8 preference
             # shapes the answer (aiortc matches the offered video m-line to it).
-            track = LatestFrameTrack(self._slot)
+            track = LatestFrameTrack(self._slot, self._policy(), self._clock)
             transceiver = pc.addTransceiver(track, direction="sendonly")
+            observe_remb(transceiver.sender, track.on_estimate)
             caps = RTCRtpSender.getCapabilities("video").codecs
             transceiver.setCodecPreferences([c for c in caps if c.mimeType in ("video/VP8", "video/rtx")])
             await pc.setRemoteDescription(RTCSessionDescription(sdp=without_mdns(offer_sdp), type="offer"))

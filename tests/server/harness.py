@@ -142,6 +142,8 @@ class WsClient:
 
     conn: ClientConnection
     received: list[tuple[float, dict[str, Any]]] = field(default_factory=list)
+    #: Acknowledge every JPEG-lane ``VideoFrame`` as the console does (its flow control).
+    ack_video: bool = False
     closed: asyncio.Event = field(default_factory=asyncio.Event)
     _new: asyncio.Event = field(default_factory=asyncio.Event)
     _task: asyncio.Task[None] | None = None
@@ -152,8 +154,11 @@ class WsClient:
     async def _read(self) -> None:
         try:
             async for frame in self.conn:
-                self.received.append((time.monotonic(), decode(frame)))
+                msg = decode(frame)
+                self.received.append((time.monotonic(), msg))
                 self._new.set()
+                if self.ack_video and msg["type"] == "VideoFrame":
+                    await self.conn.send(json.dumps({"type": "VideoAck", "seq": msg["msg"].seq}))
         except Exception:  # the connection ended (closed by either side)
             pass
         finally:

@@ -191,8 +191,11 @@ def test_webrtc_frames_advance_and_cameras_switch(browser: Any, server: VideoSer
         wait_register(server, 3)
         wait_frames(page, "webrtc", 5, camera=3)
         shot(page, "video-desktop-camera3")
-        rate = page.text_content("#video-rate") or ""
-        assert "kbit/s" in rate
+        # The panel shows the received bitrate, picture size and frame rate (they adapt).
+        page.wait_for_function(
+            "/^\\d+ kbit\\/s, \\d+x\\d+, \\d+ fps$/.test(document.getElementById('video-rate').textContent)",
+            timeout=WAIT_MS,
+        )
         assert page.text_content("#video-lane") == "WebRTC VP8"
         assert page.is_hidden("#video-stale")
         page.click("#video-panel [data-camera='1']")
@@ -232,6 +235,10 @@ def test_forced_fallback_delivers_jpeg_frames_over_the_websocket(browser: Any, s
         got = wait_frames(page, "jpeg", 6)
         assert all(s["camera"] in (1, 2, 3) for s in got)
         assert "JPEG lane" in (page.text_content("#video-lane") or "")
+        page.wait_for_function(
+            "/^\\d+ kbit\\/s, \\d+x\\d+, \\d+ fps$/.test(document.getElementById('video-rate').textContent)",
+            timeout=WAIT_MS,
+        )
         ts = [s["t"] for s in got]
         # Capped at jpeg_fps (5/s): no two frames closer than ~1/5 s apart on average.
         assert (ts[-1] - ts[0]) / (len(ts) - 1) > 150

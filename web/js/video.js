@@ -15,8 +15,10 @@ const CELL = 10;
 const COLS = 12;
 const ROWS = 4;
 const SAMPLES = 2000;
+const CODE_WIDTH = 640; // the picture width the code's cells are drawn for (sim/camera.py)
 
-/** Decode the frame code from RGBA pixels of the top-left 120x40 corner; null if invalid. */
+/** Decode the frame code from RGBA pixels of the top-left 120x40 corner (at the rendered
+ * size: shown() scales a smaller picture's corner back up without smoothing); null if invalid. */
 export function readCode(rgba, width) {
   const bytes = [];
   let byte = 0;
@@ -56,6 +58,8 @@ export class VideoPanel {
     this.codeCanvas.width = COLS * CELL;
     this.codeCanvas.height = ROWS * CELL;
     this.codeCtx = this.codeCanvas.getContext("2d", { willReadFrequently: true });
+    // Nearest pixel: at 160x120 the cells are 2.5 px, and smoothing would blur them together.
+    this.codeCtx.imageSmoothingEnabled = false;
     this.pc = null;
     this.lane = "none"; // "webrtc" | "jpeg" | "none"
     this.forceJpeg = typeof RTCPeerConnection === "undefined";
@@ -68,6 +72,7 @@ export class VideoPanel {
     this.samples = []; // {t, latency_ms, camera} per shown frame (bench, tests)
     this.bitrateKbps = null;
     this.fps = null;
+    this.size = null; // [width, height] of the picture as received (it adapts to the link)
     this.jpegBytes = 0;
     this.prevStats = null;
     this.noFrameTimer = null;
@@ -188,15 +193,21 @@ export class VideoPanel {
 
   async onJpeg(msg) {
     this.jpegBytes += msg.jpeg.byteLength;
-    const bitmap = await createImageBitmap(new Blob([msg.jpeg], { type: "image/jpeg" }));
-    const c = this.jpegCanvas;
-    if (c.width !== bitmap.width || c.height !== bitmap.height) {
-      c.width = bitmap.width;
-      c.height = bitmap.height;
+    try {
+      const bitmap = await createImageBitmap(new Blob([msg.jpeg], { type: "image/jpeg" }));
+      const c = this.jpegCanvas;
+      if (c.width !== bitmap.width || c.height !== bitmap.height) {
+        c.width = bitmap.width;
+        c.height = bitmap.height;
+      }
+      c.getContext("2d").drawImage(bitmap, 0, 0);
+      bitmap.close();
+      this.shown(c, c.width);
+    } finally {
+      // Drawn (or undecodable): the server's flow control may send the next frame, and the
+      // time to this ack is its delay measurement (docs/video.md, JPEG lane).
+      this.send({ type: "VideoAck", seq: msg.seq });
     }
-    c.getContext("2d").drawImage(bitmap, 0, 0);
-    bitmap.close();
-    this.shown(c, c.width);
   }
 
   // ------------------------------------------------------------------ frames on the glass
@@ -206,7 +217,9 @@ export class VideoPanel {
     this.lastFrameT = now;
     this.frames += 1;
     if (!width) return;
-    this.codeCtx.drawImage(source, 0, 0, COLS * CELL, ROWS * CELL, 0, 0, COLS * CELL, ROWS * CELL);
+    // The server scales the picture down on a weak link (docs/video.md): the code shrinks with it.
+    const s = width / CODE_WIDTH;
+    this.codeCtx.drawImage(source, 0, 0, COLS * CELL * s, ROWS * CELL * s, 0, 0, COLS * CELL, ROWS * CELL);
     const px = this.codeCtx.getImageData(0, 0, COLS * CELL, ROWS * CELL).data;
     const code = readCode(px, COLS * CELL);
     if (code === null) return;
@@ -225,7 +238,9 @@ export class VideoPanel {
     this.els.age.textContent = age === null ? "age -" : `age ${age < 10000 ? Math.round(age) + " ms" : Math.round(age / 1000) + " s"}`;
     const lane = this.lane === "webrtc" ? "WebRTC VP8" : this.lane === "jpeg" ? `JPEG lane${this.laneNote ? ` (${this.laneNote})` : ""}` : "-";
     this.els.lane.textContent = lane;
-    this.els.rate.textContent = this.bitrateKbps === null ? "-" : `${Math.round(this.bitrateKbps)} kbit/s${this.fps ? `, ${Math.round(this.fps)} fps` : ""}`;
+    const size = this.size ? `, ${this.size[0]}x${this.size[1]}` : "";
+    const fps = this.fps ? `, ${Math.round(this.fps)} fps` : "";
+    this.els.rate.textContent = this.bitrateKbps === null ? "-" : `${Math.round(this.bitrateKbps)} kbit/s${size}${fps}`;
     this.drawHud();
   }
 
@@ -234,7 +249,9 @@ export class VideoPanel {
     if (this.lane === "jpeg") {
       if (this.prevStats?.lane === "jpeg") {
         this.bitrateKbps = (this.jpegBytes * 8) / (now - this.prevStats.t);
+        this.fps = ((this.frames - this.prevStats.frames) * 1000) / (now - this.prevStats.t);
       }
+      this.size = this.jpegCanvas.width ? [this.jpegCanvas.width, this.jpegCanvas.height] : null;
       this.prevStats = { lane: "jpeg", t: now, frames: this.frames };
       this.jpegBytes = 0;
       return;
@@ -248,6 +265,7 @@ export class VideoPanel {
         this.bitrateKbps = ((s.bytesReceived - prev.bytes) * 8) / (s.timestamp - prev.timestamp);
       }
       this.fps = s.framesPerSecond ?? null;
+      this.size = s.frameWidth ? [s.frameWidth, s.frameHeight] : null;
       this.prevStats = { lane: "webrtc", timestamp: s.timestamp, bytes: s.bytesReceived };
     });
   }

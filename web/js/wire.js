@@ -92,6 +92,7 @@ export async function decodeBinary(buffer) {
       width: view.getUint16(12, true),
       height: view.getUint16(14, true),
       camera: view.getUint8(16),
+      seq: view.getUint16(18, true),
       jpeg: new Uint8Array(buffer, 20),
     };
   }

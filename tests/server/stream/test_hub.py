@@ -26,6 +26,16 @@ def test_state_topics_keep_only_the_latest_events_queue_in_full() -> None:
     assert not ch.pending()
 
 
+def test_has_unsent_tells_whether_a_state_value_still_waits() -> None:
+    hub, _ = make_hub()
+    ch = hub.connect("ada", "viewer")
+    assert not ch.has_unsent("VideoFrame")
+    ch.put("VideoFrame", b"frame 1")
+    assert ch.has_unsent("VideoFrame") and not ch.has_unsent("Pose")
+    assert ch.take_batch() == [b"frame 1"]
+    assert not ch.has_unsent("VideoFrame")
+
+
 def test_event_queue_is_bounded_and_reports_drops() -> None:
     hub, _ = make_hub()
     hub.max_events = 4

@@ -324,6 +324,13 @@ def test_video_client_messages_validate() -> None:
     assert p.parse_client('{"type":"VideoStop"}') == p.VideoStop()
     with pytest.raises(p.ClientMessageError, match="expected a boolean"):
         p.parse_client('{"type":"VideoFallback","on":1}')
+    assert p.parse_client('{"type":"VideoAck","seq":65535}') == p.VideoAck(65535)
+    with pytest.raises(p.ClientMessageError, match=r"seq: must be within \[0, 65535\]"):
+        p.parse_client('{"type":"VideoAck","seq":65536}')
+    with pytest.raises(p.ClientMessageError, match="seq: expected an integer"):
+        p.parse_client('{"type":"VideoAck","seq":1.5}')
+    with pytest.raises(p.ClientMessageError, match="missing field 'seq'"):
+        p.parse_client('{"type":"VideoAck"}')
 
 
 def test_video_state_and_answer_envelopes_golden() -> None:
@@ -344,16 +351,19 @@ def test_video_state_and_answer_envelopes_golden() -> None:
 
 
 def test_video_frame_golden_bytes_both_ways() -> None:
-    frame = pb.VideoFrame(stamp_ns=0x0102030405060708, width=640, height=480, camera=3, jpeg=b"\xff\xd8JPEG")
+    frame = pb.VideoFrame(0x0102030405060708, 640, 480, 3, b"\xff\xd8JPEG", seq=0xABCD)
     data = pb.encode(frame)
     assert (
         data
         == bytes([4, 1, 0, 0])
-        + struct.pack("<qHHBBH", 0x0102030405060708, 640, 480, 3, 0, 0)
+        + struct.pack("<qHHBBH", 0x0102030405060708, 640, 480, 3, 0, 0xABCD)
         + b"\xff\xd8JPEG"
     )
     assert data[4:12] == bytes([8, 7, 6, 5, 4, 3, 2, 1])
+    assert data[18:20] == bytes([0xCD, 0xAB])  # seq, little-endian
     assert pb.decode(data) == frame
+    with pytest.raises(ValueError, match=r"seq must be 0\.\.65535"):
+        pb.encode(pb.VideoFrame(0, 640, 480, 3, b"", seq=70000))
     with pytest.raises(pb.BinaryFrameError, match="truncated video frame"):
         pb.decode(data[:10])
 

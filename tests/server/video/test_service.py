@@ -151,7 +151,7 @@ async def test_a_missing_v4l2_device_is_a_fault_not_a_crash(hub: Hub) -> None:
         await service.stop()
 
 
-async def test_jpeg_lane_is_capped_and_latest_only_and_the_recorder_gets_every_frame(hub: Hub) -> None:
+async def test_jpeg_lane_is_flow_controlled_and_the_recorder_gets_every_frame(hub: Hub) -> None:
     class Rec:
         def __init__(self) -> None:
             self.images: list[tuple[int, bytes, int]] = []
@@ -159,17 +159,51 @@ async def test_jpeg_lane_is_capped_and_latest_only_and_the_recorder_gets_every_f
         def record_image(self, stamp_ns: int, jpeg: bytes, camera: int) -> None:
             self.images.append((stamp_ns, jpeg, camera))
 
+        def more(self, k: int) -> Callable[[], bool]:
+            """True once more than ``k`` frames were recorded after now."""
+            n = len(self.images)
+            return lambda: len(self.images) > n + k
+
+    def video_frames(ch: ClientChannel) -> list[pb.VideoFrame]:
+        out = []
+        for f in ch.take_batch():
+            if isinstance(f, bytes) and f[0] == pb.FrameKind.VIDEO_FRAME:
+                msg = pb.decode(f)
+                assert isinstance(msg, pb.VideoFrame)
+                out.append(msg)
+        return out
+
     rec = Rec()
-    async with running(hub, "switched", recorder=rec, jpeg_fps=2.0) as (service, _sim, _devices, health):
+    async with running(hub, "switched", recorder=rec, jpeg_fps=5.0) as (service, _sim, _devices, health):
         ch: ClientChannel = hub.connect("vera", "viewer")
         service.set_fallback(ch, True)
-        await until(service, health, lambda: service.jpeg_frames_sent >= 3, "three JPEG frames")
-        batch = ch.take_batch()
-        frames = [f for f in batch if isinstance(f, bytes) and f[0] == pb.FrameKind.VIDEO_FRAME]
-        assert len(frames) == 1  # only the newest waits in the channel, never a queue
-        msg = pb.decode(frames[0])
-        assert isinstance(msg, pb.VideoFrame) and msg.jpeg[:2] == b"\xff\xd8" and msg.camera == 1
-        assert (msg.width, msg.height) == (640, 480)
+        await until(service, health, lambda: service.jpeg_frames_sent >= 1, "a JPEG frame")
+        # Nobody takes it from the channel (a slow socket): nothing more is encoded or queued.
+        n = len(rec.images)
+        await until(service, health, lambda: len(rec.images) > n + 5, "more recorded frames")
+        assert service.jpeg_frames_sent == 1
+        got = video_frames(ch)
+        assert len(got) == 1 and got[0].jpeg[:2] == b"\xff\xd8" and got[0].camera == 1
+        assert (got[0].width, got[0].height) == (640, 480) and got[0].seq == 1
+        # Taken but never acknowledged: at most the window (3) goes out.
+        for _ in range(3):
+            await until(service, health, rec.more(3), "more recorded frames")
+            got += video_frames(ch)
+        assert [f.seq for f in got] == [1, 2, 3]
+        flow = service.fallback[ch.id][1]
+        assert flow.in_flight == 3
+        # Acknowledged: the next frames go out, at no more than jpeg_fps.
+        for f in got:
+            service.ack(ch.id, f.seq)
+        service.ack(ch.id, 777)  # unknown numbers are ignored
+        assert flow.in_flight == 0 and flow.acked == 3
+        acked_at = len(rec.images)
+        while flow.sent < 8:
+            await until(service, health, rec.more(0), "a recorded frame")
+            for f in video_frames(ch):
+                service.ack(ch.id, f.seq)
+        captured = len(rec.images) - acked_at
+        assert captured >= 2 * (flow.sent - 3) - 2  # 5/s of the 15 captured (the sim renders 15)
         assert len(rec.images) > 2 * service.jpeg_frames_sent  # recorded at the capture rate
         service.set_fallback(ch, False)
         sent = service.jpeg_frames_sent

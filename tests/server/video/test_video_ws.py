@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import io
+import time
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +25,7 @@ def frame_code(c: WsClient) -> tuple[int, int] | None:
     msg = frames[-1]["msg"]
     assert isinstance(msg, pb.VideoFrame)
     img = np.asarray(Image.open(io.BytesIO(msg.jpeg)).convert("RGB"))
-    return read_code(img)
+    return read_code(img, scale=msg.width / 640)
 
 
 def settings(**video: object) -> Settings:
@@ -34,6 +35,7 @@ def settings(**video: object) -> Settings:
 async def test_per_camera_wiring_switches_the_capture_device_and_writes_the_register(tmp_path: Path) -> None:
     async with running_server(tmp_path / "s", settings(wiring="per_camera", jpeg_fps=10.0)) as server:
         ws = await server.ws(await server.login(OPERATOR))
+        ws.ack_video = True
         await ws.wait_type("Hello")
         await ws.send({"type": "VideoFallback", "on": True})
         await ws.wait_for(lambda c: (frame_code(c) or (0, 0))[1] == 1, WAIT_MS, "camera 1 on the JPEG lane")
@@ -56,6 +58,7 @@ async def test_per_camera_wiring_switches_the_capture_device_and_writes_the_regi
 async def test_viewers_watch_but_cannot_switch_and_refusals_are_explained(tmp_path: Path) -> None:
     async with running_server(tmp_path / "s", settings(webrtc=False)) as server:
         ws = await server.ws(await server.login(VIEWER))
+        ws.ack_video = True
         await ws.wait_type("Hello")
         await ws.send({"type": "VideoOffer", "sdp": "v=0\r\n"})
         err = await ws.wait_type("Error", WAIT_MS)
@@ -81,3 +84,26 @@ async def test_a_bad_offer_is_answered_with_an_error(tmp_path: Path) -> None:
         )
         assert "no video m-line" in err["reason"]
         await ws.close()
+
+
+async def test_a_client_that_does_not_acknowledge_gets_the_window_not_a_queue(tmp_path: Path) -> None:
+    async with running_server(tmp_path / "s", settings(jpeg_fps=10.0)) as server:
+        ws = await server.ws(await server.login(VIEWER))  # acknowledges nothing
+        await ws.wait_type("Hello")
+        await ws.send({"type": "VideoFallback", "on": True})
+        await ws.wait_for(lambda c: len(c.of("VideoFrame")) >= 3, WAIT_MS, "the window's three frames")
+        acker = await server.ws(await server.login(OPERATOR))
+        acker.ack_video = True
+        await acker.wait_type("Hello")
+        await acker.send({"type": "VideoFallback", "on": True})
+        # The acknowledging console keeps getting frames meanwhile; the silent one only gets
+        # a window's worth (3) per 2 s ack timeout, however long it stays.
+        await acker.wait_for(lambda c: len(c.of("VideoFrame")) >= 20, WAIT_MS, "20 acknowledged frames")
+        seqs = [m["msg"].seq for m in acker.of("VideoFrame")]
+        assert seqs == list(range(1, len(seqs) + 1))
+        first = next(t for t, m in ws.received if m["type"] == "VideoFrame")
+        silent = len(ws.of("VideoFrame"))
+        assert 3 <= silent <= 3 * (1 + (time.monotonic() - first) / 2.0)
+        assert silent < len(seqs)
+        await ws.close()
+        await acker.close()

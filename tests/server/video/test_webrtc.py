@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
 
 import av
@@ -138,3 +139,81 @@ def test_mdns_candidates_are_dropped_from_offers() -> None:
         "a=candidate:2 1 udp 2122260223 192.168.1.5 54322 typ host\r\n"
         "a=end-of-candidates\r\n"
     )
+
+
+async def test_remb_from_the_receiver_scales_the_picture_down_and_back_up() -> None:
+    """The real path: the receiver's REMB (RTCP over DTLS/SRTP) -> the server's sender ->
+    the adaptation policy -> smaller, fewer frames on the wire; and back when it recovers."""
+    from aiortc.rtp import RTCP_PSFB_APP, RtcpPsfbPacket, pack_remb_fci
+
+    from server.video.adapt import AdaptPolicy, Rung
+
+    slot = FrameSlot()
+    stop = asyncio.Event()
+    feeder = asyncio.create_task(feed(slot, stop))
+    peers = WebRtcPeers(slot, policy=lambda: AdaptPolicy(down_hold_s=0.3, up_hold_s=0.6))
+    client = await client_offer()
+    receiver = client.getTransceivers()[0].receiver
+    forced = {"bps": 100_000}
+    send_rtcp = receiver._send_rtcp
+
+    async def rewritten(packets: list[object]) -> None:
+        # This receiver reports a congested link: every REMB it sends says `forced`.
+        out = []
+        for pk in packets:
+            if isinstance(pk, RtcpPsfbPacket) and pk.fmt == RTCP_PSFB_APP:
+                continue
+            out.append(pk)
+        if out:
+            await send_rtcp(out)
+
+    receiver._send_rtcp = rewritten
+    got: asyncio.Queue[av.VideoFrame] = asyncio.Queue()
+    tasks: list[asyncio.Task[None]] = []
+
+    @client.on("track")  # type: ignore[misc]
+    def on_track(track: object) -> None:
+        async def pull() -> None:
+            while True:
+                await got.put(await track.recv())  # type: ignore[attr-defined]
+
+        tasks.append(asyncio.ensure_future(pull()))
+
+    async def remb() -> None:
+        # The fake receiver's RTCP cadence: a REMB every 100 ms until the test stops.
+        while not stop.is_set():
+            ssrc = peers.peers["c1"].getTransceivers()[0].sender._ssrc
+            fci = pack_remb_fci(forced["bps"], [ssrc])
+            await send_rtcp([RtcpPsfbPacket(fmt=RTCP_PSFB_APP, ssrc=1234, media_ssrc=0, fci=fci)])
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), 0.1)
+
+    async def frames_until(size: tuple[int, int]) -> list[tuple[int, int]]:
+        codes = []
+        while True:
+            frame = await asyncio.wait_for(got.get(), WAIT_S)
+            code = read_code(frame.to_ndarray(format="rgb24"), scale=frame.width / 640)
+            if (frame.width, frame.height) == size:
+                assert code is not None  # the frame code survives the scaling
+                codes.append(code)
+                if len(codes) >= 5:
+                    return codes
+
+    try:
+        answer = await peers.answer("c1", client.localDescription.sdp)
+        await client.setRemoteDescription(RTCSessionDescription(answer, "answer"))
+        tasks.append(asyncio.ensure_future(remb()))
+        low = await frames_until((160, 120))
+        assert [c[0] for c in low] == sorted(c[0] for c in low)
+        track = peers.tracks["c1"]
+        assert track.policy.rung == Rung(160, 120, 10.0, 80_000)  # 100 kbit/s: the 80 kbit/s rung
+        forced["bps"] = 5_000_000
+        await frames_until((640, 480))  # climbs back, one rung per hold
+        assert track.policy.changes >= 4
+    finally:
+        stop.set()
+        await feeder
+        for t in tasks:
+            t.cancel()
+        await client.close()
+        await peers.close_all()

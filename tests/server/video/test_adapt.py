@@ -1,0 +1,161 @@
+"""The adaptation policy (sans-I/O, times passed in) and the frame pacer."""
+
+from __future__ import annotations
+
+import itertools
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from server.video.adapt import WEBRTC_LADDER, AdaptPolicy, FramePacer, Rung, fitting
+from server.video.webrtc import scaled_size
+
+S = 1_000_000_000  # ns per second
+
+
+def sizes(policy: AdaptPolicy) -> tuple[int, int, float]:
+    r = policy.rung
+    return r.width, r.height, r.fps
+
+
+def test_it_starts_at_full_size_and_holds_there_without_estimates() -> None:
+    policy = AdaptPolicy(down_hold_s=1.0, up_hold_s=4.0)
+    assert sizes(policy) == (640, 480, 15.0)
+    policy.update(100 * S)
+    assert sizes(policy) == (640, 480, 15.0)
+    assert policy.changes == 0
+
+
+def test_a_drop_shorter_than_the_hold_changes_nothing() -> None:
+    policy = AdaptPolicy(down_hold_s=1.0, up_hold_s=4.0)
+    policy.observe(1_000_000, 0)
+    policy.observe(100_000, 1 * S)
+    policy.update(1 * S + 900_000_000)
+    policy.observe(1_000_000, 2 * S)  # recovered inside the hold
+    policy.update(10 * S)
+    assert sizes(policy) == (640, 480, 15.0) and policy.changes == 0
+
+
+def test_a_lasting_drop_jumps_straight_to_the_rung_that_fits() -> None:
+    policy = AdaptPolicy(down_hold_s=1.0, up_hold_s=4.0)
+    policy.observe(100_000, 0)
+    assert sizes(policy) == (640, 480, 15.0)
+    policy.update(S - 1)
+    assert sizes(policy) == (640, 480, 15.0)
+    policy.update(S)
+    assert sizes(policy) == (160, 120, 10.0)  # 100 kbit/s fits the 80 kbit/s rung
+    assert policy.changes == 1
+    policy.observe(10_000, 2 * S)
+    policy.update(3 * S)
+    assert sizes(policy) == (160, 120, 5.0)
+
+
+def test_a_drop_just_under_a_rung_steps_down_one() -> None:
+    policy = AdaptPolicy(down_hold_s=0.5)
+    policy.observe(440_000, 0)
+    policy.update(S)
+    assert sizes(policy) == (320, 240, 15.0)
+
+
+def test_recovery_needs_the_margin_and_the_hold_and_climbs_one_rung_at_a_time() -> None:
+    policy = AdaptPolicy(down_hold_s=1.0, up_hold_s=4.0, up_margin=1.3)
+    policy.observe(50_000, 0)
+    policy.update(S)
+    assert sizes(policy) == (160, 120, 5.0)
+    # 100 kbit/s fits the 80 kbit/s rung but not with the 30 % margin (104 kbit/s): stays.
+    policy.observe(100_000, 2 * S)
+    policy.update(20 * S)
+    assert sizes(policy) == (160, 120, 5.0)
+    # Plenty: one rung per 4 s hold, never more.
+    policy.observe(5_000_000, 20 * S)
+    policy.update(23 * S)
+    assert sizes(policy) == (160, 120, 5.0)
+    policy.update(24 * S)
+    assert sizes(policy) == (160, 120, 10.0)
+    policy.update(26 * S)
+    assert sizes(policy) == (160, 120, 10.0)  # the hold restarts after each change
+    policy.update(28 * S)
+    assert sizes(policy) == (320, 240, 10.0)
+    for t in (32, 36, 40):
+        policy.update(t * S)
+    assert sizes(policy) == (640, 480, 15.0) and policy.changes == 5
+    policy.update(100 * S)
+    assert sizes(policy) == (640, 480, 15.0)
+
+
+def test_an_estimate_flapping_around_a_threshold_does_not_flap_the_picture() -> None:
+    policy = AdaptPolicy(down_hold_s=1.0, up_hold_s=4.0, up_margin=1.3)
+    policy.observe(400_000, 0)
+    policy.update(S)
+    assert sizes(policy) == (320, 240, 15.0)
+    changes = policy.changes
+    # 400 <-> 500 kbit/s every 0.5 s: above 450 but never 1.3 x 450 for long, never below 250.
+    for i in range(2, 200):
+        policy.observe(400_000 if i % 2 else 500_000, i * S // 2)
+    assert sizes(policy) == (320, 240, 15.0) and policy.changes == changes
+
+
+def test_bad_arguments_are_refused() -> None:
+    with pytest.raises(ValueError, match="no rungs"):
+        AdaptPolicy(ladder=())
+    with pytest.raises(ValueError, match="start rung 7"):
+        AdaptPolicy(start=7)
+    with pytest.raises(ValueError, match="up_margin"):
+        AdaptPolicy(up_margin=0.5)
+    with pytest.raises(ValueError, match="hold times"):
+        AdaptPolicy(down_hold_s=-1)
+
+
+@given(st.lists(st.tuples(st.floats(0, 1e7, allow_nan=False), st.integers(0, 10 * S)), max_size=60))
+def test_any_estimates_move_only_to_rungs_the_estimate_carries(steps: list[tuple[float, int]]) -> None:
+    policy = AdaptPolicy(down_hold_s=0.5, up_hold_s=1.0, up_margin=1.3)
+    now = 0
+    for est, dt in steps:
+        now += dt
+        before = policy.index
+        rung = policy.observe(est, now)
+        assert rung in WEBRTC_LADDER
+        if policy.index > before:  # down: onto a rung this estimate carries, or the floor
+            assert est >= rung.min_bps or policy.index == len(WEBRTC_LADDER) - 1
+        if policy.index < before:  # up: one rung, with the margin
+            assert policy.index == before - 1 and est >= 1.3 * rung.min_bps
+
+
+def test_fitting_picks_the_best_rung_the_estimate_carries() -> None:
+    assert fitting(WEBRTC_LADDER, 10_000_000) == 0
+    assert fitting(WEBRTC_LADDER, 449_999) == 1
+    assert fitting(WEBRTC_LADDER, 0) == len(WEBRTC_LADDER) - 1
+
+
+def admitted(fps_in: float, fps_out: float, seconds: float, start_ns: int = 0) -> list[int]:
+    pacer = FramePacer()
+    period = int(1e9 / fps_in)
+    return [t for t in range(start_ns, start_ns + int(seconds * 1e9), period) if pacer.admit(t, fps_out)]
+
+
+def test_the_pacer_thins_15_fps_to_the_rung_rate() -> None:
+    assert len(admitted(15, 15, 10)) == len(range(0, 10 * S, int(1e9 / 15)))  # all pass
+    assert len(admitted(15, 10, 10)) == pytest.approx(100, abs=2)
+    assert len(admitted(15, 5, 10)) == pytest.approx(50, abs=1)
+    out = admitted(15, 5, 10)
+    gaps = {b - a for a, b in itertools.pairwise(out)}
+    assert min(gaps) >= 150_000_000  # never two frames closer than 3/4 of the period
+
+
+def test_the_pacer_does_not_burst_after_a_gap() -> None:
+    pacer = FramePacer()
+    assert pacer.admit(0, 10)
+    assert pacer.admit(5 * S, 10)  # after a 5 s capture gap
+    later = [t for t in range(5 * S + 66_666_667, 6 * S, 66_666_667) if pacer.admit(t, 10)]
+    assert len(later) <= 10
+
+
+def test_scaled_sizes_keep_the_aspect_and_are_even() -> None:
+    assert scaled_size(640, 480, Rung(320, 240, 15, 0)) == (320, 240)
+    assert scaled_size(640, 480, Rung(160, 120, 5, 0)) == (160, 120)
+    assert scaled_size(640, 480, Rung(640, 480, 15, 0)) == (640, 480)
+    assert scaled_size(320, 240, Rung(640, 480, 15, 0)) == (320, 240)  # never scaled up
+    assert scaled_size(1280, 720, Rung(320, 240, 15, 0)) == (320, 180)
+    w, h = scaled_size(1001, 333, Rung(160, 120, 5, 0))
+    assert w % 2 == 0 and h % 2 == 0 and w <= 160
