@@ -20,7 +20,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from server.stream import protocol
-from server.stream.protocol_binary import MapSnapshot, MapTiles, Tile, encode, scan_from_points
+from server.stream.protocol_binary import MapSnapshot, MapTiles, Tile, VideoFrame, encode, scan_from_points
 from tests.util import MS, REPO_ROOT
 
 pytestmark = pytest.mark.browser
@@ -58,6 +58,13 @@ DECODE = """async (b64) => {
 def decode_in_browser(page: Any, frame: bytes) -> dict[str, Any]:
     result: dict[str, Any] = page.evaluate(DECODE, base64.b64encode(frame).decode())
     return result
+
+
+def test_video_frame_decodes_with_its_sequence_number(page: Any) -> None:
+    m = decode_in_browser(page, encode(VideoFrame(123_456_789, 320, 240, 2, b"\xff\xd8xy", seq=0xBEEF)))
+    assert m["type"] == "VideoFrame" and m["stamp_ns"] == 123_456_789
+    assert (m["width"], m["height"], m["camera"], m["seq"]) == (320, 240, 2, 0xBEEF)
+    assert m["jpeg"] == [0xFF, 0xD8, ord("x"), ord("y")]
 
 
 def test_snapshot_golden_frame_decodes_to_the_same_cells(page: Any) -> None:
