@@ -135,6 +135,11 @@ class VideoService:
             source, self._source = self._source, None
             await source.stop()
 
+    @property
+    def device(self) -> DeviceSpec:
+        """The capture device open now (``per_camera``: the selected camera's)."""
+        return self.devices[self._device_index]
+
     def _open(self, index: int) -> None:
         assert self._loop is not None
         self._device_index = index

@@ -30,7 +30,7 @@ from websockets.typing import Origin
 from server.app import create_app
 from server.app_state import get_state
 from server.http.auth import COOKIE_NAME
-from server.settings import ServerSettings, Settings
+from server.settings import DeviceSettings, ServerSettings, Settings, VideoSettings
 from tests.server.harness import OPERATOR, VIEWER, make_users
 from tests.util import MS, free_port
 from tests.web.test_console_e2e import SHOTS
@@ -70,13 +70,12 @@ class VideoServer:
         return int(cmds.camera)
 
 
-@pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[VideoServer]:
-    state: Path = tmp_path_factory.mktemp("video-state")
+def _serve(state: Path, **video: Any) -> Iterator[VideoServer]:
     make_users(state)
     port = free_port()
     settings = Settings(
-        server=dataclasses.replace(ServerSettings(), port=port, state_dir=str(state), sim=True, viz3d=False)
+        server=dataclasses.replace(ServerSettings(), port=port, state_dir=str(state), sim=True, viz3d=False),
+        devices=DeviceSettings(video=dataclasses.replace(VideoSettings(), **video)),
     )
     app = create_app(settings)
     config = uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="on")
@@ -104,6 +103,17 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[VideoServer]:
     finally:
         srv.should_exit = True
         thread.join(30_000 * MS)
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[VideoServer]:
+    yield from _serve(tmp_path_factory.mktemp("video-state"))
+
+
+@pytest.fixture(scope="module")
+def per_camera_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[VideoServer]:
+    """The sim with three capture devices, one per camera (``wiring = "per_camera"``)."""
+    yield from _serve(tmp_path_factory.mktemp("video-per-camera"), wiring="per_camera")
 
 
 def open_console(
@@ -287,6 +297,46 @@ def test_unplugged_camera_shows_a_fault_and_the_stream_resumes(browser: Any, ser
         page.wait_for_function(
             "!document.getElementById('video-device').textContent.includes('faulted')", timeout=WAIT_MS
         )
+    finally:
+        page.context.close()
+    assert not errors
+
+
+def test_per_camera_switching_switches_the_capture_device_and_writes_the_register(
+    browser: Any, per_camera_server: VideoServer
+) -> None:
+    server = per_camera_server
+    video = get_state(server.app).need_runtime().video
+    assert video is not None
+    errors: list[str] = []
+    page = open_console(browser, server, OPERATOR, errors)
+    try:
+        got = wait_frames(page, "webrtc", 10, camera=1)
+        assert all(s["camera"] == 1 for s in got)
+        page.wait_for_function(
+            "document.getElementById('video-device').textContent.startsWith('per_camera')", timeout=WAIT_MS
+        )
+        first_device = server.call(lambda: video.device.url)
+        first = picture(page)
+        page.click("#take-lease")
+        page.wait_for_selector("#drive-panel", state="visible", timeout=WAIT_MS)
+        for n, how in ((2, "key"), (3, "button"), (1, "key")):
+            if how == "key":
+                page.locator("body").press(str(n))
+            else:
+                page.click(f"#video-panel [data-camera='{n}']")
+            wait_register(server, n)  # the PLC register is written...
+            # ...and the picture comes from camera n's own capture device: its frame code
+            # says n (each device renders only its own mount).
+            shown = wait_frames(page, "webrtc", 5, camera=n)
+            assert shown
+            device = server.call(lambda: video.device.url)
+            assert (device == first_device) == (n == 1)
+            if n == 2:
+                assert sum(abs(a - b) for a, b in zip(first, picture(page), strict=True)) / len(first) > 8
+                shot(page, "video-per-camera-2")
+        assert len({server.call(lambda i=i: video.devices[i].url) for i in range(3)}) == 3
+        page.click("#release-lease")
     finally:
         page.context.close()
     assert not errors
