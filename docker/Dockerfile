@@ -13,7 +13,7 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 # The serial devices belong to group dialout on the host; the user joins it so the
 # mapped /dev/hokuyo, /dev/compass and /dev/plc open without root.
 RUN groupadd --system --gid 10001 amr \
-    && useradd --system --uid 10001 --gid amr --groups dialout --create-home --home-dir /home/amr amr \
+    && useradd --system --uid 10001 --gid amr --groups dialout,video --create-home --home-dir /home/amr amr \
     && mkdir -p /data /config \
     && chown 10001:10001 /data /config
 

@@ -120,8 +120,9 @@ def test_compose_maps_the_udev_names_a_data_volume_and_the_port() -> None:
     devices = {d.split(":")[0] for d in service["devices"]}
     rules = (DOCKER / "99-amr-console.rules").read_text()
     udev_names = {"/dev/" + n for n in re.findall(r'^[^#].*SYMLINK\+="([\w-]+)"', rules, flags=re.M)}
-    assert devices == {"/dev/hokuyo", "/dev/compass", "/dev/plc"}
+    assert devices == {"/dev/hokuyo", "/dev/compass", "/dev/plc", "/dev/camera"}
     assert devices <= udev_names
+    assert re.search(r'^SUBSYSTEM=="video4linux",.*ATTR\{index\}=="0".*SYMLINK\+="camera"', rules, re.M)
     assert re.search(
         r'^[^#]*ATTRS\{idVendor\}=="15d1", ATTRS\{idProduct\}=="0000".*SYMLINK\+="hokuyo"', rules, re.M
     )
@@ -131,7 +132,7 @@ def test_compose_maps_the_udev_names_a_data_volume_and_the_port() -> None:
     assert '"--state-dir", "/data"' in cmd
     assert "/config/amr-console.toml" in volumes
     assert service["ports"] == ["8000:8000"]
-    assert "dialout" in service["group_add"]
+    assert {"dialout", "video"} <= set(service["group_add"])
 
 
 def test_example_container_settings_load_and_name_the_udev_devices() -> None:
@@ -142,6 +143,8 @@ def test_example_container_settings_load_and_name_the_udev_devices() -> None:
     assert settings.devices.laser.url == "/dev/hokuyo"
     assert str(settings.devices.compass.url).startswith("/dev/compass")
     assert str(settings.devices.plc.url).startswith("/dev/plc")
+    assert settings.devices.video.wiring == "switched"
+    assert settings.devices.video.urls == ("/dev/camera",)
 
 
 @pytest.mark.parametrize("path", ["docker/Dockerfile", "docker/compose.yaml", "docker/99-amr-console.rules"])
