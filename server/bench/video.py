@@ -17,12 +17,19 @@
   (``server.bench.weaklink``: 1 Mbit/s, 100 ms one way, 2 % loss each way, 64 kB queue) for
   60 s (15 s quick): glass-to-glass p50/p99 over the whole run and p50 of its first and last
   thirds (bounded, or growing?), frames shown per second, datagrams the relay dropped. The
-  signalling websocket is not impaired; the JPEG lane is not measured on the weak link.
+  signalling websocket is not impaired.
+* ``video_weak_tcp_jpeg_*``: the JPEG lane with the whole console (HTTP and the websocket:
+  the video and everything else the console streams) through the shaping TCP proxy
+  (``server.bench.weaklink.ShapingTcpProxy``: 1 Mbit/s, 100 ms one way, 2 % of segments
+  stalled one round trip as TCP's retransmissions do, 64 kB link queue) for 60 s (15 s
+  quick): the same latency figures, frames shown per second, the picture sizes shown, and
+  what the proxy did (bytes, stalls, seconds it held the server back).
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import dataclasses
 import fractions
 import statistics
@@ -83,21 +90,27 @@ def _encode_cpu(quick: bool) -> dict[str, Any]:
     }
 
 
-def _start_server(state: Path) -> tuple[str, Any, threading.Thread]:
+def _free_port() -> int:
     import socket
 
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _start_server(state: Path, port: int, origins: tuple[str, ...] = ()) -> tuple[str, Any, threading.Thread]:
     import uvicorn
 
     from server.app import USERS_FILE, create_app
     from server.http.auth import UserStore
-    from server.settings import ServerSettings, Settings
+    from server.settings import AuthSettings, ServerSettings, Settings
 
     UserStore(state / USERS_FILE).set_user(*USER, "operator")
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = int(s.getsockname()[1])
+    own = (f"http://127.0.0.1:{port}", f"http://localhost:{port}")
+    auth = dataclasses.replace(AuthSettings(), allowed_origins=own + origins) if origins else AuthSettings()
     settings = Settings(
-        server=dataclasses.replace(ServerSettings(), port=port, state_dir=str(state), sim=True, viz3d=False)
+        server=dataclasses.replace(ServerSettings(), port=port, state_dir=str(state), sim=True, viz3d=False),
+        auth=auth,
     )
     config = uvicorn.Config(create_app(settings), host="127.0.0.1", port=port, log_level="warning")
     server = uvicorn.Server(config)
@@ -144,7 +157,9 @@ def _glass_to_glass(quick: bool) -> dict[str, Any]:
     seconds = 10.0 if quick else 30.0
     out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix="amr-bench-video-") as tmp:
-        base, server, thread = _start_server(Path(tmp))
+        port = _free_port()
+        proxy = _ProxyThread(("127.0.0.1", port))
+        base, server, thread = _start_server(Path(tmp), port, (proxy.base,))
         try:
             with sync_playwright() as p:
                 browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
@@ -164,11 +179,85 @@ def _glass_to_glass(quick: bool) -> dict[str, Any]:
                     if lat:
                         out["video_jpeg_glass_to_glass_ms_p50"] = _pct(lat, 50)
                         out["video_jpeg_glass_to_glass_ms_p99"] = _pct(lat, 99)
+                    out.update(_jpeg_weak_link(browser, proxy, 15.0 if quick else 60.0))
                 finally:
                     browser.close()
         finally:
+            proxy.close()
             server.should_exit = True
             thread.join(30.0)
+    return out
+
+
+class _ProxyThread:
+    """The shaping TCP proxy on its own event loop thread, in front of ``target``."""
+
+    def __init__(self, target: tuple[str, int]) -> None:
+        from server.bench.weaklink import ShapingTcpProxy
+
+        self.loop = asyncio.new_event_loop()
+        self.thread = threading.Thread(target=self.loop.run_forever, name="tcp-weak-link", daemon=True)
+        self.thread.start()
+        self.proxy = ShapingTcpProxy(target)
+        port = asyncio.run_coroutine_threadsafe(self.proxy.start(), self.loop).result(10)
+        self.base = f"http://127.0.0.1:{port}"
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            asyncio.run_coroutine_threadsafe(self.proxy.close(), self.loop).result(10)
+        self.loop.call_soon_threadsafe(self.loop.stop)
+        self.thread.join(5.0)
+
+
+def _jpeg_weak_link(browser: Any, proxy: _ProxyThread, seconds: float) -> dict[str, Any]:
+    """The console through the shaping proxy, WebRTC unavailable: the JPEG lane."""
+    ctx = browser.new_context(viewport={"width": 1400, "height": 900})
+    ctx.add_init_script("delete window.RTCPeerConnection;")
+    page = ctx.new_page()
+    base = proxy.base
+    try:
+        page.goto(f"{base}/login", timeout=60_000)
+        page.fill("#username", USER[0])
+        page.fill("#password", USER[1])
+        page.click("#login-button")
+        page.wait_for_url(f"{base}/", timeout=60_000)
+        page.wait_for_function("window.amr && window.amr.video.firstFrameT !== null", timeout=60_000)
+        first_ms = float(page.evaluate("window.amr.video.firstFrameT"))
+        start = float(page.evaluate("performance.now()"))
+        sizes: dict[str, int] = {}
+        for _ in range(int(seconds)):  # the picture size once a second (it adapts)
+            page.wait_for_timeout(1000)
+            size = page.evaluate("window.amr.video.size")
+            key = "x".join(map(str, size)) if size else "none"
+            sizes[key] = sizes.get(key, 0) + 1
+        js = f"window.amr.video.samples.filter((s) => s.t >= {start})"
+        samples: list[dict[str, Any]] = page.evaluate(js)
+        lane = str(page.evaluate("window.amr.video.lane"))
+    finally:
+        ctx.close()
+    lat = [s["latency_ms"] for s in samples if s["lane"] == "jpeg"]
+    out: dict[str, Any] = {
+        "video_weak_tcp_jpeg_lane": lane,
+        "video_weak_tcp_jpeg_seconds": seconds,
+        "video_weak_tcp_jpeg_time_to_first_frame_ms": round(first_ms, 1),
+        "video_weak_tcp_jpeg_frames_shown_per_s": round(len(lat) / seconds, 2),
+        "video_weak_tcp_jpeg_picture_sizes_s": sizes,
+    }
+    if lat:
+        third = max(1, len(lat) // 3)
+        out["video_weak_tcp_jpeg_glass_to_glass_ms_p50"] = _pct(lat, 50)
+        out["video_weak_tcp_jpeg_glass_to_glass_ms_p99"] = _pct(lat, 99)
+        out["video_weak_tcp_jpeg_first_third_ms_p50"] = _pct(lat[:third], 50)
+        out["video_weak_tcp_jpeg_last_third_ms_p50"] = _pct(lat[-third:], 50)
+        out["video_weak_tcp_jpeg_last_third_ms_p99"] = _pct(lat[-third:], 99)
+    downs = [d for _, d in proxy.proxy.directions]
+    out["video_weak_tcp_jpeg_proxy"] = {
+        "connections": len(downs),
+        "bytes_down": sum(d.bytes for d in downs),
+        "stalled_segments_down": sum(d.stalls for d in downs),
+        "segments_down": sum(d.segments for d in downs),
+        "server_held_back_s": round(sum(d.backpressure_s for d in downs), 1),
+    }
     return out
 
 
@@ -260,6 +349,9 @@ def run(quick: bool) -> dict[str, Any]:
             "video_jpeg_*": f"{server}; {browser} without RTCPeerConnection: the JPEG lane, {seconds} s",
             "video_weaklink_*": f"{server}; {browser}; WebRTC media through server.bench.weaklink "
             f"(1 Mbit/s, 100 ms one way, 2 % loss each way, 64 kB queue), {weak} s",
+            "video_weak_tcp_jpeg_*": f"{server}; {browser} without RTCPeerConnection, the whole console "
+            "(HTTP + websocket) through server.bench.weaklink.ShapingTcpProxy (1 Mbit/s, 100 ms one way, "
+            f"2 % of 1448-byte segments stalled one round trip, 64 kB queue): the JPEG lane, {weak} s",
             "video_bench_load_avg_1min": "os.getloadavg() after the runs",
         },
     )

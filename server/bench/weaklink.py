@@ -1,4 +1,5 @@
-"""A user-space weak link for the video benchmark: an impairing UDP relay on loopback.
+"""User-space weak links for the video benchmark: an impairing UDP relay (WebRTC) and a
+shaping TCP proxy (the JPEG lane over the console's websocket), on loopback.
 
 This kernel has no ``netem``, so the WebRTC media is routed through :class:`ImpairedRelay`:
 the benchmark rewrites the server's SDP answer in the browser so that its only ICE
@@ -18,6 +19,7 @@ DTLS, SRTP and RTCP (REMB, NACK, PLI) all cross the impaired link.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import random
 from dataclasses import dataclass
 from typing import Any
@@ -129,3 +131,139 @@ def through_relay(sdp: str, port: int) -> str:
             continue
         out.append(line)
     return "\r\n".join(out)
+
+
+# ---------------------------------------------------------------------- the TCP weak link
+#: A TCP segment's payload on a 1500-byte MTU (what one lost packet holds up).
+SEGMENT_BYTES = 1448
+
+
+@dataclass
+class StreamDirection:
+    """One direction of the shaped TCP link: pacing, delay, loss stalls, counters.
+
+    TCP cannot lose bytes, so loss is emulated as what it does to the byte stream: each
+    ``SEGMENT_BYTES`` segment is, with probability ``loss``, retransmitted, i.e. delivered
+    ``stall_s`` (one round trip, a fast retransmit) later, and everything behind it waits
+    for it (head-of-line blocking). Not emulated: the sender's congestion window halving.
+    """
+
+    rate_bps: float
+    delay_s: float
+    loss: float
+    stall_s: float
+    queue_bytes: int
+    rng: random.Random
+    busy_until: float = 0.0
+    last_delivery: float = 0.0
+    bytes: int = 0
+    segments: int = 0
+    stalls: int = 0
+    backpressure_s: float = 0.0
+
+    def backlog_bytes(self, now: float) -> float:
+        return max(0.0, self.busy_until - now) * self.rate_bps / 8
+
+    def schedule(self, now: float, size: int) -> float:
+        """When a segment of ``size`` bytes read at ``now`` reaches the far end (in order)."""
+        start = max(now, self.busy_until)
+        self.busy_until = start + size * 8 / self.rate_bps
+        at = self.busy_until + self.delay_s
+        if self.rng.random() < self.loss:
+            at += self.stall_s
+            self.stalls += 1
+        at = max(at, self.last_delivery)  # in order: nothing overtakes a stalled segment
+        self.last_delivery = at
+        self.bytes += size
+        self.segments += 1
+        return at
+
+
+class ShapingTcpProxy:
+    """A user-space weak link for TCP (HTTP and the console's websocket): listens on
+    loopback, connects each client to ``target`` and shapes both directions with
+    :class:`StreamDirection` (default 1 Mbit/s, 100 ms one way, 2 % of segments stalled one
+    round trip, a 64 kB link queue). When the link queue is full the proxy stops reading,
+    so the sender sees TCP backpressure as from a slow radio link."""
+
+    def __init__(
+        self,
+        target: tuple[str, int],
+        rate_bps: float = 1e6,
+        delay_s: float = 0.1,
+        loss: float = 0.02,
+        queue_bytes: int = 64 * 1024,
+        seed: int = 1,
+    ) -> None:
+        self.target = target
+        self._kw = {"rate_bps": rate_bps, "delay_s": delay_s, "loss": loss, "queue_bytes": queue_bytes}
+        self._rng = random.Random(seed)
+        self.directions: list[tuple[StreamDirection, StreamDirection]] = []  # (up, down) per connection
+        self._server: asyncio.Server | None = None
+        self._tasks: set[asyncio.Task[None]] = set()
+
+    def _direction(self) -> StreamDirection:
+        kw = self._kw
+        return StreamDirection(
+            kw["rate_bps"], kw["delay_s"], kw["loss"], 2 * kw["delay_s"], int(kw["queue_bytes"]), self._rng
+        )
+
+    async def start(self) -> int:
+        """Listen on a free loopback port; returns it."""
+        self._server = await asyncio.start_server(self._accept, "127.0.0.1", 0)
+        return int(self._server.sockets[0].getsockname()[1])
+
+    async def close(self) -> None:
+        if self._server is not None:
+            self._server.close()
+        for t in list(self._tasks):
+            t.cancel()
+        await asyncio.gather(*self._tasks, return_exceptions=True)
+
+    async def _accept(self, c_reader: asyncio.StreamReader, c_writer: asyncio.StreamWriter) -> None:
+        try:
+            s_reader, s_writer = await asyncio.open_connection(*self.target)
+        except OSError:
+            c_writer.close()
+            return
+        up, down = self._direction(), self._direction()
+        self.directions.append((up, down))
+        for src, dst, d in ((c_reader, s_writer, up), (s_reader, c_writer, down)):
+            task = asyncio.create_task(self._pipe(src, dst, d))
+            self._tasks.add(task)
+            task.add_done_callback(self._tasks.discard)
+
+    async def _pipe(self, src: asyncio.StreamReader, dst: asyncio.StreamWriter, d: StreamDirection) -> None:
+        loop = asyncio.get_running_loop()
+        due: asyncio.Queue[tuple[float, bytes]] = asyncio.Queue()
+
+        async def deliver() -> None:
+            while True:
+                at, data = await due.get()
+                if not data:
+                    break
+                wait = at - loop.time()
+                if wait > 0:
+                    await asyncio.sleep(wait)
+                dst.write(data)
+                await dst.drain()
+
+        writer = asyncio.create_task(deliver())
+        try:
+            while True:
+                over = d.backlog_bytes(loop.time()) - d.queue_bytes
+                if over > 0:  # the link queue is full: stop reading (TCP backpressure)
+                    pause = over * 8 / d.rate_bps
+                    d.backpressure_s += pause
+                    await asyncio.sleep(pause)
+                data = await src.read(SEGMENT_BYTES)
+                if not data:
+                    break
+                due.put_nowait((d.schedule(loop.time(), len(data)), data))
+            due.put_nowait((0.0, b""))
+            await writer
+        except (ConnectionError, asyncio.CancelledError):
+            writer.cancel()
+        finally:
+            with contextlib.suppress(Exception):
+                dst.close()

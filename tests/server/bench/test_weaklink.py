@@ -5,7 +5,14 @@ from __future__ import annotations
 import asyncio
 import random
 
-from server.bench.weaklink import Direction, ImpairedRelay, server_candidate, through_relay
+from server.bench.weaklink import (
+    Direction,
+    ImpairedRelay,
+    ShapingTcpProxy,
+    StreamDirection,
+    server_candidate,
+    through_relay,
+)
 from tests.util import MS
 
 WAIT_S = 5000 * MS
@@ -79,3 +86,57 @@ async def test_datagrams_cross_the_relay_both_ways() -> None:
         client_t.close()
         relay.close()
         server_t.close()
+
+
+def test_stream_pacing_delay_and_loss_stalls_keep_the_bytes_in_order() -> None:
+    class Lossy(random.Random):
+        def __init__(self, draws: list[float]) -> None:
+            super().__init__(0)
+            self.draws = draws
+
+        def random(self) -> float:
+            return self.draws.pop(0)
+
+    # The second segment is "lost": it comes one round trip (0.2 s) late, the third waits for it.
+    d = StreamDirection(1e6, 0.1, 0.02, 0.2, 64 * 1024, Lossy([0.5, 0.01, 0.5]))
+    first = d.schedule(0.0, 1250)
+    second = d.schedule(0.0, 1250)
+    third = d.schedule(0.0, 1250)
+    assert first == 0.01 + 0.1  # 10 ms on the wire at 1 Mbit/s, then 100 ms
+    assert second == 0.02 + 0.1 + 0.2
+    assert third == second  # head-of-line: nothing overtakes the retransmission
+    assert (d.stalls, d.segments, d.bytes) == (1, 3, 3750)
+    assert d.backlog_bytes(0.0) == 3750 and d.backlog_bytes(1.0) == 0
+
+
+async def test_bytes_cross_the_tcp_proxy_both_ways_in_order_and_late() -> None:
+    async def echo(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        while data := await reader.read(65536):
+            writer.write(data.upper())
+            await writer.drain()
+        writer.close()
+
+    server = await asyncio.start_server(echo, "127.0.0.1", 0)
+    target = server.sockets[0].getsockname()[:2]
+    proxy = ShapingTcpProxy(target, rate_bps=8e6, delay_s=0.02, loss=0.05, seed=3)
+    port = await proxy.start()
+    try:
+        reader, writer = await asyncio.open_connection("127.0.0.1", port)
+        payload = bytes(range(97, 123)) * 4000  # 104 kB: about 70 segments, a few stalled
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        writer.write(payload)
+        await writer.drain()
+        got = await asyncio.wait_for(reader.readexactly(len(payload)), WAIT_S)
+        elapsed = loop.time() - t0
+        assert got == payload.upper()
+        # The echo overlaps the upload, so at least: one pass over the 8 Mbit/s link (0.1 s)
+        # and the 20 ms delay each way.
+        assert elapsed >= len(payload) * 8 / 8e6 + 0.04
+        up, down = proxy.directions[0]
+        assert up.bytes == down.bytes == len(payload)
+        assert up.stalls + down.stalls > 0
+        writer.close()
+    finally:
+        await proxy.close()
+        server.close()
