@@ -11,9 +11,11 @@ delay grows by seconds. So the lane never sends blind:
 * **delay, not bitrate:** over TCP the server cannot tell the round trip from the transfer
   time, so it does not estimate a bitrate. It watches what matters, the delay: each frame's
   time from sending to its ack, against the lowest such time seen lately (the round trip
-  plus one transfer on an idle link). The link is **congested** when a frame took more
-  than ``max(period / 2, 50 ms)`` longer than that floor (it queued behind the previous
-  one), or when a frame was due while the window was full.
+  plus one transfer on an idle link). A frame is **late** when it took more than
+  ``max(period / 2, 50 ms)`` longer than that floor (it queued behind the previous one), and
+  so is a frame that was due while the window was full. The link is **congested** while
+  at least two, and at least half, of the last ``down_hold_s`` of acks and window stalls
+  were late: a retransmitted TCP segment delays a frame or two, which alone is not it.
 * **adaptation:** congestion for ``down_hold_s`` steps one rung down
   :data:`~server.video.adapt.JPEG_LADDER` (size, quality, rate); no congestion for
   ``up_hold_s`` (and since the last change) steps one up. A step up that is followed by a
@@ -73,8 +75,11 @@ class JpegFlow:
         self._in_flight: dict[int, _InFlight] = {}
         self._delays: deque[int] = deque(maxlen=floor_samples)
         self._seq = 0
+        # (time, late) of the acks and window stalls within the last hold (bounded: a flood of
+        # acks inside one hold must not make each check slower).
+        self._events: deque[tuple[int, bool]] = deque(maxlen=256)
+        self._blocked_noted = False
         self._congested_since: int | None = None
-        self._last_congested: int | None = None
         self._clear_since: int | None = None
         self._changed_at: int | None = None
         self._last_up_at: int | None = None
@@ -112,9 +117,10 @@ class JpegFlow:
             # Due by the clock but the window is full: the link is behind (pacer untouched, so
             # the next frame is due as soon as an ack frees the window). Frames from before
             # the last rung change are still draining: they say nothing of the new rung.
-            if self._all_clean() and self.pacer.due(stamp_ns, self.fps):
+            if self._all_clean() and self.pacer.due(stamp_ns, self.fps) and not self._blocked_noted:
                 self.blocked += 1
-                self._congestion(now_ns)
+                self._blocked_noted = True  # once per stall of the window, not per capture
+                self._events.append((now_ns, True))
             self._settle(now_ns)
             return False
         self._settle(now_ns)
@@ -125,6 +131,7 @@ class JpegFlow:
         self._seq = (self._seq + 1) % SEQ_MOD
         clean = all(f.epoch == self._epoch for f in self._in_flight.values())
         self._in_flight[self._seq] = _InFlight(now_ns, size_bytes, self._epoch, clean)
+        self._blocked_noted = False
         self.sent += 1
         return self._seq
 
@@ -141,8 +148,7 @@ class JpegFlow:
             return True
         self._delays.append(delay)
         period_ns = int(1e9 / self.fps)
-        if delay - min(self._delays) > max(period_ns // 2, 50_000_000):
-            self._congestion(now_ns)
+        self._events.append((now_ns, delay - min(self._delays) > max(period_ns // 2, 50_000_000)))
         self._settle(now_ns)
         return True
 
@@ -155,26 +161,30 @@ class JpegFlow:
             if now_ns - f.sent_ns > self._timeout_ns:
                 del self._in_flight[seq]
                 self.timed_out += 1
-                self._congestion(now_ns)
+                self._events.append((now_ns, True))
 
-    def _congestion(self, now_ns: int) -> None:
-        if self._congested_since is None or (
-            self._last_congested is not None and now_ns - self._last_congested > self._down_ns
-        ):
-            self._congested_since = now_ns  # a new episode (the last one ended a hold ago)
-        self._last_congested = now_ns
-        self._clear_since = None
+    def congested(self, now_ns: int) -> bool:
+        """At least two, and at least half, of the acks and window stalls of the last hold
+        were late (one stalled TCP segment delays a frame or two: that alone is not it)."""
+        horizon = max(self._down_ns, 1)
+        while self._events and now_ns - self._events[0][0] > horizon:
+            self._events.popleft()
+        late = sum(1 for _, bad in self._events if bad)
+        return late >= 2 and 2 * late >= len(self._events)
 
     def _settle(self, now_ns: int) -> None:
         """Apply the hold times at ``now_ns``."""
-        if self._last_congested is not None and now_ns - self._last_congested <= self._down_ns:
-            assert self._congested_since is not None
+        if self.congested(now_ns):
+            self._clear_since = None
+            if self._congested_since is None:
+                self._congested_since = now_ns
             if now_ns - self._congested_since >= self._down_ns and self.index < len(self.ladder) - 1:
                 failed_probe = self._last_up_at is not None and now_ns - self._last_up_at <= 2 * self._up_ns
                 self._up_ns = min(2 * self._up_ns, self._max_up_ns) if failed_probe else self._up_ns
                 self._down_since_up = True
                 self._move(self.index + 1, now_ns)
             return
+        self._congested_since = None
         if self._clear_since is None:
             self._clear_since = now_ns
         settled = self._changed_at is None or now_ns - self._changed_at >= self._up_ns
@@ -190,7 +200,7 @@ class JpegFlow:
         self.changes += 1
         self._changed_at = now_ns
         self._congested_since = None
-        self._last_congested = None
+        self._events.clear()
         self._clear_since = now_ns
         self._delays.clear()  # the new rung's frames have their own size and floor
         self._epoch += 1

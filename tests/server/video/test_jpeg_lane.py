@@ -131,8 +131,8 @@ def test_sequence_numbers_wrap_at_16_bits() -> None:
     flow = JpegFlow(window=1)
     seqs = []
     for i in range(SEQ_MOD + 2):
-        seqs.append(flow.on_sent(10, i))
-        assert flow.on_ack(seqs[-1], i)
+        seqs.append(flow.on_sent(10, i * MS_NS))
+        assert flow.on_ack(seqs[-1], i * MS_NS + 1)
     assert seqs[0] == 1 and seqs[SEQ_MOD - 1] == 0 and seqs[SEQ_MOD] == 1
 
 
