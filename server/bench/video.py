@@ -124,7 +124,20 @@ def _start_server(state: Path, port: int, origins: tuple[str, ...] = ()) -> tupl
     return f"http://127.0.0.1:{port}", server, thread
 
 
-def _watch(browser: Any, base: str, seconds: float, init: str = "") -> tuple[list[dict[str, Any]], float]:
+def _sizes_over(page: Any, seconds: float) -> dict[str, int]:
+    """Wait ``seconds``, noting the picture size on the glass once a second (it adapts)."""
+    sizes: dict[str, int] = {}
+    for _ in range(max(1, round(seconds))):
+        page.wait_for_timeout(1000)
+        size = page.evaluate("window.amr.video.size")
+        key = "x".join(map(str, size)) if size else "none"
+        sizes[key] = sizes.get(key, 0) + 1
+    return sizes
+
+
+def _watch(
+    browser: Any, base: str, seconds: float, init: str = "", sizes: dict[str, int] | None = None
+) -> tuple[list[dict[str, Any]], float]:
     ctx = browser.new_context(viewport={"width": 1400, "height": 900})
     if init:
         ctx.add_init_script(init)
@@ -138,7 +151,9 @@ def _watch(browser: Any, base: str, seconds: float, init: str = "") -> tuple[lis
         page.wait_for_function("window.amr && window.amr.video.firstFrameT !== null", timeout=60_000)
         first_ms = float(page.evaluate("window.amr.video.firstFrameT"))
         start = float(page.evaluate("performance.now()"))
-        page.wait_for_timeout(seconds * 1000)
+        seen = _sizes_over(page, seconds)
+        if sizes is not None:
+            sizes.update(seen)
         samples: list[dict[str, Any]] = page.evaluate(
             f"window.amr.video.samples.filter((s) => s.t >= {start})"
         )
@@ -165,16 +180,21 @@ def _glass_to_glass(quick: bool) -> dict[str, Any]:
                 browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
                 try:
                     _watch(browser, base, 2.0)  # warm up (numba, codecs) once
-                    samples, first_ms = _watch(browser, base, seconds)
+                    sizes: dict[str, int] = {}
+                    samples, first_ms = _watch(browser, base, seconds, sizes=sizes)
                     lat = [s["latency_ms"] for s in samples if s["lane"] == "webrtc"]
                     out["video_time_to_first_frame_ms"] = round(first_ms, 1)
+                    out["video_webrtc_picture_sizes_s"] = sizes
                     out["video_webrtc_frames_shown_per_s"] = round(len(lat) / seconds, 1)
                     if lat:
                         out["video_webrtc_glass_to_glass_ms_p50"] = _pct(lat, 50)
                         out["video_webrtc_glass_to_glass_ms_p99"] = _pct(lat, 99)
                     out.update(_weak_link(browser, base, 15.0 if quick else 60.0))
-                    samples, _ = _watch(browser, base, seconds, init="delete window.RTCPeerConnection;")
+                    sizes = {}
+                    no_rtc = "delete window.RTCPeerConnection;"
+                    samples, _ = _watch(browser, base, seconds, init=no_rtc, sizes=sizes)
                     lat = [s["latency_ms"] for s in samples if s["lane"] == "jpeg"]
+                    out["video_jpeg_picture_sizes_s"] = sizes
                     out["video_jpeg_frames_shown_per_s"] = round(len(lat) / seconds, 1)
                     if lat:
                         out["video_jpeg_glass_to_glass_ms_p50"] = _pct(lat, 50)
@@ -224,12 +244,7 @@ def _jpeg_weak_link(browser: Any, proxy: _ProxyThread, seconds: float) -> dict[s
         page.wait_for_function("window.amr && window.amr.video.firstFrameT !== null", timeout=60_000)
         first_ms = float(page.evaluate("window.amr.video.firstFrameT"))
         start = float(page.evaluate("performance.now()"))
-        sizes: dict[str, int] = {}
-        for _ in range(int(seconds)):  # the picture size once a second (it adapts)
-            page.wait_for_timeout(1000)
-            size = page.evaluate("window.amr.video.size")
-            key = "x".join(map(str, size)) if size else "none"
-            sizes[key] = sizes.get(key, 0) + 1
+        sizes = _sizes_over(page, seconds)
         js = f"window.amr.video.samples.filter((s) => s.t >= {start})"
         samples: list[dict[str, Any]] = page.evaluate(js)
         lane = str(page.evaluate("window.amr.video.lane"))
@@ -297,7 +312,7 @@ def _weak_link(browser: Any, base: str, seconds: float) -> dict[str, Any]:
         page.wait_for_url(f"{base}/")
         page.wait_for_function("window.amr && window.amr.video.firstFrameT !== null", timeout=60_000)
         start = float(page.evaluate("performance.now()"))
-        page.wait_for_timeout(seconds * 1000)
+        sizes = _sizes_over(page, seconds)
         js = f"window.amr.video.samples.filter((s) => s.t >= {start})"
         samples: list[dict[str, Any]] = page.evaluate(js)
         lane = str(page.evaluate("window.amr.video.lane"))
@@ -308,7 +323,11 @@ def _weak_link(browser: Any, base: str, seconds: float) -> dict[str, Any]:
         loop.call_soon_threadsafe(loop.stop)
         thread.join(5.0)
     lat = [s["latency_ms"] for s in samples if s["lane"] == "webrtc"]
-    out: dict[str, Any] = {"video_weaklink_lane": lane, "video_weaklink_seconds": seconds}
+    out: dict[str, Any] = {
+        "video_weaklink_lane": lane,
+        "video_weaklink_seconds": seconds,
+        "video_weaklink_picture_sizes_s": sizes,
+    }
     out["video_weaklink_frames_shown_per_s"] = round(len(lat) / seconds, 1)
     if lat:
         third = max(1, len(lat) // 3)
