@@ -698,6 +698,13 @@ def test_every_console_command_parses_on_the_server(browser: Any, static_site: s
         # The server refuses the WebRTC offer: the video panel takes the JPEG lane.
         page.wait_for_function("window.sent.some((m) => m.type === 'VideoOffer')", timeout=WAIT_MS)
         page.evaluate("window.amr.handle({type: 'Error', reason: 'no WebRTC', msg_type: 'VideoOffer'})")
+        # A JPEG-lane frame (undecodable here) is acknowledged all the same (flow control).
+        page.evaluate(
+            "window.amr.handle({type: 'VideoFrame', stamp_ns: 1, width: 2, height: 2, camera: 1, seq: 7,"
+            " jpeg: new Uint8Array([1, 2, 3])})"
+        )
+        acked = "window.sent.some((m) => m.type === 'VideoAck' && m.seq === 7)"
+        page.wait_for_function(acked, timeout=WAIT_MS)
         page.evaluate(
             "window.amr.handle({type: 'SafetyState', estop: true, reasons: ['e-stop'], stair_mode: false,"
             " max_linear_mps: 0.5, max_angular_radps: 1, watchdog_s: 0.3, ir_stop_distance_m: 0.3,"
