@@ -143,3 +143,21 @@ def test_bad_arguments_are_refused() -> None:
         JpegFlow(up_hold_s=10, max_up_hold_s=5)
     with pytest.raises(ValueError):
         JpegFlow(ladder=())
+
+
+def test_one_late_frame_is_not_congestion_but_a_late_run_is() -> None:
+    flow = JpegFlow(max_fps=5.0, down_hold_s=1.0)
+    t = 0
+    seq = flow.on_sent(1000, t)
+    flow.on_ack(seq, t + 100 * MS_NS)  # the floor: 100 ms
+    for i in range(1, 11):  # one frame in ten comes 300 ms late (a retransmitted segment)
+        t = i * 200 * MS_NS
+        seq = flow.on_sent(1000, t)
+        flow.on_ack(seq, t + (400 if i == 5 else 100) * MS_NS)
+        assert not flow.congested(t + 100 * MS_NS)
+    assert flow.index == 0
+    for i in range(11, 25):  # now every frame is 300 ms late: congested, and after 1 s a step down
+        t = i * 200 * MS_NS
+        seq = flow.on_sent(1000, t)
+        flow.on_ack(seq, t + 400 * MS_NS)
+    assert flow.index == 1 and flow.changes == 1
