@@ -18,6 +18,8 @@
   60 s (15 s quick): glass-to-glass p50/p99 over the whole run and p50 of its first and last
   thirds (bounded, or growing?), frames shown per second, datagrams the relay dropped. The
   signalling websocket is not impaired.
+* ``video_slowlink_*``: the same at 300 kbit/s for 30 s (10 s quick), a link slower than
+  the full picture needs: the figures above plus the picture sizes shown (the adaptation).
 * ``video_weak_tcp_jpeg_*``: the JPEG lane with the whole console (HTTP and the websocket:
   the video and everything else the console streams) through the shaping TCP proxy
   (``server.bench.weaklink.ShapingTcpProxy``: 1 Mbit/s, 100 ms one way, 2 % of segments
@@ -190,6 +192,8 @@ def _glass_to_glass(quick: bool) -> dict[str, Any]:
                         out["video_webrtc_glass_to_glass_ms_p50"] = _pct(lat, 50)
                         out["video_webrtc_glass_to_glass_ms_p99"] = _pct(lat, 99)
                     out.update(_weak_link(browser, base, 15.0 if quick else 60.0))
+                    slow = _weak_link(browser, base, 10.0 if quick else 30.0, 300e3, "video_slowlink")
+                    out.update(slow)
                     sizes = {}
                     no_rtc = "delete window.RTCPeerConnection;"
                     samples, _ = _watch(browser, base, seconds, init=no_rtc, sizes=sizes)
@@ -286,7 +290,9 @@ RTCPeerConnection.prototype.setRemoteDescription = async function (desc) {
 """
 
 
-def _weak_link(browser: Any, base: str, seconds: float) -> dict[str, Any]:
+def _weak_link(
+    browser: Any, base: str, seconds: float, rate_bps: float = 1e6, prefix: str = "video_weaklink"
+) -> dict[str, Any]:
     from server.bench.weaklink import ImpairedRelay, server_candidate, through_relay
 
     loop = asyncio.new_event_loop()
@@ -295,7 +301,8 @@ def _weak_link(browser: Any, base: str, seconds: float) -> dict[str, Any]:
     relays: list[ImpairedRelay] = []
 
     def relay_for(sdp: str) -> str:
-        fut = asyncio.run_coroutine_threadsafe(ImpairedRelay.start(server_candidate(sdp)), loop)
+        starting = ImpairedRelay.start(server_candidate(sdp), rate_bps=rate_bps)
+        fut = asyncio.run_coroutine_threadsafe(starting, loop)
         relay, port = fut.result(10)
         relays.append(relay)
         return through_relay(sdp, port)
@@ -324,20 +331,20 @@ def _weak_link(browser: Any, base: str, seconds: float) -> dict[str, Any]:
         thread.join(5.0)
     lat = [s["latency_ms"] for s in samples if s["lane"] == "webrtc"]
     out: dict[str, Any] = {
-        "video_weaklink_lane": lane,
-        "video_weaklink_seconds": seconds,
-        "video_weaklink_picture_sizes_s": sizes,
+        f"{prefix}_lane": lane,
+        f"{prefix}_seconds": seconds,
+        f"{prefix}_picture_sizes_s": sizes,
     }
-    out["video_weaklink_frames_shown_per_s"] = round(len(lat) / seconds, 1)
+    out[f"{prefix}_frames_shown_per_s"] = round(len(lat) / seconds, 1)
     if lat:
         third = max(1, len(lat) // 3)
-        out["video_weaklink_glass_to_glass_ms_p50"] = _pct(lat, 50)
-        out["video_weaklink_glass_to_glass_ms_p99"] = _pct(lat, 99)
-        out["video_weaklink_first_third_ms_p50"] = _pct(lat[:third], 50)
-        out["video_weaklink_last_third_ms_p50"] = _pct(lat[-third:], 50)
+        out[f"{prefix}_glass_to_glass_ms_p50"] = _pct(lat, 50)
+        out[f"{prefix}_glass_to_glass_ms_p99"] = _pct(lat, 99)
+        out[f"{prefix}_first_third_ms_p50"] = _pct(lat[:third], 50)
+        out[f"{prefix}_last_third_ms_p50"] = _pct(lat[-third:], 50)
     if relays:
         r = relays[-1]
-        out["video_weaklink_relay_dropped"] = {
+        out[f"{prefix}_relay_dropped"] = {
             "loss_down": r.down.dropped_loss,
             "queue_down": r.down.dropped_queue,
             "sent_down": r.down.sent,
@@ -368,6 +375,9 @@ def run(quick: bool) -> dict[str, Any]:
             "video_jpeg_*": f"{server}; {browser} without RTCPeerConnection: the JPEG lane, {seconds} s",
             "video_weaklink_*": f"{server}; {browser}; WebRTC media through server.bench.weaklink "
             f"(1 Mbit/s, 100 ms one way, 2 % loss each way, 64 kB queue), {weak} s",
+            "video_slowlink_*": f"{server}; {browser}; WebRTC media through server.bench.weaklink at "
+            f"300 kbit/s (100 ms one way, 2 % loss each way, 64 kB queue), {10 if quick else 30} s: "
+            "below the 640x480 rung's 450 kbit/s, so REMB must bring the picture down",
             "video_weak_tcp_jpeg_*": f"{server}; {browser} without RTCPeerConnection, the whole console "
             "(HTTP + websocket) through server.bench.weaklink.ShapingTcpProxy (1 Mbit/s, 100 ms one way, "
             f"2 % of 1448-byte segments stalled one round trip, 64 kB queue): the JPEG lane, {weak} s",

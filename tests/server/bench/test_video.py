@@ -29,6 +29,7 @@ def test_every_figure_names_its_inputs(monkeypatch: pytest.MonkeyPatch) -> None:
         "video_jpeg_glass_to_glass_ms_p50": 1.0,
         "video_weaklink_glass_to_glass_ms_p50": 1.0,
         "video_weak_tcp_jpeg_glass_to_glass_ms_p50": 1.0,
+        "video_slowlink_glass_to_glass_ms_p50": 1.0,
     }
     monkeypatch.setattr(bench, "_glass_to_glass", lambda quick: browser_figures)  # no Chromium here
     result = bench.run(quick=True)
@@ -41,6 +42,7 @@ def test_every_figure_names_its_inputs(monkeypatch: pytest.MonkeyPatch) -> None:
         "video_jpeg_*",
         "video_weaklink_*",
         "video_weak_tcp_jpeg_*",
+        "video_slowlink_*",
         "video_bench_load_avg_1min",
     }
     assert result["video_bench_load_avg_1min"] >= 0
