@@ -256,6 +256,22 @@ class OccupancyGrid:
         self._alloc_tiles()
         self.version += 1
 
+    def write_region(self, col0: int, row0: int, logodds: Float32Array, known: BoolArray) -> None:
+        """Replace the cells ``[row0:row0+h, col0:col0+w]`` (a re-composed region,
+        ``mapping.compose``): log-odds as given, observed where ``known``. Bumps the version."""
+        h, w = logodds.shape
+        if known.shape != (h, w) or not (
+            col0 >= 0 and row0 >= 0 and col0 + w <= self.width and row0 + h <= self.height
+        ):
+            raise ValueError(
+                f"region {w} x {h} at ({col0}, {row0}) does not fit {self.width} x {self.height}"
+            )
+        sl = (slice(row0, row0 + h), slice(col0, col0 + w))
+        self.logodds[sl] = logodds
+        # Stamp 1 = observed by no scan of this grid's numbering (scan stamps start at 2).
+        self._stamps[sl] = known.astype(np.int32)
+        self.version += 1
+
     # --- read-out ----------------------------------------------------------------------
 
     def known_mask(self) -> BoolArray:

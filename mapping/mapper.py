@@ -13,13 +13,17 @@ The Mapper does no I/O and keeps no per-scan history unless asked to
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 
+from mapping import compose
 from mapping.config import RobotConfig
 from mapping.frames import sensor_pose
 from mapping.fusion import Attitude, CompassFilter
 from mapping.grid import ChangeSet, OccupancyGrid
 from mapping.pose import Covariance, PoseSource, make_pose_source
+from mapping.submap_anchor import Anchoring
+from mapping.submaps import Anchor, SubmapConfig, SubmapStore
 from mapping.types import Beams, CompassSample, EncoderSample, OdometryPoseSample, Pose2D
 
 
@@ -42,6 +46,14 @@ class Mapper:
             ``OccupancyGrid(config.grid)`` when None.
         pose_source: overrides the source built from ``config.pose_source``.
         keep_trajectory: record ``(stamp_ns, pose)`` per scan in :attr:`trajectory`.
+        submaps: the submap policy (``mapping.submaps``); submaps are kept only when the
+            pose source has a pose graph (``scanmatch``), so ``odometry`` and ``fused``
+            map into the single grid exactly as before.
+
+    Submaps and re-composition: every scan also goes into the active submap; when the
+    pose graph is optimised, :attr:`recompose_due` turns True and :meth:`recompose` (or
+    :meth:`begin_recompose` / ``compose.run`` / :meth:`finish_recompose`, to compose on a
+    worker thread) rebuilds the moved part of :attr:`grid` from the submaps.
     """
 
     def __init__(
@@ -51,6 +63,7 @@ class Mapper:
         *,
         pose_source: PoseSource | None = None,
         keep_trajectory: bool = False,
+        submaps: SubmapConfig | None = None,
     ) -> None:
         self.config = config
         self.grid = grid if grid is not None else OccupancyGrid(config.grid)
@@ -60,6 +73,13 @@ class Mapper:
         self._compass = CompassFilter(config.fusion)
         self.trajectory: list[tuple[int, Pose2D]] | None = [] if keep_trajectory else None
         self.scans = 0
+        self.submaps = SubmapStore(self.grid.config, submaps)
+        self._anchoring = Anchoring(self.submaps.config)
+        # Anchors decided at estimate time, waiting for their integrate (same order).
+        self._anchors: deque[tuple[int, Anchor | None]] = deque()
+        self._base_pending = grid is not None
+        # Scans integrated while a composition runs (laser pose, beams), for finish_recompose.
+        self._journal: list[tuple[Pose2D, Beams]] | None = None
 
     @property
     def pose(self) -> Pose2D:
@@ -102,12 +122,71 @@ class Mapper:
         (``on_encoders``, ``on_compass``, ``estimate``) goes through that same thread in order.
         Follow it with :meth:`integrate` for the same beams.
         """
-        return self.pose_source.on_scan(beams, self.grid, self.config.laser_mount)
+        pose, covariance = self.pose_source.on_scan(beams, self.grid, self.config.laser_mount)
+        self._anchors.append((beams.stamp_ns, self._anchoring.observe(self.pose_source)))
+        return pose, covariance
 
     def integrate(self, beams: Beams, pose: Pose2D, covariance: Covariance | None = None) -> MapUpdate:
         """Second half of :meth:`on_scan`: integrate the beams seen from ``pose`` into the grid."""
-        change = self.grid.integrate(sensor_pose(pose, self.config.laser_mount), beams)
+        anchor = None
+        while self._anchors:
+            stamp, candidate = self._anchors.popleft()
+            if stamp == beams.stamp_ns:
+                anchor = candidate
+                break
+        laser = sensor_pose(pose, self.config.laser_mount)
+        change = self.grid.integrate(laser, beams)
+        if anchor is not None:
+            self._to_submaps(laser, beams, anchor)
         self.scans += 1
         if self.trajectory is not None:
             self.trajectory.append((beams.stamp_ns, pose))
         return MapUpdate(beams.stamp_ns, pose, change, covariance)
+
+    def _to_submaps(self, laser: Pose2D, beams: Beams, anchor: Anchor) -> None:
+        if self._base_pending:  # the map this mapper continues on is the fixed base layer
+            self._base_pending = False
+            self.submaps.set_base(self.grid)
+        if anchor.node_poses is not None:
+            self.submaps.update_poses(anchor.generation, anchor.node_poses)
+        self.submaps.integrate(laser, beams, anchor)
+        if self._journal is not None:
+            self._journal.append((laser, beams))
+
+    def replace_grid(self, grid: OccupancyGrid) -> None:
+        """Continue on another map (an upload): it becomes the base layer of new submaps."""
+        self.grid = grid
+        self.submaps = SubmapStore(grid.config, self.submaps.config)
+        self._base_pending = True
+        self._journal = None
+
+    @property
+    def recompose_due(self) -> bool:
+        """True when the pose graph was optimised since the last composition was prepared."""
+        return self.submaps.dirty
+
+    def begin_recompose(self, force: bool = False) -> compose.ComposeJob | None:
+        """Plan a re-composition (``compose.prepare``) and start recording the scans
+        integrated until :meth:`finish_recompose`; None when nothing moved."""
+        job = compose.prepare(self.submaps, self.grid, force)
+        self._journal = [] if job is not None else None
+        return job
+
+    def finish_recompose(self, result: compose.ComposeResult) -> set[tuple[int, int]] | None:
+        """Swap a composed region in (``compose.apply``); returns the changed tiles, or
+        None when the grid changed geometry meanwhile (the moved submaps stay due)."""
+        since = self._journal or []
+        self._journal = None
+        tiles = compose.apply(result, self.grid, since)
+        if tiles is None:
+            for sub, old in result.job.moved:
+                sub.composed_pose = old
+            self.submaps.dirty = True
+        return tiles
+
+    def recompose(self, force: bool = False) -> set[tuple[int, int]]:
+        """Re-compose now, on this thread; returns the changed tiles."""
+        job = self.begin_recompose(force)
+        if job is None:
+            return set()
+        return self.finish_recompose(compose.run(job, self.grid)) or set()

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from mapping.config import ConfigError, RobotConfig, robot_config_from_dict
-from mapping.frames import LaserMount
+from mapping.frames import LaserMount, sensor_pose
 from mapping.grid import OccupancyGrid
 from mapping.logs import EncoderEvent, ScanEvent, open_log
 from mapping.mapper import Mapper
@@ -244,3 +244,25 @@ def test_fusion_with_the_compass_halves_the_encoder_heading_drift_despite_spikes
     assert abs(fused - truth) == pytest.approx(0.5 * abs(encoders - truth), rel=0.1)
     # Spikes of 1.5 rad are rejected: the result barely moves.
     assert fused_spiky == pytest.approx(fused, abs=0.03)
+
+
+@pytest.mark.parametrize("source", ["odometry", "fused"])
+def test_without_a_pose_graph_the_map_is_byte_identical_to_the_single_grid(source: str) -> None:
+    """``odometry`` and ``fused`` have no loop closures: the mapper keeps no submaps and its
+    grid is, byte for byte, the single grid integrated at the same laser poses."""
+    cfg = robot_config_from_dict({"pose_source": source}, preset="breezyslam")
+    mapper = Mapper(cfg)
+    reference = OccupancyGrid(cfg.grid)
+    for event in ordered_for_mapping(open_log(FIXTURES / "exp2_head.dat").events(), hold_scans=True):
+        if isinstance(event, EncoderEvent):
+            mapper.on_encoders(event.sample)
+        elif isinstance(event, ScanEvent):
+            b = preprocess_event(event, cfg.preprocess)
+            update = mapper.on_scan(b)
+            reference.integrate(sensor_pose(update.pose, cfg.laser_mount), b)
+    assert mapper.scans == 60
+    assert mapper.submaps.submaps == {} and not mapper.recompose_due
+    assert mapper.recompose() == set()
+    assert mapper.grid.logodds.tobytes() == reference.logodds.tobytes()
+    assert mapper.grid.occupancy().tobytes() == reference.occupancy().tobytes()
+    assert mapper.grid.version == reference.version
