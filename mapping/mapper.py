@@ -80,6 +80,7 @@ class Mapper:
         self._base_pending = grid is not None
         # Scans integrated while a composition runs (laser pose, beams), for finish_recompose.
         self._journal: list[tuple[Pose2D, Beams]] | None = None
+        self._job_store: SubmapStore | None = None
 
     @property
     def pose(self) -> Pose2D:
@@ -170,6 +171,7 @@ class Mapper:
         integrated until :meth:`finish_recompose`; None when nothing moved."""
         job = compose.prepare(self.submaps, self.grid, force)
         self._journal = [] if job is not None else None
+        self._job_store = self.submaps if job is not None else None
         return job
 
     def finish_recompose(self, result: compose.ComposeResult) -> set[tuple[int, int]] | None:
@@ -177,6 +179,9 @@ class Mapper:
         None when the grid changed geometry meanwhile (the moved submaps stay due)."""
         since = self._journal or []
         self._journal = None
+        if self._job_store is not self.submaps:  # the map was replaced meanwhile
+            return None
+        self._job_store = None
         tiles = compose.apply(result, self.grid, since)
         if tiles is None:
             for sub, old in result.job.moved:

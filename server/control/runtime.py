@@ -51,6 +51,7 @@ from server.control.ports import (
     View3D,
 )
 from server.control.pose_worker import PoseWorker
+from server.control.recompose import Recomposer
 from server.control.safety import ArmCommand, SafetyConfig, SafetyEvent, SafetySupervisor, TrackCommand
 from server.control.telemetry import (
     LatestTelemetry,
@@ -112,6 +113,8 @@ class RobotRuntime:
         # Scan matching runs off the event loop; the cheap pose sources run inline.
         self.pose_worker = PoseWorker(mapper, threaded=mapper.config.pose_source == "scanmatch")
         self.hub = hub
+        # After a loop closure the map is re-composed from its submaps on a worker thread.
+        self.recomposer = Recomposer(mapper, lambda tiles: hub.map_changed(tiles))
         # The supervisor starts with the laser and the PLC faulted: never connected is faulted.
         self.safety = SafetySupervisor(safety_config, clock, self)
         self.lease = ControlLease(clock, self)
@@ -181,6 +184,7 @@ class RobotRuntime:
                 await t
         self._tasks = []
         self.pose_worker.close()
+        self.recomposer.close()
         self.safety.estop(None, "server shutting down")
         self.apply_tracks(self.safety.tick())
 
@@ -287,6 +291,7 @@ class RobotRuntime:
             self.foxglove.publish_grid(update.stamp_ns, self.mapper.grid)
         for cb in self.scan_listeners:
             cb(update.stamp_ns)
+        self.recomposer.poke()
 
     def _feed_viz(self, viz: View3D, pose: Pose2D, robot_pts: npt.NDArray[np.float64]) -> None:
         viz.update_pose(pose)
@@ -461,7 +466,7 @@ class RobotRuntime:
 
     def replace_grid(self, grid: Any) -> None:
         """Continue mapping on another grid (an uploaded map); clients get a snapshot."""
-        self.mapper.grid = grid
+        self.mapper.replace_grid(grid)
         self.hub.map_changed((), grew=True)
 
     # ------------------------------------------------------------------ clients
