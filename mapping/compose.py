@@ -52,6 +52,30 @@ class Piece:
     pose: Pose2D
 
 
+class Workspace:
+    """Accumulator buffers kept between compositions (one composition at a time): fresh
+    pages cost more than the composing itself on a large map."""
+
+    def __init__(self) -> None:
+        self._sum = np.zeros(0, dtype=np.float32)
+        self._count = np.zeros(0, dtype=np.int32)
+        self._first = np.zeros(0, dtype=np.float32)
+
+    def take(self, rows: int, cols: int) -> tuple[Float32Array, npt.NDArray[np.int32], Float32Array]:
+        """Zeroed ``[rows, cols]`` sum, count and first-value arrays (C-contiguous views)."""
+        n = rows * cols
+        if self._sum.size < n:
+            self._sum = np.zeros(n, dtype=np.float32)
+            self._count = np.zeros(n, dtype=np.int32)
+            self._first = np.zeros(n, dtype=np.float32)
+        out = []
+        for buf in (self._sum, self._count, self._first):
+            view = buf[:n]
+            view.fill(0)
+            out.append(view.reshape(rows, cols))
+        return out[0], out[1], out[2]  # type: ignore[return-value]
+
+
 @dataclass(slots=True)
 class ComposeJob:
     """A prepared composition of the cell region ``[row0:row1, col0:col1]`` of a grid of
@@ -68,16 +92,23 @@ class ComposeJob:
     l0: float
     lmin: float
     lmax: float
+    workspace: Workspace | None = None
 
 
 @dataclass(slots=True)
 class ComposeResult:
-    """The composed region and the tiles in which it differs from the live grid."""
+    """The composed region (log-odds, stamps 0/1) and the tiles in which it differs from
+    the live grid."""
 
     job: ComposeJob
     logodds: Float32Array
-    known: BoolArray
+    stamps: npt.NDArray[np.int32]
     tiles: set[TileKey]
+
+    @property
+    def known(self) -> BoolArray:
+        known: BoolArray = self.stamps != 0
+        return known
 
 
 def _geometry(grid: OccupancyGrid) -> Geometry:
@@ -95,7 +126,9 @@ def _cells(grid: OccupancyGrid, box: tuple[float, float, float, float]) -> tuple
     )
 
 
-def prepare(store: SubmapStore, grid: OccupancyGrid, force: bool = False) -> ComposeJob | None:
+def prepare(
+    store: SubmapStore, grid: OccupancyGrid, force: bool = False, workspace: Workspace | None = None
+) -> ComposeJob | None:
     """Plan a re-composition of what moved (everything with ``force``); None if nothing
     moved or what moved lies outside the grid. Marks the moved submaps as composed at their
     current pose (a job that is later discarded must be followed by a fresh ``prepare``
@@ -146,15 +179,14 @@ def prepare(store: SubmapStore, grid: OccupancyGrid, force: bool = False) -> Com
         logit(cfg.p_init),
         logit(cfg.p_clamp_min),
         logit(cfg.p_clamp_max),
+        workspace,
     )
 
 
-def compose_region(job: ComposeJob) -> tuple[Float32Array, BoolArray]:
-    """The region's log-odds (float32) and observed mask from the job's pieces."""
+def compose_region(job: ComposeJob) -> tuple[Float32Array, npt.NDArray[np.int32]]:
+    """The region's log-odds (float32) and stamps (1 observed, 0 unknown) from the pieces."""
     rows, cols = job.row1 - job.row0, job.col1 - job.col0
-    acc_sum = np.zeros((rows, cols), dtype=np.float64)
-    acc_count = np.zeros((rows, cols), dtype=np.int32)
-    acc_first = np.zeros((rows, cols), dtype=np.float32)
+    acc_sum, acc_count, acc_first = (job.workspace or Workspace()).take(rows, cols)
     ox, oy, res, _, _ = job.geometry
     params = np.zeros(ck.N_PARAMS, dtype=np.float64)
     params[ck.G_OX] = ox + job.col0 * res
@@ -176,39 +208,23 @@ def compose_region(job: ComposeJob) -> tuple[Float32Array, BoolArray]:
             np.ascontiguousarray(piece.known, dtype=np.bool_),
             params,
         )
-    known = acc_count > 0
-    summed = np.clip(job.l0 + acc_sum, job.lmin, job.lmax).astype(np.float32)
-    lo = np.where(acc_count == 1, acc_first, summed)
-    lo[~known] = np.float32(job.l0)
-    return np.ascontiguousarray(lo, dtype=np.float32), known
-
-
-def changed_tiles(
-    col0: int, row0: int, tile_size: int, a: Float32Array, ka: BoolArray, b: Float32Array, kb: BoolArray
-) -> set[TileKey]:
-    """Global tiles in which region arrays ``a``/``ka`` and ``b``/``kb`` differ (the region
-    starts on a tile corner ``(col0, row0)``)."""
-    diff = (a != b) | (ka != kb)
-    rows, cols = diff.shape
-    ts = tile_size
-    ty, tx = -(-rows // ts), -(-cols // ts)
-    padded = np.zeros((ty * ts, tx * ts), dtype=np.bool_)
-    padded[:rows, :cols] = diff
-    per_tile = padded.reshape(ty, ts, tx, ts).any(axis=(1, 3))
-    tr, tc = np.nonzero(per_tile)
-    return {(int(c) + col0 // ts, int(r) + row0 // ts) for r, c in zip(tr, tc, strict=True)}
+    lo = np.empty((rows, cols), dtype=np.float32)
+    stamps = np.empty((rows, cols), dtype=np.int32)
+    ck.finalize(acc_sum, acc_count, acc_first, job.l0, job.lmin, job.lmax, lo, stamps)
+    return lo, stamps
 
 
 def run(job: ComposeJob, live: OccupancyGrid) -> ComposeResult:
     """Compose the job's region and compare it with ``live`` (which may be written while
     this runs: a torn read only affects tiles the scans since ``prepare`` touch, and
     :func:`apply` reports those anyway)."""
-    lo, known = compose_region(job)
+    lo, stamps = compose_region(job)
     sl = (slice(job.row0, job.row1), slice(job.col0, job.col1))
-    tiles = changed_tiles(
-        job.col0, job.row0, job.tile_size, lo, known, live.logodds[sl], live.known_mask()[sl]
-    )
-    return ComposeResult(job, lo, known, tiles)
+    per_tile = ck.diff_tiles(lo, stamps, live.logodds[sl], live.stamps[sl], job.tile_size)
+    tr, tc = np.nonzero(per_tile)
+    t0c, t0r = job.col0 // job.tile_size, job.row0 // job.tile_size
+    tiles = {(int(c) + t0c, int(r) + t0r) for r, c in zip(tr, tc, strict=True)}
+    return ComposeResult(job, lo, stamps, tiles)
 
 
 def apply(
@@ -216,23 +232,26 @@ def apply(
 ) -> set[TileKey] | None:
     """Write the composed region into ``grid`` after integrating into it the scans
     ``since`` the job was prepared (laser pose in the world, beams); returns the changed
-    tiles, or None (nothing written) when the grid's geometry changed since ``prepare``."""
+    tiles, or None (nothing written) when the grid's geometry changed since ``prepare``.
+    The result's arrays are handed over to the grid (do not apply it twice)."""
     job = result.job
     if _geometry(grid) != job.geometry:
         return None
     ox, oy, res, _, _ = job.geometry
-    region = OccupancyGrid.from_logodds(
-        result.logodds,
-        result.known,
-        res,
-        ox + job.col0 * res,
-        oy + job.row0 * res,
-        dataclasses.replace(grid.config, growth="fixed"),
-    )
     tiles = set(result.tiles)
-    t0c, t0r = job.col0 // job.tile_size, job.row0 // job.tile_size
-    for pose, beams in since:
-        change = region.integrate(pose, beams)
-        tiles.update((tc + t0c, tr + t0r) for tc, tr in change.tiles)
-    grid.write_region(job.col0, job.row0, region.logodds, region.known_mask())
+    pending = list(since)
+    if pending:
+        region = OccupancyGrid.wrap(
+            result.logodds,
+            result.stamps,
+            res,
+            ox + job.col0 * res,
+            oy + job.row0 * res,
+            dataclasses.replace(grid.config, growth="fixed"),
+        )
+        t0c, t0r = job.col0 // job.tile_size, job.row0 // job.tile_size
+        for pose, beams in pending:
+            change = region.integrate(pose, beams)
+            tiles.update((tc + t0c, tr + t0r) for tc, tr in change.tiles)
+    grid.write_region(job.col0, job.row0, result.logodds, result.stamps, normalised=not pending)
     return tiles

@@ -29,7 +29,7 @@ Change tracking: ``integrate`` returns the tiles (``tile_size`` x ``tile_size`` 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -88,6 +88,10 @@ class OccupancyGrid:
         self.logodds: Float32Array = np.full((self.height, self.width), self._l0, dtype=np.float32)
         self._stamps = np.zeros((self.height, self.width), dtype=np.int32)
         self._scan_id = 0
+        self._set_model()
+
+    def _set_model(self) -> None:
+        cfg = self.config
         self._params = np.zeros(grid_kernel.N_PARAMS, dtype=np.float64)
         self._params[grid_kernel.P_LHIT] = logit(cfg.p_hit) - self._l0
         self._params[grid_kernel.P_LMISS] = logit(cfg.p_miss) - self._l0
@@ -130,13 +134,15 @@ class OccupancyGrid:
 
     # --- integration -------------------------------------------------------------------
 
-    def integrate(self, sensor_pose: Pose2D, beams: Beams) -> ChangeSet:
+    def integrate(self, sensor_pose: Pose2D, beams: Beams, track_tiles: bool = True) -> ChangeSet:
         """Fold one preprocessed scan into the map.
 
         Args:
             sensor_pose: T_world_laser (see ``mapping.frames.sensor_pose``).
             beams: the scan in the laser frame; ``hit`` beams mark their end cell occupied,
                 every beam marks the cells before its end free.
+            track_tiles: False leaves the returned tile set empty (a grid nobody streams,
+                such as a submap, saves building it; the version still counts).
 
         Returns:
             The tiles changed, the new version, the hits dropped outside the map and whether
@@ -186,7 +192,7 @@ class OccupancyGrid:
         )
         if n_changed < 0:
             self._reject(dropped, angles, ranges)
-        tiles = frozenset(map(tuple, self._changed[:n_changed].tolist()))
+        tiles = frozenset(map(tuple, self._changed[:n_changed].tolist())) if track_tiles else frozenset()
         if n_changed and not grew:  # a growth has bumped the version already
             self.version += 1
         self.dropped_points += dropped
@@ -256,21 +262,74 @@ class OccupancyGrid:
         self._alloc_tiles()
         self.version += 1
 
-    def write_region(self, col0: int, row0: int, logodds: Float32Array, known: BoolArray) -> None:
-        """Replace the cells ``[row0:row0+h, col0:col0+w]`` (a re-composed region,
-        ``mapping.compose``): log-odds as given, observed where ``known``. Bumps the version."""
+    def write_region(
+        self, col0: int, row0: int, logodds: Float32Array, stamps: npt.NDArray[np.int32], normalised: bool
+    ) -> None:
+        """Replace the cells ``[row0:row0+h, col0:col0+w]`` with a re-composed region
+        (``mapping.compose``): log-odds as given, observed where ``stamps != 0``
+        (``normalised``: they are already 0/1). Bumps the version. A region that covers
+        the whole grid is taken over without a copy (the caller gives the arrays up).
+        """
         h, w = logodds.shape
-        if known.shape != (h, w) or not (
-            col0 >= 0 and row0 >= 0 and col0 + w <= self.width and row0 + h <= self.height
-        ):
+        fits = col0 >= 0 and row0 >= 0 and col0 + w <= self.width and row0 + h <= self.height
+        if stamps.shape != (h, w) or not fits:
             raise ValueError(
                 f"region {w} x {h} at ({col0}, {row0}) does not fit {self.width} x {self.height}"
             )
-        sl = (slice(row0, row0 + h), slice(col0, col0 + w))
-        self.logodds[sl] = logodds
-        # Stamp 1 = observed by no scan of this grid's numbering (scan stamps start at 2).
-        self._stamps[sl] = known.astype(np.int32)
+        # Stamp 1 = observed, by no scan of this grid's numbering (scan stamps start at 2).
+        if (h, w) == (self.height, self.width) and logodds.dtype == np.float32 and stamps.dtype == np.int32:
+            if not normalised:
+                np.minimum(stamps, 1, out=stamps)
+            self.logodds = np.ascontiguousarray(logodds)
+            self._stamps = np.ascontiguousarray(stamps)
+        else:
+            sl = (slice(row0, row0 + h), slice(col0, col0 + w))
+            self.logodds[sl] = logodds
+            self._stamps[sl] = stamps if normalised else np.minimum(stamps, 1)
         self.version += 1
+
+    @property
+    def stamps(self) -> npt.NDArray[np.int32]:
+        """Per-cell stamps of the kernel (0 = never observed); read-only."""
+        return self._stamps
+
+    @classmethod
+    def wrap(
+        cls,
+        logodds: Float32Array,
+        stamps: npt.NDArray[np.int32],
+        resolution_m: float,
+        origin_x_m: float,
+        origin_y_m: float,
+        config: GridConfig,
+    ) -> OccupancyGrid:
+        """A grid over the given arrays without copying them (float32 log-odds already
+        within the clamp bounds, int32 stamps 0/1); the caller hands them over."""
+        h, w = logodds.shape
+        cfg = replace(
+            config,
+            width_cells=w,
+            height_cells=h,
+            resolution_m=resolution_m,
+            origin_x_m=origin_x_m,
+            origin_y_m=origin_y_m,
+            max_cells=max(config.max_cells, w * h),
+        )
+        grid = cls.__new__(cls)
+        grid.config = cfg
+        grid.resolution_m = resolution_m
+        grid.origin_x_m, grid.origin_y_m = origin_x_m, origin_y_m
+        grid.width, grid.height = w, h
+        grid.tile_size = cfg.tile_size
+        grid._tile_shift = cfg.tile_size.bit_length() - 1
+        grid.version = 0
+        grid.dropped_points = 0
+        grid._l0 = logit(cfg.p_init)
+        grid.logodds = logodds
+        grid._stamps = stamps
+        grid._scan_id = 0
+        grid._set_model()
+        return grid
 
     # --- read-out ----------------------------------------------------------------------
 

@@ -81,6 +81,7 @@ class Mapper:
         # Scans integrated while a composition runs (laser pose, beams), for finish_recompose.
         self._journal: list[tuple[Pose2D, Beams]] | None = None
         self._job_store: SubmapStore | None = None
+        self._workspace = compose.Workspace()
 
     @property
     def pose(self) -> Pose2D:
@@ -169,7 +170,7 @@ class Mapper:
     def begin_recompose(self, force: bool = False) -> compose.ComposeJob | None:
         """Plan a re-composition (``compose.prepare``) and start recording the scans
         integrated until :meth:`finish_recompose`; None when nothing moved."""
-        job = compose.prepare(self.submaps, self.grid, force)
+        job = compose.prepare(self.submaps, self.grid, force, self._workspace)
         self._journal = [] if job is not None else None
         self._job_store = self.submaps if job is not None else None
         return job

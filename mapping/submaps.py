@@ -223,34 +223,42 @@ class SubmapStore:
         self.submaps[BASE_KEY] = base
 
     def integrate(self, sensor_world: Pose2D, beams: Beams, anchor: Anchor) -> None:
-        """Integrate one scan (laser pose in the world) into the submap ``anchor`` names."""
-        key = (anchor.generation, anchor.node)
-        sub = self.submaps.get(key)
-        if sub is None:
-            if self.active is not None:
-                self.active.finish()
-            fresh = OccupancyGrid(self._local_config())
-            sub = Submap(key, anchor.pose, fresh.resolution_m, fresh, composed_pose=anchor.pose)
-            self.submaps[key] = sub
-            self.active = sub
-        if sub.grid is None:  # a scan for a finished submap (re-anchored): use the active one
-            assert self.active is not None and self.active.grid is not None
-            sub = self.active
-            anchor_pose = sub.pose
-        else:
-            anchor_pose = anchor.pose
+        """Integrate one scan (laser pose in the world) into the submap ``anchor`` names
+        (the active one; a new anchor finishes it and starts the next)."""
+        sub = self.active
+        if sub is None or sub.key[0] != anchor.generation or sub.key[1] != anchor.node:
+            sub = self._start(anchor)
         grid = sub.grid
         assert grid is not None
-        local = sensor_world.relative_to(anchor_pose)
+        # The scan in the anchor frame: anchor^-1 * sensor (inlined: this runs per scan).
+        ap = anchor.pose if sub.key == (anchor.generation, anchor.node) else sub.pose
+        c, s = math.cos(ap.theta_rad), math.sin(ap.theta_rad)
+        dx, dy = sensor_world.x_m - ap.x_m, sensor_world.y_m - ap.y_m
+        local = Pose2D(c * dx + s * dy, -s * dx + c * dy, sensor_world.theta_rad - ap.theta_rad)
         self._fit(grid, local, beams)
-        grid.integrate(local, beams)
+        grid.integrate(local, beams, track_tiles=False)
         sub.scans += 1
+
+    def _start(self, anchor: Anchor) -> Submap:
+        key = (anchor.generation, anchor.node)
+        existing = self.submaps.get(key)
+        if existing is not None and existing.grid is None:
+            # A finished submap named again: keep adding to the active one instead.
+            assert self.active is not None
+            return self.active
+        if self.active is not None:
+            self.active.finish()
+        fresh = OccupancyGrid(self._local_config())
+        sub = Submap(key, anchor.pose, fresh.resolution_m, fresh, composed_pose=anchor.pose)
+        self.submaps[key] = sub
+        self.active = sub
+        return sub
 
     def _fit(self, grid: OccupancyGrid, local: Pose2D, beams: Beams) -> None:
         """Grow the local grid (whole tiles, with a margin) so the scan's rays fit."""
         if beams.ranges_m.shape[0] == 0:
             return
-        reach = float(np.max(beams.ranges_m))
+        reach = float(beams.ranges_m.max())
         if not math.isfinite(reach):
             return  # the kernel rejects the scan
         res = grid.resolution_m
@@ -261,10 +269,14 @@ class SubmapStore:
         gy1 = (local.y_m + reach - grid.origin_y_m) / res + 1
         if gx0 >= 0 and gy0 >= 0 and gx1 < grid.width and gy1 < grid.height:
             return
-        left = math.ceil(-gx0 / ts) + 1 if gx0 < 0 else 0
-        bottom = math.ceil(-gy0 / ts) + 1 if gy0 < 0 else 0
-        right = math.ceil((gx1 + 1 - grid.width) / ts) + 1 if gx1 >= grid.width else 0
-        top = math.ceil((gy1 + 1 - grid.height) / ts) + 1 if gy1 >= grid.height else 0
+        # A margin of a quarter of the current size, so a submap that keeps growing is
+        # re-allocated O(log size) times, not once per tile.
+        mx = max(1, grid.width // ts // 4)
+        my = max(1, grid.height // ts // 4)
+        left = math.ceil(-gx0 / ts) + mx if gx0 < 0 else 0
+        bottom = math.ceil(-gy0 / ts) + my if gy0 < 0 else 0
+        right = math.ceil((gx1 + 1 - grid.width) / ts) + mx if gx1 >= grid.width else 0
+        top = math.ceil((gy1 + 1 - grid.height) / ts) + my if gy1 >= grid.height else 0
         new_w = grid.width + (left + right) * ts
         new_h = grid.height + (bottom + top) * ts
         if new_w * new_h > self.config.max_cells:

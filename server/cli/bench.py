@@ -22,6 +22,7 @@ from server.errors import BenchError
 
 SECTIONS = {
     "mapping": "server.bench.mapping",
+    "submaps": "server.bench.submaps",
     "laser": "server.bench.laser",
     "bus": "server.bench.bus",
     "scanmatch": "server.bench.scanmatch",

@@ -101,13 +101,14 @@ def test_scans_integrated_while_composing_are_kept() -> None:
     extra = cast(extra_pose, 99)
     live_change = live.integrate(extra_pose, extra)
     result = compose.run(job, live)
-    tiles = compose.apply(result, live, [(extra_pose, extra)])
-    assert tiles is not None and live_change.tiles <= tiles
     # The composed region plus that scan, as if it came after the composition.
     reference = OccupancyGrid.from_logodds(
         result.logodds, result.known, RES, live.origin_x_m, live.origin_y_m, CFG
     )
     reference.integrate(extra_pose, extra)
+    tiles = compose.apply(result, live, [(extra_pose, extra)])
+    assert tiles is not None and live_change.tiles <= tiles
+    assert set(np.unique(live.stamps).tolist()) == {0, 1}  # normalised: no stale scan numbers
     assert (job.col0, job.row0, job.col1, job.row1) == (0, 0, CFG.width_cells, CFG.height_cells)
     assert np.array_equal(live.logodds, reference.logodds)
     assert np.array_equal(live.known_mask(), reference.known_mask())
@@ -146,4 +147,4 @@ def test_a_composition_for_another_geometry_is_refused() -> None:
 def test_write_region_checks_bounds() -> None:
     g = OccupancyGrid(CFG)
     with pytest.raises(ValueError, match="does not fit"):
-        g.write_region(250, 0, np.zeros((4, 8), np.float32), np.ones((4, 8), bool))
+        g.write_region(250, 0, np.zeros((4, 8), np.float32), np.ones((4, 8), np.int32), normalised=True)
