@@ -294,6 +294,8 @@ def replay_log(
             with (tmp / "trajectory.tum").open("w", encoding="ascii") as tum:
                 for stamp_ns, pose in optimized():
                     tum.write(tum_line(stamp_ns, pose) + "\n")
+        # Loop closures moved the submaps: the saved map is composed at the optimised poses.
+        mapper.recompose()
         _save_maps(mapper, tmp)
         extent = _observed_extent(mapper)
         _commit_output(tmp, out)

@@ -195,6 +195,8 @@ def run_eval(
             truth = start_inv.compose(pose)
             for r in runs:
                 est = r.mapper.on_scan(beams).pose
+                if r.mapper.recompose_due:  # as the server does after a loop closure
+                    r.mapper.recompose()
                 r.sq_err.append((est.x_m - truth.x_m) ** 2 + (est.y_m - truth.y_m) ** 2)
             seen.add(sim, pose)
             scans += 1

@@ -17,6 +17,7 @@ from mapping.types import Beams, Pose2D
 from tests.mapping.submap_world import cast, drift, loop, wall_distance
 
 RES = 0.05
+PER_SUBMAP = 6
 
 
 @dataclass
@@ -101,3 +102,45 @@ def test_the_mapper_recomposes_its_grid_after_a_loop_closure() -> None:
     tiles = mapper.recompose()
     assert tiles and mapper.grid.version > version and not mapper.recompose_due
     assert worst_wall_error() <= 1.5 * RES
+
+
+def test_a_loaded_map_is_a_fixed_base_layer_under_the_submaps() -> None:
+    """Mapping continues on a given map: the map stays where it is when the submaps move,
+    and re-composed cells sum its evidence with theirs."""
+    cfg = RobotConfig(
+        laser_mount=LaserMount(0.0, 0.0, 0.0),
+        grid=GridConfig(width_cells=256, height_cells=192, resolution_m=RES, p_hit=0.9),
+        pose_source="odometry",
+    )
+    from mapping.grid import OccupancyGrid
+
+    loaded = OccupancyGrid(cfg.grid)
+    # A wall the loaded map knows of, outside the room (the robot never sees it).
+    occ = np.full((192, 256), -1, dtype=np.int8)
+    occ[2:4, 10:60] = 100
+    occ[4:12, 10:60] = 0
+    loaded = OccupancyGrid.from_occupancy(occ, RES, loaded.origin_x_m, loaded.origin_y_m, cfg.grid)
+    base_cells = loaded.logodds[0:14, 8:62].copy()
+    src = ScriptedSource()
+    mapper = Mapper(cfg, loaded, pose_source=src, submaps=SubmapConfig(keyframes_per_submap=PER_SUBMAP))  # type: ignore[arg-type]
+    truth = loop()
+    for k, true_pose in enumerate(truth):
+        est = drift(k // PER_SUBMAP).compose(true_pose)
+        src.slam.graph.add_node(est)
+        src.next_pose = est
+        mapper.on_scan(cast(true_pose, k))
+    assert (-1, -1) in mapper.submaps.submaps
+    src.slam.graph.set_poses(np.array([[p.x_m, p.y_m, p.theta_rad] for p in truth]))
+    src.slam.loops_closed += 1
+    src.next_pose = truth[-1]
+    mapper.on_scan(cast(truth[-1], 999))
+    assert mapper.recompose(force=True)
+    # The loaded wall is where it was, bit for bit, and the new walls are corrected.
+    assert np.array_equal(mapper.grid.logodds[0:14, 8:62], base_cells)
+    g = mapper.grid
+    rows, cols = np.nonzero(g.occupancy()[30:, :] > 50)
+    d = wall_distance(g.origin_x_m + (cols + 0.5) * RES, g.origin_y_m + (rows + 30 + 0.5) * RES)
+    assert d.max() <= 1.5 * RES
+    # An upload replaces everything: the new map is the base of a fresh set of submaps.
+    mapper.replace_grid(OccupancyGrid(cfg.grid))
+    assert mapper.submaps.submaps == {}
