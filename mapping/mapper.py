@@ -136,6 +136,9 @@ class Mapper:
             if stamp == beams.stamp_ns:
                 anchor = candidate
                 break
+            if candidate is not None and candidate.node_poses is not None:
+                # A scan estimated but never integrated (refused): keep its graph news.
+                self.submaps.update_poses(candidate.generation, candidate.node_poses)
         laser = sensor_pose(pose, self.config.laser_mount)
         change = self.grid.integrate(laser, beams)
         if anchor is not None:

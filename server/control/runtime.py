@@ -114,7 +114,7 @@ class RobotRuntime:
         self.pose_worker = PoseWorker(mapper, threaded=mapper.config.pose_source == "scanmatch")
         self.hub = hub
         # After a loop closure the map is re-composed from its submaps on a worker thread.
-        self.recomposer = Recomposer(mapper, lambda tiles: hub.map_changed(tiles))
+        self.recomposer = Recomposer(mapper, self._map_recomposed)
         # The supervisor starts with the laser and the PLC faulted: never connected is faulted.
         self.safety = SafetySupervisor(safety_config, clock, self)
         self.lease = ControlLease(clock, self)
@@ -292,6 +292,16 @@ class RobotRuntime:
         for cb in self.scan_listeners:
             cb(update.stamp_ns)
         self.recomposer.poke()
+
+    def _map_recomposed(self, tiles: set[tuple[int, int]]) -> None:
+        """A re-composition was swapped in: stream its tiles, and give the recording and the
+        Foxglove bridge the corrected map now rather than at their next period."""
+        self.hub.map_changed(tiles)
+        stamp = self._pose_stamp_ns or self._clock()
+        if self.recorder is not None:
+            self.recorder.record_grid(stamp, self.mapper.grid, force=True)
+        if self.foxglove is not None:
+            self.foxglove.publish_grid(stamp, self.mapper.grid, force=True)
 
     def _feed_viz(self, viz: View3D, pose: Pose2D, robot_pts: npt.NDArray[np.float64]) -> None:
         viz.update_pose(pose)

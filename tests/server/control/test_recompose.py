@@ -111,3 +111,37 @@ async def test_a_composition_for_a_replaced_map_is_discarded() -> None:
     assert got == [] and rec.discarded == 1
     assert mapper.grid is fresh and not fresh.known_mask().any()
     rec.close()
+
+
+class GridSink:
+    """Records the grids handed to the Foxglove bridge (no bridge runs in this test)."""
+
+    def __init__(self) -> None:
+        self.grids: list[tuple[int, bool, bytes]] = []
+
+    def publish_grid(self, stamp_ns: int, grid: object, *, force: bool = False) -> bool:
+        self.grids.append((stamp_ns, force, grid.occupancy().tobytes()))  # type: ignore[attr-defined]
+        return True
+
+
+async def test_the_runtime_streams_a_recomposition_and_republishes_the_corrected_map() -> None:
+    from server.control.runtime import RobotRuntime
+    from server.control.safety import SafetyConfig
+    from server.settings import InfraredSettings
+    from server.stream.hub import Hub
+
+    mapper, src = drifted_mapper()
+    hub = Hub(MapStream(lambda: mapper.grid))
+    rt = RobotRuntime(mapper, hub, SafetyConfig(), InfraredSettings())
+    sink = GridSink()
+    rt.foxglove = sink  # type: ignore[assignment]
+    version = hub.stream.version
+    before = mapper.grid.occupancy().tobytes()
+    close_loop(mapper, src)
+    assert rt.recomposer.poke()
+    await asyncio.wait_for(rt.recomposer.wait_idle(), 2000 * MS)
+    assert hub.stream.version == version + 1 and hub.stream.tiles_since(version)
+    assert len(sink.grids) == 1 and sink.grids[0][1] is True
+    assert sink.grids[0][2] == mapper.grid.occupancy().tobytes() != before
+    rt.recomposer.close()
+    rt.pose_worker.close()
