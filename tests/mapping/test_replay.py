@@ -6,8 +6,11 @@ import itertools
 import json
 import math
 import tracemalloc
+import types
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pytest
 
 from mapping import mapfiles
@@ -15,6 +18,7 @@ from mapping.logs import ScanEvent, open_log
 from mapping.logs.events import seconds_text_to_ns
 from mapping.replay import replay_log
 from mapping.trajectory import read_tum
+from mapping.types import Pose2D
 from server.cli.main import main
 from tests.mapping.test_logs import CLF, write_bag
 from tests.util import FIXTURES
@@ -237,3 +241,52 @@ def test_replay_continues_on_a_given_map(tmp_path: Path, capsys: pytest.CaptureF
     capsys.readouterr()
     assert main([*args, "--force", "--map", str(tmp_path / "missing.yaml")]) == 1
     assert "missing.yaml" in capsys.readouterr().err
+
+
+class _ClosingGraph:
+    """The real odometry source plus a one-node pose graph whose last scan "optimises" the
+    node one metre east: the whole run moves by exactly 20 cells."""
+
+    def __init__(self, inner: Any) -> None:
+        from mapping.scanmatch.posegraph import PoseGraph
+
+        self.inner = inner
+        self.slam = types.SimpleNamespace(graph=PoseGraph(), loops_closed=0)
+        self.scans = 0
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.inner, name)
+
+    def on_scan(self, beams: Any, grid: Any, mount: Any) -> Any:
+        pose, cov = self.inner.on_scan(beams, grid, mount)
+        graph = self.slam.graph
+        if len(graph) == 0:
+            graph.add_node(pose)
+        self.scans += 1
+        if self.scans == 60:
+            p = graph.pose(0)
+            graph.set_poses(np.array([[p.x_m + 1.0, p.y_m, p.theta_rad]]))
+            self.slam.loops_closed = 1
+            # As a real graph's: the pose of the closing scan is on the optimised graph.
+            pose = Pose2D(pose.x_m + 1.0, pose.y_m, pose.theta_rad)
+        return pose, cov
+
+
+def test_replay_saves_the_map_composed_at_the_optimised_poses(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from mapping import replay as replay_module
+
+    replay_module.replay_log(EXP2_HEAD, tmp_path / "plain")
+    real = replay_module.make_pose_source
+    monkeypatch.setattr(replay_module, "make_pose_source", lambda cfg, name: _ClosingGraph(real(cfg, name)))
+    replay_module.replay_log(EXP2_HEAD, tmp_path / "closed")
+    plain = mapfiles.load_map_yaml(tmp_path / "plain" / "map.yaml")
+    closed = mapfiles.load_map_yaml(tmp_path / "closed" / "map.yaml")
+    assert (plain.width, plain.height, plain.origin_x_m) == (closed.width, closed.height, closed.origin_x_m)
+    a, b = plain.occupancy(), closed.occupancy()
+    assert (a[:, :-20] >= 0).sum() > 1000
+    # The saved map is the run moved with its node: 20 cells east, cell for cell (the last
+    # scan, seen from the optimised pose, moves with it).
+    assert np.array_equal(b[:, 20:], a[:, :-20])
+    assert (b[:, :20] == -1).all()
