@@ -140,6 +140,10 @@ class Mapper:
                 # A scan estimated but never integrated (refused): keep its graph news.
                 self.submaps.update_poses(candidate.generation, candidate.node_poses)
         laser = sensor_pose(pose, self.config.laser_mount)
+        if anchor is not None and self._base_pending:
+            # The map this mapper continues on, before this scan, is the fixed base layer.
+            self._base_pending = False
+            self.submaps.set_base(self.grid)
         change = self.grid.integrate(laser, beams)
         if anchor is not None:
             self._to_submaps(laser, beams, anchor)
@@ -149,9 +153,6 @@ class Mapper:
         return MapUpdate(beams.stamp_ns, pose, change, covariance)
 
     def _to_submaps(self, laser: Pose2D, beams: Beams, anchor: Anchor) -> None:
-        if self._base_pending:  # the map this mapper continues on is the fixed base layer
-            self._base_pending = False
-            self.submaps.set_base(self.grid)
         if anchor.node_poses is not None:
             self.submaps.update_poses(anchor.generation, anchor.node_poses)
         self.submaps.integrate(laser, beams, anchor)

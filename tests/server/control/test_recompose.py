@@ -145,3 +145,33 @@ async def test_the_runtime_streams_a_recomposition_and_republishes_the_corrected
     assert sink.grids[0][2] == mapper.grid.occupancy().tobytes() != before
     rt.recomposer.close()
     rt.pose_worker.close()
+
+
+async def test_the_autosave_after_a_recomposition_holds_the_corrected_map(tmp_path: Path) -> None:
+    """What a restart resumes: the autosave writes the swapped-in (corrected) grid, and a
+    mapper started on it keeps it, bit for bit, as its fixed base layer."""
+    from server.maps.persistence import Autosaver, load_map
+
+    mapper, src = drifted_mapper()
+    stream = MapStream(lambda: mapper.grid)
+    saver = Autosaver(tmp_path / "map.npz", lambda: mapper.grid, lambda: stream.version, 10.0)
+    assert await saver.save_now()
+    drifted = mapper.grid.logodds.copy()
+    rec = Recomposer(mapper, lambda tiles: stream.changed(tiles))
+    close_loop(mapper, src)
+    assert rec.poke()
+    await asyncio.wait_for(rec.wait_idle(), 2000 * MS)
+    assert await saver.save_now()  # the map version rose: saved again
+    loaded = load_map(tmp_path / "map.npz", mapper.grid.config)
+    assert loaded is not None
+    assert np.array_equal(loaded.logodds, mapper.grid.logodds) and not np.array_equal(loaded.logodds, drifted)
+    restarted = Mapper(mapper.config, loaded, pose_source=ScriptedSource(), submaps=SubmapConfig())  # type: ignore[arg-type]
+    restarted.pose_source.slam.graph.add_node(loop()[0])  # type: ignore[attr-defined]
+    restarted.pose_source.next_pose = loop()[0]  # type: ignore[attr-defined]
+    before_scan = loaded.logodds.copy()
+    restarted.on_scan(cast(loop()[0], 5000))
+    base = restarted.submaps.submaps[(-1, -1)]
+    # The base is the map as loaded; the new scan went into the live grid and a submap.
+    assert base.logodds is not None and np.array_equal(base.logodds, before_scan)
+    assert not np.array_equal(restarted.grid.logodds, before_scan)
+    rec.close()
