@@ -60,6 +60,19 @@ class Workspace:
         self._sum = np.zeros(0, dtype=np.float32)
         self._count = np.zeros(0, dtype=np.int32)
         self._first = np.zeros(0, dtype=np.float32)
+        # The arrays a whole-grid swap replaced: the next composition writes into them.
+        self._spare: tuple[Float32Array, npt.NDArray[np.int32]] | None = None
+
+    def output(self, rows: int, cols: int) -> tuple[Float32Array, npt.NDArray[np.int32]]:
+        """Arrays for a composed region: the spare pair when it fits, else new ones."""
+        spare, self._spare = self._spare, None
+        if spare is not None and spare[0].shape == (rows, cols):
+            return spare
+        return np.empty((rows, cols), dtype=np.float32), np.empty((rows, cols), dtype=np.int32)
+
+    def give_back(self, arrays: tuple[Float32Array, npt.NDArray[np.int32]]) -> None:
+        """Keep arrays a grid gave up for the next :meth:`output`."""
+        self._spare = arrays
 
     def take(self, rows: int, cols: int) -> tuple[Float32Array, npt.NDArray[np.int32], Float32Array]:
         """Zeroed ``[rows, cols]`` sum, count and first-value arrays (C-contiguous views)."""
@@ -208,8 +221,14 @@ def compose_region(job: ComposeJob) -> tuple[Float32Array, npt.NDArray[np.int32]
             np.ascontiguousarray(piece.known, dtype=np.bool_),
             params,
         )
-    lo = np.empty((rows, cols), dtype=np.float32)
-    stamps = np.empty((rows, cols), dtype=np.int32)
+    lo, stamps = (
+        job.workspace.output(rows, cols)
+        if job.workspace is not None
+        else (
+            np.empty((rows, cols), dtype=np.float32),
+            np.empty((rows, cols), dtype=np.int32),
+        )
+    )
     ck.finalize(acc_sum, acc_count, acc_first, job.l0, job.lmin, job.lmax, lo, stamps)
     return lo, stamps
 
@@ -253,5 +272,7 @@ def apply(
         for pose, beams in pending:
             change = region.integrate(pose, beams)
             tiles.update((tc + t0c, tr + t0r) for tc, tr in change.tiles)
-    grid.write_region(job.col0, job.row0, result.logodds, result.stamps, normalised=not pending)
+    replaced = grid.write_region(job.col0, job.row0, result.logodds, result.stamps, normalised=not pending)
+    if replaced is not None and job.workspace is not None:
+        job.workspace.give_back(replaced)
     return tiles
