@@ -4,6 +4,9 @@
   hub was told about the changed tiles) -> the ``MapTiles`` frame carrying that map version
   received by a websocket client; p50/p99 over every (frame, client) with 1 and with 20
   viewers, 10 Hz scans from the in-process simulated robot turning in place.
+  ``20_viewers_recomposing``: the same while every submap is moved once a second, so the
+  map is re-composed (off the loop) and streamed about once a second
+  (``server_recompositions``).
 * ``server_stream_bytes_per_s`` vs ``server_full_map_bytes_per_s``: bytes one viewer
   receives per second while mapping, against a compressed full snapshot on every scan;
   ``server_stream_ratio`` is their quotient (target <= 0.05).
@@ -153,9 +156,26 @@ async def _operator_turning(conn: Any, stop: asyncio.Event) -> None:
     )
 
 
-async def _scan_to_delta(srv: _Server, viewers: int, seconds: float) -> tuple[list[float], list[int], int]:
+def _shift_submaps(runtime: Any, sign: float) -> None:
+    """A stand-in loop closure (on the server loop): every submap moves 0.3 m and 1 degree,
+    so the next scan starts a re-composition of all of them."""
+    from mapping.submaps import BASE_KEY
+    from mapping.types import Pose2D
+
+    store = runtime.mapper.submaps
+    for sub in store.submaps.values():
+        if sub.key != BASE_KEY:
+            p = sub.pose
+            sub.pose = Pose2D(p.x_m + 0.3 * sign, p.y_m, p.theta_rad + 0.0175 * sign)
+    store.dirty = True
+
+
+async def _scan_to_delta(
+    srv: _Server, viewers: int, seconds: float, closure_every_s: float | None = None
+) -> tuple[list[float], list[int], int]:
     """Latencies (ms) over all viewers; bytes received by viewer 0 (all, map frames only);
-    scans integrated."""
+    scans integrated. ``closure_every_s``: also move every submap that often (a
+    re-composition after each)."""
     integrated: dict[int, int] = {}
     runtime = get_state(srv.app).need_runtime()
 
@@ -196,7 +216,15 @@ async def _scan_to_delta(srv: _Server, viewers: int, seconds: float) -> tuple[li
         latencies.clear()
         received[0] = received[1] = 0
         scans0 = runtime.scans_integrated
-        await asyncio.sleep(seconds)
+        if closure_every_s is None:
+            await asyncio.sleep(seconds)
+        else:
+            end = time.monotonic() + seconds
+            sign = 1.0
+            while time.monotonic() < end:
+                srv.call(lambda s=sign: _shift_submaps(runtime, s))
+                sign = -sign
+                await asyncio.sleep(min(closure_every_s, max(0.0, end - time.monotonic())))
         stop.set()
         scans = runtime.scans_integrated - scans0
         total = list(received)
@@ -285,10 +313,20 @@ def run(quick: bool, *, seconds: float | None = None, cycles: int | None = None)
         with _serve(Path(tmp) / "direct", "direct") as srv:
             lat1, (all1, map1), scans = asyncio.run(_scan_to_delta(srv, 1, seconds))
             lat20, _, _ = asyncio.run(_scan_to_delta(srv, 20, seconds))
+            runtime = get_state(srv.app).need_runtime()
+            done0 = runtime.recomposer.compositions
+            lat20r, _, _ = asyncio.run(_scan_to_delta(srv, 20, seconds, closure_every_s=1.0))
+            recomposed = runtime.recomposer.compositions - done0
+            last_run_ms = runtime.recomposer.last_run_s * 1e3
             snapshot = len(srv.call(lambda: get_state(srv.app).need_hub().stream.snapshot_frame()))
             grid = get_state(srv.app).need_runtime().mapper.grid
             raw = grid.width * grid.height
-        out["server_scan_to_delta_ms"] = {"1_viewer": _pct(lat1), "20_viewers": _pct(lat20)}
+        out["server_scan_to_delta_ms"] = {
+            "1_viewer": _pct(lat1),
+            "20_viewers": _pct(lat20),
+            "20_viewers_recomposing": _pct(lat20r),
+        }
+        out["server_recompositions"] = {"count": recomposed, "last_run_ms": round(last_run_ms, 1)}
         map_bps = map1 / seconds
         full_z_bps = snapshot * scans / seconds
         full_raw_bps = raw * scans / seconds
@@ -308,7 +346,10 @@ def run(quick: bool, *, seconds: float | None = None, cycles: int | None = None)
         out,
         {
             "server_scan_to_delta_ms": f"serve with the in-process simulated robot (sim feed direct, "
-            f"default world) turning in place, 10 Hz scans, {seconds:g} s with 1 and with 20 viewers",
+            f"default world) turning in place, 10 Hz scans, {seconds:g} s with 1 and with 20 viewers; "
+            "20_viewers_recomposing: every submap moved once a second (a re-composition each)",
+            "server_recompositions": "re-compositions swapped in during the recomposing run, and the "
+            "worker time of the last one",
             "server_stream_*": f"the same 1-viewer run ({scans} scans in {seconds:g} s)",
             "server_full_map_bytes_per_s": f"a full snapshot of that run's {raw}-cell map "
             f"on each of its {scans} scans",

@@ -12,9 +12,11 @@ def test_percentiles_of_a_known_sample() -> None:
 
 def test_short_run_measures_every_figure_and_names_its_inputs() -> None:
     result = bench.run(quick=True, seconds=1.0, cycles=4)
-    for viewers, clients in (("1_viewer", 1), ("20_viewers", 20)):
+    for viewers, clients in (("1_viewer", 1), ("20_viewers", 20), ("20_viewers_recomposing", 20)):
         lat = result["server_scan_to_delta_ms"][viewers]
         assert lat["n"] >= clients and 0 < lat["p50"] <= lat["p99"]
+    # The recomposing run did re-compose (the map moved under the viewers).
+    assert result["server_recompositions"]["count"] >= 1
     stream = result["server_stream_bytes_per_s"]
     assert 0 < stream["map_frames"] <= stream["all_frames"]
     # Streaming tiles costs far less than sending the raw map on every scan.
