@@ -36,6 +36,7 @@ import numpy.typing as npt
 
 from mapping import grid_kernel
 from mapping.grid_config import GridConfig, logit
+from mapping.grid_region import RegionWrites
 from mapping.types import Beams, Pose2D
 
 __all__ = ["ChangeSet", "GridConfig", "OccupancyGrid", "logit"]
@@ -60,7 +61,7 @@ class ChangeSet:
     grew: bool
 
 
-class OccupancyGrid:
+class OccupancyGrid(RegionWrites):
     """A log-odds occupancy grid; see the module docstring for layout and model.
 
     Attributes: ``resolution_m``, ``origin_x_m``, ``origin_y_m``, ``width``, ``height``,
@@ -261,42 +262,6 @@ class OccupancyGrid:
         self.height = new_height
         self._alloc_tiles()
         self.version += 1
-
-    def write_region(
-        self, col0: int, row0: int, logodds: Float32Array, stamps: npt.NDArray[np.int32], normalised: bool
-    ) -> tuple[Float32Array, npt.NDArray[np.int32]] | None:
-        """Replace the cells ``[row0:row0+h, col0:col0+w]`` with a re-composed region
-        (``mapping.compose``): log-odds as given, observed where ``stamps != 0``
-        (``normalised``: they are already 0/1). Bumps the version. A region that covers
-        the whole grid is taken over without a copy (the caller gives the arrays up) and
-        the replaced arrays are returned (for reuse; a reader that still holds them sees
-        them change), else None.
-        """
-        h, w = logodds.shape
-        fits = col0 >= 0 and row0 >= 0 and col0 + w <= self.width and row0 + h <= self.height
-        if stamps.shape != (h, w) or not fits:
-            raise ValueError(
-                f"region {w} x {h} at ({col0}, {row0}) does not fit {self.width} x {self.height}"
-            )
-        # Stamp 1 = observed, by no scan of this grid's numbering (scan stamps start at 2).
-        if (h, w) == (self.height, self.width) and logodds.dtype == np.float32 and stamps.dtype == np.int32:
-            if not normalised:
-                np.minimum(stamps, 1, out=stamps)
-            old = self.logodds, self._stamps
-            self.logodds = np.ascontiguousarray(logodds)
-            self._stamps = np.ascontiguousarray(stamps)
-            self.version += 1
-            return old
-        sl = (slice(row0, row0 + h), slice(col0, col0 + w))
-        self.logodds[sl] = logodds
-        self._stamps[sl] = stamps if normalised else np.minimum(stamps, 1)
-        self.version += 1
-        return None
-
-    @property
-    def stamps(self) -> npt.NDArray[np.int32]:
-        """Per-cell stamps of the kernel (0 = never observed); read-only."""
-        return self._stamps
 
     @classmethod
     def wrap(
