@@ -181,21 +181,27 @@ class SubmapStore:
         self.active: Submap | None = None
         #: set when node poses changed since the last composition was prepared
         self.dirty = False
+        self._reach_m = 0.0  # the longest beam seen: the size new submaps start with
 
     @property
     def tolerance_m(self) -> float:
         t = self.config.tolerance_m
         return 0.5 * self.grid_config.resolution_m if t is None else t
 
-    def _local_config(self) -> GridConfig:
+    def _local_config(self, reach_m: float) -> GridConfig:
+        """A local grid centred on the anchor that holds a scan of ``reach_m`` from it
+        (so a new submap rarely has to grow for its first scans)."""
         g = self.grid_config
         ts = self.config.tile_size
+        half = ts * max(1, math.ceil(reach_m / g.resolution_m / ts) + 1)
+        while 4 * half * half > max(self.config.max_cells, 4 * ts * ts):
+            half -= ts
         return GridConfig(
-            width_cells=2 * ts,
-            height_cells=2 * ts,
+            width_cells=2 * half,
+            height_cells=2 * half,
             resolution_m=g.resolution_m,
-            origin_x_m=-ts * g.resolution_m,
-            origin_y_m=-ts * g.resolution_m,
+            origin_x_m=-half * g.resolution_m,
+            origin_y_m=-half * g.resolution_m,
             p_init=g.p_init,
             p_hit=g.p_hit,
             p_miss=g.p_miss,
@@ -227,7 +233,7 @@ class SubmapStore:
         (the active one; a new anchor finishes it and starts the next)."""
         sub = self.active
         if sub is None or sub.key[0] != anchor.generation or sub.key[1] != anchor.node:
-            sub = self._start(anchor)
+            sub = self._start(anchor, beams)
         grid = sub.grid
         assert grid is not None
         # The scan in the anchor frame: anchor^-1 * sensor (inlined: this runs per scan).
@@ -239,7 +245,7 @@ class SubmapStore:
         grid.integrate(local, beams, track_tiles=False)
         sub.scans += 1
 
-    def _start(self, anchor: Anchor) -> Submap:
+    def _start(self, anchor: Anchor, beams: Beams) -> Submap:
         key = (anchor.generation, anchor.node)
         existing = self.submaps.get(key)
         if existing is not None and existing.grid is None:
@@ -248,7 +254,9 @@ class SubmapStore:
             return self.active
         if self.active is not None:
             self.active.finish()
-        fresh = OccupancyGrid(self._local_config())
+        reach = float(beams.ranges_m.max()) if beams.ranges_m.shape[0] else 0.0
+        self._reach_m = max(self._reach_m, reach if math.isfinite(reach) else 0.0)
+        fresh = OccupancyGrid(self._local_config(self._reach_m))
         sub = Submap(key, anchor.pose, fresh.resolution_m, fresh, composed_pose=anchor.pose)
         self.submaps[key] = sub
         self.active = sub

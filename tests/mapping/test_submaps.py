@@ -35,6 +35,13 @@ def test_a_submap_holds_its_scans_in_the_anchor_frame_and_grows_to_fit_them() ->
     occ = g.occupancy()
     assert np.mean([occ[r, c] > 50 for c, r in cells if c is not None]) > 0.95
     assert g.width % store.config.tile_size == 0 and g.height % store.config.tile_size == 0
+    # A scan taken farther away makes the submap grow (whole tiles), keeping what it had.
+    size, before = (g.width, g.height), g.occupancy()[g.known_mask()].copy()
+    far = Pose2D(-3.5, 2.5, math.radians(200))
+    store.integrate(far, cast(far), Anchor(0, 0, anchor))
+    assert sub.grid is g and (g.width, g.height) != size and sub.scans == 2
+    assert g.width % store.config.tile_size == 0 and g.height % store.config.tile_size == 0
+    assert g.known_mask().sum() > before.size
 
 
 def test_the_next_anchor_finishes_the_active_submap_cropped_to_what_it_saw() -> None:
