@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mapping import compose
 from mapping.grid import GridConfig, OccupancyGrid
@@ -141,3 +143,42 @@ def test_a_composition_for_another_geometry_is_refused() -> None:
     before = live.logodds.copy()
     assert compose.apply(result, live, []) is None
     assert np.array_equal(live.logodds, before)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    dx=st.integers(min_value=-40, max_value=40),
+    dy=st.integers(min_value=-40, max_value=40),
+    quarter=st.integers(min_value=0, max_value=3),
+)
+def test_a_submap_moved_by_whole_cells_and_quarter_turns_lands_cell_for_cell(
+    dx: int, dy: int, quarter: int
+) -> None:
+    """Resampling is exact for lattice motions: whole-cell shifts and quarter turns."""
+    store = SubmapStore(CFG)
+    anchor = Pose2D(0.0, 0.0, 0.0)
+    for k, pose in enumerate(loop(6)):
+        store.integrate(pose, cast(pose, k), Anchor(0, 0, anchor))
+    sub = store.submaps[(0, 0)]
+    lo, known, ox, oy = sub.arrays()
+    grid = OccupancyGrid(CFG)
+    sub.pose = Pose2D(dx * RES, dy * RES, quarter * math.pi / 2)
+    job = compose.prepare(store, grid, force=True)
+    assert job is not None
+    composed, stamps = compose.compose_region(job)
+    full_lo = np.zeros((CFG.height_cells, CFG.width_cells), np.float32)
+    full_known = np.zeros((CFG.height_cells, CFG.width_cells), bool)
+    full_lo[job.row0 : job.row1, job.col0 : job.col1] = composed
+    full_known[job.row0 : job.row1, job.col0 : job.col1] = stamps != 0
+    # Where every observed submap cell should land: rotate its centre, shift, find the cell.
+    rows, cols = np.nonzero(known)
+    lx, ly = ox + (cols + 0.5) * RES, oy + (rows + 0.5) * RES
+    c, s = round(math.cos(sub.pose.theta_rad)), round(math.sin(sub.pose.theta_rad))
+    wx, wy = c * lx - s * ly + dx * RES, s * lx + c * ly + dy * RES
+    gc = np.floor((wx - grid.origin_x_m) / RES).astype(int)
+    gr = np.floor((wy - grid.origin_y_m) / RES).astype(int)
+    inside = (gc >= 0) & (gc < CFG.width_cells) & (gr >= 0) & (gr < CFG.height_cells)
+    assert inside.sum() > 1000
+    assert full_known[gr[inside], gc[inside]].all()
+    assert np.array_equal(full_lo[gr[inside], gc[inside]], lo[rows[inside], cols[inside]])
+    assert full_known.sum() == inside.sum()  # and nothing else
