@@ -1,0 +1,138 @@
+"""A re-composition reaches the console: after the submaps move (a stand-in for a loop
+closure, done on the server's loop), the console's map moves with them and its version rises,
+without a reload."""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import threading
+from collections.abc import Iterator
+from concurrent.futures import Future
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import uvicorn
+
+from server.app import create_app
+from server.app_state import get_state
+from server.bench.server import _shift_submaps
+from server.settings import ServerSettings, Settings
+from tests.server.harness import VIEWER, make_users
+from tests.util import MS, free_port
+from tests.web.test_console_e2e import SHOTS
+
+pytestmark = pytest.mark.browser
+
+WAIT_MS = 20_000 * MS * 1000  # Playwright takes milliseconds; the machine is shared
+
+
+@dataclasses.dataclass
+class Server:
+    base: str
+    app: Any
+    loop: asyncio.AbstractEventLoop
+
+    def call(self, fn: Any) -> Any:
+        async def run() -> Any:
+            return fn()
+
+        fut: Future[Any] = asyncio.run_coroutine_threadsafe(run(), self.loop)
+        return fut.result(timeout=10)
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    state: Path = tmp_path_factory.mktemp("recompose-state")
+    make_users(state)
+    port = free_port()
+    settings = Settings(
+        server=dataclasses.replace(ServerSettings(), port=port, state_dir=str(state), sim=True, viz3d=False)
+    )
+    app = create_app(settings)
+    srv = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="on"))
+    started = threading.Event()
+    loops: list[asyncio.AbstractEventLoop] = []
+
+    def run() -> None:
+        async def main() -> None:
+            loops.append(asyncio.get_running_loop())
+            task = asyncio.create_task(srv.serve())
+            while not srv.started and not task.done():  # noqa: ASYNC110 (uvicorn has only a flag)
+                await asyncio.sleep(5 * MS)
+            started.set()
+            await task
+
+        asyncio.run(main())
+
+    thread = threading.Thread(target=run, name="recompose-server", daemon=True)
+    thread.start()
+    if not started.wait(60_000 * MS) or not srv.started:
+        pytest.fail("the test server did not start")
+    try:
+        yield Server(f"http://127.0.0.1:{port}", app, loops[0])
+    finally:
+        srv.should_exit = True
+        thread.join(30_000 * MS)
+
+
+def console_cells(page: Any) -> tuple[int, np.ndarray]:
+    version, w, h, cells = page.evaluate(
+        "(() => { const g = window.amr.view.grid;"
+        " return [g.version, g.width, g.height, Array.from(g.cells)]; })()"
+    )
+    return int(version), np.asarray(cells, dtype=np.int16).reshape(h, w)
+
+
+def test_a_recomposition_moves_the_console_map_and_raises_its_version(browser: Any, server: Server) -> None:
+    errors: list[str] = []
+    runtime = get_state(server.app).need_runtime()
+    assert runtime.mapper.config.pose_source == "scanmatch"
+    ctx = browser.new_context(viewport={"width": 1400, "height": 900})
+    page = ctx.new_page()
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    try:
+        page.goto(f"{server.base}/login")
+        page.fill("#username", VIEWER[0])
+        page.fill("#password", VIEWER[1])
+        page.click("#login-button")
+        page.wait_for_url(f"{server.base}/", timeout=WAIT_MS)
+        # Mapping under way: submaps exist and the console shows walls.
+        page.wait_for_function(
+            "window.amr && window.amr.view.grid && window.amr.view.grid.cells.some((v) => v > 65)",
+            timeout=WAIT_MS,
+        )
+        assert server.call(lambda: len(runtime.mapper.submaps.submaps)) >= 1
+        swapped = threading.Event()
+        streamed = runtime.recomposer.on_tiles
+
+        def on_tiles(tiles: set[tuple[int, int]]) -> None:
+            streamed(tiles)  # the runtime's own: the delta to every console
+            swapped.set()
+
+        server.call(lambda: setattr(runtime.recomposer, "on_tiles", on_tiles))
+        v0, before = console_cells(page)
+        SHOTS.mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=str(SHOTS / "recompose-before.png"))
+        # Every submap 0.3 m east (and 1 degree): the next scan re-composes the map.
+        server.call(lambda: _shift_submaps(runtime, 1.0))
+        assert swapped.wait(WAIT_MS / 1000), "no re-composition was swapped in"
+        target = server.call(lambda: runtime.hub.stream.version)
+        page.wait_for_function("(v) => window.amr.view.grid.version >= v", arg=target, timeout=WAIT_MS)
+        v1, after = console_cells(page)
+        page.screenshot(path=str(SHOTS / "recompose-after.png"))
+        assert v1 > v0 and after.shape == before.shape
+        walls_before = before > 65
+        walls_after = after > 65
+        # The walls moved: they overlap the old walls far less than the old walls shifted
+        # by the whole cells nearest the 0.3 m the submaps moved.
+        res = server.call(lambda: runtime.mapper.grid.resolution_m)
+        shift = round(0.3 / res)
+        stay = (walls_after & walls_before).sum() / walls_before.sum()
+        moved = (walls_after[:, shift:] & walls_before[:, :-shift]).sum() / walls_before.sum()
+        assert moved > stay and moved > 0.3
+        assert errors == []
+    finally:
+        ctx.close()
