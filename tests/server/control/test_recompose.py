@@ -114,7 +114,8 @@ async def test_a_composition_for_a_replaced_map_is_discarded() -> None:
 
 
 class GridSink:
-    """Records the grids handed to the Foxglove bridge (no bridge runs in this test)."""
+    """Records the grids handed to the Foxglove bridge and to the recorder (the MCAP
+    ``/map``); neither runs in this test."""
 
     def __init__(self) -> None:
         self.grids: list[tuple[int, bool, bytes]] = []
@@ -122,6 +123,8 @@ class GridSink:
     def publish_grid(self, stamp_ns: int, grid: object, *, force: bool = False) -> bool:
         self.grids.append((stamp_ns, force, grid.occupancy().tobytes()))  # type: ignore[attr-defined]
         return True
+
+    record_grid = publish_grid
 
 
 async def test_the_runtime_streams_a_recomposition_and_republishes_the_corrected_map() -> None:
@@ -133,8 +136,9 @@ async def test_the_runtime_streams_a_recomposition_and_republishes_the_corrected
     mapper, src = drifted_mapper()
     hub = Hub(MapStream(lambda: mapper.grid))
     rt = RobotRuntime(mapper, hub, SafetyConfig(), InfraredSettings())
-    sink = GridSink()
+    sink, recording = GridSink(), GridSink()
     rt.foxglove = sink  # type: ignore[assignment]
+    rt.recorder = recording  # type: ignore[assignment]
     version = hub.stream.version
     before = mapper.grid.occupancy().tobytes()
     close_loop(mapper, src)
@@ -143,6 +147,8 @@ async def test_the_runtime_streams_a_recomposition_and_republishes_the_corrected
     assert hub.stream.version == version + 1 and hub.stream.tiles_since(version)
     assert len(sink.grids) == 1 and sink.grids[0][1] is True
     assert sink.grids[0][2] == mapper.grid.occupancy().tobytes() != before
+    assert recording.grids == sink.grids  # the MCAP /map gets the same corrected map at once
+    rt.recorder = None
     rt.recomposer.close()
     rt.pose_worker.close()
 
