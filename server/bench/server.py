@@ -225,6 +225,12 @@ async def _scan_to_delta(
                 srv.call(lambda s=sign: _shift_submaps(runtime, s))
                 sign = -sign
                 await asyncio.sleep(min(closure_every_s, max(0.0, end - time.monotonic())))
+            # On a loaded machine the last closure may still be waiting for its scan or its
+            # worker: let it land (the latencies are no longer recorded), for the count.
+            settle = time.monotonic() + 10.0
+            while (runtime.mapper.recompose_due or runtime.recomposer.running) and time.monotonic() < settle:
+                stop.set()
+                await asyncio.sleep(0.05)
         stop.set()
         scans = runtime.scans_integrated - scans0
         total = list(received)
