@@ -2,9 +2,11 @@
 
 The lifespan builds, in order: auth (users file, session secret, the persisted sessions),
 the mapper (continuing the autosaved map when there is one), the map revisions, the map
-stream and hub, the robot runtime with its safety supervisor and lease, the devices (the
-simulator and emulators in sim mode, or the hardware links), the autosaver; and tears them
-down in reverse, saving the map last. Handlers reach them through the typed
+stream and hub, the robot runtime with its safety supervisor and lease, the control thread
+(``server.control.control_loop``: the supervisor's tick, the e-stop latch and the PLC
+driver run there), the devices (the simulator and emulators in sim mode, or the hardware
+links), the autosaver; and tears them down in reverse (the control thread stops after the
+devices), saving the map last. Handlers reach them through the typed
 ``server.app_state.AppState`` on ``app.state`` (``get_state(request).need_runtime()`` ...);
 there are no module globals.
 """
@@ -146,7 +148,14 @@ def create_app(
         events.add("server", "robot server started", None)
         runtime.on_event = events.add
         shared.events = events
-        estop_hook = await _restore_estop(runtime, EStopStore(state_dir / ESTOP_FILE))
+        # The control thread: started here, before the devices (the PLC driver lives on its
+        # loop), stopped last of all (after the devices closed on it).
+        await runtime.control.start()
+        try:
+            estop_hook = await _restore_estop(runtime, EStopStore(state_dir / ESTOP_FILE))
+        except BaseException:
+            await runtime.control.stop()
+            raise
 
         # A revoked session (logout, password change, demotion, removal) closes its sockets.
         def close_sockets(session: Session, why: str) -> None:
@@ -157,6 +166,7 @@ def create_app(
         shared.hub, shared.runtime = hub, runtime
         shared.revisions, shared.autosaver = revisions, autosaver
         async with contextlib.AsyncExitStack() as stack:
+            stack.push_async_callback(runtime.control.stop)
             if settings.server.viz3d:
                 from server.sinks.viser_gate import ViserGateError
                 from server.sinks.viz3d import Viz3D
@@ -198,7 +208,7 @@ def create_app(
                     with contextlib.suppress(asyncio.CancelledError):
                         await task
                 # The shutdown's own e-stop is not stored: the file keeps the operator's latch.
-                runtime.safety_event_hooks.remove(estop_hook)
+                await runtime.control.call(lambda c: c.event_hooks.remove(estop_hook))
                 auth.close()
                 exports.close()
                 await runtime.stop()
@@ -239,7 +249,8 @@ def create_app(
 
 
 class _EStopHook:
-    """Stores the latch on every e-stop and reset, before the event is published."""
+    """Stores the latch on every e-stop and reset, before the event is published. Runs on
+    the control thread (``ControlCore.flush``), after the PLC was told to stop."""
 
     def __init__(self, runtime: RobotRuntime, store: EStopStore) -> None:
         self.runtime, self.store = runtime, store
@@ -247,7 +258,7 @@ class _EStopHook:
     def __call__(self, event: SafetyEvent) -> None:
         if event.kind not in ("estop", "estop_reset"):
             return
-        st = self.runtime.safety.state
+        st = self.runtime.safety.state  # on the control thread: the supervisor itself
         try:
             self.store.save(st.estop, st.estop_reason)
         except OSError as exc:  # the latch itself holds in memory; say that it is not stored
@@ -258,12 +269,12 @@ async def _restore_estop(runtime: RobotRuntime, store: EStopStore) -> _EStopHook
     """Come up latched when the stored latch says so or the last run crashed."""
     latched, reason = await asyncio.to_thread(store.load)
     if latched:
-        runtime.safety.estop(None, f"restored at start: {reason}")
-    st = runtime.safety.state
+        await runtime.control.call(lambda c: c.estop(None, f"restored at start: {reason}"))
+    st = await runtime.control.call(lambda c: c.safety.state)
     await asyncio.to_thread(store.save, st.estop, st.estop_reason)
     await asyncio.to_thread(store.mark_running)
     hook = _EStopHook(runtime, store)
-    runtime.safety_event_hooks.append(hook)
+    await runtime.control.call(lambda c: c.event_hooks.append(hook))
     return hook
 
 

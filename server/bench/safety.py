@@ -101,9 +101,9 @@ async def _ready(srv: _Server, conn: Any, seq: int) -> int:
     """Take the lease, wait until no device fault blocks motion, release the deadman."""
     await conn.send(json.dumps({"type": "TakeLease"}))
     deadline = time.monotonic() + 15
-    while any("fault" in r for r in get_state(srv.app).need_runtime().safety.state.reasons):
+    while any("fault" in r for r in get_state(srv.app).need_runtime().safety_state.reasons):
         if time.monotonic() > deadline:
-            raise RuntimeError(f"devices not up: {get_state(srv.app).need_runtime().safety.state.reasons}")
+            raise RuntimeError(f"devices not up: {get_state(srv.app).need_runtime().safety_state.reasons}")
         await asyncio.sleep(0.02)
     await conn.send(_drive(seq, False, 0.0))
     return seq + 1
@@ -126,7 +126,7 @@ async def _one_stop(srv: _Server, cause: str) -> dict[str, float]:
             while pressing[0]:
                 # Like the console: let go once whenever the supervisor wants a release (a
                 # device link that flapped under load is a trip of its own).
-                release = not runtime.safety.state.armed and not reached[0]
+                release = not runtime.safety_state.armed and not reached[0]
                 await conn.send(_drive(seq, not release, 0.0 if release else 0.5))
                 seq += 1
                 await asyncio.sleep(0.05)
@@ -142,7 +142,7 @@ async def _one_stop(srv: _Server, cause: str) -> dict[str, float]:
                 break
             if time.monotonic() > deadline:
                 raise RuntimeError(
-                    f"{cause}: never reached 0.5 m/s: {runtime.safety.state.reasons} {cmds}"
+                    f"{cause}: never reached 0.5 m/s: {runtime.safety_state.reasons} {cmds}"
                     f" {sim.simulation.robot.left_speed_mps} {_emu(srv).watchdog_tripped}"
                 )
             await asyncio.sleep(0.01)
@@ -239,10 +239,10 @@ def _key_to_register(srv: _Server, presses: int) -> tuple[list[float], list[floa
     received: list[int] = []
     handle = runtime.handle
 
-    def stamped(ch: Any, msg: Any) -> Any:
+    def stamped(ch: Any, msg: Any, reply: Any) -> None:
         if getattr(msg, "deadman", False) is True:
             received.append(time.time_ns())
-        return handle(ch, msg)
+        handle(ch, msg, reply)
 
     srv.call(lambda: setattr(runtime, "handle", stamped))
     out: list[float] = []

@@ -249,10 +249,10 @@ async def _drive_to_register(srv: _Server, cycles: int) -> list[float]:
     received: dict[int, int] = {}
     original = runtime.handle
 
-    def timed(ch: Any, msg: Any) -> Any:
+    def timed(ch: Any, msg: Any, reply: Any) -> None:
         if getattr(msg, "deadman", True) is False:
             received[msg.seq] = time.monotonic_ns()
-        return original(ch, msg)
+        original(ch, msg, reply)
 
     srv.call(lambda: setattr(runtime, "handle", timed))
     out: list[float] = []
@@ -270,7 +270,7 @@ async def _drive_to_register(srv: _Server, cycles: int) -> list[float]:
         # A new holder starts disarmed, and a device still connecting counts as faulted:
         # wait for the devices, then release the deadman once.
         deadline = time.monotonic() + 15
-        while any("fault" in r for r in srv.call(lambda: runtime.safety.state.reasons)):
+        while any("fault" in r for r in srv.call(lambda: runtime.safety_state.reasons)):
             if time.monotonic() > deadline:
                 raise RuntimeError("devices not up")
             await asyncio.sleep(0.02)

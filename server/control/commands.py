@@ -1,6 +1,8 @@
 """What each client message does: lease, drive, e-stop, arms, camera, map, recording.
 
-Called by ``RobotRuntime.handle`` on the event loop thread for every validated message.
+Called by ``RobotRuntime.handle`` on the main loop for every validated message; what moves
+the robot (drive, arms, e-stop and its reset, stair mode, camera, and the stop on a lease
+change or a hidden tab) is handed to the control thread with ``ControlLoop.submit``.
 Who may do what: anyone may e-stop, resume the map stream, report tab visibility and
 watch the video (``Video*``, handed to ``server.video.service``);
 operators may take the lease, reset the e-stop, save the map and record; only the lease
@@ -13,9 +15,11 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
+from server.control.control_core import ControlCore
 from server.stream import protocol as p
 
 if TYPE_CHECKING:
+    from server.control.control_loop import Reply
     from server.control.runtime import RobotRuntime
     from server.stream.hub import ClientChannel
 
@@ -27,70 +31,79 @@ ARM_PRESETS: dict[str, tuple[float, float]] = {
 }
 
 
-def handle_command(rt: RobotRuntime, ch: ClientChannel, msg: p.ClientMessage) -> str | None:
-    """Execute one validated client message for ``ch``; returns a refusal reason or None."""
+def handle_command(rt: RobotRuntime, ch: ClientChannel, msg: p.ClientMessage, reply: Reply) -> None:
+    """Execute one validated client message for ``ch``; ``reply(reason)`` gets the refusal
+    reason or None on the main loop. What moves the robot is handed to the control thread
+    (``rt.control.submit``) and answered when it has run there; the rest runs here."""
     holder = rt.lease.holds(ch.id)
     operator = ch.role == "operator"
+    control = rt.control
+    user = ch.user
+    if isinstance(msg, p.EStop):  # first: anyone may, and nothing is checked before it
+        why = msg.reason
+        control.submit(lambda c: c.estop(user, why), reply)
+        return
     if isinstance(msg, p.Drive):
         if not operator:
-            return "viewers cannot drive"
-        reason = rt.safety.drive(holder, msg.seq, msg.deadman, msg.linear_mps, msg.angular_radps, ch.user)
-        rt.apply_tracks(rt.safety.tick())
-        rt.publish_safety()
-        return reason
-    if isinstance(msg, p.EStop):
-        rt.safety.estop(ch.user, msg.reason)
-        rt.apply_tracks(rt.safety.tick())
-        rt.publish_safety()
-        return None
+            reply("viewers cannot drive")
+            return
+        seq, deadman, lin, ang = msg.seq, msg.deadman, msg.linear_mps, msg.angular_radps
+        control.submit(lambda c: c.drive(holder, seq, deadman, lin, ang, user), reply)
+        return
     if isinstance(msg, p.EStopReset):
-        reason = rt.safety.reset_estop(ch.user, ch.role)
-        rt.apply_tracks(rt.safety.tick())
-        rt.publish_safety()
-        return reason
+        role = ch.role
+        control.submit(lambda c: c.reset_estop(user, role), reply)
+        return
     if isinstance(msg, p.Resume):
         ch.resume(rt.hub.stream.tiles_since(msg.map_version))
-        return None
+        reply(None)
+        return
     if isinstance(msg, p.Visibility):
         if not msg.visible and holder:
-            rt.safety.on_operator_lost(ch.user)
-            rt.apply_tracks(rt.safety.tick())
-            rt.publish_safety()
-        return None
+            control.submit(lambda c: c.operator_lost(user), reply)
+        else:
+            reply(None)
+        return
     if isinstance(msg, p.TakeLease):
         previous = rt.lease.holder_user
         reason = rt.lease.take(ch.id, ch.user, ch.role)
         if reason is None and not holder:
-            # Motion never carries over: a new holder starts stopped and disarmed (release first).
+            # Motion never carries over: a new holder starts stopped and disarmed (release
+            # first). Submitted before any command of the new holder, so it runs before them.
             if previous is not None:
-                rt.safety.on_operator_lost(previous)
+                control.submit(lambda c: c.operator_lost(previous))
             else:
-                rt.safety.on_lease_change()
-            rt.apply_tracks(rt.safety.tick())
-            rt.publish_safety()
+                control.submit(ControlCore.lease_change)
         rt.publish_lease()
-        return reason
+        reply(reason)
+        return
     if isinstance(msg, p.VideoOffer | p.VideoFallback | p.VideoAck | p.VideoStop):
-        return _video_command(rt, ch, msg)  # viewers may watch
+        reply(_video_command(rt, ch, msg))  # viewers may watch
+        return
     if isinstance(msg, p.ReleaseLease):
         if holder:
             rt.lease.release(ch.id)
-            rt.safety.on_operator_lost(ch.user)
-            rt.apply_tracks(rt.safety.tick())
+            control.submit(lambda c: c.operator_lost(user))
             rt.publish_lease()
-        return None
+        reply(None)
+        return
     if not operator:
-        return f"viewers cannot send {type(msg).__name__}"
+        reply(f"viewers cannot send {type(msg).__name__}")
+        return
     if isinstance(msg, p.SaveMap):
         if rt.on_save_map is None:
-            return "map saving is not configured"
+            reply("map saving is not configured")
+            return
         rt.on_save_map()
-        return None
+        reply(None)
+        return
     if isinstance(msg, p.Recording):
-        return rt.recording_action(msg.action)
+        reply(rt.recording_action(msg.action))
+        return
     if not holder:
-        return "take the control lease first"
-    return _holder_command(rt, ch, msg)
+        reply("take the control lease first")
+        return
+    _holder_command(rt, ch, msg, reply)
 
 
 def _video_command(
@@ -113,26 +126,29 @@ def _video_command(
     return reason
 
 
-def _holder_command(rt: RobotRuntime, ch: ClientChannel, msg: p.ClientMessage) -> str | None:
+def _holder_command(rt: RobotRuntime, ch: ClientChannel, msg: p.ClientMessage, reply: Reply) -> None:
+    control, user = rt.control, ch.user
     if isinstance(msg, p.StairMode):
-        reason = rt.safety.set_stair_mode(msg.on, ch.user)
-        rt.publish_safety()
-        return reason
+        on = msg.on
+        control.submit(lambda c: c.stair_mode(on, user), reply)
+        return
     if isinstance(msg, p.Arms):
         # Arm motion is governed like track motion: the supervisor decides, hold-to-run.
         front, rear = msg.front_target_rad, msg.rear_target_rad
         if msg.preset is not None:
             front, rear = ARM_PRESETS[msg.preset]
-        reason = rt.safety.arms(True, front, rear, msg.front_jog, msg.rear_jog, ch.user)
-        rt.apply_tracks(rt.safety.tick())
-        rt.publish_safety()
-        return reason
-    if rt.safety.state.estop:
-        return "e-stop latched"
-    if rt.plc is None:
-        return "the PLC is not connected"
+        fj, rj = msg.front_jog, msg.rear_jog
+        control.submit(lambda c: c.arms(True, front, rear, fj, rj, user), reply)
+        return
     if isinstance(msg, p.Camera):
-        rt.plc.set_camera(msg.n)
-        rt.show_camera(msg.n)
-        return None
-    return f"unsupported message {type(msg).__name__}"  # pragma: no cover - all types handled
+        n = msg.n
+
+        def camera(c: ControlCore) -> str | None:
+            reason = c.set_camera(n)
+            if reason is None:
+                c.to_main(rt.show_camera, n)
+            return reason
+
+        control.submit(camera, reply)
+        return
+    reply(f"unsupported message {type(msg).__name__}")  # pragma: no cover - all types handled

@@ -1,14 +1,26 @@
 """The robot runtime: sensor data -> pose -> mapper -> hub, and commands -> safety -> PLC.
 
 :class:`RobotRuntime` is the drivers' listener (``on_scan``, ``on_compass``,
-``on_telemetry``, ``on_state``) and the safety supervisor's listener. Everything runs on the
-event loop thread: drivers call back on it, websocket handlers call :meth:`handle` on it.
+``on_telemetry``, ``on_state``) and the lease's listener. Two threads:
 
-Timing: a control loop calls ``SafetySupervisor.tick`` at ``control_hz`` (50 Hz) and writes
-the result to the PLC; an accepted drive command is ticked and written at once (the PLC
-driver sends it immediately when it can, so command -> register does not wait for a poll).
-State topics are published at fixed rates (pose 20 Hz, telemetry 10 Hz, health 1 Hz and on
-change), the map and scan as each scan is integrated.
+* the **control thread** (``server.control.control_loop.ControlLoop``, ``.control``) owns
+  the safety supervisor and the PLC output (``server.control.control_core.ControlCore``):
+  the 50 Hz tick, commands, the guards' sensor inputs, the PLC driver itself. Nothing on
+  the main loop can delay it;
+* the **main loop** (uvicorn's) runs everything else: the mapper, the hub, the lease, the
+  websocket handlers, the publishing loops.
+
+A callback splits its work: the guards' part goes to the control thread
+(``control.submit``), the rest to the main loop (``control.to_main``); each is inline when
+it already runs on that thread. Websocket commands go through :meth:`handle` and
+``server.control.commands``, which hand drive, arms, e-stop, reset and lease changes to the
+control thread and answer refusals later through ``reply``.
+
+Timing: the control thread ticks the supervisor at ``control_hz`` (50 Hz) and writes the
+result to the PLC; an accepted command is ticked and written at once (the PLC driver sends
+it immediately when it can, so command -> register does not wait for a poll). State topics
+are published at fixed rates (pose 20 Hz, telemetry 10 Hz, health 1 Hz and on change),
+``SafetyState`` by the control thread on change, the map and scan as each scan is integrated.
 
 Which devices feed it (real hardware or the simulator's emulators) is decided in
 ``server.devices.wiring``; the runtime never knows.
@@ -40,6 +52,8 @@ from mapping.mapper import Mapper, MapUpdate
 from mapping.preprocess import preprocess_urg
 from mapping.types import Beams, CompassSample, EncoderSample, Pose2D
 from server.control.commands import handle_command
+from server.control.control_core import ControlCore
+from server.control.control_loop import ControlLoop, Reply
 from server.control.lease import ControlLease
 from server.control.ports import (
     FoxgloveSink,
@@ -52,7 +66,7 @@ from server.control.ports import (
 )
 from server.control.pose_worker import PoseWorker
 from server.control.recompose import Recomposer
-from server.control.safety import ArmCommand, SafetyConfig, SafetyEvent, SafetySupervisor, TrackCommand
+from server.control.safety import SafetyConfig, SafetyEvent, SafetyState, SafetySupervisor
 from server.control.telemetry import (
     LatestTelemetry,
     fault_names,
@@ -86,13 +100,15 @@ def _guarded(method: Callable[..., None]) -> Callable[..., None]:
 
 
 class RobotRuntime:
-    """Wires mapper, hub, safety and the PLC together. Create, ``await start()``, ``await stop()``.
+    """Wires mapper, hub, safety and the PLC together. Create, ``await control.start()``,
+    ``await start()``; at the end ``await stop()``, close the devices, ``await control.stop()``.
 
     Args:
         mapper: the live mapper (possibly continuing a restored map).
         hub: the websocket fan-out.
-        safety_config: limits for the safety supervisor this runtime owns (``.safety``;
-            the control lease is ``.lease``); both report their events to this runtime.
+        safety_config: limits for the safety supervisor this runtime owns (``.safety``, on
+            the control thread; read ``.safety_state`` elsewhere; the control lease is
+            ``.lease``, on the main loop); both report their events to this runtime.
         infrared: IR bearings and A/D config.
         clock: monotonic ns clock (the supervisor must use the same one).
         control_hz: safety tick rate.
@@ -116,25 +132,18 @@ class RobotRuntime:
         # After a loop closure the map is re-composed from its submaps on a worker thread.
         self.recomposer = Recomposer(mapper, self._map_recomposed)
         # The supervisor starts with the laser and the PLC faulted: never connected is faulted.
-        self.safety = SafetySupervisor(safety_config, clock, self)
+        self.control_core = ControlCore(safety_config, clock, self.on_safety_event, hub.publish)
+        self.control = ControlLoop(self.control_core, 1.0 / control_hz)
+        #: The supervisor: touch it on the control thread only (``control.submit``).
+        self.safety: SafetySupervisor = self.control_core.safety
         self.lease = ControlLease(clock, self)
         self._ir_bearings = infrared.bearings_rad
         self._adc = AdcConfig(infrared.adc_bits, infrared.adc_vref_v)
         self._clock = clock
         self.clock = clock
-        # The PLC re-arms its watchdog only on a live heartbeat at standstill, so after the
-        # heartbeat (re)starts the setpoints stay zero for two PLC poll periods, and for as
-        # long as the PLC's telemetry still reports its watchdog tripped.
-        self.rearm_hold_ns = 100_000_000
-        self._heartbeat_since_ns: int | None = None
-        self._periods = (1.0 / control_hz, 1.0 / pose_hz, 1.0 / telemetry_hz)
-        self.plc: PlcOutput | None = None
+        self._periods = (1.0 / pose_hz, 1.0 / telemetry_hz)
         self.devices: dict[str, DeviceState] = {}
         self._latest = LatestTelemetry()
-        self._last_cmd = TrackCommand(0.0, 0.0, False, True)
-        self._plc_faults: set[str] = set()
-        self._plc_watchdog_tripped = False  # as the PLC's last telemetry reported it
-        self._last_safety: p.SafetyState | None = None
         self._pose_stamp_ns = 0
         self._tasks: list[asyncio.Task[None]] = []
         self.recording: p.RecordingState = p.RecordingState(False, None)
@@ -153,21 +162,21 @@ class RobotRuntime:
         self.recorder: RecorderSink | None = None  # while recording
         self.viz: View3D | None = None  # when the 3D view runs
         self.foxglove: FoxgloveSink | None = None  # when the Foxglove bridge is enabled
-        self.safety_event_hooks: list[Callable[[SafetyEvent], None]] = []
+        #: Run on the control thread for every supervisor event before it is published.
+        self.safety_event_hooks: list[Callable[[SafetyEvent], None]] = self.control_core.event_hooks
         self.video: VideoSelect | None = None  # server.video.service.VideoService when there is video
         self._reported_camera: int | None = None
         self._viz_map_ns = 0
 
     # ------------------------------------------------------------------ lifecycle
     async def start(self) -> None:
-        """Start the control and publishing loops."""
+        """Start the publishing loops (the control thread ticks on its own: ``control``)."""
         self.publish_lease()
-        self.publish_safety(force=True)
+        await self.control.call(lambda c: c.flush(force=True))
         self._publish_health()
         self.hub.publish("RecordingState", p.encode_json(self.recording))
-        control, pose, telemetry = self._periods
+        pose, telemetry = self._periods
         self._tasks = [
-            asyncio.create_task(self._every(control, self._control_step), name="control"),
             asyncio.create_task(self._every(pose, self._publish_pose), name="pose"),
             asyncio.create_task(self._every(telemetry, self._publish_telemetry), name="telemetry"),
             asyncio.create_task(self._every(1.0, self._publish_health), name="health"),
@@ -185,8 +194,7 @@ class RobotRuntime:
         self._tasks = []
         self.pose_worker.close()
         self.recomposer.close()
-        self.safety.estop(None, "server shutting down")
-        self.apply_tracks(self.safety.tick())
+        await self.control.call(ControlCore.shutdown)
 
     async def _every(self, period_s: float, step: Callable[[], None]) -> None:
         loop = asyncio.get_running_loop()
@@ -194,7 +202,7 @@ class RobotRuntime:
         while True:
             try:
                 step()
-            except Exception:  # a bug in one step must not stop the control loop
+            except Exception:  # a bug in one step must not stop the publishing loop
                 log.exception("runtime step %s failed", getattr(step, "__name__", step))
             next_t += period_s
             delay = next_t - loop.time()
@@ -204,48 +212,22 @@ class RobotRuntime:
             await asyncio.sleep(max(0.0, delay))
 
     # ------------------------------------------------------------------ PLC side
+    @property
+    def plc(self) -> PlcOutput | None:
+        """The PLC output the control thread writes to (None: no PLC attached)."""
+        return self.control_core.plc
+
     def attach_plc(self, plc: PlcOutput | None) -> None:
-        self.plc = plc
+        self.control.submit(lambda c: c.attach_plc(plc))
 
     def set_adc(self, adc: AdcConfig) -> None:
         """The A/D converter the PLC reads the infrared ring with."""
         self._adc = adc
 
-    def apply_tracks(self, cmd: TrackCommand) -> None:
-        """Write one supervisor output (tracks, arms, heartbeat, enable) to the PLC."""
-        now = self._clock()
-        if not cmd.heartbeat:
-            self._heartbeat_since_ns = None
-        elif self._heartbeat_since_ns is None:
-            self._heartbeat_since_ns = now
-        rearming = (
-            self._heartbeat_since_ns is not None and now - self._heartbeat_since_ns < self.rearm_hold_ns
-        )
-        # While the PLC reports its own watchdog tripped it re-arms only on a live heartbeat
-        # with nothing commanded to move, so hold still until it says it has re-armed.
-        if rearming or (cmd.heartbeat and self._plc_watchdog_tripped):
-            cmd = TrackCommand(0.0, 0.0, cmd.heartbeat, cmd.enabled, _held(cmd.arms))
-        self._last_cmd = cmd
-        plc = self.plc
-        if plc is None:
-            return
-        plc.set_enabled(cmd.enabled)
-        plc.set_heartbeat(cmd.heartbeat)
-        try:
-            plc.set_tracks(cmd.left_mps, cmd.right_mps)
-        except ValueError as exc:  # beyond what the PLC registers carry: stop instead
-            log.error("track command refused by the PLC driver: %s", exc)
-            plc.set_tracks(0.0, 0.0)
-        a = cmd.arms
-        try:
-            plc.set_arms(a.front_target_rad, a.rear_target_rad, a.front_jog, a.rear_jog)
-        except ValueError as exc:  # the supervisor validated it; a driver limit refused it
-            log.error("arm command refused by the PLC driver: %s", exc)
-            plc.set_arms(None, None, 0, 0)
-
-    def _control_step(self) -> None:
-        self.apply_tracks(self.safety.tick())
-        self.publish_safety()
+    @property
+    def safety_state(self) -> SafetyState:
+        """The supervisor's state after the control thread's last step (any thread)."""
+        return self.control_core.snapshot.safety
 
     # ------------------------------------------------------------------ driver listener
     @_guarded
@@ -314,8 +296,14 @@ class RobotRuntime:
 
     @_guarded
     def on_compass(self, msg: CompassMsg) -> None:
-        """A ``CompassMsg``: the tip guard first (pitch, roll), then the mapper and the recorder."""
-        self.safety.on_attitude(msg.pitch_rad, msg.roll_rad)
+        """A ``CompassMsg``: the tip guard first (pitch, roll; control thread), then the
+        mapper and the recorder."""
+        pitch, roll = msg.pitch_rad, msg.roll_rad
+        self.control.submit(lambda c: c.safety.on_attitude(pitch, roll))
+        self.control.to_main(self._compass_main, msg)
+
+    @_guarded
+    def _compass_main(self, msg: CompassMsg) -> None:
         self._latest.pitch_rad = msg.pitch_rad
         self._latest.roll_rad = msg.roll_rad
         self.pose_worker.compass(CompassSample(msg.host_stamp_ns, msg.yaw_rad, msg.pitch_rad, msg.roll_rad))
@@ -325,15 +313,19 @@ class RobotRuntime:
     @_guarded
     def on_telemetry(self, t: PlcTelemetry) -> None:
         """A ``PlcTelemetry``: the guards first (infrared, PLC faults, arm angles), then the
-        encoders to the mapper, the recorder and the console."""
+        encoders to the mapper, the recorder and the console.
+
+        Called on the control thread by the PLC driver (the guards run inline there), or on
+        the main loop by the in-process sim feed."""
         ir, distances = infrared_ring(t.ir_counts, self._ir_bearings, self._adc)
-        self.safety.on_ir(distances, self._ir_bearings)
-        self.safety.on_arm_angles(t.front_arm_rad, t.rear_arm_rad)
-        reported = set(safety_fault_names(t.faults))
-        for name in reported | self._plc_faults:
-            self.safety.on_device_fault(f"plc {name}", name in reported)
-        self._plc_faults = reported
-        self._plc_watchdog_tripped = bool(t.status & PlcStatus.WATCHDOG_TRIPPED)
+        bearings, arms = self._ir_bearings, (t.front_arm_rad, t.rear_arm_rad)
+        faults = safety_fault_names(t.faults)
+        tripped = bool(t.status & PlcStatus.WATCHDOG_TRIPPED)
+        self.control.submit(lambda c: c.on_plc_telemetry(distances, bearings, arms, faults, tripped))
+        self.control.to_main(self._telemetry_main, t, ir)
+
+    @_guarded
+    def _telemetry_main(self, t: PlcTelemetry, ir: tuple[p.IrDistance, ...]) -> None:
         lat = self._latest
         lat.ir = ir
         lat.plc_faults = fault_names(t.faults)
@@ -355,20 +347,23 @@ class RobotRuntime:
     @_guarded
     def on_state(self, state: DeviceState) -> None:
         """A driver's health: shown in the console; a laser or PLC that is not connected
-        (never yet, lost or faulted) stops the tracks and arms."""
+        (never yet, lost or faulted) stops the tracks and arms (on the control thread)."""
+        if state.name in ("laser", "plc"):
+            name, faulted = state.name, state.link != LinkState.CONNECTED
+            self.control.submit(lambda c: c.safety.on_device_fault(name, faulted))
+        self.control.to_main(self._state_main, state)
+
+    @_guarded
+    def _state_main(self, state: DeviceState) -> None:
         previous = self.devices.get(state.name)
         self.devices[state.name] = state
-        if state.name in ("laser", "plc"):
-            self.safety.on_device_fault(state.name, state.link != LinkState.CONNECTED)
-            self.publish_safety()
         if previous is None or previous.link != state.link or previous.last_error != state.last_error:
             self._publish_health()
 
     def on_safety_event(self, event: SafetyEvent) -> None:
-        """Every safety event is logged and streamed (queued in full); the hooks run first
-        (the e-stop latch is stored before anyone is told, ``server.control.estop_store``)."""
-        for hook in self.safety_event_hooks:
-            hook(event)
+        """Every safety event is logged and streamed (queued in full), on the main loop. The
+        supervisor's events arrive here after the control thread ran its hooks (the e-stop
+        latch is stored before anyone is told, ``server.control.estop_store``)."""
         log.info("safety %s: %s (user %s)", event.kind, event.message, event.user)
         if self.on_event is not None:
             self.on_event(event.kind, event.message, event.user)  # the shared history
@@ -386,29 +381,9 @@ class RobotRuntime:
         stamp = self._pose_stamp_ns or self._clock()
         self.hub.publish("Pose", p.encode_json(p.Pose(pose.x_m, pose.y_m, pose.theta_rad, stamp)))
 
-    def safety_message(self) -> p.SafetyState:
-        st = self.safety.state
-        cfg = self.safety.config
-        return p.SafetyState(
-            estop=st.estop,
-            reasons=st.reasons,
-            stair_mode=st.stair_mode,
-            max_linear_mps=st.max_linear_mps,
-            max_angular_radps=st.max_angular_radps,
-            watchdog_s=cfg.watchdog_s,
-            ir_stop_distance_m=cfg.ir_stop_distance_m,
-            pitch_limit_rad=st.pitch_limit_rad,
-            roll_limit_rad=st.roll_limit_rad,
-        )
-
-    def publish_safety(self, force: bool = False) -> None:
-        msg = self.safety_message()
-        if force or msg != self._last_safety:
-            self._last_safety = msg
-            self.hub.publish("SafetyState", p.encode_json(msg))
-
     def telemetry_message(self) -> p.Telemetry:
-        return telemetry_message(self._clock(), self._latest, self._last_cmd, self.safety.state)
+        snap = self.control_core.snapshot
+        return telemetry_message(self._clock(), self._latest, snap.command, snap.safety)
 
     def _publish_telemetry(self) -> None:
         self.hub.publish("Telemetry", p.encode_json(self.telemetry_message()))
@@ -485,16 +460,13 @@ class RobotRuntime:
         if self.video is not None:
             self.video.stop_client(ch.id)
         if self.lease.drop_client(ch.id):
-            self.safety.on_operator_lost(ch.user)
-            self.apply_tracks(self.safety.tick())
+            user = ch.user
+            self.control.submit(lambda c: c.operator_lost(user))
             self.publish_lease()
 
-    def handle(self, ch: ClientChannel, msg: p.ClientMessage) -> str | None:
-        """Execute one validated client message; returns a refusal reason or None."""
+    def handle(self, ch: ClientChannel, msg: p.ClientMessage, reply: Reply) -> None:
+        """Execute one validated client message; ``reply(reason)`` gets the refusal reason
+        or None on the main loop (later, when the control thread decides)."""
         if self.recorder is not None:
             self.recorder.record_command(self._clock(), {"user": ch.user, **p.client_to_dict(msg)})
-        return handle_command(self, ch, msg)
-
-
-def _held(arms: ArmCommand) -> ArmCommand:
-    return arms if not arms.moving else ArmCommand()
+        handle_command(self, ch, msg, reply)

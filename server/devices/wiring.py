@@ -209,7 +209,9 @@ async def _start_drivers(
     d = settings.devices
     if plc_url:
         plc = PlcDriver(plc_url, rmap, _Plc(), d.plc.poll_hz, clock, timeout_s=d.plc.timeout_s)
-        await stack.enter_async_context(plc)
+        # On the control thread's loop: its Modbus client, polls and writes never wait for
+        # the main loop (its telemetry and state callbacks arrive on the control thread).
+        await runtime.control.enter_context(stack, plc)
         runtime.attach_plc(plc)
         stack.callback(runtime.attach_plc, None)
     else:

@@ -162,7 +162,7 @@ async def robot_status(request: Request, user: UserDep) -> StatusOut:
     del user
     rt = _runtime(request)
     pose = rt.pose
-    st = rt.safety.state
+    st = rt.safety_state
     holder = rt.lease.holder
     return StatusOut(
         pose=PoseOut(x_m=pose.x_m, y_m=pose.y_m, theta_rad=pose.theta_rad),

@@ -15,6 +15,7 @@ import asyncio
 import contextlib
 import logging
 import time
+from collections.abc import Callable
 
 from fastapi import APIRouter, WebSocket
 from starlette.websockets import WebSocketDisconnect, WebSocketState
@@ -50,6 +51,32 @@ class _Bucket:
             self._tokens -= 1.0
             return True
         return False
+
+
+class _Refusals:
+    """Answers a refused message with an ``Error`` on its own connection (called on the main
+    loop, possibly after the control thread has run the command)."""
+
+    def __init__(self, ch: ClientChannel) -> None:
+        self._ch = ch
+        # Drive commands come at 10-20 Hz: repeat a refusal of the same reason once a second only.
+        self._last: tuple[str, float] = ("", 0.0)
+
+    def reply_for(self, msg: p.ClientMessage) -> Callable[[str | None], None]:
+        msg_type = type(msg).__name__
+        seq = msg.seq if isinstance(msg, p.Drive) else None
+
+        def reply(reason: str | None) -> None:
+            if reason is None or self._ch.closed:
+                return
+            if seq is not None:
+                now = time.monotonic()
+                if reason == self._last[0] and now - self._last[1] < DRIVE_REFUSAL_REPEAT_S:
+                    return
+                self._last = (reason, now)
+            self._ch.push_event(p.encode_json(p.Error(reason, msg_type, seq)))
+
+        return reply
 
 
 async def _sender(ws: WebSocket, ch: ClientChannel) -> None:
@@ -103,8 +130,7 @@ async def websocket_endpoint(ws: WebSocket) -> None:
     if events is not None:  # the shared history, before anything live
         ch.push_event(p.encode_json(p.EventHistory(events.recent())))
     bucket = _Bucket(MAX_MESSAGES_PER_S, MAX_BURST)
-    # Drive commands come at 10-20 Hz: repeat a refusal of the same reason once a second only.
-    last_refusal: tuple[str, float] = ("", 0.0)
+    refusals = _Refusals(ch)
     try:
         while not ch.closed:
             message = await ws.receive()
@@ -125,15 +151,8 @@ async def websocket_endpoint(ws: WebSocket) -> None:
             except p.ClientMessageError as exc:
                 ch.push_event(p.encode_json(p.Error(exc.reason, exc.msg_type, exc.seq)))
                 continue
-            reason = runtime.handle(ch, msg)
-            if reason is not None:
-                seq = msg.seq if isinstance(msg, p.Drive) else None
-                if seq is not None:
-                    now = time.monotonic()
-                    if reason == last_refusal[0] and now - last_refusal[1] < DRIVE_REFUSAL_REPEAT_S:
-                        continue
-                    last_refusal = (reason, now)
-                ch.push_event(p.encode_json(p.Error(reason, type(msg).__name__, seq)))
+            # Never awaited: the control thread answers through the reply when it has run.
+            runtime.handle(ch, msg, refusals.reply_for(msg))
     except WebSocketDisconnect:
         pass
     finally:

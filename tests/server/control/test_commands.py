@@ -51,7 +51,11 @@ class Robot:
         self.seq = 0
 
     def send(self, ch: ClientChannel, msg: p.ClientMessage) -> str | None:
-        return handle_command(self.rt, ch, msg)
+        """One message; the control loop is not started, so it runs inline and has replied."""
+        replies: list[str | None] = []
+        handle_command(self.rt, ch, msg, replies.append)
+        assert len(replies) == 1, replies  # every message is answered exactly once
+        return replies[0]
 
     def drive(self, ch: ClientChannel, linear_mps: float = 0.2, deadman: bool = True) -> str | None:
         self.seq += 1

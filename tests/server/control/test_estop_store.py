@@ -66,5 +66,5 @@ async def test_server_stores_the_latch_before_acknowledging_and_restarts_latched
     doc = json.loads((state / "estop.json").read_text())
     assert doc == {"latched": True, "reason": "test latch", "running": False}
     async with running_server(state, users=False) as srv:
-        st = srv.runtime.safety.state
+        st = srv.runtime.safety_state
         assert st.estop and st.estop_reason is not None and "test latch" in st.estop_reason

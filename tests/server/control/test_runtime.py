@@ -253,10 +253,10 @@ def test_setpoints_wait_for_the_plc_to_report_its_watchdog_rearmed() -> None:
     tripped = dataclasses.replace(plc.telemetry(), status=int(PlcStatus.WATCHDOG_TRIPPED))
     rt.on_telemetry(tripped)
     moving = TrackCommand(0.3, 0.3, heartbeat=True, enabled=True)
-    rt.apply_tracks(moving)
+    rt.control_core.apply_tracks(moving)
     now[0] += 500_000_000  # long past the fixed re-arm hold
-    rt.apply_tracks(moving)
+    rt.control_core.apply_tracks(moving)
     assert plc.left_mps == 0.0  # the PLC still says tripped: zero, so it can re-arm
     rt.on_telemetry(dataclasses.replace(tripped, status=0))
-    rt.apply_tracks(moving)
+    rt.control_core.apply_tracks(moving)
     assert plc.left_mps == 0.3

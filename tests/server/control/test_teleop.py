@@ -187,7 +187,7 @@ async def test_estop_latches_any_client_operator_resets_never_restarts(server: R
     await viewer.send({"type": "EStopReset"})
     verr = await viewer.wait_for(lambda c: [e for e in c.of("Error") if e["msg_type"] == "EStopReset"], 2000)
     assert "operator" in verr[0]["reason"]
-    assert server.runtime.safety.state.estop
+    assert server.runtime.safety_state.estop
     await op.send({"type": "EStopReset"})
     await op.wait_for(lambda c: c.last("SafetyState") and not c.last("SafetyState")["estop"], 2000, "reset")
     # the reset never restarts motion: a held deadman must be released first
