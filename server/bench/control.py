@@ -1,12 +1,21 @@
 """Section ``control`` of ``amr-console bench``: the control path under hostile load (issue 12).
 
-For each load below, run on its own against ``serve --sim`` (PLC over a pty, the real PLC
-driver and the pymodbus emulator), an operator presses E-STOP every ~150 ms and resets it:
+For each load below, run on its own against the server with the simulated robot, an operator
+presses E-STOP every ~150 ms and resets it:
 
-* ``control_estop_to_register_ms``: EStop sent -> the emulator's holding registers show
-  the drive disabled (``enabled`` false), p50/p99;
+* ``control_estop_to_register_ms``: EStop sent -> the PLC's holding registers show the drive
+  disabled (``enabled`` false), p50/p99. The PLC is the real pymodbus emulator on a thread
+  and loop of its own (``sim.plc_hardware.PlcOnThread``, as hardware would be: its answers
+  do not wait for the server's main loop), reached by the real PLC driver over
+  ``socket://`` on the server's control thread; the laser and compass are the
+  ``EmbeddedSim`` emulators on ptys as in ``serve --sim``;
+* ``control_estop_received_to_register_ms``: from the moment the server's main loop handed
+  the EStop to the control thread (``RobotRuntime.handle``) to the register, i.e. the
+  control path alone, without the websocket's reception on the main loop;
 * ``control_estop_to_state_ms``: EStop sent -> a ``SafetyState`` with ``estop`` received;
-* ``control_pose_gap_ms``: gaps between consecutive ``Pose`` frames at a viewer, p99/max.
+* ``control_pose_gap_ms``: gaps between consecutive ``Pose`` frames at a viewer, p99/max;
+* ``control_tick_lateness_ms``: how late the control thread's 50 Hz ticks ran against their
+  schedule during the run, p50/p99/max: what the GIL and the other threads cost it.
 
 Loads: ``idle``; ``heavy_revision`` (the issue's 1024-point 5 m brush, refused, plus an
 accepted 1024-point 1 m brush committed, undone and redone in a loop); ``big_map_download``
@@ -14,10 +23,12 @@ accepted 1024-point 1 m brush committed, undone and redone in a loop); ``big_map
 ``login_loop`` (4 clients looping correct logins); ``viewer_flood`` (one viewer opening 64
 sockets and reading); ``unauth_body`` (4 clients at a time sending 200 MiB JSON bodies
 without a session). ``control_unauth_body_rss_growth_mib`` is the process RSS growth
-during the last one.
+during the last one. ``control_load_average`` is ``os.getloadavg()`` after each run (the
+machine may be shared).
 
 The server and the load clients share this process (the server on its own thread and
-event loop), so the clients' own work competes for the interpreter too.
+event loop, and its control thread), so the clients' own work competes for the
+interpreter too.
 """
 
 from __future__ import annotations
@@ -27,6 +38,8 @@ import contextlib
 import io
 import itertools
 import json
+import os
+import sys
 import tempfile
 import time
 from collections.abc import Awaitable, Callable
@@ -39,6 +52,7 @@ import numpy as np
 from server.app_state import get_state
 from server.bench.inputs import with_inputs
 from server.bench.server import PASSWORD, USER, _clients, _cookie, _pct, _serve, _Server
+from sim.plc_hardware import PlcOnThread
 
 VIEWER, VIEWER_PASSWORD = "bench-viewer", "bench-viewer-pw"
 
@@ -51,16 +65,27 @@ def _rss_mib() -> float:
     return float("nan")
 
 
-async def _estop_cycles(srv: _Server, seconds: float) -> tuple[list[float], list[float], list[float]]:
-    """E-STOP round trips (to register, to SafetyState) and viewer pose gaps, all in ms."""
-    sim = get_state(srv.app).need_runtime().sim
-    emulator = None if sim is None else sim.plc_emulator
-    assert emulator is not None, "the control bench runs on the simulated robot's PLC emulator"
+async def _estop_cycles(
+    srv: _Server, plc: PlcOnThread, seconds: float
+) -> tuple[list[float], list[float], list[float], list[float]]:
+    """E-STOP round trips (to register, received -> register, to SafetyState) and viewer pose
+    gaps, all in ms."""
+    runtime = get_state(srv.app).need_runtime()
     to_reg: list[float] = []
+    received_to_reg: list[float] = []
     to_state: list[float] = []
     pose_t: list[int] = []
+    received: list[int] = []
     state_estop = asyncio.Event()
     state_clear = asyncio.Event()
+    handle = runtime.handle
+
+    def stamped(ch: Any, msg: Any, reply: Any) -> None:
+        handle(ch, msg, reply)
+        if type(msg).__name__ == "EStop":
+            received.append(time.monotonic_ns())  # handed to the control thread
+
+    srv.call(lambda: setattr(runtime, "handle", stamped))
     async with _clients(srv, 2) as (operator, viewer):
 
         async def read_operator() -> None:
@@ -75,43 +100,55 @@ async def _estop_cycles(srv: _Server, seconds: float) -> tuple[list[float], list
                     if isinstance(frame, str) and frame.startswith('{"type":"Pose"'):
                         pose_t.append(time.monotonic_ns())
 
-        async def register_disabled() -> int:
-            while True:
-                cmds = await emulator.read_holding_commands()
-                if not cmds.enabled:
-                    return time.monotonic_ns()
-                await asyncio.sleep(0.0005)
-
         readers = [asyncio.create_task(read_operator()), asyncio.create_task(read_viewer())]
+        if not await asyncio.to_thread(plc.enabled.wait, 30):
+            raise RuntimeError("the PLC never saw the drive enabled")
+        runtime.control.tick_lateness_ns.clear()
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             state_estop.clear()
+            received.clear()
             t0 = time.monotonic_ns()
-            reg = asyncio.run_coroutine_threadsafe(register_disabled(), srv.loop)
             await operator.send(json.dumps({"type": "EStop", "reason": "bench"}))
             try:
                 await asyncio.wait_for(state_estop.wait(), 30)
                 to_state.append((time.monotonic_ns() - t0) / 1e6)
-                to_reg.append((await asyncio.wrap_future(reg) - t0) / 1e6)
+                if await asyncio.to_thread(plc.disabled.wait, 30):
+                    to_reg.append((plc.disabled_at_ns - t0) / 1e6)
+                    if received:
+                        received_to_reg.append((plc.disabled_at_ns - received[0]) / 1e6)
             except TimeoutError:
-                reg.cancel()
+                pass
             state_clear.clear()
             await operator.send(json.dumps({"type": "EStopReset"}))
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(state_clear.wait(), 30)
             # Wait until the PLC sees the drive enabled again before the next press.
-            for _ in range(400):
-                cmds = await asyncio.wrap_future(
-                    asyncio.run_coroutine_threadsafe(emulator.read_holding_commands(), srv.loop)
-                )
-                if cmds.enabled:
-                    break
-                await asyncio.sleep(0.005)
+            await asyncio.to_thread(plc.enabled.wait, 30)
             await asyncio.sleep(0.1)
         for r in readers:
             r.cancel()
+    srv.call(lambda: setattr(runtime, "handle", handle))
     gaps = [(b - a) / 1e6 for a, b in itertools.pairwise(pose_t)]
-    return to_reg, to_state, gaps
+    return to_reg, received_to_reg, to_state, gaps
+
+
+def _devices(plc: PlcOnThread) -> Any:
+    """The ``EmbeddedSim`` laser and compass, and the PLC on its own thread."""
+
+    async def start(settings: Any, runtime: Any, stack: contextlib.AsyncExitStack) -> None:
+        from drivers.plc.registers import PlcRegisterMap
+        from server.devices.wiring import _start_drivers
+        from sim.embedded import EmbeddedSim
+        from sim.simulation import SimConfig
+
+        sim = await stack.enter_async_context(EmbeddedSim(SimConfig(seed=settings.sim.seed), runtime.clock))
+        fmt = settings.devices.compass.format
+        await _start_drivers(
+            settings, runtime, stack, PlcRegisterMap(), sim.laser_url, sim.compass_url, fmt, plc.url
+        )
+
+    return start
 
 
 # ----------------------------------------------------------------------------- loads
@@ -241,20 +278,22 @@ LOADS: dict[str, Callable[[_Server, asyncio.Event], Awaitable[None]] | None] = {
 
 
 async def _under(
-    srv: _Server, load: Any, seconds: float
-) -> tuple[list[float], list[float], list[float], float]:
+    srv: _Server, plc: PlcOnThread, load: Any, seconds: float
+) -> tuple[list[float], list[float], list[float], list[float], list[float], float]:
     stop = asyncio.Event()
     task = None if load is None else asyncio.create_task(load(srv, stop))
     await asyncio.sleep(1.0)  # the load under way
     rss0 = _rss_mib()
     try:
-        reg, state, gaps = await _estop_cycles(srv, seconds)
+        reg, received_reg, state, gaps = await _estop_cycles(srv, plc, seconds)
+        control = get_state(srv.app).need_runtime().control
+        late = [ns / 1e6 for ns in list(control.tick_lateness_ns)]
     finally:
         stop.set()
         if task is not None:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(task, 30)
-    return reg, state, gaps, _rss_mib() - rss0
+    return reg, received_reg, state, gaps, late, _rss_mib() - rss0
 
 
 def run(quick: bool) -> dict[str, Any]:
@@ -263,30 +302,43 @@ def run(quick: bool) -> dict[str, Any]:
     from server.http.auth import UserStore
 
     seconds = 3.0 if quick else 10.0
-    reg_out: dict[str, Any] = {}
-    state_out: dict[str, Any] = {}
-    gap_out: dict[str, Any] = {}
+    names = ("to_register", "received_to_register", "to_state", "pose_gap", "tick_lateness")
+    figures: dict[str, dict[str, Any]] = {n: {} for n in names}
+    load_avg: dict[str, float] = {}
     out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix="amr-bench-control-") as tmp:
         for name, load in LOADS.items():
             state = Path(tmp) / name
-            with _serve(state, "pty") as srv:
+            with PlcOnThread() as plc, _serve(state, "pty", start_devices=_devices(plc)) as srv:
                 UserStore(state / USERS_FILE).set_user(VIEWER, VIEWER_PASSWORD, "viewer")
-                reg, st, gaps, rss = asyncio.run(_under(srv, load, seconds))
-            reg_out[name], state_out[name] = _pct(reg), _pct(st)
-            gap_out[name] = {**_pct(gaps), "max": round(max(gaps), 2) if gaps else float("nan")}
+                reg, received_reg, st, gaps, late, rss = asyncio.run(_under(srv, plc, load, seconds))
+            load_avg[name] = round(os.getloadavg()[0], 2)
+            for key, values in zip(names, (reg, received_reg, st, gaps, late), strict=True):
+                figures[key][name] = {
+                    **_pct(values),
+                    "max": round(max(values), 2) if values else float("nan"),
+                }
             if name == "unauth_body":
                 out["control_unauth_body_rss_growth_mib"] = round(rss, 1)
-    out["control_estop_to_register_ms"] = reg_out
-    out["control_estop_to_state_ms"] = state_out
-    out["control_pose_gap_ms"] = gap_out
+    out["control_estop_to_register_ms"] = figures["to_register"]
+    out["control_estop_received_to_register_ms"] = figures["received_to_register"]
+    out["control_estop_to_state_ms"] = figures["to_state"]
+    out["control_pose_gap_ms"] = figures["pose_gap"]
+    out["control_tick_lateness_ms"] = figures["tick_lateness"]
+    out["control_load_average"] = load_avg
+    out["control_switch_interval_s"] = sys.getswitchinterval()
     return with_inputs(
         "control",
         out,
         {
-            "control_estop_*": f"serve --sim (EmbeddedSim, PLC emulator over a pty), one operator "
-            f"pressing E-STOP and resetting it for {seconds:g} s under each load: {', '.join(LOADS)}",
+            "control_estop_*": "serve --sim's laser and compass (EmbeddedSim over ptys) and the PLC "
+            "emulator on its own thread (socket://), one operator pressing E-STOP and resetting it "
+            f"for {seconds:g} s under each load: {', '.join(LOADS)}",
             "control_pose_gap_ms": "a viewer's Pose frames during the same runs",
+            "control_tick_lateness_ms": "the control thread's ticks during the same runs",
+            "control_load_average": "os.getloadavg()[0] right after each load's run (the machine "
+            "may be shared with other work)",
+            "control_switch_interval_s": "sys.getswitchinterval() in the bench process (the server's)",
             "control_unauth_body_rss_growth_mib": "process RSS (server and clients) during the "
             "unauth_body run: 4 clients at a time sending 200 MiB JSON bodies without a session",
         },

@@ -103,11 +103,17 @@ _changing = [Depends(check_origin)]
     responses={
         401: {"description": "wrong user name or password"},
         429: {"description": "too many failed attempts from this address"},
-        503: {"description": "too many logins in progress"},
+        503: {"description": "too many logins in progress, or the users file is unreadable"},
     },
 )
 async def login(body: LoginIn, request: Request, response: Response) -> SessionOut:
     auth = _auth(request)
+    if auth.users.refresh() is not None:  # a bad edit of the users file (logged with the cause)
+        raise HTTPException(
+            status.HTTP_503_SERVICE_UNAVAILABLE,
+            "logins are refused until the users file is fixed: it is unreadable (see the server log)",
+            headers={"Retry-After": "5"},
+        )
     client = request.client.host if request.client else "unknown"
     wait = auth.throttle.retry_after_s(body.username, client)
     if wait is not None:

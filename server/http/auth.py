@@ -23,6 +23,7 @@ import base64
 import hashlib
 import hmac
 import json
+import logging
 import re
 import secrets
 import time
@@ -40,6 +41,8 @@ from server.errors import AuthError
 from server.http.pool import BoundedPool
 from server.http.sessions import Session, SessionStore, credential_of
 from server.http.throttle import LoginThrottle
+
+log = logging.getLogger("amr.auth")
 
 Role = Literal["operator", "viewer"]
 ROLES: tuple[Role, ...] = ("operator", "viewer")
@@ -93,12 +96,23 @@ class Principal:
 
 
 class UserStore:
-    """The users file. Re-read when it changes on disk (``passwd`` while the server runs)."""
+    """The users file. Re-read when it changes on disk (``passwd`` while the server runs).
+
+    A file that is corrupt when the store is made raises ``AuthError`` (the server does not
+    start on it). One that turns corrupt later (a bad hand edit while the server runs) is
+    logged once, and the last good user table stays in force for the sessions already open;
+    ``problem`` then says why, and logins are refused with that reason (503) until the file
+    is fixed, so a half-edited file can never let in someone it was meant to remove.
+    """
 
     def __init__(self, path: Path) -> None:
         self._path = Path(path)
         self._users: dict[str, User] = {}
         self._stamp: tuple[int, int, int] | None = None  # (mtime ns, inode, size)
+        self._bad_stamp: tuple[int, int, int] | None = None  # the corrupt version last seen
+        self._loaded = False
+        #: why the users file on disk is not in force (None: it is)
+        self.problem: str | None = None
         self._reload()
 
     @property
@@ -109,20 +123,45 @@ class UserStore:
         try:
             st = self._path.stat()
         except FileNotFoundError:
-            self._users, self._stamp = {}, None
+            self._users, self._stamp, self._loaded, self.problem = {}, None, True, None
             return
         stamp = (st.st_mtime_ns, st.st_ino, st.st_size)
-        if stamp == self._stamp:
+        if stamp in (self._stamp, self._bad_stamp):
             return
+        try:
+            users = self._parse()
+        except AuthError as exc:
+            if not self._loaded:
+                raise
+            self._bad_stamp, self.problem = stamp, str(exc)
+            log.error(
+                "%s; keeping the last good user table (%d users) and refusing logins until it is fixed",
+                exc,
+                len(self._users),
+            )
+            return
+        self._users, self._stamp, self._bad_stamp = users, stamp, None
+        if self.problem is not None:
+            log.info("users file %s is readable again", self._path)
+        self._loaded, self.problem = True, None
+
+    def _parse(self) -> dict[str, User]:
         try:
             doc = json.loads(self._path.read_text(encoding="utf-8"))
             users = {name: User(name, entry["role"], entry["hash"]) for name, entry in doc["users"].items()}
-        except (ValueError, KeyError, TypeError, AttributeError) as exc:
-            raise AuthError(f"users file {self._path} is corrupt: {exc}") from exc
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+            raise AuthError(f"users file {self._path} is corrupt: {str(exc)[:120]}") from exc
         for u in users.values():
             if u.role not in ROLES:
-                raise AuthError(f"users file {self._path}: user {u.username!r} has unknown role {u.role!r}")
-        self._users, self._stamp = users, stamp
+                raise AuthError(
+                    f"users file {self._path}: user {u.username[:40]!r} has unknown role {u.role[:40]!r}"
+                )
+        return users
+
+    def refresh(self) -> str | None:
+        """Re-read the file if it changed; returns ``problem``."""
+        self._reload()
+        return self.problem
 
     def get(self, username: str) -> User | None:
         self._reload()

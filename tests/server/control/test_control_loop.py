@@ -14,7 +14,7 @@ import contextlib
 import json
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +31,7 @@ from server.devices.simfeed import SimPlc
 from server.settings import InfraredSettings, Settings
 from server.stream.hub import Hub
 from server.stream.mapstream import MapStream
+from sim.plc_hardware import PlcOnThread
 from sim.simulation import SimConfig, Simulation
 from tests.server.control.test_teleop import drive, drive_for, holder
 from tests.server.harness import OPERATOR, running_server
@@ -107,60 +108,16 @@ async def test_the_watchdog_stops_the_tracks_while_the_main_loop_is_blocked(tmp_
         await ws.close()
 
 
-class EmulatedPlc:
-    """The real PLC emulator (pymodbus RTU over loopback TCP) on its own thread and loop,
-    as hardware would be: the server's main loop has no part in answering it. ``disabled``
-    is set once its holding registers show the drive disabled (checked after every reply)."""
-
-    def __init__(self) -> None:
-        from drivers.plc.emulator import PlcEmulator
-
-        self.emulator = PlcEmulator(PlcRegisterMap())
-        self.disabled = threading.Event()
-        self.url = ""
-        self._checks: set[asyncio.Task[None]] = set()
-        self._loop = asyncio.new_event_loop()
-        self._thread = threading.Thread(target=self._loop.run_forever, name="plc-hardware", daemon=True)
-
-    def __enter__(self) -> EmulatedPlc:
-        self._thread.start()
-        self.url = asyncio.run_coroutine_threadsafe(self._start(), self._loop).result(10_000 * MS)
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        asyncio.run_coroutine_threadsafe(self.emulator.close(), self._loop).result(10_000 * MS)
-        self._loop.call_soon_threadsafe(self._loop.stop)
-        self._thread.join(10_000 * MS)
-        self._loop.close()
-
-    async def _start(self) -> str:
-        url = await self.emulator.start(pty=False, listen="socket://127.0.0.1:0")
-        loop = asyncio.get_running_loop()
-
-        def tap(direction: str, data: bytes) -> bytes | None:
-            if direction == "from_device":  # a reply: the request before it was applied
-                task = loop.create_task(self._check())
-                self._checks.add(task)
-                task.add_done_callback(self._checks.discard)
-            return None
-
-        self.emulator.set_tap(tap)
-        return url
-
-    async def _check(self) -> None:
-        with contextlib.suppress(ValueError):
-            if not (await self.emulator.read_holding_commands()).enabled:
-                self.disabled.set()
-
-
 @pytest.fixture
-def plc_hardware() -> Any:
-    with EmulatedPlc() as plc:
+def plc_hardware() -> Iterator[PlcOnThread]:
+    """The real PLC emulator (pymodbus RTU over loopback TCP) on its own thread and loop, as
+    hardware would be: the server's main loop has no part in answering it."""
+    with PlcOnThread() as plc:
         yield plc
 
 
 async def test_estop_reaches_the_plc_register_and_the_latch_file_while_the_main_loop_is_blocked(
-    tmp_path: Path, plc_hardware: EmulatedPlc
+    tmp_path: Path, plc_hardware: PlcOnThread
 ) -> None:
     from server.devices.wiring import _start_drivers
 

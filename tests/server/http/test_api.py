@@ -249,3 +249,20 @@ async def test_upload_refuses_bad_maps_with_reason(server: Running, payload: byt
         assert server.runtime.hub.stream.version >= version  # the live map is untouched
         r = await c.post("/api/map", content=b"raw", headers={"content-type": "application/zip"})
         assert r.status_code == 422
+
+
+async def test_a_corrupt_users_file_refuses_logins_with_a_reason_and_keeps_sessions(tmp_path: Path) -> None:
+    async with running_server(tmp_path / "state") as srv:
+        cookie = await srv.login(OPERATOR)
+        path = srv.state_dir / "users.json"
+        good = path.read_bytes()
+        path.write_text('{"users": ')
+        async with srv.http(cookies={COOKIE_NAME: cookie}) as c:
+            r = await c.post("/api/login", json={"username": OPERATOR[0], "password": OPERATOR[1]})
+            assert r.status_code == 503 and "users file" in r.json()["detail"]
+            assert r.headers["retry-after"] == "5"
+            assert str(srv.state_dir) not in r.text  # no server paths to an anonymous client
+            assert (await c.get("/api/status")).status_code == 200  # the open session stands
+            assert (await c.get("/api/session")).json()["username"] == OPERATOR[0]
+        path.write_bytes(good)
+        assert await srv.login(OPERATOR)  # fixed: logins work again

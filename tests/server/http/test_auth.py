@@ -49,3 +49,29 @@ def test_sessions_expire_and_end(tmp_path: Path) -> None:
     _, cookie2 = auth.create_session("ada")
     auth.end_session(cookie2)
     assert auth.principal(cookie2) is None
+
+
+@pytest.mark.parametrize(
+    "content", ["{", '{"users": []}', '{"users": {"ada": {"role": "root", "hash": "x"}}}']
+)
+def test_a_file_gone_corrupt_keeps_the_last_good_table_and_says_why(
+    tmp_path: Path, content: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    path = tmp_path / "users.json"
+    users = UserStore(path)
+    users.set_user("ada", "long enough pw", "operator")
+    good = path.read_text()
+    assert users.refresh() is None
+    path.write_text(content + " " * 64)  # a bad hand edit while the server runs
+    with caplog.at_level("ERROR"):
+        assert users.get("ada") is not None  # the last good table stays in force
+        assert users.get("ada") is not None
+    problem = users.refresh()
+    assert problem is not None and ("corrupt" in problem or "unknown role" in problem)
+    assert caplog.text.count("keeping the last good user table") == 1  # logged once, not per call
+    path.write_text(good)
+    assert users.refresh() is None and users.get("ada") is not None
+    # Corrupt from the start: no table to keep, so the store (and the server) refuses to start.
+    path.write_text(content)
+    with pytest.raises(AuthError):
+        UserStore(path)
