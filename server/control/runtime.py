@@ -167,6 +167,7 @@ class RobotRuntime:
         self.video: VideoSelect | None = None  # server.video.service.VideoService when there is video
         self._reported_camera: int | None = None
         self._viz_map_ns = 0
+        self._viz_job: asyncio.Future[None] | None = None
 
     # ------------------------------------------------------------------ lifecycle
     async def start(self) -> None:
@@ -289,10 +290,22 @@ class RobotRuntime:
         viz.update_pose(pose)
         viz.update_scan(np.asarray(robot_pts, dtype=np.float32))
         now = self._clock()
-        if now - self._viz_map_ns >= 1_000_000_000:  # a whole-map copy at most once a second
+        # A whole-map copy at most once a second, one at a time, on a worker thread (an
+        # 2048 x 2048 map takes tens of ms to composite: never on the loop).
+        if now - self._viz_map_ns >= 1_000_000_000 and (self._viz_job is None or self._viz_job.done()):
             self._viz_map_ns = now
-            g = self.mapper.grid
-            viz.update_map(MapFrame(self.hub.stream.occupancy(), g.origin_x_m, g.origin_y_m, g.resolution_m))
+            self._viz_job = asyncio.ensure_future(asyncio.to_thread(self._viz_map_frame, viz))
+
+    def _viz_map_frame(self, viz: View3D) -> None:
+        """On a worker thread: the composited map for the 3D view. The grid may change while
+        it is read (as for the snapshots, ``MapStream.prepare_snapshot``); a frame whose
+        geometry changed meanwhile is dropped, the next one comes a second later."""
+        g = self.mapper.grid
+        geometry = (g.origin_x_m, g.origin_y_m, g.resolution_m, g.width, g.height)
+        occ = self.hub.stream.occupancy(wait=True)
+        if occ.shape != (geometry[4], geometry[3]) or self.mapper.grid is not g:
+            return
+        viz.update_map(MapFrame(occ, geometry[0], geometry[1], geometry[2]))
 
     @_guarded
     def on_compass(self, msg: CompassMsg) -> None:

@@ -8,16 +8,21 @@ import asyncio
 import contextlib
 import dataclasses
 import math
+import threading
 import time
 from collections.abc import AsyncIterator, Callable
+
+import numpy as np
 
 from drivers.plc.emulator import PlcEmulator
 from drivers.plc.messages import PlcCommands, PlcFault, PlcStatus
 from mapping.config import RobotConfig
 from mapping.mapper import Mapper
+from mapping.types import Pose2D
 from server.control.runtime import RobotRuntime
 from server.control.safety import SafetyConfig, TrackCommand
 from server.devices.simfeed import SimPlc
+from server.maps.frame import MapFrame
 from server.settings import InfraredSettings
 from server.stream.hub import Hub
 from server.stream.mapstream import MapStream
@@ -260,3 +265,44 @@ def test_setpoints_wait_for_the_plc_to_report_its_watchdog_rearmed() -> None:
     rt.on_telemetry(dataclasses.replace(tripped, status=0))
     rt.control_core.apply_tracks(moving)
     assert plc.left_mps == 0.3
+
+
+class _ThreadNotingView:
+    """A 3D view that notes on which thread each map frame arrives (the runtime's side of
+    ``server.sinks.viz3d.Viz3D``: three thread-safe hand-offs)."""
+
+    def __init__(self) -> None:
+        self.maps: list[tuple[int, tuple[int, ...]]] = []
+
+    def update_pose(self, pose: Pose2D) -> None:
+        pass
+
+    def update_scan(self, points_robot_xy: object) -> None:
+        pass
+
+    def update_map(self, frame: MapFrame) -> None:
+        self.maps.append((threading.get_ident(), frame.occupancy.shape))
+
+
+async def test_the_3d_view_map_is_composited_off_the_loop_once_a_second() -> None:
+    now = [10**9]
+    mapper = Mapper(RobotConfig())
+    rt = RobotRuntime(
+        mapper, Hub(MapStream(lambda: mapper.grid)), SafetyConfig(), InfraredSettings(), clock=lambda: now[0]
+    )
+    view = _ThreadNotingView()
+    pts = np.zeros((0, 2))
+    rt._feed_viz(view, Pose2D(0.0, 0.0, 0.0), pts)
+    job = rt._viz_job
+    assert job is not None
+    await job
+    g = mapper.grid
+    assert view.maps == [(view.maps[0][0], (g.height, g.width))]
+    assert view.maps[0][0] != threading.get_ident()  # a worker thread, not the loop
+    rt._feed_viz(view, Pose2D(0.0, 0.0, 0.0), pts)  # within the second: no new copy
+    assert rt._viz_job is job
+    now[0] += 1_000_000_000
+    rt._feed_viz(view, Pose2D(0.0, 0.0, 0.0), pts)
+    assert rt._viz_job is not job and rt._viz_job is not None
+    await rt._viz_job
+    assert len(view.maps) == 2
