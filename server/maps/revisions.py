@@ -57,6 +57,7 @@ __all__ = ["Revision", "RevisionConflict", "RevisionError", "RevisionNotFound", 
 log = logging.getLogger(__name__)
 
 FILE_FORMAT = 1
+_SEP = (",", ":")
 
 # Limits on the history (shape limits live in server.maps.revision_shapes).
 MAX_SHAPES_PER_REVISION = 256
@@ -170,6 +171,12 @@ class RevisionStore:
         self._total_points = 0
         self._total_cost_m2 = 0.0
         self._rebuilding = False
+        # Each revision's JSON text, encoded once (a revision only changes when it is undone,
+        # redone, reverted or restored): the file is then joined from these in about a
+        # millisecond. Encoding the whole history on every change took ~50 ms for a full one,
+        # inside json.dumps, which holds the GIL all along and so stalled the control thread.
+        self._json: dict[int, tuple[Revision, str]] = {}
+        self._unsaved: str | None = None
         self.load_error: str | None = None
         self._load()
 
@@ -300,6 +307,7 @@ class RevisionStore:
                 self._redo.clear()
                 self._changed_locked()
                 version, revisions = self._version, tuple(self._revisions)
+            self._write_unsaved()  # outside the lock: readers on the event loop never wait for it
             self.layer.paint_on_top(version, rev, revisions)
         self._notify(rev.bounds())
         return rev
@@ -317,6 +325,7 @@ class RevisionStore:
                 self._redo.append(rid)
                 self._changed_locked()
                 version, revisions = self._version, tuple(self._revisions)
+            self._write_unsaved()  # outside the lock: readers on the event loop never wait for it
             self.layer.repaint(version, rev.bounds(), revisions)
         self._notify(rev.bounds())
         return rev
@@ -334,6 +343,7 @@ class RevisionStore:
                 self._undo.append(rid)
                 self._changed_locked()
                 version, revisions = self._version, tuple(self._revisions)
+            self._write_unsaved()  # outside the lock: readers on the event loop never wait for it
             self.layer.repaint(version, rev.bounds(), revisions)
         self._notify(rev.bounds())
         return rev
@@ -348,6 +358,7 @@ class RevisionStore:
                 rev = self._set_active_locked(revision_id, False, user)
                 self._changed_locked()
                 version, revisions = self._version, tuple(self._revisions)
+            self._write_unsaved()  # outside the lock: readers on the event loop never wait for it
             self.layer.repaint(version, rev.bounds(), revisions)
         self._notify(rev.bounds())
         return rev
@@ -362,6 +373,7 @@ class RevisionStore:
                 rev = self._set_active_locked(revision_id, True, user)
                 self._changed_locked()
                 version, revisions = self._version, tuple(self._revisions)
+            self._write_unsaved()  # outside the lock: readers on the event loop never wait for it
             self.layer.repaint(version, rev.bounds(), revisions)
         self._notify(rev.bounds())
         return rev
@@ -386,22 +398,43 @@ class RevisionStore:
         return rev
 
     def _changed_locked(self) -> None:
+        """The history changed: a new version, and its file text to write (``_write_unsaved``,
+        after the lock is released; ``_mutate`` keeps the writes in order)."""
         self._version += 1
-        self._save_locked()
+        self._unsaved = self._doc_text_locked()
+
+    def _write_unsaved(self) -> None:
+        text, self._unsaved = self._unsaved, None
+        if text is not None:
+            atomic_write(self._path, text, 0o644)
 
     def _notify(self, bounds: Bounds) -> None:
         if self.on_change is not None:
             self.on_change(bounds)
 
     def _save_locked(self) -> None:
-        doc = {
-            "format": FILE_FORMAT,
-            "version": self._version,
-            "undo": self._undo,
-            "redo": self._redo,
-            "revisions": [revision_to_json(r) for r in self._revisions],
-        }
-        atomic_write(self._path, json.dumps(doc, separators=(",", ":")), 0o644)
+        atomic_write(self._path, self._doc_text_locked(), 0o644)
+
+    def _doc_text_locked(self) -> str:
+        """The file's text: the same bytes as ``json.dumps`` of the whole document with
+        ``separators=(",", ":")``, joined from each revision's cached text."""
+        texts: list[str] = []
+        cache: dict[int, tuple[Revision, str]] = {}
+        for r in self._revisions:
+            hit = self._json.get(r.id)
+            text = (
+                hit[1]
+                if hit is not None and hit[0] is r
+                else json.dumps(revision_to_json(r), separators=_SEP)
+            )
+            cache[r.id] = (r, text)
+            texts.append(text)
+        self._json = cache
+        head = json.dumps(
+            {"format": FILE_FORMAT, "version": self._version, "undo": self._undo, "redo": self._redo},
+            separators=_SEP,
+        )
+        return head[:-1] + ',"revisions":[' + ",".join(texts) + "]}"
 
     def _load(self) -> None:
         if not self._path.exists():

@@ -319,3 +319,39 @@ def test_the_history_has_a_total_size_limit(tmp_path: Path, monkeypatch: pytest.
     again = RevisionStore(tmp_path / "revisions.json", clock=Clock())
     with pytest.raises(RevisionConflict):
         again.commit("ann", [make_stroke([(0.0, 0.0)], 0.1, OCC)])
+
+
+def test_the_file_is_the_whole_history_as_json_after_every_kind_of_change(tmp_path: Path) -> None:
+    """The file is joined from each revision's cached text; it must be exactly what encoding
+    the whole history at once gives, after commits, undo, redo, revert and restore."""
+    from server.maps.revisions import FILE_FORMAT, revision_to_json
+
+    path = tmp_path / "revisions.json"
+    store = RevisionStore(path)
+    brush = shape_from_json(
+        {"kind": "brush", "points_m": [[0, 0], [1, 0.5]], "radius_m": 0.2, "value": "free"}
+    )
+    rect = shape_from_json(
+        {"kind": "rect", "x0_m": -1, "y0_m": -1, "x1_m": 1, "y1_m": 1, "value": "occupied"}
+    )
+    steps = [
+        lambda: store.commit("ada", [brush], "first"),
+        lambda: store.commit("bob", [rect, brush], 'quote " and ünïcode'),
+        lambda: store.undo("ada"),
+        lambda: store.redo("ada"),
+        lambda: store.revert(1, "bob"),
+        lambda: store.commit("ada", [rect]),
+        lambda: store.restore(1, "ada"),
+    ]
+    for step in steps:
+        step()
+        whole = {
+            "format": FILE_FORMAT,
+            "version": store.version,
+            "undo": store._undo,
+            "redo": store._redo,
+            "revisions": [revision_to_json(r) for r in store.revisions()],
+        }
+        assert path.read_text(encoding="utf-8") == json.dumps(whole, separators=(",", ":"))
+    again = RevisionStore(path)
+    assert again.revisions() == store.revisions() and again.version == store.version
