@@ -41,6 +41,7 @@ import json
 import os
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Awaitable, Callable
 from pathlib import Path
@@ -296,6 +297,54 @@ async def _under(
     return reg, received_reg, state, gaps, late, _rss_mib() - rss0
 
 
+def _ticker(done: threading.Event, late: list[float], period_s: float = 0.02) -> None:
+    """Tick at ``period_s`` until ``done``, noting each tick's lateness (ms)."""
+    next_t = time.monotonic()
+    while not done.is_set():
+        late.append((time.monotonic() - next_t) * 1e3)
+        next_t += period_s
+        done.wait(max(0.0, next_t - time.monotonic()))
+
+
+def _gil_lateness(seconds: float) -> dict[str, dict[str, dict[str, float]]]:
+    """How late a 50 Hz ticker thread (the control thread's shape) runs while this thread
+    does pure-Python work or a long ``json.dumps`` (one C call that holds the GIL), per
+    switch interval: the GIL's own cost, without the server, the sockets or the loads."""
+
+    def python_work() -> None:
+        sum(i * i for i in range(200_000))
+
+    doc = [{"points_m": [[i * 0.02, 0.01] for i in range(1024)]} for _ in range(40)]
+
+    def dumps_work() -> None:
+        json.dumps(doc)
+
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    before = sys.getswitchinterval()
+    try:
+        for interval in (0.005, 0.001):
+            sys.setswitchinterval(interval)
+            row: dict[str, dict[str, float]] = {}
+            for name, work in (("none", None), ("python", python_work), ("json_dumps", dumps_work)):
+                late: list[float] = []
+                done = threading.Event()
+                t = threading.Thread(target=_ticker, args=(done, late), name="gil-ticker")
+                t.start()
+                end = time.monotonic() + seconds
+                while time.monotonic() < end:
+                    if work is None:
+                        done.wait(0.01)
+                    else:
+                        work()
+                done.set()
+                t.join()
+                row[name] = {**_pct(late), "max": round(max(late), 2)}
+            out[f"{interval * 1e3:g}ms"] = row
+    finally:
+        sys.setswitchinterval(before)
+    return out
+
+
 def run(quick: bool) -> dict[str, Any]:
     """The control figures (see the module docstring); ``quick`` shortens every run."""
     from server.app import USERS_FILE
@@ -327,6 +376,7 @@ def run(quick: bool) -> dict[str, Any]:
     out["control_tick_lateness_ms"] = figures["tick_lateness"]
     out["control_load_average"] = load_avg
     out["control_switch_interval_s"] = sys.getswitchinterval()
+    out["control_gil_tick_lateness_ms"] = _gil_lateness(1.0 if quick else 3.0)
     return with_inputs(
         "control",
         out,
@@ -339,6 +389,8 @@ def run(quick: bool) -> dict[str, Any]:
             "control_load_average": "os.getloadavg()[0] right after each load's run (the machine "
             "may be shared with other work)",
             "control_switch_interval_s": "sys.getswitchinterval() in the bench process (the server's)",
+            "control_gil_tick_lateness_ms": "a 50 Hz ticker thread while the bench's main thread runs "
+            "nothing, pure Python, or json.dumps of a 40-revision-like document, per switch interval",
             "control_unauth_body_rss_growth_mib": "process RSS (server and clients) during the "
             "unauth_body run: 4 clients at a time sending 200 MiB JSON bodies without a session",
         },

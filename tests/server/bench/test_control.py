@@ -32,3 +32,15 @@ def test_every_figure_is_described_by_one_input_pattern() -> None:
 
 def test_rss_is_read_from_proc() -> None:
     assert 1.0 < bench._rss_mib() < 1e6
+
+
+def test_gil_lateness_covers_each_interval_and_load_and_restores_the_interval() -> None:
+    import sys
+
+    before = sys.getswitchinterval()
+    figures = bench._gil_lateness(0.1)
+    assert sys.getswitchinterval() == before
+    assert set(figures) == {"5ms", "1ms"}
+    for row in figures.values():
+        assert set(row) == {"none", "python", "json_dumps"}
+        assert all(r["n"] >= 1 and r["max"] >= r["p50"] for r in row.values())
