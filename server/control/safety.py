@@ -29,16 +29,8 @@ Rules (the robot moves; every one of these is enforced here, never trusted from 
 * The e-stop latches; any client may press it. Only an operator resets it, and a reset never
   restarts motion (it is a trip: release, then press).
 * Speed is clamped to the configured limits.
-* Infrared guard: no motion toward an obstacle closer than ``ir_stop_distance_m`` (turning in
-  place and moving away stay allowed); an obstacle appearing stops that motion at once.
-* Tip guard: past the pitch/roll limits the tracks and arms stop and an alarm is raised;
-  stair mode raises the pitch limit. Past the *warning* limit (``tip_warning_margin_rad``
-  inside a limit) arm motions that reduce the tip margin are refused: only motion toward
-  flat is accepted (the rule is in :mod:`server.control.safety_arms`).
-* Guards fail safe. No attitude for ``attitude_timeout_s`` (or none yet) is a lost compass:
-  speed is limited to ``attitude_lost_max_*``, stair mode and arm motion are refused. A
-  device needed for safe driving (laser, PLC) is faulted until it has connected, and while
-  it is lost or the PLC reports a fault; then tracks and arms stop.
+* The sensor guards (infrared, tip and stair mode, compass lost, device faults) are in
+  :mod:`server.control.safety_guards`.
 * Arm targets are validated against ``arm_min_rad``..``arm_max_rad``.
 
 Every state change is reported as a :class:`SafetyEvent` to the listener.
@@ -47,10 +39,10 @@ Every state change is reported as a :class:`SafetyEvent` to the listener.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable
 
 from server.control.safety_arms import ArmIntent, ArmState, check_target
+from server.control.safety_guards import GuardFlags, MotionTarget, SensorGuards, clamp_speed
 from server.control.safety_types import (
     ArmCommand,
     SafetyConfig,
@@ -79,28 +71,7 @@ START_STEP_S = 0.02
 REQUIRED_DEVICES = ("laser", "plc")
 
 
-@dataclass(slots=True)
-class _Target:
-    linear_mps: float = 0.0
-    angular_radps: float = 0.0
-
-
-@dataclass(slots=True)
-class _Guards:
-    tip: bool = False
-    ir_front: bool = False
-    ir_rear: bool = False
-    attitude_lost: bool = True
-    faults: set[str] = field(default_factory=set)
-
-
-def _clamp(value: float, limit: float) -> float:
-    if not math.isfinite(value):
-        return 0.0
-    return max(-limit, min(limit, value))
-
-
-class SafetySupervisor:
+class SafetySupervisor(SensorGuards):
     """Turns operator requests and sensor state into safe track and arm commands.
 
     Call order: construct; feed ``drive``/``arms``/``estop``/``on_*`` as they happen; call
@@ -118,9 +89,9 @@ class SafetySupervisor:
         self._cfg = config
         self._clock = clock
         self._listener = listener
-        self._target = _Target()
-        self._out = _Target()
-        self._guards = _Guards(faults=set(required_devices))
+        self._target = MotionTarget()
+        self._out = MotionTarget()
+        self._guards = GuardFlags(faults=set(required_devices))
         self._estop = False
         self._estop_reason: str | None = None
         self._stair_mode = False
@@ -163,9 +134,9 @@ class SafetySupervisor:
         self._fresh(now, user)
         if not deadman:
             self._deadman_held = False
-            self._target = _Target()
+            self._target = MotionTarget()
             if not self._cfg.ramp_release:
-                self._out = _Target()
+                self._out = MotionTarget()
             self._release(user)
             return None
         self._deadman_held = True
@@ -173,10 +144,10 @@ class SafetySupervisor:
         self._update_attitude(now)
         refusal = self._motion_refusal()
         if refusal is not None:
-            self._target = _Target()
+            self._target = MotionTarget()
             return refusal
         lin_limit, ang_limit = self._speed_limits()
-        self._target = _Target(_clamp(linear_mps, lin_limit), _clamp(angular_radps, ang_limit))
+        self._target = MotionTarget(clamp_speed(linear_mps, lin_limit), clamp_speed(angular_radps, ang_limit))
         return None
 
     def arms(
@@ -257,79 +228,6 @@ class SafetySupervisor:
         self._last_seq = None
         self._last_msg_ns = None
 
-    def on_ir(self, distances_m: Sequence[float | None], bearings_rad: Sequence[float]) -> None:
-        """Update the infrared ring: one distance per sensor (None = nothing in range;
-        pass 0.0 for a "too near" reading) and each sensor's bearing in the robot frame."""
-        if len(distances_m) != len(bearings_rad):
-            raise ValueError("on_ir: one bearing per distance")
-        self._ir_distances = tuple(distances_m)
-        self._ir_bearings = tuple(bearings_rad)
-        front = rear = False
-        sector = self._cfg.ir_front_sector_rad
-        for dist, bearing in zip(self._ir_distances, self._ir_bearings, strict=True):
-            if dist is None or dist >= self._cfg.ir_stop_distance_m:
-                continue
-            b = math.atan2(math.sin(bearing), math.cos(bearing))
-            if abs(b) <= sector:
-                front = True
-            if abs(b) >= math.pi - sector:
-                rear = True
-        self._set_guard("ir_front", front, "obstacle ahead within the infrared stop distance")
-        self._set_guard("ir_rear", rear, "obstacle behind within the infrared stop distance")
-        self._apply_guards_to_target()
-
-    def on_attitude(self, pitch_rad: float, roll_rad: float) -> None:
-        """Update pitch and roll for the tip guard (and the compass-lost timeout)."""
-        self._attitude_ns = self._clock()
-        self._pitch_roll = (pitch_rad, roll_rad)
-        self._update_attitude(self._attitude_ns)
-        pitch_limit = self._pitch_limit()
-        if self._guards.tip:
-            hyst = self._cfg.tip_hysteresis_rad
-            tip = abs(pitch_rad) > pitch_limit - hyst or abs(roll_rad) > self._cfg.roll_limit_rad - hyst
-        else:
-            tip = abs(pitch_rad) > pitch_limit or abs(roll_rad) > self._cfg.roll_limit_rad
-        if not (math.isfinite(pitch_rad) and math.isfinite(roll_rad)):
-            tip = True
-        if tip != self._guards.tip:
-            self._guards.tip = tip
-            self._trip()
-            if tip:
-                self._emit(
-                    "tip_alarm",
-                    f"tip alarm: pitch {math.degrees(pitch_rad):.1f} deg, roll "
-                    f"{math.degrees(roll_rad):.1f} deg (limits {math.degrees(pitch_limit):.0f}/"
-                    f"{math.degrees(self._cfg.roll_limit_rad):.0f} deg)",
-                )
-            else:
-                self._emit("tip_clear", "attitude back within limits; release the deadman before driving")
-
-    def on_arm_angles(self, front_rad: float, rear_rad: float) -> None:
-        """The arm angles the PLC reports (for holds and the tip-margin rule)."""
-        self._arms.angles = (front_rad, rear_rad)
-
-    def set_stair_mode(self, on: bool, user: str) -> str | None:
-        """Stair mode raises the pitch limit of the tip guard. Refused (reason returned)
-        while the compass is lost."""
-        self._update_attitude(self._clock())
-        if on and self._guards.attitude_lost:
-            return "stair mode refused: attitude unknown (compass lost)"
-        if on != self._stair_mode:
-            self._stair_mode = on
-            self._emit("stair_mode", f"stair mode {'on' if on else 'off'}", user)
-        return None
-
-    def on_device_fault(self, device: str, faulted: bool) -> None:
-        """A device needed for safe driving (laser, PLC) faulted or recovered."""
-        if faulted and device not in self._guards.faults:
-            self._guards.faults.add(device)
-            self._trip()
-            self._emit("device_fault", f"{device} faulted: tracks and arms stopped")
-        elif not faulted and device in self._guards.faults:
-            self._guards.faults.discard(device)
-            self._trip()
-            self._emit("device_recovered", f"{device} recovered; release the deadman before driving")
-
     # ----------------------------------------------------------------- output
     def tick(self) -> TrackCommand:
         """Advance the ramp and the watchdog; return what to send to the PLC now."""
@@ -352,18 +250,19 @@ class SafetySupervisor:
                     f"no fresh command while the deadman was held{'' if moving else ' (idle)'}: {what}",
                 )
         if not fresh:
-            self._target = _Target()
-            self._out = _Target()
+            self._target = MotionTarget()
+            self._out = MotionTarget()
         self._update_attitude(now)
         if self._estop or self._blocking_reasons():
             self._stop_now()
         lin_limit, ang_limit = self._speed_limits()
-        self._target = _Target(
-            _clamp(self._target.linear_mps, lin_limit), _clamp(self._target.angular_radps, ang_limit)
+        self._target = MotionTarget(
+            clamp_speed(self._target.linear_mps, lin_limit),
+            clamp_speed(self._target.angular_radps, ang_limit),
         )
         self._apply_guards_to_target()
         cfg = self._cfg
-        self._out = _Target(
+        self._out = MotionTarget(
             self._ramp(
                 self._out.linear_mps,
                 self._target.linear_mps,
@@ -454,49 +353,6 @@ class SafetySupervisor:
             return "release the deadman before driving again"
         return None
 
-    def _speed_limits(self) -> tuple[float, float]:
-        cfg = self._cfg
-        if self._guards.attitude_lost:
-            return (
-                min(cfg.max_linear_mps, cfg.attitude_lost_max_linear_mps),
-                min(cfg.max_angular_radps, cfg.attitude_lost_max_angular_radps),
-            )
-        return cfg.max_linear_mps, cfg.max_angular_radps
-
-    def _update_attitude(self, now: int) -> None:
-        timeout_ns = int(self._cfg.attitude_timeout_s * NS_PER_S)
-        lost = self._attitude_ns is None or now - self._attitude_ns > timeout_ns
-        if lost != self._guards.attitude_lost:
-            self._guards.attitude_lost = lost
-            if lost:
-                self._arm_hold()
-                self._emit(
-                    "attitude_lost",
-                    "no attitude from the compass: speed limited, no stair mode or arm motion",
-                )
-            else:
-                self._emit("attitude_back", "attitude from the compass again")
-
-    def _pitch_limit(self) -> float:
-        return self._cfg.stair_pitch_limit_rad if self._stair_mode else self._cfg.pitch_limit_rad
-
-    def _tip_warning(self) -> bool:
-        if self._attitude_ns is None:
-            return True
-        pitch, roll = self._pitch_roll
-        m = self._cfg.tip_warning_margin_rad
-        return abs(pitch) > self._pitch_limit() - m or abs(roll) > self._cfg.roll_limit_rad - m
-
-    def _tip_margin_ok(self, intent: ArmIntent) -> bool:
-        return not self._tip_warning() or self._arms.toward_flat(intent)
-
-    def _blocking_reasons(self) -> tuple[str, ...]:
-        reasons: list[str] = []
-        if self._guards.tip:
-            reasons.append("tip alarm")
-        reasons.extend(f"{d} fault" for d in sorted(self._guards.faults))
-        return tuple(reasons)
-
     def _arm_moving(self) -> bool:
         return self._arms.moving
 
@@ -507,15 +363,6 @@ class SafetySupervisor:
 
     def _arm_hold(self) -> None:
         self._arms.hold()
-
-    def _apply_guards_to_target(self) -> None:
-        # The infrared guard removes only the motion component toward the obstacle, at once.
-        if self._guards.ir_front and self._target.linear_mps > 0.0:
-            self._target.linear_mps = 0.0
-            self._out.linear_mps = min(self._out.linear_mps, 0.0)
-        if self._guards.ir_rear and self._target.linear_mps < 0.0:
-            self._target.linear_mps = 0.0
-            self._out.linear_mps = max(self._out.linear_mps, 0.0)
 
     @staticmethod
     def _ramp(current: float, target: float, accel: float, decel: float, dt_s: float) -> float:
@@ -531,8 +378,8 @@ class SafetySupervisor:
 
     def _stop_now(self) -> None:
         """A hard stop: zero at once, no ramp; the arms hold."""
-        self._target = _Target()
-        self._out = _Target()
+        self._target = MotionTarget()
+        self._out = MotionTarget()
         self._arm_hold()
 
     def _trip(self) -> None:
@@ -541,11 +388,6 @@ class SafetySupervisor:
         self._armed = False
         self._deadman_held = False
         self._arm_held = False
-
-    def _set_guard(self, name: str, value: bool, message: str) -> None:
-        if getattr(self._guards, name) != value:
-            setattr(self._guards, name, value)
-            self._emit(name if value else f"{name}_clear", message if value else f"{message}: cleared")
 
     def _emit(self, kind: str, message: str, user: str | None = None) -> None:
         if self._listener is not None:
