@@ -15,14 +15,22 @@ Usage::
 The registers are read back after every reply the emulator sends (a reply means the
 request before it has been applied), so ``disabled``/``enabled`` follow the PLC driver's
 writes within one bus transaction, without polling.
+
+:class:`PlcProcess` is the same in a child process (``python -m sim.plc_hardware``), so the
+emulator does not even share the interpreter lock with the server it is measured against;
+it reports each change of the enable register on its stdout with a ``time.monotonic_ns``
+stamp (the same clock in every process on Linux).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import subprocess
+import sys
 import threading
 import time
+from collections.abc import Callable
 from types import TracebackType
 
 from drivers.plc.emulator import PlcEmulator
@@ -35,8 +43,14 @@ THREAD_WAIT_S = 10.0
 class PlcOnThread:
     """A ``PlcEmulator`` on its own thread (see the module docstring). Context manager."""
 
-    def __init__(self, register_map: PlcRegisterMap | None = None) -> None:
+    def __init__(
+        self,
+        register_map: PlcRegisterMap | None = None,
+        on_change: Callable[[bool, int], None] | None = None,
+    ) -> None:
         self.emulator = PlcEmulator(register_map if register_map is not None else PlcRegisterMap())
+        #: called on the emulator's thread with (enabled, stamp_ns) on every change
+        self.on_change = on_change
         #: set while the holding registers show the drive disabled / enabled
         self.disabled = threading.Event()
         self.enabled = threading.Event()
@@ -91,3 +105,88 @@ class PlcOnThread:
             self.disabled_at_ns = now
             self.enabled.clear()
             self.disabled.set()
+        else:
+            return
+        if self.on_change is not None:
+            self.on_change(enabled, now)
+
+
+class PlcProcess:
+    """:class:`PlcOnThread` in a child process, with the same ``url``, ``enabled``,
+    ``disabled``, ``enabled_at_ns`` and ``disabled_at_ns``. Context manager."""
+
+    def __init__(self) -> None:
+        self.disabled = threading.Event()
+        self.enabled = threading.Event()
+        self.disabled_at_ns = 0
+        self.enabled_at_ns = 0
+        self.url = ""
+        self._proc: subprocess.Popen[str] | None = None
+        self._reader: threading.Thread | None = None
+
+    def __enter__(self) -> PlcProcess:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "sim.plc_hardware"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        self._proc = proc
+        assert proc.stdout is not None
+        line = proc.stdout.readline().split()
+        if len(line) != 2 or line[0] != "url":
+            self.__exit__(None, None, None)
+            raise RuntimeError(f"the PLC process did not start: {line!r}")
+        self.url = line[1]
+        self._reader = threading.Thread(target=self._read, name="plc-process", daemon=True)
+        self._reader.start()
+        return self
+
+    def _read(self) -> None:
+        assert self._proc is not None and self._proc.stdout is not None
+        for line in self._proc.stdout:
+            what, _, stamp = line.partition(" ")
+            if what == "enabled":
+                self.enabled_at_ns = int(stamp)
+                self.disabled.clear()
+                self.enabled.set()
+            elif what == "disabled":
+                self.disabled_at_ns = int(stamp)
+                self.enabled.clear()
+                self.disabled.set()
+
+    def __exit__(
+        self, et: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        proc = self._proc
+        if proc is None:
+            return
+        if proc.stdin is not None:
+            with contextlib.suppress(OSError):
+                proc.stdin.close()  # the child stops when its stdin closes
+        try:
+            proc.wait(THREAD_WAIT_S)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(THREAD_WAIT_S)
+        if self._reader is not None:
+            self._reader.join(THREAD_WAIT_S)
+        if proc.stdout is not None:
+            proc.stdout.close()
+        self._proc = None
+
+
+def _child() -> None:
+    """``python -m sim.plc_hardware``: print ``url URL``, then ``enabled|disabled NS`` on every
+    change of the enable register; stop when stdin closes."""
+
+    def report(enabled: bool, stamp_ns: int) -> None:
+        print("enabled" if enabled else "disabled", stamp_ns, flush=True)
+
+    with PlcOnThread(on_change=report) as plc:
+        print("url", plc.url, flush=True)
+        sys.stdin.read()  # until the parent closes it
+
+
+if __name__ == "__main__":
+    _child()

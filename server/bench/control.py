@@ -4,10 +4,10 @@ For each load below, run on its own against the server with the simulated robot,
 presses E-STOP every ~150 ms and resets it:
 
 * ``control_estop_to_register_ms``: EStop sent -> the PLC's holding registers show the drive
-  disabled (``enabled`` false), p50/p99. The PLC is the real pymodbus emulator on a thread
-  and loop of its own (``sim.plc_hardware.PlcOnThread``, as hardware would be: its answers
-  do not wait for the server's main loop), reached by the real PLC driver over
-  ``socket://`` on the server's control thread; the laser and compass are the
+  disabled (``enabled`` false), p50/p99. The PLC is the real pymodbus emulator in a child
+  process (``sim.plc_hardware.PlcProcess``, as hardware would be: its answers wait neither
+  for the server's main loop nor for its interpreter lock), reached by the real PLC driver
+  over ``socket://`` on the server's control thread; the laser and compass are the
   ``EmbeddedSim`` emulators on ptys as in ``serve --sim``;
 * ``control_estop_received_to_register_ms``: from the moment the server's main loop handed
   the EStop to the control thread (``RobotRuntime.handle``) to the register, i.e. the
@@ -53,7 +53,7 @@ import numpy as np
 from server.app_state import get_state
 from server.bench.inputs import with_inputs
 from server.bench.server import PASSWORD, USER, _clients, _cookie, _pct, _serve, _Server
-from sim.plc_hardware import PlcOnThread
+from sim.plc_hardware import PlcProcess
 
 VIEWER, VIEWER_PASSWORD = "bench-viewer", "bench-viewer-pw"
 
@@ -67,7 +67,7 @@ def _rss_mib() -> float:
 
 
 async def _estop_cycles(
-    srv: _Server, plc: PlcOnThread, seconds: float
+    srv: _Server, plc: PlcProcess, seconds: float
 ) -> tuple[list[float], list[float], list[float], list[float]]:
     """E-STOP round trips (to register, received -> register, to SafetyState) and viewer pose
     gaps, all in ms."""
@@ -134,8 +134,8 @@ async def _estop_cycles(
     return to_reg, received_to_reg, to_state, gaps
 
 
-def _devices(plc: PlcOnThread) -> Any:
-    """The ``EmbeddedSim`` laser and compass, and the PLC on its own thread."""
+def _devices(plc: PlcProcess) -> Any:
+    """The ``EmbeddedSim`` laser and compass, and the PLC in its child process."""
 
     async def start(settings: Any, runtime: Any, stack: contextlib.AsyncExitStack) -> None:
         from drivers.plc.registers import PlcRegisterMap
@@ -279,7 +279,7 @@ LOADS: dict[str, Callable[[_Server, asyncio.Event], Awaitable[None]] | None] = {
 
 
 async def _under(
-    srv: _Server, plc: PlcOnThread, load: Any, seconds: float
+    srv: _Server, plc: PlcProcess, load: Any, seconds: float
 ) -> tuple[list[float], list[float], list[float], list[float], list[float], float]:
     stop = asyncio.Event()
     task = None if load is None else asyncio.create_task(load(srv, stop))
@@ -358,7 +358,7 @@ def run(quick: bool) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="amr-bench-control-") as tmp:
         for name, load in LOADS.items():
             state = Path(tmp) / name
-            with PlcOnThread() as plc, _serve(state, "pty", start_devices=_devices(plc)) as srv:
+            with PlcProcess() as plc, _serve(state, "pty", start_devices=_devices(plc)) as srv:
                 UserStore(state / USERS_FILE).set_user(VIEWER, VIEWER_PASSWORD, "viewer")
                 reg, received_reg, st, gaps, late, rss = asyncio.run(_under(srv, plc, load, seconds))
             load_avg[name] = round(os.getloadavg()[0], 2)
@@ -382,7 +382,7 @@ def run(quick: bool) -> dict[str, Any]:
         out,
         {
             "control_estop_*": "serve --sim's laser and compass (EmbeddedSim over ptys) and the PLC "
-            "emulator on its own thread (socket://), one operator pressing E-STOP and resetting it "
+            "emulator in a child process (socket://), one operator pressing E-STOP and resetting it "
             f"for {seconds:g} s under each load: {', '.join(LOADS)}",
             "control_pose_gap_ms": "a viewer's Pose frames during the same runs",
             "control_tick_lateness_ms": "the control thread's ticks during the same runs",
