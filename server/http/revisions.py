@@ -165,10 +165,11 @@ def _change(store: RevisionStore, r: Revision) -> RevisionChange:
 
 
 async def _history_step(store: RevisionStore, step: Callable[[], Revision]) -> RevisionChange:
-    """Run one change on a worker thread (it repaints the revision layer) and answer with
-    the store's new state (4xx on refusal)."""
+    """Run one change on a worker thread (it repaints the revision layer and stores the
+    file) and answer with the store's new state, built there too: a revision's shapes can be
+    thousands of points (4xx on refusal)."""
     try:
-        return _change(store, await asyncio.to_thread(step))
+        return await asyncio.to_thread(lambda: _change(store, step()))
     except RevisionError as exc:
         raise _refusal(exc) from exc
 
