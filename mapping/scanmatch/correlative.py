@@ -22,7 +22,7 @@ from mapping.scanmatch.field import F32Array
 from mapping.types import FloatArray
 
 
-@njit(cache=True)  # type: ignore[misc]
+@njit(cache=True, nogil=True)  # type: ignore[misc]
 def _rotated_cells(
     px: FloatArray, py: FloatArray, theta: float, x0: float, y0: float, ox: float, oy: float, res: float
 ) -> tuple[FloatArray, FloatArray]:
@@ -36,7 +36,7 @@ def _rotated_cells(
     return fx, fy
 
 
-@njit(cache=True)  # type: ignore[misc]
+@njit(cache=True, nogil=True)  # type: ignore[misc]
 def search_window(
     field: F32Array,
     ox: float,

@@ -29,7 +29,7 @@ F32Array = npt.NDArray[np.float32]
 _GROW_MARGIN_M = 10.0
 
 
-@njit(cache=True)  # type: ignore[misc]
+@njit(cache=True, nogil=True)  # type: ignore[misc]
 def _stamp(
     field: F32Array,
     ox: float,

@@ -19,7 +19,7 @@ from mapping.scanmatch.field import F32Array
 from mapping.types import FloatArray
 
 
-@njit(cache=True)  # type: ignore[misc]
+@njit(cache=True, nogil=True)  # type: ignore[misc]
 def _interp(field: F32Array, fx: float, fy: float) -> tuple[float, float, float]:
     """Value and gradient (per cell) of the field at fractional cell coords (centres at +0.5)."""
     h, w = field.shape
@@ -41,7 +41,7 @@ def _interp(field: F32Array, fx: float, fy: float) -> tuple[float, float, float]
     return v, dx, dy
 
 
-@njit(cache=True)  # type: ignore[misc]
+@njit(cache=True, nogil=True)  # type: ignore[misc]
 def normal_equations(
     field: F32Array,
     ox: float,
