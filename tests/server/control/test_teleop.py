@@ -68,6 +68,17 @@ async def drive_for(ws: WsClient, seconds: float, start_seq: int = 1, lin: float
     return seq
 
 
+async def drive_until_moving(ws: WsClient, server: Running, start_seq: int = 1, lin: float = 0.3) -> int:
+    """Drive at 20 Hz until the PLC's registers show the tracks moving (bounded: 5 s, for a
+    loaded machine where the PLC's re-arm takes several polls); returns the next sequence."""
+    seq = start_seq
+    end = time.monotonic() + 5000 * MS
+    while left(server) <= 0 and time.monotonic() < end:
+        seq = await drive_for(ws, 0.05, seq, lin)
+    assert left(server) > 0, "the tracks never moved"
+    return seq
+
+
 def left(server: Running) -> float:
     """The left track setpoint in the PLC's command registers now."""
     return float(server.runtime.sim.plc_commands().left_speed_mps)
@@ -121,7 +132,8 @@ async def test_lease_roles_and_take_over(server: Running) -> None:
 
 async def test_watchdog_zeroes_tracks_after_last_command(server: Running) -> None:
     ws = await holder(server)
-    await drive_for(ws, 0.6)
+    seq = await drive_until_moving(ws, server)
+    await drive_for(ws, 0.3, seq)
     t_last = time.monotonic_ns()
     assert left(server) > 0
     beat = server.runtime.sim.plc_commands().heartbeat
@@ -142,7 +154,7 @@ async def test_watchdog_zeroes_tracks_after_last_command(server: Running) -> Non
 
 async def test_socket_drop_stops_tracks(server: Running) -> None:
     ws = await holder(server)
-    await drive_for(ws, 0.6)
+    await drive_until_moving(ws, server)
     assert left(server) > 0
     t_drop = time.monotonic_ns()
     ws.conn.transport.abort()  # the network goes away: no close handshake
@@ -154,7 +166,7 @@ async def test_socket_drop_stops_tracks(server: Running) -> None:
 
 async def test_hidden_tab_stops_tracks(server: Running) -> None:
     ws = await holder(server)
-    seq = await drive_for(ws, 0.5)
+    seq = await drive_until_moving(ws, server)
     assert left(server) > 0
     t = time.monotonic_ns()
     await ws.send({"type": "Visibility", "visible": False})
