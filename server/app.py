@@ -224,7 +224,7 @@ def create_app(
     app.add_middleware(BodyLimitMiddleware, session_ok=_has_session)
     app.add_middleware(TrustedHostMiddleware, allowed_hosts=list(settings.hosts(names)))
 
-    from server.http import api, gps, pages, revisions
+    from server.http import api, gps, pages, revisions, view3d
     from server.http import map as map_routes
     from server.stream import ws
 
@@ -232,6 +232,7 @@ def create_app(
     app.include_router(gps.router)
     app.include_router(map_routes.router)
     app.include_router(revisions.router)
+    app.include_router(view3d.router)
     app.include_router(ws.router)
     app.include_router(_viser_router(app))
     app.include_router(pages.router)

@@ -310,7 +310,9 @@ class RobotRuntime:
         if now - self._viz_map_ns >= 1_000_000_000:  # a whole-map copy at most once a second
             self._viz_map_ns = now
             g = self.mapper.grid
-            viz.update_map(MapFrame(self.hub.stream.occupancy(), g.origin_x_m, g.origin_y_m, g.resolution_m))
+            stream = self.hub.stream
+            edited = stream.edited()
+            viz.update_map(MapFrame(stream.occupancy(), g.origin_x_m, g.origin_y_m, g.resolution_m, edited))
 
     @_guarded
     def on_compass(self, msg: CompassMsg) -> None:

@@ -35,28 +35,27 @@ import numpy.typing as npt
 
 from mapping.types import Pose2D
 from server.maps.frame import MapFrame
+from server.maps.palette import ROBOT_RGB, SCAN_RGB, TRAIL_RGB, cell_rgb
 from server.sinks.viser_gate import gated_viser
 
-# The PGM palette (map_server trinary), so the 3D map looks like the downloaded file.
-_FREE, _UNKNOWN, _OCCUPIED = 254, 205, 0
 _MAX_TEXTURE_PX = 2048
 
 
 def occupancy_to_texture(
-    occupancy: npt.NDArray[np.int8], max_px: int = _MAX_TEXTURE_PX
+    occupancy: npt.NDArray[np.int8],
+    max_px: int = _MAX_TEXTURE_PX,
+    edited: npt.NDArray[np.bool_] | None = None,
 ) -> npt.NDArray[np.uint8]:
-    """Turn an occupancy grid (row 0 = lowest y) into an RGB texture (row 0 = highest y),
-    upsampled by the largest whole factor that keeps both sides within ``max_px``."""
+    """Turn an occupancy grid (row 0 = lowest y) into an RGB texture (row 0 = highest y) in
+    the 2D map's colours (``server.maps.palette``), hand-edited cells tinted when ``edited``
+    is given, upsampled by the largest whole factor that keeps both sides within ``max_px``."""
     occ = np.asarray(occupancy)
-    grey = np.full(occ.shape, _UNKNOWN, dtype=np.uint8)
-    grey[(occ >= 0) & (occ <= 20)] = _FREE
-    grey[occ >= 65] = _OCCUPIED
-    grey = np.ascontiguousarray(grey[::-1])
+    rgb = cell_rgb(occ, edited)
     height, width = int(occ.shape[0]), int(occ.shape[1])
     factor = max(1, min(8, max_px // max(1, width), max_px // max(1, height)))
     if factor > 1:
-        grey = np.repeat(np.repeat(grey, factor, axis=0), factor, axis=1)
-    return np.ascontiguousarray(np.stack([grey, grey, grey], axis=-1))
+        rgb = np.repeat(np.repeat(rgb, factor, axis=0), factor, axis=1)
+    return np.ascontiguousarray(rgb)
 
 
 def yaw_to_wxyz(theta_rad: float) -> tuple[float, float, float, float]:
@@ -89,6 +88,9 @@ class Viz3D:
         self._lock = threading.Lock()
         self._wake = threading.Condition(self._lock)
         self._pending_map: MapFrame | None = None
+        self._last_map: MapFrame | None = None
+        self._mark_edits = True
+        self._force_map = False
         self._pending_pose: Pose2D | None = None
         self._pending_scan: npt.NDArray[np.float32] | None = None
         self._trail: list[tuple[float, float]] = []
@@ -123,9 +125,7 @@ class Viz3D:
         scene = server.scene
         scene.set_up_direction("+z")
         self._handles["robot"] = scene.add_frame("/robot", axes_length=0.4, axes_radius=0.02)
-        scene.add_box(
-            "/robot/body", color=(60, 120, 200), dimensions=(1.0, 0.5, 0.4), position=(0.0, 0.0, 0.2)
-        )
+        scene.add_box("/robot/body", color=ROBOT_RGB, dimensions=(1.0, 0.5, 0.4), position=(0.0, 0.0, 0.2))
         self._thread = threading.Thread(target=self._run, name="viz3d", daemon=True)
         self._thread.start()
 
@@ -145,6 +145,26 @@ class Viz3D:
         """Offer a new map snapshot (the latest one wins)."""
         with self._wake:
             self._pending_map = frame
+            self._wake.notify()
+
+    @property
+    def last_frame(self) -> MapFrame | None:
+        """The map snapshot pushed last (None before the first)."""
+        return self._last_map
+
+    @property
+    def mark_edits(self) -> bool:
+        """Whether hand-edited (revision) cells are tinted (``server.maps.palette``)."""
+        return self._mark_edits
+
+    def set_mark_edits(self, on: bool) -> None:
+        """Tint hand-edited cells or not; the last map is pushed again at once. The 3D view
+        is one scene for every viewer, so this is one switch for all of them."""
+        with self._wake:
+            self._mark_edits = bool(on)
+            if self._pending_map is None:
+                self._pending_map = self._last_map
+            self._force_map = True
             self._wake.notify()
 
     def update_pose(self, pose: Pose2D) -> None:
@@ -174,14 +194,17 @@ class Viz3D:
                     return
                 now = time.monotonic()
                 frame = None
-                if self._pending_map is not None and now - last_map >= self._map_period_s:
+                due = now - last_map >= self._map_period_s or self._force_map
+                if self._pending_map is not None and due:
                     frame, self._pending_map = self._pending_map, None
+                    self._last_map, self._force_map = frame, False
                     last_map = now
+                mark = self._mark_edits
                 pose, self._pending_pose = self._pending_pose, None
                 scan, self._pending_scan = self._pending_scan, None
                 trail = list(self._trail) if pose is not None else None
             try:
-                self._push(frame, pose, scan, trail)
+                self._push(frame, pose, scan, trail, mark)
             except Exception:  # viser shutting down underneath us; the next push retries
                 if self._stopping:
                     return
@@ -192,13 +215,14 @@ class Viz3D:
         pose: Pose2D | None,
         scan: npt.NDArray[np.float32] | None,
         trail: list[tuple[float, float]] | None,
+        mark_edits: bool = True,
     ) -> None:
         server = self._server
         if server is None:
             return
         with server.atomic():
             if frame is not None:
-                self._push_map(frame)
+                self._push_map(frame, mark_edits)
             if pose is not None:
                 robot = self._handles["robot"]
                 robot.position = (pose.x_m, pose.y_m, 0.0)
@@ -212,7 +236,7 @@ class Viz3D:
                     self._handles["scan"].points = pts
                 else:
                     self._handles["scan"] = server.scene.add_point_cloud(
-                        "/robot/scan", pts, colors=(230, 40, 40), point_size=0.04
+                        "/robot/scan", pts, colors=SCAN_RGB, point_size=0.04
                     )
             if trail is not None and len(trail) >= 2:
                 xy = np.asarray(trail, dtype=np.float32)
@@ -221,12 +245,15 @@ class Viz3D:
                 segs[:, 1, :2] = xy[1:]
                 segs[:, :, 2] = 0.02
                 self._handles["trail"] = server.scene.add_line_segments(
-                    "/trail", segs, colors=(40, 160, 40), thickness=0.03
+                    "/trail", segs, colors=TRAIL_RGB, thickness=0.03
                 )
         server.flush()
 
-    def _push_map(self, frame: MapFrame) -> None:
-        texture = occupancy_to_texture(frame.occupancy)
+    def _push_map(self, frame: MapFrame, mark_edits: bool) -> None:
+        edited = frame.edited if mark_edits else None
+        if edited is not None and edited.shape != frame.occupancy.shape:
+            edited = None  # read across a grid growth: the next frame marks them again
+        texture = occupancy_to_texture(frame.occupancy, edited=edited)
         height, width = frame.occupancy.shape
         w_m, h_m = width * frame.resolution_m, height * frame.resolution_m
         centre = (frame.origin_x_m + w_m / 2.0, frame.origin_y_m + h_m / 2.0, 0.0)

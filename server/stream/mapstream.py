@@ -26,7 +26,7 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
-from server.maps.revision_layer import composite
+from server.maps.revision_layer import NO_EDIT, composite
 from server.stream import protocol_binary as pb
 from server.stream.protocol import MapInfo
 
@@ -158,6 +158,15 @@ class MapStream:
 
         ``wait``: on a worker thread, wait for a revision layer being painted."""
         return self._composited(self._grid(), wait)
+
+    def edited(self, wait: bool = False) -> npt.NDArray[np.bool_] | None:
+        """Cells an active map revision sets by hand (bool [h, w], row 0 = lowest y), or None
+        when there is no revision layer for the current grid (yet)."""
+        g = self._grid()
+        layer = self._layer(g, wait)
+        if layer is None or layer.shape != (g.height, g.width):
+            return None
+        return np.asarray(layer != NO_EDIT)
 
     def _composited(self, g: GridLike, wait: bool) -> Int8Grid:
         occ = g.occupancy()

@@ -19,6 +19,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from mapping.map_codec import trinary_pixels
+from server.http.view3d import edit_spans
+from server.maps import palette
 from server.stream import protocol
 from server.stream.protocol_binary import MapSnapshot, MapTiles, Tile, VideoFrame, encode, scan_from_points
 from tests.util import MS, REPO_ROOT
@@ -141,11 +144,50 @@ def test_map_canvas_palette_row_flip_and_in_place_tiles(page: Any) -> None:
 
 
 def test_palette_thresholds_match_the_pgm_convention(page: Any) -> None:
+    values = list(range(-1, 102))
     shades = page.evaluate(
         "async (vs) => { const { cellShade } = await import('/js/mapview.js'); return vs.map(cellShade); }",
-        [-1, 0, 19, 20, 50, 64, 65, 100, 101],
+        values,
     )
-    assert shades == [205, 254, 254, 205, 205, 205, 0, 0, 205]
+    pgm = trinary_pixels(np.array([values], dtype=np.int16))[0].tolist()
+    assert shades == pgm
+    assert shades[values.index(20)] == 254 and shades[values.index(21)] == 205  # rint(0.196 * 100)
+
+
+MARKED = """async ([cells, width, height, spans]) => {
+  const { MapView, PALETTE } = await import('/js/mapview.js');
+  const canvas = document.createElement('canvas');
+  document.body.append(canvas);
+  const view = new MapView(canvas);
+  view.setSnapshot({ width, height, origin_x_m: 0, origin_y_m: 0, resolution_m: 0.1, map_version: 1,
+                     cells: Int8Array.from(cells) });
+  const rgb = () => Array.from(view.image.data).filter((_, i) => i % 4 !== 3);
+  const plain = rgb();
+  view.setMarkEdits(true);
+  view.setEdits({ origin_x_m: 0, origin_y_m: 0, resolution_m: 0.1, width, height, spans });
+  const marked = rgb();
+  const shown = view.editedCellsShown();
+  view.setMarkEdits(false);
+  return { plain, marked, shown, off: rgb(), palette: PALETTE };
+}"""
+
+
+def test_edit_marks_and_overlay_colours_are_the_3d_views(page: Any) -> None:
+    occ = np.array([[0, 100, -1, 10], [100, 0, 0, -1], [55, 5, 65, 20]], dtype=np.int8)
+    edited = np.array([[1, 1, 0, 0], [0, 0, 0, 1], [1, 0, 1, 1]], dtype=bool)
+    h, w = occ.shape
+    r = page.evaluate(MARKED, [occ.ravel().tolist(), w, h, [list(s) for s in edit_spans(edited)]])
+    # the browser's canvas bytes are the 3D view's texture bytes, with and without the marks
+    assert r["marked"] == palette.cell_rgb(occ, edited).ravel().tolist()
+    assert r["plain"] == palette.cell_rgb(occ).ravel().tolist() == r["off"]
+    assert r["marked"] != r["plain"] and r["shown"] == int(edited.sum())
+    assert r["palette"] == {
+        "editTint": list(palette.EDIT_TINT),
+        "trail": list(palette.TRAIL_RGB),
+        "scan": list(palette.SCAN_RGB),
+        "robot": list(palette.ROBOT_RGB),
+        "background": list(palette.BACKGROUND_RGB),
+    }
 
 
 # --- teleop rules -------------------------------------------------------------------------

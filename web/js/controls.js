@@ -91,23 +91,6 @@ export function installControls(send, { toast, onMapUploaded, arms }) {
       $("upload-status").textContent = `upload refused: ${err.message}`;
     }
   });
-  const viser = $("viser");
-  $("view3d").addEventListener("toggle", async (ev) => {
-    // Load the 3D view only when opened: it costs the robot CPU and bandwidth.
-    if (!ev.target.open || viser.src) return;
-    const res = await fetch(viser.dataset.src, { credentials: "same-origin" }).catch(() => null);
-    if (res && res.ok) {
-      // viser's client drops the trailing slash of its page path when it picks the socket
-      // URL; name the proxied socket explicitly (its documented ?websocket= parameter).
-      const ws = `${location.protocol === "https:" ? "wss:" : "ws:"}//${location.host}${viser.dataset.src}`;
-      viser.src = `${viser.dataset.src}?websocket=${encodeURIComponent(ws)}`;
-      $("viser-tab").href = viser.src;
-      $("viser-tab").hidden = false;
-      viser.scrollIntoView({ block: "nearest" });
-    } else {
-      $("viser-status").textContent = `The 3D view is not available on this server (${res ? res.status : "no answer"}).`;
-    }
-  });
 }
 
 /** Mark the arm preset last chosen (null: the arms were jogged or set since). */

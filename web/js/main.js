@@ -10,6 +10,7 @@ import { installControls, applyRole, renderCamera, renderRecording } from "./con
 import { VideoPanel } from "./video.js";
 import { renderTelemetry, renderPose, renderDevices, renderSafety, addEvent } from "./telemetry.js";
 import { LinkWatch } from "./field.js";
+import { View3DPlacement } from "./view3d.js";
 
 const $ = (id) => document.getElementById(id);
 
@@ -131,7 +132,12 @@ $("gps-panel").addEventListener("toggle", async (ev) => {
 
 const video = new VideoPanel({ send: (m) => conn.send(m), toast });
 const plots = new Plots($("plot-speed"), $("plot-attitude"));
-const editor = new RevisionEditor(view, { toast, canEdit: () => state.role === "operator" });
+const placement = new View3DPlacement(view, { toast });
+const editor = new RevisionEditor(view, {
+  toast,
+  canEdit: () => state.role === "operator",
+  onRefresh: () => placement.refreshEdits(),
+});
 installControls((m) => {
   if (conn.send(m)) return;
   toast(m.type === "EStop"
@@ -285,5 +291,5 @@ function handle(msg) {
 }
 
 // Diagnostics for people (and the browser tests) poking at a live console.
-window.amr = { state, view, teleop, conn, editor, handle, watch, gps, video };
+window.amr = { state, view, teleop, conn, editor, handle, watch, gps, video, placement };
 conn.start();

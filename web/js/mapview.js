@@ -14,13 +14,32 @@ const TRAIL_MAX = 2000;
 const MIN_CSS_PX_PER_M = 2;
 const MAX_CSS_PX_PER_M = 2000;
 
-/** The PGM palette: occupied (>= 65) black, free (<= 19) white, anything else grey. */
+/** The PGM palette (server/maps/palette.py, mapping/map_codec.py): occupied (>= 65) black,
+ * free (<= 20) white, anything else grey. */
 export function cellShade(v) {
   if (v < 0 || v > 100) return 205;
   if (v >= 65) return 0;
-  if (v <= 19) return 254;
+  if (v <= 20) return 254;
   return 205;
 }
+
+/** Colours shared with the 3D view (server/maps/palette.py; a test checks they agree). */
+export const PALETTE = {
+  editTint: [255, 140, 0],
+  trail: [30, 110, 230],
+  scan: [230, 40, 40],
+  robot: [20, 160, 60],
+  background: [138, 143, 152],
+};
+
+/** [r, g, b] of a cell value; a hand-edited cell is half its shade, half the edit tint. */
+export function cellRgb(v, edited = false) {
+  const s = cellShade(v);
+  if (!edited) return [s, s, s];
+  return PALETTE.editTint.map((t) => (s + t) >> 1);
+}
+
+const rgb = (c, a = 1) => `rgba(${c[0]}, ${c[1]}, ${c[2]}, ${a})`;
 
 export class MapView {
   constructor(canvas, { onCursor } = {}) {
@@ -42,6 +61,9 @@ export class MapView {
     this.trail = [];
     this.scan = null;
     this.preview = null; // set by the revision editor: function(ctx, view)
+    this.markEdits = false; // tint hand-edited cells (the "mark edits" toggle)
+    this.edits = null; // the last GET /api/map/edits answer
+    this.editMask = null; // Uint8Array, one per grid cell: 1 = set by a revision
     this.dirty = true;
     this.repaintedCells = 0; // cells written by the last grid update (for tests/diagnostics)
     this.drag = null;
@@ -82,6 +104,7 @@ export class MapView {
     this.off.width = Math.max(1, msg.width);
     this.off.height = Math.max(1, msg.height);
     this.image = this.offCtx.createImageData(this.off.width, this.off.height);
+    this.editMask = this.buildEditMask();
     this.paintRegion(0, 0, msg.width, msg.height);
     this.offCtx.putImageData(this.image, 0, 0);
     this.repaintedCells = msg.width * msg.height;
@@ -114,18 +137,71 @@ export class MapView {
     return true;
   }
 
+  /** Show hand-edited cells tinted, or not (repaints the whole grid). */
+  setMarkEdits(on) {
+    this.markEdits = on;
+    this.repaintAll();
+  }
+
+  /** A GET /api/map/edits answer: spans [row, col0, col1) in its own grid geometry. */
+  setEdits(edits) {
+    this.edits = edits;
+    this.editMask = this.buildEditMask();
+    if (this.markEdits) this.repaintAll();
+  }
+
+  /** The edit spans placed on the current grid (whole-cell offsets when the grid grew). */
+  buildEditMask() {
+    const g = this.grid;
+    const e = this.edits;
+    if (!g || !e || e.resolution_m !== g.resolution_m) return null;
+    const dc = Math.round((e.origin_x_m - g.origin_x_m) / g.resolution_m);
+    const dr = Math.round((e.origin_y_m - g.origin_y_m) / g.resolution_m);
+    const mask = new Uint8Array(g.width * g.height);
+    for (const [r0, a0, b0] of e.spans) {
+      const r = r0 + dr;
+      if (r < 0 || r >= g.height) continue;
+      const a = Math.max(0, a0 + dc);
+      const b = Math.min(g.width, b0 + dc);
+      if (a < b) mask.fill(1, r * g.width + a, r * g.width + b);
+    }
+    return mask;
+  }
+
+  repaintAll() {
+    const g = this.grid;
+    if (!g) return;
+    this.paintRegion(0, 0, g.width, g.height);
+    this.offCtx.putImageData(this.image, 0, 0);
+    this.dirty = true;
+  }
+
+  /** Hand-edited cells in the canvas now (tests and diagnostics). */
+  editedCellsShown() {
+    if (!this.markEdits || !this.editMask) return 0;
+    return this.editMask.reduce((n, v) => n + v, 0);
+  }
+
   paintRegion(col0, row0, w, h) {
     const g = this.grid;
     const px = this.image.data;
+    const mask = this.markEdits ? this.editMask : null;
     for (let r = row0; r < row0 + h; r++) {
       const y = g.height - 1 - r;
       let src = r * g.width + col0;
       let dst = (y * g.width + col0) * 4;
       for (let c = 0; c < w; c++, src++, dst += 4) {
         const s = cellShade(g.cells[src]);
-        px[dst] = s;
-        px[dst + 1] = s;
-        px[dst + 2] = s;
+        if (mask && mask[src]) {
+          const t = PALETTE.editTint;
+          px[dst] = (s + t[0]) >> 1;
+          px[dst + 1] = (s + t[1]) >> 1;
+          px[dst + 2] = (s + t[2]) >> 1;
+        } else {
+          px[dst] = s;
+          px[dst + 1] = s;
+          px[dst + 2] = s;
+        }
         px[dst + 3] = 255;
       }
     }
@@ -281,7 +357,7 @@ export class MapView {
     const W = this.canvas.width;
     const H = this.canvas.height;
     ctx.setTransform(1, 0, 0, 1, 0, 0);
-    ctx.fillStyle = "#8a8f98";
+    ctx.fillStyle = rgb(PALETTE.background);
     ctx.fillRect(0, 0, W, H);
     const g = this.grid;
     if (g) {
@@ -300,7 +376,7 @@ export class MapView {
 
   drawTrail(ctx) {
     if (this.trail.length < 2) return;
-    ctx.strokeStyle = "rgba(30, 110, 230, 0.8)";
+    ctx.strokeStyle = rgb(PALETTE.trail, 0.8);
     ctx.lineWidth = 2 * devicePixelRatio;
     ctx.beginPath();
     this.trail.forEach((p, i) => {
@@ -315,7 +391,7 @@ export class MapView {
     if (!s) return;
     const c = Math.cos(s.pose_theta_rad);
     const n = Math.sin(s.pose_theta_rad);
-    ctx.fillStyle = "rgba(230, 40, 40, 0.9)";
+    ctx.fillStyle = rgb(PALETTE.scan, 0.9);
     const d = Math.max(2, 2 * devicePixelRatio);
     for (let i = 0; i < s.count; i++) {
       const px = s.points[2 * i];
@@ -333,7 +409,7 @@ export class MapView {
     ctx.save();
     ctx.translate(sx, sy);
     ctx.rotate(-p.theta_rad); // screen y points down
-    ctx.fillStyle = "rgba(20, 160, 60, 0.9)";
+    ctx.fillStyle = rgb(PALETTE.robot, 0.9);
     ctx.strokeStyle = "#063";
     ctx.lineWidth = 1.5 * devicePixelRatio;
     ctx.beginPath();

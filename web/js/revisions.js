@@ -8,8 +8,9 @@ const MAX_POINTS = 4000; // below the server's per-stroke limit
 const REFRESH_MS = 10000;
 
 export class RevisionEditor {
-  constructor(view, { toast, canEdit }) {
+  constructor(view, { toast, canEdit, onRefresh }) {
     this.view = view;
+    this.onRefresh = onRefresh ?? (() => {});
     this.toast = toast;
     this.canEdit = canEdit;
     this.tool = "pan";
@@ -183,5 +184,6 @@ export class RevisionEditor {
       }
       list.append(li);
     }
+    this.onRefresh(listing);
   }
 }

@@ -146,3 +146,14 @@ async def test_websocket_relays_the_scene(served: tuple[str, Viz3D], path: str) 
             break
         await asyncio.sleep(10 * MS)
     assert viz.maps_pushed >= 1 and viz.poses_pushed >= 1
+
+
+def test_texture_tints_hand_edits_in_the_2d_maps_colours() -> None:
+    occ = np.array([[0, 100], [-1, 0]], dtype=np.int8)
+    edited = np.array([[True, False], [False, False]])
+    tex = occupancy_to_texture(occ, max_px=4, edited=edited)
+    assert tex.shape == (4, 4, 3)
+    # map row 0 (lowest y) is the bottom of the texture; its edited free cell is tinted
+    assert tex[3, 0].tolist() == [(254 + 255) // 2, (254 + 140) // 2, 254 // 2]
+    assert tex[3, 3].tolist() == [0, 0, 0] and tex[0, 0].tolist() == [205, 205, 205]
+    assert (occupancy_to_texture(occ, max_px=4)[3, 0] == 254).all()
