@@ -102,6 +102,16 @@ def create_app(
         shared.settings = settings
         users = UserStore(state_dir / USERS_FILE)
         shared.server_id = secrets.token_hex(8)  # tells the console a restart happened
+        if settings.server.gps_tiles_file:
+            # A bad archive never stops the robot's server: the GPS panel says why and falls
+            # back to the tile URL or the lat/lon grid.
+            from server.http.tile_sources import TileSourceError, open_tiles
+
+            try:
+                shared.tiles = await asyncio.to_thread(open_tiles, settings.server.gps_tiles_file)
+            except TileSourceError as exc:
+                shared.tiles_error = str(exc)
+                log.error("GPS offline tiles off: %s", exc)
         auth = shared.auth = Auth(
             users,
             load_or_create_secret(state_dir / SECRET_FILE),
@@ -201,6 +211,8 @@ def create_app(
                 runtime.safety_event_hooks.remove(estop_hook)
                 auth.close()
                 exports.close()
+                if shared.tiles is not None:
+                    shared.tiles.close()
                 await runtime.stop()
                 for ch in list(hub.clients.values()):
                     ch.close()

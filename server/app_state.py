@@ -19,6 +19,7 @@ if TYPE_CHECKING:
     from server.control.runtime import RobotRuntime
     from server.http.auth import Auth
     from server.http.pool import BoundedPool
+    from server.http.tile_sources import TileSource
     from server.maps.persistence import Autosaver
     from server.maps.revisions import RevisionStore
     from server.settings import Settings
@@ -49,6 +50,9 @@ class AppState:
     events: EventLog | None = None
     #: the bounded pool map downloads and uploads are encoded on (never the event loop)
     exports: BoundedPool | None = None
+    #: the GPS map's offline tile archive (``server.gps_tiles_file``), and why it is not open
+    tiles: TileSource | None = None
+    tiles_error: str | None = None
 
     def need_settings(self) -> Settings:
         return _need(self.settings, "the settings")

@@ -9,7 +9,7 @@ values of the wrong type are errors that name the dotted key
 TOML layout (every key optional; see ``docs/http-api.md`` for an example)::
 
     [server]       host, port, state_dir, sim (bool), pose_source, record (MCAP path), viz3d,
-                   foxglove_port, gps_tile_url, gps_tile_attribution
+                   foxglove_port, gps_tile_url, gps_tile_attribution, gps_tiles_file
     [devices.laser]   url, mode ("GD"|"MD"), first_step, last_step, cluster
     [devices.compass] url, format ("nmea"|"hmr3000"|"xsens-mtdata"|"xsens-mtdata2")
     [devices.plc]     url, poll_hz, [devices.plc.registers] (the register map table)
@@ -181,6 +181,9 @@ class ServerSettings:
     #: tile server on the site network); None = a plain lat/lon grid (the robot has no internet).
     gps_tile_url: str | None = None
     gps_tile_attribution: str = ""
+    #: An offline MBTiles or PMTiles raster archive on the robot, served at
+    #: ``/api/gps/tiles/{z}/{x}/{y}`` (``server.http.tile_sources``); it wins over the URL.
+    gps_tiles_file: str | None = None
 
 
 @dataclass(frozen=True)

@@ -7,6 +7,7 @@ tests run in file order and each leaves the robot stopped, e-stop clear and the 
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import os
@@ -59,6 +60,13 @@ def _cli(*args: str, stdin: str | None = None) -> subprocess.CompletedProcess[st
 
 @pytest.fixture(scope="module")
 def console(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Console]:
+    with serve_console(tmp_path_factory) as c:
+        yield c
+
+
+@contextlib.contextmanager
+def serve_console(tmp_path_factory: pytest.TempPathFactory, *extra: str) -> Iterator[Console]:
+    """``serve --sim`` on a free port with the test users, plus ``extra`` arguments."""
     state = tmp_path_factory.mktemp("state")
     for (user, pw), role in ((OPERATOR, "operator"), (VIEWER, "viewer")):
         done = _cli("passwd", user, "--role", role, "--state-dir", str(state), stdin=pw + "\n")
@@ -66,7 +74,7 @@ def console(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Console]:
             pytest.fail(f"passwd failed: {done.stderr}")
     port = free_port()
     proc = subprocess.Popen(
-        [*SERVE, "--port", str(port), "--state-dir", str(state)],
+        [*SERVE, "--port", str(port), "--state-dir", str(state), *extra],
         cwd=REPO_ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,

@@ -1,7 +1,8 @@
 // The GPS world map (vendored Leaflet): the robot's coarse position from PLC4's GPS, its
-// fix quality and the track. Tiles come from the configured URL (GET /api/gps/config) when
-// there is one; the robot has no internet, so without it a plain lat/lon grid is drawn
-// under the track. Built only when its panel is first opened (Leaflet costs a little).
+// fix quality and the track. The robot has no internet; GET /api/gps/config says where the
+// tiles come from: the robot's own offline MBTiles/PMTiles archive (/api/gps/tiles/...),
+// else a configured tile URL, else a plain lat/lon grid drawn under the track. Built only
+// when its panel is first opened (Leaflet costs a little).
 import * as L from "/vendor/leaflet/leaflet-src.esm.js";
 
 const TRACK_MAX = 5000;
@@ -23,6 +24,7 @@ export class GpsMap {
     this.map = null;
     this.grid = null;
     this.tileUrl = null;
+    this.source = null; // "offline" | "url" | "grid"
   }
 
   /** Create the map (once); ``config`` is the server's {tile_url, attribution}. */
@@ -32,12 +34,20 @@ export class GpsMap {
       return;
     }
     this.tileUrl = config?.tile_url ?? null;
+    this.source = this.tileUrl ? (config.source ?? "url") : "grid";
+    const note = document.getElementById("gps-source");
+    if (note) {
+      const why = config?.offline_error ? ` (offline tiles unavailable: ${config.offline_error})` : "";
+      note.textContent = { offline: "tiles: the robot's offline archive", url: "tiles: the configured tile URL", grid: "no tiles: lat/lon grid" }[this.source] + why;
+    }
     this.map = L.map(this.el, { zoomControl: true, attributionControl: !!this.tileUrl });
     // A view first: vector layers added to a map without one fail to clip.
     const start = this.last ? [this.last.latitude_deg, this.last.longitude_deg] : [0, 0];
     this.map.setView(start, this.last ? 18 : 2);
     if (this.tileUrl) {
-      L.tileLayer(this.tileUrl, { maxZoom: 20, attribution: config.attribution ?? "" }).addTo(this.map);
+      // An archive holds a zoom range: beyond its deepest level its tiles are scaled up.
+      const range = this.source === "offline" ? { minNativeZoom: config.min_zoom, maxNativeZoom: config.max_zoom } : {};
+      L.tileLayer(this.tileUrl, { maxZoom: 20, attribution: config.attribution ?? "", ...range }).addTo(this.map);
     } else {
       this.el.classList.add("no-tiles");
       this.grid = L.layerGroup().addTo(this.map);
