@@ -187,6 +187,8 @@ def create_app(
                 stack.push_async_callback(asyncio.to_thread, bridge.stop)
                 shared.foxglove = runtime.foxglove = bridge
                 log.info("foxglove websocket: %s", bridge.url)
+            if settings.server.mdns:
+                await _announce(settings, names, stack)
             if start_devices is None:
                 from server.devices.wiring import start_devices as default_devices
 
@@ -282,6 +284,24 @@ async def _restore_estop(runtime: RobotRuntime, store: EStopStore) -> _EStopHook
 
 #: How often the users file is checked for changes (``amr-console passwd`` while running).
 USERS_WATCH_PERIOD_S = 1.0
+
+
+async def _announce(settings: Settings, names: tuple[str, ...], stack: contextlib.AsyncExitStack) -> None:
+    """``server.mdns``: announce the console (``server.http.mdns``); a failure is only logged."""
+    import socket
+
+    from server.http.mdns import MdnsAnnouncer, service_info
+
+    try:
+        info = service_info(
+            names, socket.gethostname(), settings.server.port, "https" if settings.tls else "http"
+        )
+        announcer = MdnsAnnouncer(info)
+        await announcer.start()
+    except Exception as exc:  # zeroconf has its own error types; announcing is optional
+        log.error("mDNS announce off: %s", exc)
+        return
+    stack.push_async_callback(announcer.stop)
 
 
 async def _watch_users(auth: Auth) -> None:

@@ -9,7 +9,8 @@ values of the wrong type are errors that name the dotted key
 TOML layout (every key optional; see ``docs/http-api.md`` for an example)::
 
     [server]       host, port, state_dir, sim (bool), pose_source, record (MCAP path), viz3d,
-                   foxglove_port, gps_tile_url, gps_tile_attribution, gps_tiles_file
+                   foxglove_port, gps_tile_url, gps_tile_attribution, gps_tiles_file,
+                   mdns
     [devices.laser]   url, mode ("GD"|"MD"), first_step, last_step, cluster
     [devices.compass] url, format ("nmea"|"hmr3000"|"xsens-mtdata"|"xsens-mtdata2")
     [devices.plc]     url, poll_hz, [devices.plc.registers] (the register map table)
@@ -184,6 +185,8 @@ class ServerSettings:
     #: An offline MBTiles or PMTiles raster archive on the robot, served at
     #: ``/api/gps/tiles/{z}/{x}/{y}`` (``server.http.tile_sources``); it wins over the URL.
     gps_tiles_file: str | None = None
+    #: Announce the console over mDNS/DNS-SD (``server.http.mdns``); off by default (multicast).
+    mdns: bool = False
 
 
 @dataclass(frozen=True)
@@ -223,7 +226,7 @@ class Settings:
         default_port = (scheme == "http" and port == 80) or (scheme == "https" and port == 443)
         out = set()
         for h in self._names(names):
-            shown = f"[{h}]" if ":" in h else h
+            shown = _bracketed(h)
             out.add(f"{scheme}://{shown}" if default_port else f"{scheme}://{shown}:{port}")
         return frozenset(out)
 
@@ -231,12 +234,20 @@ class Settings:
         """The trusted Host names in force: ``auth.trusted_hosts``, else ``names`` (as above)."""
         if self.auth.trusted_hosts:
             return self.auth.trusted_hosts
-        return tuple(sorted(self._names(names)))
+        # Starlette compares an IPv6 Host with its brackets ("[fd00::2]")
+        return tuple(
+            sorted(f"[{h}]" if ":" in h and not h.startswith("[") else h for h in self._names(names))
+        )
 
     def _names(self, names: Iterable[str] | None) -> set[str]:
         if names is not None:
             return set(names)
         return {self.server.host, "localhost", "127.0.0.1"} - {"0.0.0.0", "::", ""}
+
+
+def _bracketed(host: str) -> str:
+    """An IPv6 address as a Host header or URL writes it (``[fd00::2]``)."""
+    return f"[{host}]" if ":" in host and not host.startswith("[") else host
 
 
 def settings_from_dict(table: dict[str, Any]) -> Settings:

@@ -109,6 +109,16 @@ def _serve(args: argparse.Namespace) -> int:
         proxy_headers=False,
         log_level="info",
     )
+    from server.http.netnames import IPV6_WILDCARDS, dual_stack_socket
+
+    if host in IPV6_WILDCARDS:  # "::": IPv6 and IPv4 on one socket (asyncio's would be IPv6 only)
+        try:
+            sock = dual_stack_socket(settings.server.port)
+        except OSError as exc:
+            print(f"amr-console: cannot listen on [::]:{settings.server.port}: {exc}", file=sys.stderr)
+            return 1
+        uvicorn.Server(config).run(sockets=[sock])
+        return 0
     uvicorn.Server(config).run()
     return 0
 

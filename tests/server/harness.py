@@ -22,6 +22,7 @@ from server.app_state import get_state
 from server.cli.serve import WS_MAX_FRAME_BYTES
 from server.control.runtime import RobotRuntime
 from server.http.auth import COOKIE_NAME, UserStore
+from server.http.netnames import IPV6_WILDCARDS, dual_stack_socket
 from server.settings import PersistenceSettings, Settings
 from server.stream import protocol_binary as pb
 from tests.util import MS, free_port
@@ -112,7 +113,9 @@ async def running_server(
         lifespan="on",
     )
     server = uvicorn.Server(config)
-    task = asyncio.create_task(server.serve())
+    # "::" as serve does it: one socket for IPv6 and IPv4
+    sockets = [dual_stack_socket(port)] if bind in IPV6_WILDCARDS else None
+    task = asyncio.create_task(server.serve(sockets=sockets))
     deadline = time.monotonic() + 20000 * MS
     while not server.started:
         if task.done():

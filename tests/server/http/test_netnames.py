@@ -108,3 +108,76 @@ async def test_wildcard_bind_is_reached_through_the_lan_address(tmp_path: Path) 
         ) as ws:
             hello = json.loads(await asyncio.wait_for(ws.recv(), 5000 * MS))
             assert hello["type"] == "Hello"
+
+
+def test_ipv6_wildcard_adds_global_and_unique_local_ipv6_but_not_link_local() -> None:
+    ifaces = {**IFACES, "eth1": ["2001:db8::7", "ff02::1", "::ffff:10.0.0.9", "junk"]}
+    names = local_names("::", interfaces=lambda: ifaces, hostname=lambda: "robot7")
+    assert names == (
+        "robot7.local",
+        "robot7",
+        "10.0.0.7",
+        "192.168.5.20",
+        "2001:db8::7",
+        "fd00::2",
+        "localhost",
+        "127.0.0.1",
+        "::1",
+    )
+    # 0.0.0.0 listens on IPv4 only: no IPv6 name is offered
+    assert not any(":" in n for n in local_names("0.0.0.0", interfaces=lambda: ifaces, hostname=lambda: "r"))
+    assert local_names("::1", interfaces=lambda: ifaces, hostname=lambda: "r") == (
+        "::1",
+        "localhost",
+        "127.0.0.1",
+    )
+    s = Settings(server=ServerSettings(host="::", port=8000))
+    assert "[fd00::2]" in s.hosts(names) and "[::1]" in s.hosts(names) and "fd00::2" not in s.hosts(names)
+    assert "http://[fd00::2]:8000" in s.origins(names)
+    assert console_urls(["fd00::2", "robot7"], "http", 8000) == [
+        "http://[fd00::2]:8000/",
+        "http://robot7:8000/",
+    ]
+
+
+def lan_ipv6_address() -> str | None:
+    """A global or unique-local IPv6 address of this machine, if it has one."""
+    for name in local_names("::", interfaces=interface_addresses):
+        if ":" in name and name != "::1":
+            return name
+    return None
+
+
+async def test_ipv6_wildcard_bind_is_reached_through_a_bracketed_ipv6_host(tmp_path: Path) -> None:
+    v6 = lan_ipv6_address()
+    if v6 is None:
+        pytest.skip("this machine has no global or unique-local IPv6 address to reach itself through")
+    async with running_server(tmp_path / "state", bind="::") as srv:
+        for addr in (v6, "::1"):
+            base = f"http://[{addr}]:{srv.port}"
+            async with httpx.AsyncClient(base_url=base, timeout=5000 * MS) as c:
+                assert (await c.get("/login")).status_code == 200, addr
+                r = await c.post(
+                    "/api/login",
+                    json={"username": OPERATOR[0], "password": OPERATOR[1]},
+                    headers={"Origin": base},
+                )
+                assert r.status_code == 200, r.text
+                # another IPv6 address, or a rebinding name, sent to ours: refused
+                assert (
+                    await c.get("/login", headers={"Host": f"[fd00::dead]:{srv.port}"})
+                ).status_code == 400
+                assert (
+                    await c.get("/login", headers={"Host": f"evil.example:{srv.port}"})
+                ).status_code == 400
+                assert (await c.get("/login", headers={"Host": f"[{addr}:{srv.port}"})).status_code == 400
+                foreign = await c.post(
+                    "/api/login",
+                    json={"username": OPERATOR[0], "password": OPERATOR[1]},
+                    headers={"Origin": "http://[fd00::dead]"},
+                )
+                assert foreign.status_code == 403
+        lan = lan_address()
+        if lan is not None:  # dual-stack: IPv4 reaches the same socket
+            async with httpx.AsyncClient(base_url=f"http://{lan}:{srv.port}", timeout=5000 * MS) as c:
+                assert (await c.get("/login")).status_code == 200
