@@ -160,7 +160,7 @@ def create_app(
 
         # A revoked session (logout, password change, demotion, removal) closes its sockets.
         def close_sockets(session: Session, why: str) -> None:
-            hub.close_session(session.sid, why)
+            hub.close_session(session.key, why)
 
         auth.sessions.listeners.append(close_sockets)
         exports = shared.exports = BoundedPool("map-export", workers=1, max_pending=4)

@@ -38,7 +38,7 @@ from starlette.requests import HTTPConnection
 from server.atomic import atomic_write
 from server.errors import AuthError
 from server.http.pool import BoundedPool
-from server.http.sessions import Session, SessionStore, credential_of
+from server.http.sessions import Session, SessionStore, credential_of, session_key
 from server.http.throttle import LoginThrottle
 
 Role = Literal["operator", "viewer"]
@@ -250,7 +250,8 @@ class Auth:
             raise AuthError(f"no user {username!r}")
         sid = secrets.token_urlsafe(18)
         expiry = self._clock() + int(self.session_max_age_s * 1e9)
-        self.sessions.add(Session(sid, user.username, user.role, credential_of(user.password_hash), expiry))
+        credential = credential_of(user.password_hash)
+        self.sessions.add(Session(session_key(sid), user.username, user.role, credential, expiry))
         if len(self.sessions) > self.sessions.max_sessions:
             self._expire()
         return sid, self._signer.dumps(sid)
@@ -259,13 +260,13 @@ class Auth:
         """Logout: forget the session and close its websockets."""
         sid = self._sid(cookie)
         if sid is not None:
-            self.sessions.revoke(sid, "logged out")
+            self.sessions.revoke(session_key(sid), "logged out")
 
     def _expire(self) -> None:
         now = self._clock()
         for session in self.sessions.items():
             if session.expiry_ns < now:
-                self.sessions.revoke(session.sid, "session expired")
+                self.sessions.revoke(session.key, "session expired")
 
     def _sid(self, cookie: str | None) -> str | None:
         if not cookie or len(cookie) > 512:
@@ -292,14 +293,14 @@ class Auth:
     def principal(self, cookie: str | None) -> Principal | None:
         """Who a session cookie belongs to (None: no, bad, expired, ended or revoked session)."""
         sid = self._sid(cookie)
-        session = None if sid is None else self.sessions.get(sid)
+        session = None if sid is None else self.sessions.get(session_key(sid))
         if session is None:
             return None
         why = self._still_valid(session)
         if why is not None:
-            self.sessions.revoke(session.sid, why)
+            self.sessions.revoke(session.key, why)
             return None
-        return Principal(session.username, session.role, session.sid)  # type: ignore[arg-type]
+        return Principal(session.username, session.role, session.key)  # type: ignore[arg-type]
 
     def sweep(self) -> int:
         """Re-check every session against the user file; returns how many were revoked."""
@@ -307,7 +308,7 @@ class Auth:
         for session in self.sessions.items():
             why = self._still_valid(session)
             if why is not None:
-                self.sessions.revoke(session.sid, why)
+                self.sessions.revoke(session.key, why)
                 revoked += 1
         return revoked
 

@@ -11,8 +11,11 @@ what is in force; a restart reloads it and nobody is logged out.
   the server was running or not when it changed.
 * Expiry is kept on disk as wall-clock ns and turned back into the injected monotonic clock
   on load (the monotonic clock restarts with the machine; the wall clock does not).
-* The file is mode 0600 next to ``session.key``: the ids are useless without the signing key
-  (the cookie carries the signed id), and the key is in the same directory anyway.
+* The file holds no session id, only its SHA-256 (``server.http.sessions.session_key``;
+  ``"format": 2``): a leaked ``sessions.json`` gives no live cookie, even with
+  ``session.key``. It is mode 0600 all the same. A file of the first format (raw ids as
+  keys) is migrated on load: each id is hashed and the file rewritten at once, so the
+  sessions survive the upgrade and the raw ids leave the disk.
 * A missing or unreadable file starts empty (everyone logs in again) and is logged, never
   fatal: a login is cheaper than a robot server that will not start.
 """
@@ -26,11 +29,17 @@ from collections.abc import Callable
 from pathlib import Path
 
 from server.atomic import atomic_write
-from server.http.sessions import Session, SessionStore
+from server.http.sessions import Session, SessionStore, session_key
 
 log = logging.getLogger("amr.sessions")
 
 SESSIONS_FILE = "sessions.json"
+#: 1 (no "format" key): raw session ids as keys; 2: their SHA-256 (hex).
+FORMAT = 2
+
+
+def _is_key(text: str) -> bool:
+    return len(text) == 64 and all(c in "0123456789abcdef" for c in text)
 
 
 class SessionFile(SessionStore):
@@ -58,8 +67,8 @@ class SessionFile(SessionStore):
         super().add(session)
         self._save()
 
-    def remove(self, sid: str) -> Session | None:
-        session = super().remove(sid)
+    def remove(self, key: str) -> Session | None:
+        session = super().remove(key)
         if session is not None:
             self._save()
         return session
@@ -71,6 +80,9 @@ class SessionFile(SessionStore):
             rows = doc["sessions"]
             if not isinstance(rows, dict):
                 raise TypeError("sessions is not an object")
+            version = doc.get("format", 1)
+            if version not in (1, FORMAT):
+                raise ValueError(f"unknown format {str(version)[:20]!r}")
         except FileNotFoundError:
             return
         except (OSError, ValueError, KeyError, TypeError) as exc:
@@ -78,24 +90,27 @@ class SessionFile(SessionStore):
             return
         now_mono, now_wall = self._clock(), self._wall()
         kept = 0
-        for sid, row in list(rows.items())[: self.max_sessions]:
+        for name, row in list(rows.items())[: self.max_sessions]:
             try:
                 user, role, credential = str(row["user"]), str(row["role"]), str(row["credential"])
                 expiry_wall_ns = int(row["expires_wall_ns"])
             except (KeyError, TypeError, ValueError):
                 continue
-            if expiry_wall_ns <= now_wall:
+            key = session_key(str(name)) if version == 1 else str(name)  # format 1: a raw id
+            if expiry_wall_ns <= now_wall or not _is_key(key):
                 continue
-            super().add(Session(str(sid), user, role, credential, expiry_wall_ns - now_wall + now_mono))
+            super().add(Session(key, user, role, credential, expiry_wall_ns - now_wall + now_mono))
             kept += 1
-        if kept != len(rows):
-            self._save()  # drop what expired or could not be read while the server was down
+        if kept != len(rows) or version != FORMAT:
+            # drop what expired or could not be read while the server was down; a format-1
+            # file is rewritten hashed at once
+            self._save()
         log.info("kept %d session(s) from %s", kept, self._path)
 
     def _save(self) -> None:
         now_mono, now_wall = self._clock(), self._wall()
         rows = {
-            s.sid: {
+            s.key: {
                 "user": s.username,
                 "role": s.role,
                 "credential": s.credential,
@@ -103,7 +118,7 @@ class SessionFile(SessionStore):
             }
             for s in self.items()
         }
-        text = json.dumps({"sessions": rows}, sort_keys=True) + "\n"
+        text = json.dumps({"format": FORMAT, "sessions": rows}, sort_keys=True) + "\n"
         try:
             self._path.parent.mkdir(parents=True, exist_ok=True)
             atomic_write(self._path, text, 0o600)

@@ -19,13 +19,21 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True, slots=True)
 class Session:
-    """One login. ``credential`` is a digest of the password hash at login."""
+    """One login. ``key`` is :func:`session_key` of the session id: the id itself lives only
+    in the signed cookie, so neither memory dumps of the store nor ``sessions.json`` hold a
+    live cookie. ``credential`` is a digest of the password hash at login."""
 
-    sid: str
+    key: str
     username: str
     role: str
     credential: str
     expiry_ns: int
+
+
+def session_key(sid: str) -> str:
+    """The SHA-256 (hex) of a session id: what the store keys the session by. The id is 18
+    random bytes (``secrets.token_urlsafe``), so an unsalted fast hash cannot be reversed."""
+    return hashlib.sha256(sid.encode()).hexdigest()
 
 
 def credential_of(password_hash: str) -> str:
@@ -34,7 +42,8 @@ def credential_of(password_hash: str) -> str:
 
 
 class SessionStore:
-    """Sessions by id, in memory. ``listeners`` are called with each revoked session."""
+    """Sessions by :func:`session_key`, in memory. ``listeners`` are called with each revoked
+    session."""
 
     def __init__(self, max_sessions: int = 10_000) -> None:
         self._sessions: dict[str, Session] = {}
@@ -42,13 +51,13 @@ class SessionStore:
         self.listeners: list[Callable[[Session, str], None]] = []
 
     def add(self, session: Session) -> None:
-        self._sessions[session.sid] = session
+        self._sessions[session.key] = session
 
-    def get(self, sid: str) -> Session | None:
-        return self._sessions.get(sid)
+    def get(self, key: str) -> Session | None:
+        return self._sessions.get(key)
 
-    def remove(self, sid: str) -> Session | None:
-        return self._sessions.pop(sid, None)
+    def remove(self, key: str) -> Session | None:
+        return self._sessions.pop(key, None)
 
     def items(self) -> Iterator[Session]:
         return iter(list(self._sessions.values()))
@@ -56,9 +65,9 @@ class SessionStore:
     def __len__(self) -> int:
         return len(self._sessions)
 
-    def revoke(self, sid: str, reason: str) -> None:
+    def revoke(self, key: str, reason: str) -> None:
         """End a session and tell the listeners (they close its sockets)."""
-        session = self.remove(sid)
+        session = self.remove(key)
         if session is None:
             return
         for cb in list(self.listeners):

@@ -10,6 +10,7 @@ from pathlib import Path
 from server.app import USERS_FILE
 from server.http.auth import Auth, UserStore
 from server.http.session_store import SESSIONS_FILE, SessionFile
+from server.http.sessions import session_key
 from tests.server.harness import VIEWER, running_server
 
 S = 1_000_000_000
@@ -77,6 +78,52 @@ def test_a_password_change_revokes_while_running_and_while_stopped(tmp_path: Pat
     users.set_user("olga", "yet-another-one", "operator")  # as `amr-console passwd` while stopped
     assert _auth(tmp_path, users, clocks).principal(offline) is None
     assert json.loads((tmp_path / SESSIONS_FILE).read_text())["sessions"] == {}
+
+
+def test_the_file_holds_only_hashes_of_the_session_ids(tmp_path: Path) -> None:
+    users = _users(tmp_path)
+    clocks = Clocks(mono=0, wall=1_700_000_000 * S)
+    sid, cookie = _auth(tmp_path, users, clocks).create_session("olga")
+    text = (tmp_path / SESSIONS_FILE).read_text()
+    doc = json.loads(text)
+    assert doc["format"] == 2 and list(doc["sessions"]) == [session_key(sid)]
+    assert sid not in text  # a leaked file gives no live cookie
+    # the id taken from the file is no session: a cookie signed for it is refused
+    forged = _auth(tmp_path, users, clocks)._signer.dumps(session_key(sid))
+    assert _auth(tmp_path, users, clocks).principal(forged) is None
+    assert _auth(tmp_path, users, clocks).principal(cookie) is not None
+
+
+def test_a_first_format_file_is_migrated_and_its_sessions_kept(tmp_path: Path) -> None:
+    users = _users(tmp_path)
+    clocks = Clocks(mono=0, wall=1_700_000_000 * S)
+    sid, cookie = _auth(tmp_path, users, clocks).create_session("olga")
+    path = tmp_path / SESSIONS_FILE
+    row = json.loads(path.read_text())["sessions"][session_key(sid)]
+    # as the previous release wrote it: no "format", raw ids as keys
+    path.write_text(json.dumps({"sessions": {sid: row, "stale-id": {**row, "expires_wall_ns": 1}}}))
+    auth = _auth(tmp_path, users, clocks)
+    p = auth.principal(cookie)
+    assert p is not None and p.username == "olga"
+    text = path.read_text()
+    assert sid not in text and json.loads(text) == {"format": 2, "sessions": {session_key(sid): row}}
+    # and revocation still works on the migrated session
+    auth.end_session(cookie)
+    assert json.loads(path.read_text())["sessions"] == {}
+
+
+def test_unknown_formats_and_bad_keys_are_dropped(tmp_path: Path) -> None:
+    users = _users(tmp_path)
+    clocks = Clocks(mono=0, wall=1_700_000_000 * S)
+    sid, cookie = _auth(tmp_path, users, clocks).create_session("olga")
+    path = tmp_path / SESSIONS_FILE
+    doc = json.loads(path.read_text())
+    row = doc["sessions"][session_key(sid)]
+    path.write_text(json.dumps({"format": 3, "sessions": doc["sessions"]}))
+    assert _auth(tmp_path, users, clocks).principal(cookie) is None  # a newer format: not guessed at
+    path.write_text(json.dumps({"format": 2, "sessions": {"not-a-hash": row, session_key(sid): row}}))
+    assert _auth(tmp_path, users, clocks).principal(cookie) is not None
+    assert list(json.loads(path.read_text())["sessions"]) == [session_key(sid)]
 
 
 def test_a_corrupt_file_starts_empty_and_is_replaced(tmp_path: Path) -> None:

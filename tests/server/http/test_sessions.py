@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from server.http.auth import Auth, UserStore
-from server.http.sessions import Session, SessionStore, credential_of
+from server.http.sessions import Session, SessionStore, credential_of, session_key
 
 
 def _auth(tmp_path: Path) -> tuple[Auth, UserStore, list[tuple[str, str]]]:
@@ -45,8 +45,11 @@ def test_logout_revokes_and_tells_the_listeners(tmp_path: Path) -> None:
 
 def test_store_is_plain_data() -> None:
     store = SessionStore()
-    s = Session("sid", "ada", "operator", credential_of("scrypt$x"), 10)
+    s = Session(session_key("sid"), "ada", "operator", credential_of("scrypt$x"), 10)
     store.add(s)
-    assert store.get("sid") == s and list(store.items()) == [s]
-    store.revoke("sid", "why")
-    assert store.get("sid") is None and credential_of("a") != credential_of("b")
+    assert store.get(session_key("sid")) == s and list(store.items()) == [s]
+    assert store.get("sid") is None  # keyed by the hash, never the id
+    store.revoke(session_key("sid"), "why")
+    assert store.get(session_key("sid")) is None and credential_of("a") != credential_of("b")
+    # golden: SHA-256 of the id, hex
+    assert session_key("abc") == "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
