@@ -31,6 +31,7 @@ SECTIONS = {
     "revisions": "server.bench.revisions",
     "control": "server.bench.control",
     "video": "server.bench.video",
+    "console": "server.bench.console",
     "autonomy": "server.bench.autonomy",
     "safety": "server.bench.safety",
 }
