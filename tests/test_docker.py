@@ -7,6 +7,7 @@ import os
 import re
 import shutil
 import subprocess
+import tempfile
 import tomllib
 from pathlib import Path
 
@@ -152,6 +153,19 @@ def test_deployment_docs_mention_each_file(path: str) -> None:
     assert path in DEPLOYMENT.read_text()
 
 
+def _probe(exe: str, opts: list[str], image: str, env: dict[str, str] | None) -> str | None:
+    """Run ``true`` in ``image``; None when it ran, else the engine's error."""
+    probe = subprocess.run(
+        [exe, "run", "--rm", *opts, "--network", "host", "--entrypoint", "true", image],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+        env=None if env is None else {**os.environ, **env},
+    )
+    return None if probe.returncode == 0 else (probe.stderr or probe.stdout).strip()
+
+
 def _engine_problem() -> str | None:
     """Why no container can run here (None: an engine runs containers)."""
     for engine in ("podman", "docker"):
@@ -172,15 +186,16 @@ def _engine_problem() -> str | None:
         if not local:
             return f"{engine}: no local image to probe with (run scripts/container-image once)"
         run_opts = ["--cgroups", "disabled"] if engine == "podman" else []
-        probe = subprocess.run(
-            [exe, *opts, "run", "--rm", *run_opts, "--network", "host", "--entrypoint", "true", local[0]],
-            capture_output=True,
-            text=True,
-            timeout=120,
-            check=False,
-        )
-        if probe.returncode != 0:
-            return f"{engine} cannot run a container here: {(probe.stderr or probe.stdout).strip()[:300]}"
+        probe = _probe(exe, [*opts, *run_opts], local[0], None)
+        if probe is not None and engine == "podman" and "rlimit" in probe and shutil.which("runc"):
+            # what scripts/container-image falls back to: runc, and no container rlimits
+            with tempfile.TemporaryDirectory() as conf:
+                path = Path(conf) / "containers.conf"
+                path.write_text("[containers]\ndefault_ulimits = []\n")
+                again = _probe(exe, ["--runtime", "runc", *opts], local[0], {"CONTAINERS_CONF": str(path)})
+            probe = None if again is None else f"{probe[-300:]}; with runc and no rlimits: {again[-300:]}"
+        if probe is not None:
+            return f"{engine} cannot run a container here: {probe[-600:]}"
         return None
     return "no container engine (podman or docker) on this machine"
 
@@ -191,7 +206,16 @@ def test_the_image_builds_runs_and_turns_healthy() -> None:
     problem = _engine_problem()
     if problem is not None:
         pytest.skip(problem)
-    args = ["--local-base", "--host-ca"] if "AMR_IMAGE_LOCAL_BASE" in os.environ else []
+    # No Docker Hub here: the Debian-built base, when it is already made (or asked for)
+    podman = shutil.which("podman")
+    local_base = podman is not None and (
+        subprocess.run(
+            [podman, "image", "exists", "localhost/amr-python311:bookworm"], check=False, capture_output=True
+        ).returncode
+        == 0
+    )
+    use_local = "AMR_IMAGE_LOCAL_BASE" in os.environ or local_base
+    args = ["--local-base", "--host-ca"] if use_local else []
     done = subprocess.run(
         ["bash", str(REPO_ROOT / "scripts" / "container-image"), *args],
         capture_output=True,

@@ -23,7 +23,8 @@ export function cellShade(v) {
   return 205;
 }
 
-/** Colours shared with the 3D view (server/maps/palette.py; a test checks they agree). */
+/** Colours shared with the 3D view (server/maps/palette.py; a test checks they agree). A
+ * hand-edited cell is drawn as half its shade, half ``editTint`` (integer halving). */
 export const PALETTE = {
   editTint: [255, 140, 0],
   trail: [30, 110, 230],
@@ -31,13 +32,6 @@ export const PALETTE = {
   robot: [20, 160, 60],
   background: [138, 143, 152],
 };
-
-/** [r, g, b] of a cell value; a hand-edited cell is half its shade, half the edit tint. */
-export function cellRgb(v, edited = false) {
-  const s = cellShade(v);
-  if (!edited) return [s, s, s];
-  return PALETTE.editTint.map((t) => (s + t) >> 1);
-}
 
 const rgb = (c, a = 1) => `rgba(${c[0]}, ${c[1]}, ${c[2]}, ${a})`;
 
