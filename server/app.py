@@ -104,6 +104,16 @@ def create_app(
         shared.settings = settings
         users = UserStore(state_dir / USERS_FILE)
         shared.server_id = secrets.token_hex(8)  # tells the console a restart happened
+        if settings.server.gps_tiles_file:
+            # A bad archive never stops the robot's server: the GPS panel says why and falls
+            # back to the tile URL or the lat/lon grid.
+            from server.http.tile_sources import TileSourceError, open_tiles
+
+            try:
+                shared.tiles = await asyncio.to_thread(open_tiles, settings.server.gps_tiles_file)
+            except TileSourceError as exc:
+                shared.tiles_error = str(exc)
+                log.error("GPS offline tiles off: %s", exc)
         auth = shared.auth = Auth(
             users,
             load_or_create_secret(state_dir / SECRET_FILE),
@@ -159,7 +169,7 @@ def create_app(
 
         # A revoked session (logout, password change, demotion, removal) closes its sockets.
         def close_sockets(session: Session, why: str) -> None:
-            hub.close_session(session.sid, why)
+            hub.close_session(session.key, why)
 
         auth.sessions.listeners.append(close_sockets)
         exports = shared.exports = BoundedPool("map-export", workers=1, max_pending=4)
@@ -187,6 +197,8 @@ def create_app(
                 stack.push_async_callback(asyncio.to_thread, bridge.stop)
                 shared.foxglove = runtime.foxglove = bridge
                 log.info("foxglove websocket: %s", bridge.url)
+            if settings.server.mdns:
+                await _announce(settings, names, stack)
             if start_devices is None:
                 from server.devices.wiring import start_devices as default_devices
 
@@ -211,6 +223,8 @@ def create_app(
                 await runtime.control.call(lambda c: c.event_hooks.remove(estop_hook))
                 auth.close()
                 exports.close()
+                if shared.tiles is not None:
+                    shared.tiles.close()
                 await runtime.stop()
                 for ch in list(hub.clients.values()):
                     ch.close()
@@ -234,7 +248,7 @@ def create_app(
     app.add_middleware(BodyLimitMiddleware, session_ok=_has_session)
     app.add_middleware(TrustedHostMiddleware, allowed_hosts=list(settings.hosts(names)))
 
-    from server.http import api, gps, pages, revisions
+    from server.http import api, gps, pages, revisions, view3d
     from server.http import map as map_routes
     from server.stream import ws
 
@@ -242,6 +256,7 @@ def create_app(
     app.include_router(gps.router)
     app.include_router(map_routes.router)
     app.include_router(revisions.router)
+    app.include_router(view3d.router)
     app.include_router(ws.router)
     app.include_router(_viser_router(app))
     app.include_router(pages.router)
@@ -280,6 +295,24 @@ async def _restore_estop(runtime: RobotRuntime, store: EStopStore) -> _EStopHook
 
 #: How often the users file is checked for changes (``amr-console passwd`` while running).
 USERS_WATCH_PERIOD_S = 1.0
+
+
+async def _announce(settings: Settings, names: tuple[str, ...], stack: contextlib.AsyncExitStack) -> None:
+    """``server.mdns``: announce the console (``server.http.mdns``); a failure is only logged."""
+    import socket
+
+    from server.http.mdns import MdnsAnnouncer, service_info
+
+    try:
+        info = service_info(
+            names, socket.gethostname(), settings.server.port, "https" if settings.tls else "http"
+        )
+        announcer = MdnsAnnouncer(info)
+        await announcer.start()
+    except Exception as exc:  # zeroconf has its own error types; announcing is optional
+        log.error("mDNS announce off: %s", exc)
+        return
+    stack.push_async_callback(announcer.stop)
 
 
 async def _watch_users(auth: Auth) -> None:

@@ -305,7 +305,8 @@ class RobotRuntime:
         occ = self.hub.stream.occupancy(wait=True)
         if occ.shape != (geometry[4], geometry[3]) or self.mapper.grid is not g:
             return
-        viz.update_map(MapFrame(occ, geometry[0], geometry[1], geometry[2]))
+        edited = self.hub.stream.edited(wait=True)
+        viz.update_map(MapFrame(occ, geometry[0], geometry[1], geometry[2], edited))
 
     @_guarded
     def on_compass(self, msg: CompassMsg) -> None:
