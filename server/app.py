@@ -184,6 +184,10 @@ def create_app(
             else:
                 await start_devices(settings, runtime, stack)
             await runtime.start()
+            from server.control.autonomy import AutonomyService
+
+            autonomy = runtime.autonomy = AutonomyService(runtime, settings.autonomy)
+            await autonomy.start()
             if settings.server.record:
                 reason = runtime.start_recording(Path(settings.server.record))
                 if reason is not None:
@@ -201,6 +205,7 @@ def create_app(
                 runtime.safety_event_hooks.remove(estop_hook)
                 auth.close()
                 exports.close()
+                await autonomy.stop()
                 await runtime.stop()
                 for ch in list(hub.clients.values()):
                     ch.close()

@@ -15,6 +15,8 @@ TOML layout (every key optional; see ``docs/http-api.md`` for an example)::
     [devices.plc]     url, poll_hz, [devices.plc.registers] (the register map table)
     [devices.infrared] bearings_rad (one per sensor, A/D register order), adc_bits, adc_vref_v
     [safety]       the fields of server.control.safety.SafetyConfig
+    [autonomy]     server.control.autonomy_config.AutonomyConfig (with [autonomy.costmap],
+                   [autonomy.navigator], [autonomy.navigator.controller]; docs/autonomy.md)
     [auth]         allowed_origins, trusted_hosts, tls_cert, tls_key, session_max_age_s,
                    login_attempts_per_minute
     [persistence]  autosave_period_s
@@ -34,6 +36,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from mapping.config_schema import build, quote, shorten
+from server.control.autonomy_config import AutonomyConfig
 from server.control.safety import SafetyConfig
 
 PoseSourceName = Literal["odometry", "fused", "scanmatch"]
@@ -190,6 +193,7 @@ class Settings:
     server: ServerSettings = field(default_factory=ServerSettings)
     devices: DeviceSettings = field(default_factory=DeviceSettings)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    autonomy: AutonomyConfig = field(default_factory=AutonomyConfig)
     auth: AuthSettings = field(default_factory=AuthSettings)
     persistence: PersistenceSettings = field(default_factory=PersistenceSettings)
     sim: SimSettings = field(default_factory=SimSettings)
@@ -241,6 +245,7 @@ def settings_from_dict(table: dict[str, Any]) -> Settings:
     s = build(Settings, table, SettingsError)
     try:
         s.safety.check()
+        s.autonomy.check(s.safety.watchdog_s)
     except ValueError as exc:
         raise SettingsError(shorten(str(exc))) from exc
     if not 1 <= s.server.port <= 65535:

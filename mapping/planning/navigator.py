@@ -18,7 +18,7 @@ the reason, and the next ``update`` answers zero.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy.typing as npt
 
@@ -113,6 +113,18 @@ class Navigator:
                 self._finish("succeeded", "waypoint list done")
             else:
                 self._new_goal(self._waypoints[self._wp_index])
+
+    def set_waypoints(self, goals: Sequence[Goal]) -> None:
+        """Replace the whole list. A running list carries on toward the entry now at the
+        position it was heading to, and is done when the new list is shorter than that."""
+        running = self._running("waypoints")
+        self._waypoints = list(goals)
+        if not running:
+            return
+        if self._wp_index >= len(self._waypoints):
+            self._finish("succeeded", "waypoint list done")
+        else:
+            self._new_goal(self._waypoints[self._wp_index])
 
     def clear_waypoints(self) -> None:
         if self._running("waypoints"):

@@ -1,11 +1,12 @@
-"""What each client message does: lease, drive, e-stop, arms, camera, map, recording.
+"""What each client message does: lease, drive, e-stop, arms, camera, map, recording, autonomy.
 
 Called by ``RobotRuntime.handle`` on the event loop thread for every validated message.
 Who may do what: anyone may e-stop, resume the map stream, report tab visibility and
 watch the video (``Video*``, handed to ``server.video.service``);
 operators may take the lease, reset the e-stop, save the map and record; only the lease
-holder drives, moves the arms, switches cameras and stair mode. A refusal is returned as
-a reason string, which the websocket answers with an ``Error``.
+holder drives, moves the arms, switches cameras and stair mode, and starts autonomy
+(``server.control.autonomy``, which sees every message first: teleop input pre-empts it).
+A refusal is returned as a reason string, which the websocket answers with an ``Error``.
 """
 
 from __future__ import annotations
@@ -27,17 +28,51 @@ ARM_PRESETS: dict[str, tuple[float, float]] = {
 }
 
 
+#: The autonomy messages (``server.control.autonomy``).
+AUTONOMY_TYPES = (p.Goal, p.Waypoints, p.Explore, p.AutonomyControl)
+
+
+def drive_request(
+    rt: RobotRuntime,
+    holder: bool,
+    seq: int,
+    deadman: bool,
+    linear_mps: float,
+    angular_radps: float,
+    user: str,
+) -> str | None:
+    """One drive request to the safety supervisor, ticked and written to the PLC at once.
+
+    The one way motion is requested: a teleop ``Drive`` and every autonomous request
+    (``server.control.autonomy``) come through here. Returns the refusal reason or None.
+    """
+    reason = rt.safety.drive(holder, seq, deadman, linear_mps, angular_radps, user)
+    rt.apply_tracks(rt.safety.tick())
+    rt.publish_safety()
+    return reason
+
+
+def restart_drive_sequence(rt: RobotRuntime) -> None:
+    """A hard stop that also restarts the supervisor's drive sequence (as a lease change
+    does): used when the source of drive requests changes between teleop and autonomy."""
+    rt.safety.on_lease_change()
+    rt.apply_tracks(rt.safety.tick())
+    rt.publish_safety()
+
+
 def handle_command(rt: RobotRuntime, ch: ClientChannel, msg: p.ClientMessage) -> str | None:
     """Execute one validated client message for ``ch``; returns a refusal reason or None."""
     holder = rt.lease.holds(ch.id)
     operator = ch.role == "operator"
+    auto = rt.autonomy
+    if auto is not None and auto.observe(ch, msg):
+        return None  # consumed (a Pong; the holder's idle release while autonomy drives)
+    if isinstance(msg, p.Pong):
+        return None
     if isinstance(msg, p.Drive):
         if not operator:
             return "viewers cannot drive"
-        reason = rt.safety.drive(holder, msg.seq, msg.deadman, msg.linear_mps, msg.angular_radps, ch.user)
-        rt.apply_tracks(rt.safety.tick())
-        rt.publish_safety()
-        return reason
+        return drive_request(rt, holder, msg.seq, msg.deadman, msg.linear_mps, msg.angular_radps, ch.user)
     if isinstance(msg, p.EStop):
         rt.safety.estop(ch.user, msg.reason)
         rt.apply_tracks(rt.safety.tick())
@@ -81,6 +116,10 @@ def handle_command(rt: RobotRuntime, ch: ClientChannel, msg: p.ClientMessage) ->
         return None
     if not operator:
         return f"viewers cannot send {type(msg).__name__}"
+    if isinstance(msg, AUTONOMY_TYPES):
+        if auto is None:
+            return "autonomy is not running on this server"
+        return auto.command(ch, msg)
     if isinstance(msg, p.SaveMap):
         if rt.on_save_map is None:
             return "map saving is not configured"

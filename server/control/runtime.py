@@ -24,7 +24,7 @@ import logging
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -35,7 +35,7 @@ from drivers.plc.infrared import AdcConfig
 from drivers.plc.messages import PlcStatus, PlcTelemetry
 from drivers.state import DeviceState, LinkState
 from mapping.config import robot_config_to_dict
-from mapping.frames import beams_to_laser_points, laser_to_robot
+from mapping.frames import beams_to_laser_points, laser_to_robot, robot_to_world
 from mapping.mapper import Mapper, MapUpdate
 from mapping.preprocess import preprocess_urg
 from mapping.types import Beams, CompassSample, EncoderSample, Pose2D
@@ -66,6 +66,9 @@ from server.settings import InfraredSettings
 from server.stream import protocol as p
 from server.stream import protocol_binary as pb
 from server.stream.hub import ClientChannel, Hub
+
+if TYPE_CHECKING:
+    from server.control.autonomy import AutonomyService
 
 log = logging.getLogger("amr.runtime")
 
@@ -155,6 +158,10 @@ class RobotRuntime:
         self.foxglove: FoxgloveSink | None = None  # when the Foxglove bridge is enabled
         self.safety_event_hooks: list[Callable[[SafetyEvent], None]] = []
         self.video: VideoSelect | None = None  # server.video.service.VideoService when there is video
+        #: server.control.autonomy.AutonomyService when autonomy runs (the app wires it)
+        self.autonomy: AutonomyService | None = None
+        #: the latest integrated scan's hit points in the map frame (for the planner's costmap)
+        self.last_scan_world: npt.NDArray[np.float64] | None = None
         self._reported_camera: int | None = None
         self._viz_map_ns = 0
 
@@ -281,6 +288,7 @@ class RobotRuntime:
         self._pose_stamp_ns = update.stamp_ns
         pts = beams_to_laser_points(beams)[np.asarray(beams.hit, dtype=bool)]
         robot_pts = laser_to_robot(pts, self.mapper.config.laser_mount) if len(pts) else pts
+        self.last_scan_world = robot_to_world(robot_pts, pose) if len(robot_pts) else None
         scan = pb.scan_from_points(update.stamp_ns, (pose.x_m, pose.y_m, pose.theta_rad), robot_pts)
         self.hub.publish("Scan", pb.encode(scan))
         self._publish_pose()

@@ -25,12 +25,17 @@ from server.errors import ClientMessageError
 from server.stream.protocol_client import (
     CLIENT_TYPES,
     MAX_CLIENT_MESSAGE_BYTES,
+    MAX_WAYPOINTS,
     Arms,
+    AutonomyControl,
     Camera,
     ClientMessage,
     Drive,
     EStop,
     EStopReset,
+    Explore,
+    Goal,
+    Pong,
     Recording,
     ReleaseLease,
     Resume,
@@ -42,6 +47,8 @@ from server.stream.protocol_client import (
     VideoOffer,
     VideoStop,
     Visibility,
+    Waypoint,
+    Waypoints,
     client_to_dict,
     parse_client,
 )
@@ -246,6 +253,51 @@ class VideoState:
     jpeg_fps: float
 
 
+@dataclass(frozen=True, slots=True)
+class AutonomyState:
+    """Supervised autonomy as the server runs it (on connect, on change, 2 Hz while on).
+
+    ``state``: ``idle``/``active``/``paused``/``blocked``/``succeeded``/``failed``/
+    ``cancelled``; ``mode``: ``none``/``goal``/``waypoints``/``explore``/``return``/
+    ``retreat``; ``reason``: why it is blocked, paused or ended ("no path: goal in unknown
+    space", "IR guard", "pre-empted: teleop input"...); ``path``: the planned polyline still
+    ahead, ``[[x_m, y_m], ...]`` (at most 200 points); ``progress``: 0..1 of the current
+    leg's planned length driven; ``owner``: the user who started it.
+    """
+
+    state: str
+    mode: str
+    goal: Waypoint | None
+    waypoints: tuple[Waypoint, ...]
+    waypoint_index: int
+    path: tuple[tuple[float, float], ...]
+    remaining_m: float
+    progress: float
+    reason: str | None
+    owner: str | None
+    goals_reached: int
+    link_behaviour: Literal["stop", "retreat"]
+
+
+@dataclass(frozen=True, slots=True)
+class Ping:
+    """Link probe to the lease holder (``autonomy.ping_hz``); answer with ``Pong``."""
+
+    stamp_ns: int
+
+
+@dataclass(frozen=True, slots=True)
+class LinkQuality:
+    """The operator link as the server measures it (1 Hz): round trip of the last ``Pong``,
+    the gap since the holder's last message, Wi-Fi signal (dBm, null without
+    ``/proc/net/wireless``) and whether the link counts as good."""
+
+    rtt_s: float | None
+    gap_s: float | None
+    wifi_dbm: float | None
+    good: bool
+
+
 ServerMessage = (
     Hello
     | LeaseState
@@ -260,6 +312,9 @@ ServerMessage = (
     | MapInfo
     | VideoAnswer
     | VideoState
+    | AutonomyState
+    | Ping
+    | LinkQuality
 )
 
 #: Every server -> client message type name: JSON ones here, binary ones decoded by the client
@@ -282,6 +337,9 @@ MESSAGE_TYPES: tuple[str, ...] = (
     "VideoAnswer",
     "VideoState",
     "VideoFrame",
+    "AutonomyState",
+    "Ping",
+    "LinkQuality",
 )
 
 
@@ -312,9 +370,12 @@ def encode_json(msg: ServerMessage) -> str:
 __all__ = [
     "CLIENT_TYPES",
     "MAX_CLIENT_MESSAGE_BYTES",
+    "MAX_WAYPOINTS",
     "MESSAGE_TYPES",
     "PROTOCOL_VERSION",
     "Arms",
+    "AutonomyControl",
+    "AutonomyState",
     "Camera",
     "ClientMessage",
     "ClientMessageError",
@@ -325,12 +386,17 @@ __all__ = [
     "EStopReset",
     "Error",
     "EventHistory",
+    "Explore",
+    "Goal",
     "GpsFix",
     "Hello",
     "IrDistance",
     "LeaseState",
+    "LinkQuality",
     "MapInfo",
     "PastEvent",
+    "Ping",
+    "Pong",
     "Pose",
     "Recording",
     "RecordingState",
@@ -350,6 +416,8 @@ __all__ = [
     "VideoState",
     "VideoStop",
     "Visibility",
+    "Waypoint",
+    "Waypoints",
     "client_to_dict",
     "encode_json",
     "parse_client",

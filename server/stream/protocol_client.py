@@ -27,6 +27,8 @@ MAX_SIGNALLING_BYTES = 32768
 MAX_JSON_DEPTH = 8
 #: Arm targets the PLC registers carry (radians; the driver refuses anything beyond).
 ARM_TARGET_LIMIT_RAD = math.pi
+#: Goal and waypoint coordinates beyond this (m) are refused (no map is that large).
+MAX_COORDINATE_M = 10_000.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -151,6 +153,59 @@ class VideoStop:
     """Stop this client's video (closes its WebRTC peer and leaves the JPEG lane)."""
 
 
+#: Most waypoints a ``Waypoints`` list may hold.
+MAX_WAYPOINTS = 64
+
+
+@dataclass(frozen=True, slots=True)
+class Waypoint:
+    """A target pose in the map frame: position (m) and optional final heading (rad)."""
+
+    x_m: float
+    y_m: float
+    theta_rad: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Goal:
+    """Drive autonomously to one pose (lease holder only); replaces any running mission."""
+
+    x_m: float
+    y_m: float
+    theta_rad: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Waypoints:
+    """The waypoint list, whole (the console adds, reorders and deletes locally and sends the
+    result; lease holder only). ``run`` starts it from its first entry; otherwise a running
+    list carries on toward the entry at the same position."""
+
+    waypoints: tuple[Waypoint, ...]
+    run: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class Explore:
+    """Frontier exploration until no reachable frontier is left (lease holder only)."""
+
+    return_home: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class AutonomyControl:
+    """Pause, resume or cancel the running mission (lease holder; anyone may cancel)."""
+
+    action: Literal["pause", "resume", "cancel"]
+
+
+@dataclass(frozen=True, slots=True)
+class Pong:
+    """The answer to a server ``Ping`` (echoes its ``stamp_ns``): the link's round trip."""
+
+    stamp_ns: int
+
+
 ClientMessage = (
     Drive
     | Arms
@@ -168,6 +223,11 @@ ClientMessage = (
     | VideoFallback
     | VideoAck
     | VideoStop
+    | Goal
+    | Waypoints
+    | Explore
+    | AutonomyControl
+    | Pong
 )
 
 CLIENT_TYPES: dict[str, type[Any]] = {
@@ -189,6 +249,11 @@ CLIENT_TYPES: dict[str, type[Any]] = {
         VideoFallback,
         VideoAck,
         VideoStop,
+        Goal,
+        Waypoints,
+        Explore,
+        AutonomyControl,
+        Pong,
     )
 }
 #: Types that may exceed ``MAX_CLIENT_MESSAGE_BYTES`` (up to ``MAX_SIGNALLING_BYTES``).
@@ -236,6 +301,10 @@ def _check_value(name: str, hint: Any, value: Any) -> Any:
         if value not in allowed:
             raise ClientMessageError(f"{name}: expected one of {list(allowed)}, got {_shown(value)}")
         return value
+    if origin is tuple:
+        return _check_list(name, get_args(hint)[0], value)
+    if dataclasses.is_dataclass(hint) and isinstance(hint, type):
+        return _check_object(name, hint, value)
     if hint is bool:
         if not isinstance(value, bool):
             raise ClientMessageError(f"{name}: expected a boolean, got {type(value).__name__}")
@@ -262,11 +331,45 @@ def _check_value(name: str, hint: Any, value: Any) -> Any:
     raise ClientMessageError(f"{name}: unsupported field type")  # pragma: no cover - schema bug
 
 
+def _check_list(name: str, item: Any, value: Any) -> tuple[Any, ...]:
+    if not isinstance(value, list):
+        raise ClientMessageError(f"{name}: expected an array, got {type(value).__name__}")
+    if len(value) > MAX_WAYPOINTS:
+        raise ClientMessageError(f"{name}: at most {MAX_WAYPOINTS} entries, got {len(value)}")
+    return tuple(_check_value(f"{name}[{i}]", item, v) for i, v in enumerate(value))
+
+
+def _check_object(name: str, cls: type[Any], value: Any) -> Any:
+    if not isinstance(value, dict):
+        raise ClientMessageError(f"{name}: expected an object, got {type(value).__name__}")
+    hints = typing.get_type_hints(cls, include_extras=True)
+    extra = sorted(set(value) - set(hints))
+    if extra:
+        raise ClientMessageError(f"{name}: unknown field(s) {extra[:5]}")
+    kwargs: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        if f.name in value:
+            v = kwargs[f.name] = _check_value(f"{name}.{f.name}", hints[f.name], value[f.name])
+            bounds = _RANGES.get((cls.__name__, f.name))
+            if bounds is not None and v is not None and not bounds[0] <= v <= bounds[1]:
+                lo, hi = bounds
+                raise ClientMessageError(f"{name}.{f.name}: must be within [{lo:.4g}, {hi:.4g}]")
+        elif f.default is dataclasses.MISSING:
+            raise ClientMessageError(f"{name}: missing field {f.name!r}")
+    return cls(**kwargs)
+
+
 #: Numeric ranges checked after the types: (message type, field) -> (low, high), inclusive.
 _RANGES: dict[tuple[str, str], tuple[float, float]] = {
     ("Arms", "front_target_rad"): (-ARM_TARGET_LIMIT_RAD, ARM_TARGET_LIMIT_RAD),
     ("Arms", "rear_target_rad"): (-ARM_TARGET_LIMIT_RAD, ARM_TARGET_LIMIT_RAD),
     ("VideoAck", "seq"): (0, 65535),
+    ("Goal", "x_m"): (-MAX_COORDINATE_M, MAX_COORDINATE_M),
+    ("Goal", "y_m"): (-MAX_COORDINATE_M, MAX_COORDINATE_M),
+    ("Goal", "theta_rad"): (-2 * math.pi, 2 * math.pi),
+    ("Waypoint", "x_m"): (-MAX_COORDINATE_M, MAX_COORDINATE_M),
+    ("Waypoint", "y_m"): (-MAX_COORDINATE_M, MAX_COORDINATE_M),
+    ("Waypoint", "theta_rad"): (-2 * math.pi, 2 * math.pi),
 }
 
 

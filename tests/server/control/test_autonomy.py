@@ -1,0 +1,291 @@
+"""Supervised autonomy end to end: websocket client -> server -> navigator thread -> safety
+supervisor -> the simulated PLC over the real drivers (``serve --sim`` wiring)."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from collections.abc import AsyncIterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from server.control.autonomy_config import AutonomyConfig
+from server.devices.wiring import REGISTER_SAMPLE_S
+from server.settings import Settings
+from server.stream import protocol as p
+from tests.server.control.test_teleop import first_zero_after, holder, left
+from tests.server.harness import VIEWER, Running, WsClient, running_server
+
+PLC_POLL_S = 0.05
+#: The tests of everything but the link give the link a loaded machine's slack (the test
+#: client shares the server's event loop and cores); the link tests use the default.
+SLACK_LINK_S = 1.5
+
+
+def autonomy_settings(**kw: Any) -> Settings:
+    return Settings(autonomy=AutonomyConfig(**kw))
+
+
+@pytest.fixture
+async def server(tmp_path: Path) -> AsyncIterator[Running]:
+    async with running_server(tmp_path / "state", autonomy_settings(link_timeout_s=SLACK_LINK_S)) as running:
+        yield running
+
+
+class Console:
+    """What the browser console does while it holds the lease: a Drive release at 15 Hz
+    (the link's heartbeat) and a Pong for every Ping."""
+
+    def __init__(self, ws: WsClient) -> None:
+        self.ws = ws
+        self.seq = 1000
+        self.silent = False
+        self.period_s = 1 / 15
+        self.last_sent_ns = 0
+        self._pinged = 0
+        self._task = asyncio.create_task(self._run())
+
+    async def _run(self) -> None:
+        while True:
+            if not self.silent:
+                self.seq += 1
+                await self.ws.send(p.client_to_dict(p.Drive(self.seq, False, 0.0, 0.0)))
+                self.last_sent_ns = time.monotonic_ns()
+                pings = self.ws.of("Ping")
+                for ping in pings[self._pinged :]:
+                    await self.ws.send({"type": "Pong", "stamp_ns": ping["stamp_ns"]})
+                self._pinged = len(pings)
+            await asyncio.sleep(self.period_s)
+
+    async def press(self, lin: float = 0.2) -> None:
+        self.seq += 1
+        await self.ws.send(p.client_to_dict(p.Drive(self.seq, True, lin, 0.0)))
+
+    async def stop(self) -> None:
+        self._task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await self._task
+
+
+@contextlib.asynccontextmanager
+async def console(server: Running) -> AsyncIterator[Console]:
+    ws = await holder(server)
+    auto = server.runtime.autonomy
+    assert auto is not None
+    await ws.wait_for(lambda _: auto.ready, 60000, "the planner compiled")
+    c = Console(ws)
+    try:
+        yield c
+    except BaseException:
+        print("DEBUG", [(m["kind"], m["message"]) for m in ws.of("SafetyEvent")], ws.last("AutonomyState"))
+        raise
+    finally:
+        await c.stop()
+        await ws.close()
+
+
+def ahead(server: Running, distance_m: float) -> tuple[float, float, float]:
+    pose = server.runtime.mapper.pose
+    return (
+        pose.x_m + distance_m * math.cos(pose.theta_rad),
+        pose.y_m + distance_m * math.sin(pose.theta_rad),
+        pose.theta_rad,
+    )
+
+
+def state(c: WsClient) -> dict[str, Any] | None:
+    return c.last("AutonomyState")
+
+
+async def wait_state(c: WsClient, states: tuple[str, ...], timeout_ms: float, what: str) -> dict[str, Any]:
+    result: dict[str, Any] = await c.wait_for(
+        lambda c: (s := state(c)) is not None and s["state"] in states and s, timeout_ms, what
+    )
+    return result
+
+
+async def test_goal_is_reached_through_the_supervisor(server: Running) -> None:
+    async with console(server) as con:
+        ws = con.ws
+        # wait for a map around the robot, then send a goal 1.5 m ahead
+        await ws.wait_for(lambda _: server.runtime.scans_integrated >= 20, 20000, "scans")
+        x, y, th = ahead(server, 1.5)
+        await ws.send({"type": "Goal", "x_m": x, "y_m": y, "theta_rad": th})
+        st = await wait_state(ws, ("active", "blocked"), 3000, "mission on")
+        assert st["mode"] == "goal" and st["owner"] == "olga"
+        await ws.wait_for(lambda c: (s := state(c)) and len(s["path"]) >= 2, 5000, "a planned path")
+        await ws.wait_for(lambda _: left(server) > 0, 5000, "the tracks move")
+        end = await wait_state(ws, ("succeeded", "failed", "cancelled"), 60000, "mission end")
+        assert end["state"] == "succeeded", (end["reason"], [e["message"] for e in ws.of("SafetyEvent")])
+        pose = server.runtime.mapper.pose
+        assert math.hypot(pose.x_m - x, pose.y_m - y) <= 0.2
+        await ws.wait_for(lambda _: left(server) == 0.0, 2000, "tracks zero after the goal")
+
+
+async def test_teleop_press_preempts_at_once(server: Running) -> None:
+    async with console(server) as con:
+        ws = con.ws
+        await ws.wait_for(lambda _: server.runtime.scans_integrated >= 20, 20000, "scans")
+        x, y, _th = ahead(server, 3.0)
+        await ws.send({"type": "Goal", "x_m": x, "y_m": y, "theta_rad": None})
+        await ws.wait_for(lambda _: left(server) > 0, 10000, "the tracks move")
+        t = time.monotonic_ns()
+        await con.press()
+        st = await wait_state(ws, ("cancelled",), 2000, "pre-empted")
+        assert "pre-empted: teleop input" in st["reason"]
+        await ws.wait_for(lambda _: first_zero_after(server.runtime.sim.track_history, t), 1000, "zero")
+        zero = first_zero_after(server.runtime.sim.track_history, t)
+        assert zero is not None and (zero - t) / 1e9 <= PLC_POLL_S + 0.1
+
+
+async def test_viewer_and_non_holder_cannot_start_and_bad_goals_get_errors(server: Running) -> None:
+    viewer = await server.ws(await server.login(VIEWER))
+    await viewer.wait_type("Hello")
+    await viewer.send({"type": "Goal", "x_m": 1.0, "y_m": 0.0})
+    err = await viewer.wait_type("Error")
+    assert err["msg_type"] == "Goal" and "viewers" in err["reason"]
+    for bad, why in (
+        ({"type": "Goal", "x_m": "1", "y_m": 0.0}, "x_m: expected a number"),
+        ({"type": "Goal", "x_m": 1.0}, "missing field 'y_m'"),
+        ({"type": "Waypoints", "waypoints": [{"x_m": 1.0}]}, "waypoints[0]: missing field 'y_m'"),
+        ({"type": "AutonomyControl", "action": "stop"}, "action: expected one of"),
+    ):
+        n = len(viewer.of("Error"))
+        await viewer.send(bad)
+        e = await viewer.wait_for(lambda c, n=n: len(c.of("Error")) > n and c.of("Error")[-1], 2000)
+        assert why in e["reason"], (bad, e)
+    async with console(server) as con:
+        ws = con.ws
+        assert state(ws) is not None and state(ws)["state"] == "idle"  # type: ignore[index]
+        await ws.send({"type": "Waypoints", "waypoints": [], "run": True})
+        e = await ws.wait_for(lambda c: [m for m in c.of("Error") if m["msg_type"] == "Waypoints"], 2000)
+        assert "empty" in e[0]["reason"]
+        await ws.send({"type": "AutonomyControl", "action": "pause"})
+        e = await ws.wait_for(
+            lambda c: [m for m in c.of("Error") if m["msg_type"] == "AutonomyControl"], 2000
+        )
+        assert "no mission" in e[0]["reason"]
+    await viewer.close()
+
+
+async def test_estop_during_autonomy_latches_and_cancels(server: Running) -> None:
+    async with console(server) as con:
+        ws = con.ws
+        await ws.wait_for(lambda _: server.runtime.scans_integrated >= 20, 20000, "scans")
+        x, y, _ = ahead(server, 3.0)
+        await ws.send({"type": "Goal", "x_m": x, "y_m": y, "theta_rad": None})
+        await ws.wait_for(lambda _: left(server) > 0, 10000, "the tracks move")
+        await ws.send({"type": "EStop", "reason": "test"})
+        st = await wait_state(ws, ("cancelled",), 2000, "cancelled by the e-stop")
+        assert "e-stop" in st["reason"]
+        await ws.wait_for(lambda _: left(server) == 0.0, 1000, "zero")
+        assert server.runtime.safety.state.estop
+        await ws.send({"type": "Goal", "x_m": x, "y_m": y})
+        e = await ws.wait_for(lambda c: [m for m in c.of("Error") if m["msg_type"] == "Goal"], 2000)
+        assert "e-stop latched" in e[0]["reason"]
+
+
+async def _goal_and_move(server: Running, con: Console, distance_m: float) -> tuple[float, float]:
+    ws = con.ws
+    await ws.wait_for(lambda _: server.runtime.scans_integrated >= 20, 20000, "scans")
+    x, y, _ = ahead(server, distance_m)
+    await ws.send({"type": "Goal", "x_m": x, "y_m": y, "theta_rad": None})
+    await ws.wait_for(lambda _: left(server) > 0, 10000, "the tracks move")
+    return x, y
+
+
+async def test_link_loss_stop_zeroes_the_tracks(tmp_path: Path) -> None:
+    cfg = AutonomyConfig()  # the defaults: link_behaviour stop, link_timeout_s 0.25
+    async with running_server(tmp_path / "state", Settings(autonomy=cfg)) as server, console(server) as con:
+        ws = con.ws
+        await _goal_and_move(server, con, 3.0)
+        start = server.runtime.mapper.pose
+        await ws.wait_for(
+            lambda _: (
+                math.hypot(
+                    server.runtime.mapper.pose.x_m - start.x_m, server.runtime.mapper.pose.y_m - start.y_m
+                )
+                > 0.2
+            ),
+            10000,
+            "under way",
+        )
+        con.silent = True  # the radio drops: the socket stays open, nothing arrives
+        await asyncio.sleep(0)
+        t_drop = con.last_sent_ns
+        st = await wait_state(ws, ("cancelled",), 3000, "stopped by the link loss")
+        assert "operator link lost" in st["reason"]
+        history = server.runtime.sim.track_history
+        await ws.wait_for(lambda _: first_zero_after(history, t_drop), 1000, "zero at the registers")
+        zero = first_zero_after(history, t_drop)
+        assert zero is not None
+        took_s = (zero - t_drop) / 1e9
+        print(f"link drop -> tracks zero at the PLC registers: {took_s * 1e3:.0f} ms")
+        assert took_s <= 0.3 + PLC_POLL_S + REGISTER_SAMPLE_S + 1 / 20
+        events = [e for e in ws.of("SafetyEvent") if e["kind"] == "link_lost"]
+        assert events and "link_behaviour stop" in events[0]["message"]
+        con.silent = False
+        await ws.wait_for(
+            lambda c: [e for e in c.of("SafetyEvent") if e["kind"] == "link_back"], 3000, "back"
+        )
+        assert left(server) == 0.0  # the robot waits for the operator
+
+
+async def test_link_loss_retreat_drives_back_to_the_last_good_point(tmp_path: Path) -> None:
+    cfg = AutonomyConfig(link_behaviour="retreat", link_timeout_s=0.6)
+    async with running_server(tmp_path / "state", Settings(autonomy=cfg)) as server, console(server) as con:
+        ws = con.ws
+        auto = server.runtime.autonomy
+        assert auto is not None
+        await _goal_and_move(server, con, 5.0)
+        start = server.runtime.mapper.pose
+        await ws.wait_for(
+            lambda _: (
+                math.hypot(
+                    server.runtime.mapper.pose.x_m - start.x_m, server.runtime.mapper.pose.y_m - start.y_m
+                )
+                > 1.5
+            ),
+            20000,
+            "1.5 m under way",
+        )
+        assert any(pt.good for pt in auto.link.trail)
+        con.period_s = 0.4  # the link gets poor (gaps above half the timeout) before it drops
+        poor = server.runtime.mapper.pose
+        await ws.wait_for(
+            lambda _: (
+                math.hypot(
+                    server.runtime.mapper.pose.x_m - poor.x_m, server.runtime.mapper.pose.y_m - poor.y_m
+                )
+                > 0.8
+            ),
+            20000,
+            "0.8 m on a poor link",
+        )
+        con.silent = True
+        st = await ws.wait_for(lambda c: (s := state(c)) and s["mode"] == "retreat" and s, 5000, "retreat")
+        assert st["owner"] == "olga"
+        good = [pt for pt in auto.link.trail if pt.good]
+        target = good[-1]
+        lost_at = server.runtime.mapper.pose
+        end = await wait_state(ws, ("succeeded", "failed", "cancelled"), 60000, "retreat end")
+        assert end["state"] == "succeeded", end["reason"]
+        await ws.wait_for(lambda _: left(server) == 0.0, 2000, "stopped at the end of the retreat")
+        pose = server.runtime.mapper.pose
+        end_m = math.hypot(pose.x_m - target.x_m, pose.y_m - target.y_m)
+        print(
+            f"retreat: lost {math.hypot(lost_at.x_m - target.x_m, lost_at.y_m - target.y_m):.2f} m past the "
+            f"last good point, stopped {end_m:.3f} m from it"
+        )
+        assert end_m <= 0.2
+        kinds = [e["kind"] for e in ws.of("SafetyEvent")]
+        assert "link_retreat" in kinds and "link_retreat_done" in kinds
+        con.silent = False
+        await ws.wait_for(
+            lambda c: [e for e in c.of("SafetyEvent") if e["kind"] == "link_back"], 3000, "back"
+        )
+        assert left(server) == 0.0
