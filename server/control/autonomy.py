@@ -21,7 +21,7 @@ as blocked while the supervisor holds the motion toward the obstacle.
 While the mission runs the holder's console keeps sending its idle ``Drive`` releases; they
 are not forwarded (they would zero every autonomous request) but count as the link's
 heartbeat. ``link_timeout_s`` without any message from the holder is a lost link:
-``stop`` cancels the mission with a hard stop; ``retreat`` drives back along the recorded
+``stop`` stops at once (hard stop) and pauses the mission for the operator to resume; ``retreat`` drives back along the recorded
 trail (``server.control.link``) to the last point with a good link and stops there. Both are
 logged as safety events (``link_lost``, ``link_retreat``, ``link_back``); when the link
 returns during a retreat the robot stops and waits for the operator.
@@ -190,7 +190,7 @@ class AutonomyService:
         owner = self._owner.user if self._owner is not None else None
         if st is None:
             return p.AutonomyState(
-                "idle", "none", None, self._waypoints, 0, (), 0.0, 0.0, None, owner, 0, behaviour
+                "idle", "none", None, self._waypoints, 0, (), 0.0, 0.0, None, owner, 0, behaviour, self.ready
             )
         state, reason = st.state, st.reason
         if self._override is not None and state in _ON:
@@ -214,6 +214,7 @@ class AutonomyService:
             owner,
             st.goals_reached,
             behaviour,
+            self.ready,
         )
 
     def _publish(self, force: bool = False) -> None:
@@ -242,7 +243,7 @@ class AutonomyService:
         if self._link_lost:
             self._link_back()
         if isinstance(msg, p.Pong):
-            self.link.pong(msg.stamp_ns)
+            self.link.pong(msg.n)
             return True
         if not self.active:
             return False
@@ -430,7 +431,9 @@ class AutonomyService:
             "link_lost", f"operator link lost ({gap:.2f} s silent): {what} (link_behaviour {behaviour})", user
         )
         if self.active:
-            self.preempt("operator link lost")
+            # Stopped and waiting for the operator: the mission is kept, paused, to resume.
+            self.pause(f"operator link lost ({gap:.2f} s silent): stopped, waiting for the operator")
+            self._publish()
         else:
             restart_drive_sequence(rt)  # teleop: a hard stop now, before the watchdog's
 
@@ -490,7 +493,7 @@ class AutonomyService:
         if self._ticks % ping_every == 0 and rt.lease.holder is not None:
             ch = rt.hub.clients.get(rt.lease.holder)
             if ch is not None:
-                ch.put("Ping", p.encode_json(p.Ping(self._clock())))
+                ch.put("Ping", p.encode_json(p.Ping(self.link.ping())))
         if self._ticks % round(TICK_HZ) == 0:
             self.link.sample_wifi()
             rt.hub.publish("LinkQuality", p.encode_json(self.link_message()))

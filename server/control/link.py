@@ -19,6 +19,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 NS = 1_000_000_000
+#: Unanswered pings remembered (the oldest forgotten beyond this).
+MAX_PINGS_OUT = 16
 #: The link is good only if no gap between messages in this window exceeded half the timeout.
 GOOD_WINDOW_NS = 2 * NS
 
@@ -78,6 +80,8 @@ class LinkMonitor:
         self.trail: deque[TrailPoint] = deque(maxlen=max_points)
         self._last_heard: int | None = None
         self._intervals: deque[tuple[int, int]] = deque()
+        self._pings: dict[int, int] = {}
+        self._ping_n = 0
         self.rtt_s: float | None = None
         self.wifi_dbm: float | None = None
 
@@ -95,12 +99,21 @@ class LinkMonitor:
                 self._intervals.popleft()
         self._last_heard = now
 
-    def pong(self, stamp_ns: int) -> float | None:
-        """A ``Pong`` echoing a ``Ping`` sent at ``stamp_ns``; returns the round trip (s)."""
-        now = self._clock()
-        if not 0 <= now - stamp_ns <= 60 * NS:
-            return None  # not a stamp of ours (or from long ago): ignore
-        self.rtt_s = (now - stamp_ns) / NS
+    def ping(self) -> int:
+        """Number a new ``Ping`` (sent now); returns its ``n``."""
+        self._ping_n += 1
+        self._pings[self._ping_n] = self._clock()
+        while len(self._pings) > MAX_PINGS_OUT:
+            del self._pings[next(iter(self._pings))]
+        return self._ping_n
+
+    def pong(self, n: int) -> float | None:
+        """A ``Pong`` echoing ``Ping`` number ``n``; returns the round trip (s), or None for a
+        number we did not send (or answered already)."""
+        sent = self._pings.pop(n, None)
+        if sent is None:
+            return None
+        self.rtt_s = (self._clock() - sent) / NS
         return self.rtt_s
 
     def gap_s(self) -> float | None:

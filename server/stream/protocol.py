@@ -260,7 +260,7 @@ class AutonomyState:
     ``state``: ``idle``/``active``/``paused``/``blocked``/``succeeded``/``failed``/
     ``cancelled``; ``mode``: ``none``/``goal``/``waypoints``/``explore``/``return``/
     ``retreat``; ``reason``: why it is blocked, paused or ended ("no path: goal in unknown
-    space", "IR guard", "pre-empted: teleop input"...); ``path``: the planned polyline still
+    space", "IR guard: obstacle ahead", "pre-empted: teleop input"...); ``path``: the planned polyline still
     ahead, ``[[x_m, y_m], ...]`` (at most 200 points); ``progress``: 0..1 of the current
     leg's planned length driven; ``owner``: the user who started it.
     """
@@ -277,13 +277,15 @@ class AutonomyState:
     owner: str | None
     goals_reached: int
     link_behaviour: Literal["stop", "retreat"]
+    #: False while the planner thread compiles its kernels (missions are refused until then).
+    ready: bool = True
 
 
 @dataclass(frozen=True, slots=True)
 class Ping:
-    """Link probe to the lease holder (``autonomy.ping_hz``); answer with ``Pong``."""
+    """Link probe to the lease holder (``autonomy.ping_hz``); answer with ``Pong`` echoing ``n``."""
 
-    stamp_ns: int
+    n: int
 
 
 @dataclass(frozen=True, slots=True)

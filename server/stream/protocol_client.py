@@ -201,9 +201,9 @@ class AutonomyControl:
 
 @dataclass(frozen=True, slots=True)
 class Pong:
-    """The answer to a server ``Ping`` (echoes its ``stamp_ns``): the link's round trip."""
+    """The answer to a server ``Ping`` (echoes its ``n``): the link's round trip."""
 
-    stamp_ns: int
+    n: int
 
 
 ClientMessage = (

@@ -59,14 +59,24 @@ def _cli(*args: str, stdin: str | None = None) -> subprocess.CompletedProcess[st
 
 @pytest.fixture(scope="module")
 def console(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Console]:
+    yield from serve_console(tmp_path_factory)
+
+
+def serve_console(tmp_path_factory: pytest.TempPathFactory, config: str | None = None) -> Iterator[Console]:
+    """``serve --sim`` on a free port with the two users (and ``config`` as its settings file)."""
     state = tmp_path_factory.mktemp("state")
     for (user, pw), role in ((OPERATOR, "operator"), (VIEWER, "viewer")):
         done = _cli("passwd", user, "--role", role, "--state-dir", str(state), stdin=pw + "\n")
         if done.returncode != 0:
             pytest.fail(f"passwd failed: {done.stderr}")
     port = free_port()
+    extra: list[str] = []
+    if config is not None:
+        path = state / "settings.toml"
+        path.write_text(config, encoding="utf-8")
+        extra = ["--config", str(path)]
     proc = subprocess.Popen(
-        [*SERVE, "--port", str(port), "--state-dir", str(state)],
+        [*SERVE, "--port", str(port), "--state-dir", str(state), *extra],
         cwd=REPO_ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,

@@ -10,6 +10,7 @@ import { installControls, applyRole, renderCamera, renderRecording } from "./con
 import { VideoPanel } from "./video.js";
 import { renderTelemetry, renderPose, renderDevices, renderSafety, addEvent } from "./telemetry.js";
 import { LinkWatch } from "./field.js";
+import { AutonomyPanel } from "./autonomy.js";
 
 const $ = (id) => document.getElementById(id);
 
@@ -132,6 +133,12 @@ $("gps-panel").addEventListener("toggle", async (ev) => {
 const video = new VideoPanel({ send: (m) => conn.send(m), toast });
 const plots = new Plots($("plot-speed"), $("plot-attitude"));
 const editor = new RevisionEditor(view, { toast, canEdit: () => state.role === "operator" });
+const autonomy = new AutonomyPanel(view, {
+  send: (m) => conn.send(m),
+  canCommand: () => state.connected && holdsLease() && state.role === "operator",
+  toast,
+  editor,
+});
 installControls((m) => {
   if (conn.send(m)) return;
   toast(m.type === "EStop"
@@ -276,6 +283,15 @@ function handle(msg) {
     case "VideoState":
       video.onState(msg);
       break;
+    case "AutonomyState":
+      autonomy.onState(msg);
+      break;
+    case "Ping":
+      conn.send({ type: "Pong", n: msg.n }); // the server measures the link's round trip
+      break;
+    case "LinkQuality":
+      autonomy.onLink(msg);
+      break;
     case "VideoFrame":
       video.onJpeg(msg).catch((err) => console.warn("bad JPEG frame", err));
       break;
@@ -285,5 +301,5 @@ function handle(msg) {
 }
 
 // Diagnostics for people (and the browser tests) poking at a live console.
-window.amr = { state, view, teleop, conn, editor, handle, watch, gps, video };
+window.amr = { state, view, teleop, conn, editor, handle, watch, gps, video, autonomy };
 conn.start();

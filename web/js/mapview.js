@@ -42,6 +42,7 @@ export class MapView {
     this.trail = [];
     this.scan = null;
     this.preview = null; // set by the revision editor: function(ctx, view)
+    this.overlays = []; // more drawers (the autonomy path and goals): function(ctx, view)
     this.dirty = true;
     this.repaintedCells = 0; // cells written by the last grid update (for tests/diagnostics)
     this.drag = null;
@@ -292,6 +293,7 @@ export class MapView {
     }
     this.drawTrail(ctx);
     this.drawScan(ctx);
+    for (const overlay of this.overlays) overlay(ctx, this);
     this.drawRobot(ctx);
     if (this.preview) this.preview(ctx, this);
     this.drawScaleBar(ctx, W, H);

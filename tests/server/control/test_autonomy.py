@@ -57,7 +57,7 @@ class Console:
                 self.last_sent_ns = time.monotonic_ns()
                 pings = self.ws.of("Ping")
                 for ping in pings[self._pinged :]:
-                    await self.ws.send({"type": "Pong", "stamp_ns": ping["stamp_ns"]})
+                    await self.ws.send({"type": "Pong", "n": ping["n"]})
                 self._pinged = len(pings)
             await asyncio.sleep(self.period_s)
 
@@ -217,8 +217,8 @@ async def test_link_loss_stop_zeroes_the_tracks(tmp_path: Path) -> None:
         con.silent = True  # the radio drops: the socket stays open, nothing arrives
         await asyncio.sleep(0)
         t_drop = con.last_sent_ns
-        st = await wait_state(ws, ("cancelled",), 3000, "stopped by the link loss")
-        assert "operator link lost" in st["reason"]
+        st = await wait_state(ws, ("paused",), 3000, "stopped by the link loss")
+        assert "operator link lost" in st["reason"] and "waiting for the operator" in st["reason"]
         history = server.runtime.sim.track_history
         await ws.wait_for(lambda _: first_zero_after(history, t_drop), 1000, "zero at the registers")
         zero = first_zero_after(history, t_drop)

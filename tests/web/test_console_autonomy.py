@@ -1,0 +1,189 @@
+"""Supervised autonomy in the console, end to end: headless Chromium against
+``amr-console serve --sim`` (the real drivers over ptys, the safety supervisor, the
+navigator thread). Click-to-go reaches the goal; a key press pre-empts a mission; Esc
+latches the e-stop during one; a viewer sees the path and the status, not the controls.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+
+from tests.web.test_console_e2e import (
+    OPERATOR,
+    VIEWER,
+    WAIT_MS,
+    Console,
+    errors,
+    open_console,
+    pose,
+    release,
+    serve_console,
+    shot,
+    take_lease,
+    tracks_stopped,
+)
+
+pytestmark = pytest.mark.browser
+__all__ = ["errors"]  # the module's fixture (with the console below)
+
+#: The browser shares 2 loaded cores with the server and other helpers' work: its 15 Hz
+#: heartbeat can pause longer than the default 0.25 s link timeout there, which would
+#: (rightly) stop the robot. The link-loss behaviour is tested in tests/server/control.
+CONFIG = "[autonomy]\nlink_timeout_s = 1.5\n"
+
+
+@pytest.fixture(scope="module")
+def console(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Console]:
+    yield from serve_console(tmp_path_factory, CONFIG)
+
+
+GOAL_WAIT_MS = 6 * WAIT_MS
+
+
+def wait_ready(page: Any) -> None:
+    page.wait_for_function(
+        "(() => { const s = window.amr.autonomy.state; return s && s.ready; })()", timeout=4 * WAIT_MS
+    )
+
+
+def ahead(page: Any, distance_m: float) -> tuple[float, float, float]:
+    p = pose(page)
+    th = p["theta_rad"]
+    return p["x_m"] + distance_m * math.cos(th), p["y_m"] + distance_m * math.sin(th), th
+
+
+def client_xy(page: Any, x_m: float, y_m: float) -> tuple[float, float]:
+    """Where the world point is on the screen now (viewport CSS px), map scrolled into view."""
+    xy: list[float] = page.evaluate(
+        "([x, y]) => { const v = window.amr.view; v.canvas.scrollIntoView({block: 'center'});"
+        " const [sx, sy] = v.toScreen(x, y); const r = v.canvas.getBoundingClientRect();"
+        " const k = v.canvas.width / r.width; return [r.left + sx / k, r.top + sy / k]; }",
+        [x_m, y_m],
+    )
+    return xy[0], xy[1]
+
+
+def place_goal(page: Any, x_m: float, y_m: float, heading_rad: float | None) -> None:
+    """The goal tool: press on the map at the goal, drag toward the heading, let go."""
+    page.click("#auto-goal")
+    assert page.get_attribute("#auto-goal", "aria-pressed") == "true"
+    cx, cy = client_xy(page, x_m, y_m)
+    page.mouse.move(cx, cy)
+    page.mouse.down()
+    if heading_rad is not None:
+        page.mouse.move(cx + 40 * math.cos(heading_rad), cy - 40 * math.sin(heading_rad), steps=4)
+    page.mouse.up()
+
+
+def wait_state(page: Any, states: tuple[str, ...], timeout: float = WAIT_MS) -> dict[str, Any]:
+    try:
+        page.wait_for_function(
+            "(states) => { const s = window.amr.autonomy.state; return s && states.includes(s.state); }",
+            arg=list(states),
+            timeout=timeout,
+        )
+    except Exception as exc:  # say where it stood
+        shot(page, "autonomy-timeout")
+        seen = page.evaluate("[window.amr.autonomy.state, window.amr.state.safety, window.amr.state.pose]")
+        raise AssertionError(f"autonomy never reached {states}: {seen}") from exc
+    st: dict[str, Any] = page.evaluate("window.amr.autonomy.state")
+    return st
+
+
+def wait_moving(page: Any) -> None:
+    page.wait_for_function(
+        "(() => { const t = window.amr.state.telemetry;"
+        " return t && (t.left_cmd_mps !== 0 || t.right_cmd_mps !== 0); })()",
+        timeout=2 * WAIT_MS,
+    )
+
+
+def test_click_to_go_reaches_the_goal(browser: Any, console: Console, errors: list[str]) -> None:
+    page = open_console(browser, console, OPERATOR, errors)
+    try:
+        take_lease(page)
+        wait_ready(page)
+        x, y, th = ahead(page, 1.5)
+        place_goal(page, x, y, th)
+        st = wait_state(page, ("active", "blocked"))
+        assert st["mode"] == "goal" and st["owner"] == OPERATOR[0]
+        assert abs(st["goal"]["x_m"] - x) < 0.1 and abs(st["goal"]["y_m"] - y) < 0.1
+        assert st["goal"]["theta_rad"] is not None  # the drag gave it a heading
+        wait_moving(page)
+        page.wait_for_function("window.amr.autonomy.state.path.length >= 2", timeout=WAIT_MS)
+        assert "autonomy: active" in page.text_content("#auto-state") or "blocked" in page.text_content(
+            "#auto-state"
+        )
+        shot(page, "autonomy-goal-desktop")
+        end = wait_state(page, ("succeeded", "failed", "cancelled"), GOAL_WAIT_MS)
+        assert end["state"] == "succeeded", end["reason"]
+        p = pose(page)
+        assert math.hypot(p["x_m"] - x, p["y_m"] - y) <= 0.25
+        tracks_stopped(page)
+        assert "succeeded" in page.text_content("#auto-state")
+        release(page)
+    finally:
+        page.context.close()
+    assert not errors
+
+
+def test_a_key_press_preempts_autonomy(browser: Any, console: Console, errors: list[str]) -> None:
+    page = open_console(browser, console, OPERATOR, errors)
+    try:
+        take_lease(page)
+        wait_ready(page)
+        x, y, _ = ahead(page, 3.0)
+        # the keyboard way to a goal: the coordinate form
+        page.fill("#auto-x", f"{x:.2f}")
+        page.fill("#auto-y", f"{y:.2f}")
+        page.click("#auto-form-go")
+        wait_state(page, ("active", "blocked"))
+        wait_moving(page)
+        page.locator("#map").focus()
+        page.keyboard.down("Space")  # the deadman: teleop input
+        st = wait_state(page, ("cancelled",))
+        assert "pre-empted: teleop input" in st["reason"]
+        assert "teleop input" in page.text_content("#auto-reason")
+        page.keyboard.up("Space")
+        tracks_stopped(page)
+        release(page)
+    finally:
+        page.context.close()
+    assert not errors
+
+
+def test_esc_latches_the_estop_during_autonomy(browser: Any, console: Console, errors: list[str]) -> None:
+    page = open_console(browser, console, OPERATOR, errors)
+    viewer = open_console(browser, console, VIEWER, errors)
+    try:
+        take_lease(page)
+        wait_ready(page)
+        x, y, _ = ahead(page, 3.0)
+        place_goal(page, x, y, None)
+        wait_state(page, ("active", "blocked"))
+        wait_moving(page)
+        # the viewer sees the mission and its path, and no controls
+        viewer.wait_for_function(
+            "(() => { const s = window.amr.autonomy.state;"
+            " return s && s.state === 'active' && s.path.length >= 2; })()",
+            timeout=WAIT_MS,
+        )
+        assert viewer.is_visible("#auto-state") and not viewer.is_visible("#auto-goal")
+        assert "by olga" in viewer.text_content("#auto-state")
+        shot(viewer, "autonomy-viewer")
+        page.keyboard.press("Escape")
+        page.wait_for_function("window.amr.state.safety && window.amr.state.safety.estop", timeout=WAIT_MS)
+        st = wait_state(page, ("cancelled",))
+        assert "e-stop" in st["reason"]
+        tracks_stopped(page)
+        page.click("#estop-reset")
+        page.wait_for_function("!window.amr.state.safety.estop", timeout=WAIT_MS)
+        release(page)
+    finally:
+        viewer.context.close()
+        page.context.close()
+    assert not errors
