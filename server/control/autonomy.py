@@ -21,10 +21,12 @@ as blocked while the supervisor holds the motion toward the obstacle.
 While the mission runs the holder's console keeps sending its idle ``Drive`` releases; they
 are not forwarded (they would zero every autonomous request) but count as the link's
 heartbeat. ``link_timeout_s`` without any message from the holder is a lost link:
-``stop`` stops at once (hard stop) and pauses the mission for the operator to resume; ``retreat`` drives back along the recorded
-trail (``server.control.link``) to the last point with a good link and stops there. Both are
-logged as safety events (``link_lost``, ``link_retreat``, ``link_back``); when the link
-returns during a retreat the robot stops and waits for the operator.
+``stop`` stops at once (hard stop) and pauses the mission for the operator to resume;
+``retreat`` drives back along the recorded trail (``server.control.link``) to the last
+point with a good link and stops there. Both are logged as safety events (``link_lost``,
+``link_retreat``, ``link_retreat_done``, ``link_back``); when the link returns during a
+retreat the robot stops and waits for the operator. The retreat drives on the lease the
+silent holder still has: when the server closes that socket (operator loss) it stops.
 """
 
 from __future__ import annotations

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import base64
 import json
+import math
 import re
 from collections.abc import Iterator
 from typing import Any
@@ -728,6 +729,29 @@ def test_every_console_command_parses_on_the_server(browser: Any, static_site: s
             "Object.defineProperty(document, 'hidden', {value: true, configurable: true});"
             "document.dispatchEvent(new Event('visibilitychange'))"
         )
+        # autonomy: a Ping is answered, goals by the form and by the map tool, the waypoint
+        # list, Explore, and pause/resume/cancel once a mission is on
+        page.evaluate("window.amr.handle({type: 'Ping', n: 7})")
+        page.fill("#auto-x", "1.25")
+        page.fill("#auto-y", "-0.5")
+        page.click("#auto-form-go")
+        page.fill("#auto-h", "90")
+        page.click("#auto-form-add")
+        page.click("#auto-goal")
+        box = page.locator("#map").bounding_box()
+        page.mouse.click(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+        page.click("#auto-run")
+        page.click("#auto-explore")
+        mission = (
+            "window.amr.handle({type: 'AutonomyState', state: '%s', mode: 'goal', goal: null, waypoints: [],"
+            " waypoint_index: 0, path: [[0, 0], [1, 1]], remaining_m: 1, progress: 0.5, reason: null,"
+            " owner: 'olga', goals_reached: 0, link_behaviour: 'stop', ready: true})"
+        )
+        page.evaluate(mission % "active")
+        page.click("#auto-pause")
+        page.evaluate(mission % "paused")
+        page.click("#auto-resume")
+        page.click("#auto-cancel")
         page.click("#release-lease")
         page.evaluate("window.amr.handle({ type: 'LeaseState', holder_user: null, holder_session: null })")
         page.click("#take-lease")
@@ -739,6 +763,11 @@ def test_every_console_command_parses_on_the_server(browser: Any, static_site: s
     kinds = {m["type"] for m in sent}
     # SaveMap goes over HTTP (POST /api/map/save) so the console can show where it went.
     assert kinds == set(CLIENT_TYPES) - {"SaveMap"}, set(CLIENT_TYPES) - kinds
+    assert {"type": "Pong", "n": 7} in sent
+    assert {"type": "Goal", "x_m": 1.25, "y_m": -0.5, "theta_rad": None} in sent
+    runs = [m for m in sent if m["type"] == "Waypoints" and m["run"]]
+    assert runs and runs[0]["waypoints"][0]["theta_rad"] == pytest.approx(math.pi / 2)
+    assert [m["action"] for m in sent if m["type"] == "AutonomyControl"] == ["pause", "resume", "cancel"]
     assert {"front_target_rad": pytest.approx(12 * 3.14159265 / 180)}.items() <= next(
         m for m in sent if "front_target_rad" in m
     ).items()
