@@ -147,6 +147,7 @@ class AutonomyService:
         self._stall_grace = 0
         self.plan_ms: list[float] = []
         self.drive_refusals = 0
+        self.drive_requests = 0
 
     # ------------------------------------------------------------------ lifecycle
     async def start(self) -> None:
@@ -555,6 +556,7 @@ class AutonomyService:
             drive_request(rt, rt.lease.holds(owner.client_id), self._seq, False, 0.0, 0.0, owner.user)
             self._needs_release = False
         self._engaged = True
+        self.drive_requests += 1
         self._seq += 1
         reason = drive_request(
             rt,

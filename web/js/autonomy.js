@@ -205,7 +205,7 @@ export class AutonomyPanel {
       const label = document.createElement("span");
       label.className = "mono";
       const h = w.theta_rad === null ? "" : `, ${Math.round((w.theta_rad * 180) / Math.PI)}°`;
-      label.textContent = `(${w.x_m.toFixed(2)}, ${w.y_m.toFixed(2)}${h})`;
+      label.textContent = `${i + 1}. (${fmt(w.x_m)}, ${fmt(w.y_m)}${h})`;
       if (running && i === s.waypoint_index) li.classList.add("current");
       li.append(label, button("↑", "up", i, `move waypoint ${i + 1} up`), button("↓", "down", i, `move waypoint ${i + 1} down`),
         button("✕", "delete", i, `delete waypoint ${i + 1}`));
@@ -282,6 +282,11 @@ function button(text, act, i, label) {
   b.setAttribute("aria-label", label);
   b.title = label;
   return b;
+}
+
+function fmt(v) {
+  const s = v.toFixed(2);
+  return s === "-0.00" ? "0.00" : s;
 }
 
 function round3(v) {

@@ -17,7 +17,7 @@ from server.control.autonomy_config import AutonomyConfig
 from server.devices.wiring import REGISTER_SAMPLE_S
 from server.settings import Settings
 from server.stream import protocol as p
-from tests.server.control.test_teleop import first_zero_after, holder, left
+from tests.server.control.test_teleop import FedDevices, first_zero_after, holder, ir_telemetry, left
 from tests.server.harness import VIEWER, Running, WsClient, running_server
 
 PLC_POLL_S = 0.05
@@ -289,3 +289,95 @@ async def test_link_loss_retreat_drives_back_to_the_last_good_point(tmp_path: Pa
             lambda c: [e for e in c.of("SafetyEvent") if e["kind"] == "link_back"], 3000, "back"
         )
         assert left(server) == 0.0
+
+
+# ---------------------------------------------------------------- guards on autonomous motion
+
+
+@pytest.fixture
+async def fed(tmp_path: Path) -> AsyncIterator[tuple[Running, FedDevices]]:
+    """Hand-fed sensors (no laser: the map stays unknown, which the default costmap allows at
+    a cost) and the sim PLC model recording every command: the robot does not move in the
+    mapper, so the navigator keeps asking for forward motion."""
+    devices = FedDevices()
+    async with running_server(
+        tmp_path / "state", autonomy_settings(link_timeout_s=SLACK_LINK_S), start_devices=devices
+    ) as running:
+        yield running, devices
+
+
+def forward(devices: FedDevices) -> float:
+    c = devices.plc.commands
+    return float(c.left_speed_mps + c.right_speed_mps) / 2
+
+
+async def _autonomy_driving(server: Running, devices: FedDevices) -> Console:
+    ws = await holder(server)
+    auto = server.runtime.autonomy
+    assert auto is not None
+    await ws.wait_for(lambda _: auto.ready, 60000, "the planner compiled")
+    con = Console(ws)
+    await ws.send({"type": "Goal", "x_m": 3.0, "y_m": 0.0, "theta_rad": None})
+    await ws.wait_for(lambda _: devices.plc.commands.left_speed_mps > 0, 10000, "autonomous motion")
+    return con
+
+
+async def test_ir_guard_stops_autonomous_motion_toward_the_obstacle(fed: tuple[Running, FedDevices]) -> None:
+    server, devices = fed
+    rt = server.runtime
+    con = await _autonomy_driving(server, devices)
+    ws = con.ws
+    try:
+        rt.on_telemetry(ir_telemetry(0.25))  # 25 cm ahead, inside the 30 cm stop distance
+        # the next control tick (50 Hz) writes it: no forward motion, turning stays allowed
+        await ws.wait_for(lambda _: forward(devices) <= 1e-9, 200, "no forward motion at the PLC")
+        st = await ws.wait_for(
+            lambda c: (s := state(c)) and s["reason"] == "IR guard: obstacle ahead" and s, 3000, "IR reason"
+        )
+        assert st["state"] == "blocked"
+        mark = len(devices.plc.history)
+        auto = server.runtime.autonomy
+        assert auto is not None
+        n0 = auto.drive_requests
+        await ws.wait_for(lambda _: auto.drive_requests >= n0 + 5, 3000, "more autonomous requests")
+        assert max(lr + rr for _, lr, rr in list(devices.plc.history)[mark:]) <= 1e-9  # none toward it
+        rt.on_telemetry(ir_telemetry(None))  # the obstacle is gone: motion resumes, as for teleop
+        await ws.wait_for(lambda _: forward(devices) > 0, 5000, "motion again")
+        assert state(ws)["state"] == "active"  # type: ignore[index]
+    finally:
+        await con.stop()
+        await ws.close()
+
+
+async def test_tip_guard_stops_and_pauses_autonomy(fed: tuple[Running, FedDevices]) -> None:
+    server, devices = fed
+    rt = server.runtime
+    con = await _autonomy_driving(server, devices)
+    ws = con.ws
+    try:
+
+        class Att:
+            host_stamp_ns = time.monotonic_ns()
+            yaw_rad = 0.0
+            pitch_rad = math.radians(30.0)  # past the 20 deg limit
+            roll_rad = 0.0
+
+        rt.on_compass(Att())
+        c = devices.plc.commands
+        assert c.left_speed_mps == 0.0 and c.right_speed_mps == 0.0  # the hard stop is immediate
+        st = await wait_state(ws, ("paused",), 3000, "paused by the tip guard")
+        assert st["reason"].startswith("tip guard: tip alarm")
+        Att.pitch_rad = 0.0
+        rt.on_compass(Att())  # level again: the mission stays paused for the operator
+        await ws.wait_for(lambda c: [e for e in c.of("SafetyEvent") if e["kind"] == "tip_clear"], 2000)
+        mark = len(devices.plc.history)
+        await ws.wait_for(
+            lambda _: rt.safety.state.reasons is not None and len(ws.of("LinkQuality")) >= 2, 5000
+        )
+        assert max(left for _, left, _ in list(devices.plc.history)[mark:] or [(0, 0.0, 0.0)]) == 0.0
+        assert state(ws)["state"] == "paused"  # type: ignore[index]
+        await ws.send({"type": "AutonomyControl", "action": "resume"})
+        await ws.wait_for(lambda _: devices.plc.commands.left_speed_mps > 0, 5000, "resumed")
+    finally:
+        await con.stop()
+        await ws.close()
