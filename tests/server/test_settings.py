@@ -64,6 +64,11 @@ def test_settings_from_toml(tmp_path: Path) -> None:
         ({"safety": {"tread_m": math.inf}}, "safety.tread_m: expected a finite number"),
         ({"devices": {"infrared": {"bearings_rad": [0.0, "x"]}}}, r"devices.infrared.bearings_rad\[1\]"),
         ({"devices": {"plc": 5}}, "devices.plc: expected a table, got 5"),
+        ({"autonomy": {"link_behaviour": "panic"}}, "autonomy.link_behaviour: expected one of"),
+        ({"autonomy": {"control_hz": 2.0}}, "autonomy.control_hz: 2.0 Hz would starve the safety watchdog"),
+        ({"autonomy": {"link_timeout_s": 0}}, "autonomy.link_timeout_s: must be a positive number"),
+        ({"autonomy": {"costmap": {"unknown": "maybe"}}}, "autonomy.costmap.unknown: expected one of"),
+        ({"autonomy": {"costmap": {"width_m": 2.0}}}, "width_m: must not exceed length_m"),
     ],
 )
 def test_bad_settings_name_the_key(table: dict[str, object], message: str) -> None:

@@ -223,6 +223,24 @@ def test_editing_a_running_list_and_preempting_it_with_a_goal() -> None:
     assert nav.status.waypoints == () and nav.status.state == "active"
 
 
+def test_replacing_the_whole_list_keeps_a_running_list_on_its_position() -> None:
+    r = Robot(Pose2D(2.0, 3.0, 0.0))
+    nav = r.nav
+    a, b, c = Goal(4.0, 3.0), Goal(6.0, 3.0), Goal(8.0, 3.0)
+    nav.set_waypoints([a, b])  # not running: just the list
+    assert nav.status.waypoints == (a, b) and nav.status.state == "idle"
+    nav.run_waypoints()
+    cm = costmap(room())
+    while nav.status.waypoint_index == 0:
+        r.step(cm)
+    assert nav.status.goal == b
+    nav.set_waypoints([a, c, b])  # reordered by the console: position 1 is now c
+    assert nav.status.goal == c and nav.status.state == "active"
+    nav.set_waypoints([a])  # shorter than the position: the list is done
+    assert nav.status.state == "succeeded" and nav.status.reason == "waypoint list done"
+    assert nav.status.waypoints == (a,)
+
+
 def _visible(truth: np.ndarray, pose: Pose2D, radius_m: float) -> np.ndarray:
     """Cells within ``radius_m`` of the robot with a clear line of sight (a toy laser)."""
     h, w = truth.shape

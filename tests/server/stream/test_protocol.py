@@ -374,3 +374,91 @@ def test_video_frame_decoder_never_crashes_on_junk(junk: bytes) -> None:
     with contextlib.suppress(pb.BinaryFrameError):
         msg = pb.decode(bytes([4, 1, 0, 0]) + junk)
         assert isinstance(msg, pb.VideoFrame) and len(junk) >= 16
+
+
+# ---------------------------------------------------------------- autonomy
+
+
+def test_autonomy_client_messages_golden() -> None:
+    text = (
+        '{"type":"Waypoints","waypoints":[{"x_m":1,"y_m":2.5},{"x_m":-3,"y_m":0,"theta_rad":1.5}],"run":true}'
+    )
+    msg = p.parse_client(text)
+    assert msg == p.Waypoints((p.Waypoint(1.0, 2.5), p.Waypoint(-3.0, 0.0, 1.5)), run=True)
+    assert json.loads(json.dumps(p.client_to_dict(msg))) == {
+        "type": "Waypoints",
+        "waypoints": [
+            {"x_m": 1.0, "y_m": 2.5, "theta_rad": None},
+            {"x_m": -3.0, "y_m": 0.0, "theta_rad": 1.5},
+        ],
+        "run": True,
+    }
+    assert p.parse_client('{"type":"Goal","x_m":1,"y_m":2,"theta_rad":null}') == p.Goal(1.0, 2.0)
+    assert p.parse_client('{"type":"Explore"}') == p.Explore(return_home=False)
+    assert p.parse_client('{"type":"AutonomyControl","action":"pause"}') == p.AutonomyControl("pause")
+    assert p.parse_client('{"type":"Pong","n":7}') == p.Pong(7)
+
+
+@pytest.mark.parametrize(
+    ("text", "reason"),
+    [
+        ('{"type":"Goal","x_m":1}', "missing field 'y_m'"),
+        ('{"type":"Goal","x_m":1e9,"y_m":0}', "x_m: must be within"),
+        ('{"type":"Goal","x_m":1,"y_m":0,"theta_rad":7}', "theta_rad: must be within"),
+        ('{"type":"Goal","x_m":"1","y_m":0}', "x_m: expected a number"),
+        ('{"type":"Waypoints","waypoints":{}}', "waypoints: expected an array"),
+        ('{"type":"Waypoints","waypoints":[3]}', "waypoints[0]: expected an object"),
+        ('{"type":"Waypoints","waypoints":[{"x_m":1}]}', "waypoints[0]: missing field 'y_m'"),
+        ('{"type":"Waypoints","waypoints":[{"x_m":1,"y_m":0,"z":1}]}', "waypoints[0]: unknown field"),
+        ('{"type":"Waypoints","waypoints":[{"x_m":1,"y_m":-2e4}]}', "waypoints[0].y_m: must be within"),
+        ('{"type":"Waypoints","waypoints":[{"x_m":1,"y_m":null}]}', "waypoints[0].y_m"),
+        ('{"type":"AutonomyControl","action":"stop"}', "action: expected one of"),
+        ('{"type":"Explore","return_home":1}', "return_home: expected a boolean"),
+        ('{"type":"Pong","n":1.5}', "n: expected an integer"),
+    ],
+)
+def test_autonomy_messages_refused_with_reason(text: str, reason: str) -> None:
+    with pytest.raises(p.ClientMessageError) as err:
+        p.parse_client(text)
+    assert reason in err.value.reason
+
+
+def test_waypoint_list_is_bounded() -> None:
+    wps = ",".join('{"x_m":1,"y_m":1}' for _ in range(p.MAX_WAYPOINTS + 1))
+    with pytest.raises(p.ClientMessageError, match=f"at most {p.MAX_WAYPOINTS}"):
+        p.parse_client('{"type":"Waypoints","waypoints":[' + wps + "]}")
+
+
+def test_autonomy_state_envelope_golden() -> None:
+    msg = p.AutonomyState(
+        "blocked",
+        "waypoints",
+        p.Waypoint(1.0, 2.0, None),
+        (p.Waypoint(1.0, 2.0),),
+        0,
+        ((0.0, 0.0), (1.0, 2.0)),
+        2.236,
+        0.25,
+        "no path: goal in unknown space",
+        "olga",
+        0,
+        "stop",
+    )
+    assert json.loads(p.encode_json(msg)) == {
+        "type": "AutonomyState",
+        "state": "blocked",
+        "mode": "waypoints",
+        "goal": {"x_m": 1.0, "y_m": 2.0, "theta_rad": None},
+        "waypoints": [{"x_m": 1.0, "y_m": 2.0, "theta_rad": None}],
+        "waypoint_index": 0,
+        "path": [[0.0, 0.0], [1.0, 2.0]],
+        "remaining_m": 2.236,
+        "progress": 0.25,
+        "reason": "no path: goal in unknown space",
+        "owner": "olga",
+        "goals_reached": 0,
+        "link_behaviour": "stop",
+        "ready": True,
+    }
+    assert json.loads(p.encode_json(p.LinkQuality(0.05, None, -56.0, True)))["wifi_dbm"] == -56.0
+    assert p.encode_json(p.Ping(3)) == '{"type":"Ping","n":3}'
