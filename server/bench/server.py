@@ -60,7 +60,7 @@ async def _call(fn: Any) -> Any:
 
 
 @contextlib.contextmanager
-def _serve(state: Path, feed: str, poll_hz: float = 20.0) -> Iterator[_Server]:
+def _serve(state: Path, feed: str, poll_hz: float = 20.0, autonomy: Any = None) -> Iterator[_Server]:
     import uvicorn
 
     from server.app import USERS_FILE, create_app
@@ -77,6 +77,8 @@ def _serve(state: Path, feed: str, poll_hz: float = 20.0) -> Iterator[_Server]:
         sim=SimSettings(feed=feed),  # type: ignore[arg-type]
         devices=DeviceSettings(plc=PlcSettings(poll_hz=poll_hz)),
     )
+    if autonomy is not None:  # a server.control.autonomy_config.AutonomyConfig
+        settings = dataclasses.replace(settings, autonomy=autonomy)
     app = create_app(settings)
     config = uvicorn.Config(
         app, host="127.0.0.1", port=port, log_level="warning", ws_per_message_deflate=False

@@ -32,6 +32,7 @@ SECTIONS = {
     "control": "server.bench.control",
     "video": "server.bench.video",
     "autonomy": "server.bench.autonomy",
+    "autonomy_link": "server.bench.autonomy_link",
     "safety": "server.bench.safety",
 }
 

@@ -23,6 +23,7 @@ def test_settings_defaults_and_derived_lists() -> None:
     assert s.origins() == {"http://127.0.0.1:8000", "http://localhost:8000"}
     assert set(s.hosts()) == {"127.0.0.1", "localhost"}
     assert len(s.devices.infrared.bearings_rad) == 8
+    assert s.autonomy.link_behaviour == "stop" and s.autonomy.costmap.unknown == "cost"
     assert s.devices.infrared.bearings_rad[6] == pytest.approx(math.pi)
     assert settings_from_dict({}) == s
 
