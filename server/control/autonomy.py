@@ -429,16 +429,14 @@ class AutonomyService:
                 self._begin(_Owner(holder, user or ""), _run_list(goals))
                 self._retreating = True
                 return
-        what = "autonomy stopped" if self.active else "tracks stopped"
-        self._emit(
-            "link_lost", f"operator link lost ({gap:.2f} s silent): {what} (link_behaviour {behaviour})", user
-        )
+        # Teleop keeps today's behaviour: the supervisor's watchdog stops a held deadman.
+        what = "autonomy stopped" if self.active else "teleop: the safety watchdog stops the tracks"
+        why = f"operator link lost ({gap:.2f} s silent): {what} (link_behaviour {behaviour})"
+        self._emit("link_lost", why, user)
         if self.active:
             # Stopped and waiting for the operator: the mission is kept, paused, to resume.
             self.pause(f"operator link lost ({gap:.2f} s silent): stopped, waiting for the operator")
             self._publish()
-        else:
-            restart_drive_sequence(rt)  # teleop: a hard stop now, before the watchdog's
 
     def _link_back(self) -> None:
         self._link_lost = False
