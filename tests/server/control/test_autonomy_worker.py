@@ -1,0 +1,98 @@
+"""The navigator thread: verbs in order, latest-only inputs, results with the generation,
+and a failing update that stops the mission instead of the thread."""
+
+from __future__ import annotations
+
+import queue
+import threading
+
+import numpy as np
+
+from mapping.planning.costmap import CostmapConfig
+from mapping.planning.navigator import Goal, NavCommand, Navigator, NavStatus
+from mapping.types import Pose2D
+from server.control.autonomy_worker import GridCopy, NavInputs, NavWorker
+from tests.util import MS
+
+Result = tuple[int, NavCommand, NavStatus, float]
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.ns = 0
+
+    def __call__(self) -> int:
+        return self.ns
+
+
+def room() -> GridCopy:
+    occ = np.zeros((60, 100), dtype=np.int8)
+    occ[0, :] = occ[-1, :] = 100
+    occ[:, 0] = occ[:, -1] = 100
+    return GridCopy(occ, 0.1, 0.0, 0.0, 1)
+
+
+def started() -> tuple[NavWorker, queue.Queue[Result], Clock]:
+    clock = Clock()
+    results: queue.Queue[Result] = queue.Queue()
+    worker = NavWorker(Navigator(None, clock), CostmapConfig(), lambda *r: results.put(r))
+    worker.start()
+    assert worker.ready.wait(60_000 * MS), "the warm-up compiles the kernels"
+    return worker, results, clock
+
+
+def test_verbs_then_update_report_the_generation_and_a_driving_command() -> None:
+    worker, results, clock = started()
+    try:
+        worker.submit(3, lambda nav: nav.go_to(Goal(7.0, 3.0, 0.0)))
+        worker.feed(NavInputs(Pose2D(2.0, 3.0, 0.0), room(), None))
+        gen, cmd, status, ms = results.get(timeout=10_000 * MS)
+        assert gen == 3 and status.state == "active" and status.mode == "goal"
+        assert cmd.driving and ms >= 0  # the first period has no time to accelerate in
+        assert len(status.path) >= 2
+        assert worker.costmap is not None and worker.costmap.version == 1
+        # no grid in the next feed: the last costmap is kept
+        clock.ns += 100_000_000
+        worker.feed(NavInputs(Pose2D(2.1, 3.0, 0.0), None, None))
+        gen, cmd, status, _ = results.get(timeout=10_000 * MS)
+        assert status.state == "active" and cmd.driving and cmd.linear_mps > 0
+        worker.submit(4, lambda nav: nav.cancel("test"))
+        gen, cmd, status, _ = results.get(timeout=10_000 * MS)
+        assert gen == 4 and status.state == "cancelled" and not cmd.driving
+    finally:
+        worker.close()
+    assert not worker._thread.is_alive()
+
+
+def test_a_pending_grid_copy_survives_a_newer_pose_only_feed() -> None:
+    clock = Clock()
+    results: queue.Queue[Result] = queue.Queue()
+    worker = NavWorker(Navigator(None, clock), CostmapConfig(), lambda *r: results.put(r))
+    # not started: feeds pile up in the single slot
+    worker.feed(NavInputs(Pose2D(1.0, 1.0, 0.0), room(), None))
+    worker.feed(NavInputs(Pose2D(2.0, 3.0, 0.0), None, None))
+    pending = worker._inputs
+    assert pending is not None and pending.pose == Pose2D(2.0, 3.0, 0.0) and pending.grid is not None
+
+
+def test_an_exception_in_an_update_cancels_the_mission_and_the_thread_lives_on() -> None:
+    worker, results, _ = started()
+    boom = threading.Event()
+    try:
+
+        def fail(nav: Navigator) -> None:
+            nav.go_to(Goal(7.0, 3.0))
+            boom.set()
+            raise RuntimeError("a bug")
+
+        worker.submit(1, fail)
+        worker.feed(NavInputs(Pose2D(2.0, 3.0, 0.0), room(), None))
+        gen, cmd, status, _ = results.get(timeout=10_000 * MS)
+        assert boom.is_set() and worker.errors == 1
+        assert status.state == "cancelled" and "autonomy error" in (status.reason or "") and not cmd.driving
+        worker.submit(2, lambda nav: nav.go_to(Goal(7.0, 3.0)))
+        worker.feed(NavInputs(Pose2D(2.0, 3.0, 0.0), None, None))
+        gen, cmd, status, _ = results.get(timeout=10_000 * MS)
+        assert gen == 2 and status.state == "active"
+    finally:
+        worker.close()
