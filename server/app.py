@@ -229,12 +229,13 @@ def create_app(
     app.add_middleware(BodyLimitMiddleware, session_ok=_has_session)
     app.add_middleware(TrustedHostMiddleware, allowed_hosts=list(settings.hosts(names)))
 
-    from server.http import api, gps, pages, revisions
+    from server.http import api, gps, link_trail, pages, revisions
     from server.http import map as map_routes
     from server.stream import ws
 
     app.include_router(api.router)
     app.include_router(gps.router)
+    app.include_router(link_trail.router)
     app.include_router(map_routes.router)
     app.include_router(revisions.router)
     app.include_router(ws.router)

@@ -10,6 +10,7 @@
 
 const DRAG_HEADING_PX = 12; // a press that moves less than this (CSS px) is a goal without heading
 const PATH_COLOUR = "rgba(255, 150, 20, 0.95)";
+const TRAIL_REFRESH_MS = 5000;
 
 export class AutonomyPanel {
   /**
@@ -27,7 +28,10 @@ export class AutonomyPanel {
     this.hover = null; // [x, y, theta|null] preview of the goal being placed
     this.waypoints = []; // the list as this tab edits it: [{x_m, y_m, theta_rad}]
     this.$ = (id) => document.getElementById(id);
+    this.trail = []; // GET /api/link-trail: [{x_m, y_m, good, ...}], the link-quality layer
+    view.overlays.push((ctx, v) => this.drawTrail(ctx, v));
     view.overlays.push((ctx, v) => this.draw(ctx, v));
+    setInterval(() => this.refreshTrail(), TRAIL_REFRESH_MS);
     this.installControls();
     this.installPointer();
     this.render();
@@ -216,6 +220,28 @@ export class AutonomyPanel {
   }
 
   // ---- map overlay
+
+  async refreshTrail() {
+    if (document.hidden) return;
+    try {
+      const r = await fetch("/api/link-trail", { credentials: "same-origin" });
+      if (!r.ok) return;
+      this.trail = (await r.json()).points;
+      this.view.dirty = true;
+    } catch {
+      // offline: the link banner says so; keep the last layer
+    }
+  }
+
+  /** The link-quality layer: a dot per trail point, green where the link was good, red where poor. */
+  drawTrail(ctx, v) {
+    const d = 3 * devicePixelRatio;
+    for (const p of this.trail) {
+      const [sx, sy] = v.toScreen(p.x_m, p.y_m);
+      ctx.fillStyle = p.good ? "rgba(63, 185, 80, 0.7)" : "rgba(248, 81, 73, 0.8)";
+      ctx.fillRect(sx - d / 2, sy - d / 2, d, d);
+    }
+  }
 
   draw(ctx, v) {
     const s = this.state;
