@@ -162,6 +162,7 @@ export class AutonomyPanel {
   // ---- server state
 
   onState(msg) {
+    if (this.state === null) this.refreshTrail(); // the layer at once on (re)connect
     this.state = msg;
     // The server's list is the shared truth (another tab or a reconnect may have changed it).
     if (msg.mode !== "retreat") this.waypoints = msg.waypoints.map((w) => ({ ...w }));
