@@ -206,6 +206,10 @@ def create_app(
             else:
                 await start_devices(settings, runtime, stack)
             await runtime.start()
+            from server.control.autonomy import AutonomyService
+
+            autonomy = runtime.autonomy = AutonomyService(runtime, settings.autonomy)
+            await autonomy.start()
             if settings.server.record:
                 reason = runtime.start_recording(Path(settings.server.record))
                 if reason is not None:
@@ -225,6 +229,7 @@ def create_app(
                 exports.close()
                 if shared.tiles is not None:
                     shared.tiles.close()
+                await autonomy.stop()
                 await runtime.stop()
                 for ch in list(hub.clients.values()):
                     ch.close()
@@ -248,12 +253,13 @@ def create_app(
     app.add_middleware(BodyLimitMiddleware, session_ok=_has_session)
     app.add_middleware(TrustedHostMiddleware, allowed_hosts=list(settings.hosts(names)))
 
-    from server.http import api, gps, pages, revisions, view3d
+    from server.http import api, gps, link_trail, pages, revisions, view3d
     from server.http import map as map_routes
     from server.stream import ws
 
     app.include_router(api.router)
     app.include_router(gps.router)
+    app.include_router(link_trail.router)
     app.include_router(map_routes.router)
     app.include_router(revisions.router)
     app.include_router(view3d.router)

@@ -33,6 +33,7 @@ SECTIONS = {
     "video": "server.bench.video",
     "console": "server.bench.console",
     "autonomy": "server.bench.autonomy",
+    "autonomy_link": "server.bench.autonomy_link",
     "safety": "server.bench.safety",
 }
 

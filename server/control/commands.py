@@ -1,4 +1,4 @@
-"""What each client message does: lease, drive, e-stop, arms, camera, map, recording.
+"""What each client message does: lease, drive, e-stop, arms, camera, map, recording, autonomy.
 
 Called by ``RobotRuntime.handle`` on the main loop for every validated message; what moves
 the robot (drive, arms, e-stop and its reset, stair mode, camera, and the stop on a lease
@@ -6,8 +6,9 @@ change or a hidden tab) is handed to the control thread with ``ControlLoop.submi
 Who may do what: anyone may e-stop, resume the map stream, report tab visibility and
 watch the video (``Video*``, handed to ``server.video.service``);
 operators may take the lease, reset the e-stop, save the map and record; only the lease
-holder drives, moves the arms, switches cameras and stair mode. A refusal is returned as
-a reason string, which the websocket answers with an ``Error``.
+holder drives, moves the arms, switches cameras and stair mode, and starts autonomy
+(``server.control.autonomy``, which sees every message first: teleop input pre-empts it).
+A refusal is returned as a reason string, which the websocket answers with an ``Error``.
 """
 
 from __future__ import annotations
@@ -31,6 +32,36 @@ ARM_PRESETS: dict[str, tuple[float, float]] = {
 }
 
 
+#: The autonomy messages (``server.control.autonomy``).
+AUTONOMY_TYPES = (p.Goal, p.Waypoints, p.Explore, p.AutonomyControl)
+
+
+def drive_request(
+    rt: RobotRuntime,
+    holder: bool,
+    seq: int,
+    deadman: bool,
+    linear_mps: float,
+    angular_radps: float,
+    user: str,
+    reply: Reply | None = None,
+) -> None:
+    """One drive request to the safety supervisor, ticked and written to the PLC on the
+    control thread.
+
+    The one way motion is requested: a teleop ``Drive`` and every autonomous request
+    (``server.control.autonomy``) come through here. ``reply(reason)`` gets the refusal
+    reason or None on the main loop once the control thread has run it.
+    """
+    rt.control.submit(lambda c: c.drive(holder, seq, deadman, linear_mps, angular_radps, user), reply)
+
+
+def restart_drive_sequence(rt: RobotRuntime) -> None:
+    """A hard stop that also restarts the supervisor's drive sequence (as a lease change
+    does): used when the source of drive requests changes between teleop and autonomy."""
+    rt.control.submit(lambda c: c.lease_change())
+
+
 def handle_command(rt: RobotRuntime, ch: ClientChannel, msg: p.ClientMessage, reply: Reply) -> None:
     """Execute one validated client message for ``ch``; ``reply(reason)`` gets the refusal
     reason or None on the main loop. What moves the robot is handed to the control thread
@@ -39,6 +70,13 @@ def handle_command(rt: RobotRuntime, ch: ClientChannel, msg: p.ClientMessage, re
     operator = ch.role == "operator"
     control = rt.control
     user = ch.user
+    auto = rt.autonomy
+    if auto is not None and auto.observe(ch, msg):
+        reply(None)  # consumed (a Pong; the holder's idle release while autonomy drives)
+        return
+    if isinstance(msg, p.Pong):
+        reply(None)
+        return
     if isinstance(msg, p.EStop):  # first: anyone may, and nothing is checked before it
         why = msg.reason
         control.submit(lambda c: c.estop(user, why), reply)
@@ -47,8 +85,7 @@ def handle_command(rt: RobotRuntime, ch: ClientChannel, msg: p.ClientMessage, re
         if not operator:
             reply("viewers cannot drive")
             return
-        seq, deadman, lin, ang = msg.seq, msg.deadman, msg.linear_mps, msg.angular_radps
-        control.submit(lambda c: c.drive(holder, seq, deadman, lin, ang, user), reply)
+        drive_request(rt, holder, msg.seq, msg.deadman, msg.linear_mps, msg.angular_radps, user, reply)
         return
     if isinstance(msg, p.EStopReset):
         role = ch.role
@@ -89,6 +126,9 @@ def handle_command(rt: RobotRuntime, ch: ClientChannel, msg: p.ClientMessage, re
         return
     if not operator:
         reply(f"viewers cannot send {type(msg).__name__}")
+        return
+    if isinstance(msg, AUTONOMY_TYPES):
+        reply("autonomy is not running on this server" if auto is None else auto.command(ch, msg))
         return
     if isinstance(msg, p.SaveMap):
         if rt.on_save_map is None:

@@ -65,16 +65,24 @@ def console(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Console]:
 
 
 @contextlib.contextmanager
-def serve_console(tmp_path_factory: pytest.TempPathFactory, *extra: str) -> Iterator[Console]:
-    """``serve --sim`` on a free port with the test users, plus ``extra`` arguments."""
+def serve_console(
+    tmp_path_factory: pytest.TempPathFactory, *extra: str, config: str | None = None
+) -> Iterator[Console]:
+    """``serve --sim`` on a free port with the test users, plus ``extra`` arguments (and
+    ``config`` written as its settings file)."""
     state = tmp_path_factory.mktemp("state")
     for (user, pw), role in ((OPERATOR, "operator"), (VIEWER, "viewer")):
         done = _cli("passwd", user, "--role", role, "--state-dir", str(state), stdin=pw + "\n")
         if done.returncode != 0:
             pytest.fail(f"passwd failed: {done.stderr}")
     port = free_port()
+    args = list(extra)
+    if config is not None:
+        path = state / "settings.toml"
+        path.write_text(config, encoding="utf-8")
+        args += ["--config", str(path)]
     proc = subprocess.Popen(
-        [*SERVE, "--port", str(port), "--state-dir", str(state), *extra],
+        [*SERVE, "--port", str(port), "--state-dir", str(state), *args],
         cwd=REPO_ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,

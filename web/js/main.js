@@ -11,6 +11,7 @@ import { VideoPanel } from "./video.js";
 import { renderTelemetry, renderPose, renderDevices, renderSafety, addEvent } from "./telemetry.js";
 import { LinkWatch } from "./field.js";
 import { View3DPlacement } from "./view3d.js";
+import { AutonomyPanel } from "./autonomy.js";
 
 const $ = (id) => document.getElementById(id);
 
@@ -137,6 +138,12 @@ const editor = new RevisionEditor(view, {
   toast,
   canEdit: () => state.role === "operator",
   onRefresh: () => placement.refreshEdits(),
+});
+const autonomy = new AutonomyPanel(view, {
+  send: (m) => conn.send(m),
+  canCommand: () => state.connected && holdsLease() && state.role === "operator",
+  toast,
+  editor,
 });
 installControls((m) => {
   if (conn.send(m)) return;
@@ -282,6 +289,15 @@ function handle(msg) {
     case "VideoState":
       video.onState(msg);
       break;
+    case "AutonomyState":
+      autonomy.onState(msg);
+      break;
+    case "Ping":
+      conn.send({ type: "Pong", n: msg.n }); // the server measures the link's round trip
+      break;
+    case "LinkQuality":
+      autonomy.onLink(msg);
+      break;
     case "VideoFrame":
       video.onJpeg(msg).catch((err) => console.warn("bad JPEG frame", err));
       break;
@@ -291,5 +307,5 @@ function handle(msg) {
 }
 
 // Diagnostics for people (and the browser tests) poking at a live console.
-window.amr = { state, view, teleop, conn, editor, handle, watch, gps, video, placement };
+window.amr = { state, view, teleop, conn, editor, handle, watch, gps, video, placement, autonomy };
 conn.start();
