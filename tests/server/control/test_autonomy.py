@@ -345,7 +345,8 @@ async def test_ir_guard_stops_autonomous_motion_toward_the_obstacle(fed: tuple[R
         assert max(lr + rr for _, lr, rr in list(devices.plc.history)[mark:]) <= 1e-9  # none toward it
         rt.on_telemetry(ir_telemetry(None))  # the obstacle is gone: motion resumes, as for teleop
         await ws.wait_for(lambda _: forward(devices) > 0, 5000, "motion again")
-        assert state(ws)["state"] == "active"  # type: ignore[index]
+        # the drive reply comes back from the control thread: the state follows within a tick
+        await wait_state(ws, ("active",), 1000, "active again")
     finally:
         await con.stop()
         await ws.close()
@@ -365,8 +366,14 @@ async def test_tip_guard_stops_and_pauses_autonomy(fed: tuple[Running, FedDevice
             roll_rad = 0.0
 
         rt.on_compass(Att())
-        c = devices.plc.commands
-        assert c.left_speed_mps == 0.0 and c.right_speed_mps == 0.0  # the hard stop is immediate
+        # the hard stop is the control thread's next step: at the PLC within a tick or two
+        await ws.wait_for(
+            lambda _: (
+                devices.plc.commands.left_speed_mps == 0.0 and devices.plc.commands.right_speed_mps == 0.0
+            ),
+            200,
+            "the tip guard's hard stop at the PLC",
+        )
         st = await wait_state(ws, ("paused",), 3000, "paused by the tip guard")
         assert st["reason"].startswith("tip guard: tip alarm")
         Att.pitch_rad = 0.0
