@@ -13,6 +13,7 @@
     ├── RecorderError          a recording could not start (file exists, folder missing)
     ├── PoolBusyError          a bounded worker pool is full (HTTP 503 with Retry-After)
     ├── ViserGateError         the 3D view's Host/secret gate cannot be installed (view off)
+    ├── TileSourceError        the configured offline GPS tile file cannot be served
     └── BenchError             a benchmark section cannot run (its input is missing, ...)
 
     SettingsError              (``server/settings.py``) a settings file that cannot be used;
@@ -84,3 +85,7 @@ class ViserGateError(ServerError, RuntimeError):
 
 class BenchError(ServerError, RuntimeError):
     """A benchmark section cannot run (a real log it measures on is missing, ...)."""
+
+
+class TileSourceError(ServerError, ValueError):
+    """The configured offline tile file (MBTiles/PMTiles) cannot be served (the message says why)."""

@@ -25,6 +25,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO, Protocol
 
+from server.errors import TileSourceError
+
 MAX_TILE_BYTES = 1024 * 1024
 MAX_ZOOM = 30
 _MAX_DIRECTORY_BYTES = 4 * 1024 * 1024
@@ -32,10 +34,6 @@ _MAX_DIRECTORY_BYTES = 4 * 1024 * 1024
 _MEDIA = {"png": "image/png", "jpg": "image/jpeg", "jpeg": "image/jpeg", "webp": "image/webp"}
 _SQLITE_MAGIC = b"SQLite format 3\x00"
 _PMTILES_MAGIC = b"PMTiles"
-
-
-class TileSourceError(ValueError):
-    """The configured tile file cannot be served (the message says why)."""
 
 
 @dataclass(frozen=True)
