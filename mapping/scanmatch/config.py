@@ -61,10 +61,19 @@ class ScanMatchConfig:
         loop_min_gap_keyframes: only keyframes at least this much older are candidates.
         loop_radius_m: the nearest candidate must be this close (current estimate).
         loop_submap_keyframes: the candidate's submap spans +-N keyframes.
-        loop_search_xy_m / loop_search_theta_rad: the wide window half-widths.
+        loop_search_xy_m / loop_search_theta_rad: the half-widths of the branch-and-bound
+            window around the current estimate (``pi``: every heading).
+        loop_search_resolution_m: cell size of that search (the submap's field max-pooled
+            to it; the winner is then refined at ``resolution_m``).
         loop_max_points: scan points used in the wide search.
         loop_min_score: accept only if the mean field value under the points reaches this.
+        loop_min_uniqueness / loop_basin_m / loop_basin_rad: ... and the best match in any
+            other basin (farther than the basin size in x, y or heading) scores below
+            ``1 - loop_min_uniqueness`` of the winner (rows of identical rooms do not).
         loop_max_sigma_m: ... and the match is this well constrained.
+        loop_reverse_check / loop_agree_m / loop_agree_rad: ... and the old keyframe's
+            scan, searched the same way in the current local map from its own graph pose,
+            gives the same closure within these tolerances (an independent second match).
         loop_gate_min_m / loop_gate_per_m: ... and it moves the keyframe by at most
             min + per_m * (distance driven since the last accepted closure).
         loop_min_sigma_m / loop_min_sigma_rad: floor of a closure edge's uncertainty.
@@ -108,9 +117,16 @@ class ScanMatchConfig:
     loop_min_gap_keyframes: int = 40
     loop_radius_m: float = 4.0
     loop_submap_keyframes: int = 10
-    loop_search_xy_m: float = 1.5
-    loop_search_theta_rad: float = math.radians(15.0)
+    loop_search_xy_m: float = 4.0
+    loop_search_theta_rad: float = math.pi
     loop_min_score: float = 0.55
+    loop_search_resolution_m: float = 0.1
+    loop_min_uniqueness: float = 0.1
+    loop_basin_m: float = 1.0
+    loop_basin_rad: float = math.radians(20.0)
+    loop_reverse_check: bool = True
+    loop_agree_m: float = 0.2
+    loop_agree_rad: float = math.radians(2.0)
     loop_max_sigma_m: float = 0.05
     loop_gate_min_m: float = 0.3
     loop_gate_per_m: float = 0.05
@@ -144,10 +160,14 @@ class ScanMatchConfig:
             raise ScanMatchConfigError("scanmatch.resolution_m: must be at least 0.01 m")
         if self.search_xy_m > 2.0 or self.loop_search_xy_m > 5.0:
             raise ScanMatchConfigError("scanmatch: search_xy_m <= 2 m and loop_search_xy_m <= 5 m")
-        if self.search_theta_rad > math.pi / 2 or self.loop_search_theta_rad > math.pi / 2:
-            raise ScanMatchConfigError("scanmatch: heading windows must be at most pi/2")
-        if self.loop_min_score > 1.0:
-            raise ScanMatchConfigError("scanmatch.loop_min_score: must be at most 1")
+        if self.search_theta_rad > math.pi / 2 or self.loop_search_theta_rad > math.pi:
+            raise ScanMatchConfigError(
+                "scanmatch: search_theta_rad must be at most pi/2 and loop_search_theta_rad at most pi"
+            )
+        if self.loop_basin_m <= 0.0 or self.loop_basin_rad <= 0.0:
+            raise ScanMatchConfigError("scanmatch: loop_basin_m and loop_basin_rad must be positive")
+        if self.loop_min_score > 1.0 or self.loop_min_uniqueness > 1.0:
+            raise ScanMatchConfigError("scanmatch: loop_min_score and loop_min_uniqueness must be at most 1")
         if self.keyframe_merge_fraction > 1.0:
             raise ScanMatchConfigError("scanmatch.keyframe_merge_fraction: must be at most 1")
 

@@ -333,6 +333,8 @@ class BranchAndBoundGrid:
         basin_xy_m: float = 1.0,
         basin_theta_rad: float = math.radians(20.0),
         runner_up: bool = True,
+        runner_up_min_fraction: float = 0.0,
+        theta_step_rad: float | None = None,
     ) -> GlobalMatch | None:
         """Best pose of robot-frame ``points`` on the grid, and the runner-up.
 
@@ -340,6 +342,9 @@ class BranchAndBoundGrid:
         in heading (``pi``: every heading). Without ``centre`` the whole grid is searched:
         the window is centred on the grid and covers it, at every heading.
         Returns None when no candidate scores above ``min_score`` (or no points).
+        A runner-up is only looked for down to ``runner_up_min_fraction`` of the winner's
+        score (a caller that only asks "is anything else nearly as good?" saves work).
+        The heading step defaults to :func:`angular_step_rad` of the farthest point.
 
         Raises:
             ValueError: a window or basin that is negative or not finite.
@@ -368,7 +373,9 @@ class BranchAndBoundGrid:
         wx = round(half_x / res)
         wy = round(half_y / res)
         reach = float(np.max(np.hypot(pts[:, 0], pts[:, 1])))
-        dth = angular_step_rad(reach, res)
+        dth = angular_step_rad(reach, res) if theta_step_rad is None else theta_step_rad
+        if not (math.isfinite(dth) and dth > 0.0):
+            raise ValueError(f"theta_step_rad must be positive, got {theta_step_rad!r}")
         if window_theta_rad >= math.pi:
             na = math.ceil(2.0 * math.pi / dth)
             angles = centre.theta_rad + np.arange(na, dtype=np.float64) * (2.0 * math.pi / na)
@@ -395,8 +402,9 @@ class BranchAndBoundGrid:
         second_score = 0.0
         if runner_up:
             cells = max(1, math.ceil(basin_xy_m / res))
+            floor2 = max(floor_sum, math.ceil(runner_up_min_fraction * bv) - 1)
             a2, x2, y2, v2, scored2 = _search(
-                self._grids, ix, iy, angles, wx, wy, floor_sum, bx, by, a, cells, basin_theta_rad
+                self._grids, ix, iy, angles, wx, wy, floor2, bx, by, a, cells, basin_theta_rad
             )
             scored += scored2
             if a2 >= 0:

@@ -19,6 +19,7 @@ import numpy as np
 
 from mapping.scanmatch.config import ScanMatchConfig
 from mapping.scanmatch.field import LikelihoodField
+from mapping.scanmatch.loop_closure import search_loop
 from mapping.scanmatch.matcher import MatchResult, ScanMatcher
 from mapping.scanmatch.motion import motion_covariance, rotate_covariance
 from mapping.scanmatch.posegraph import Edge, PoseGraph
@@ -99,6 +100,8 @@ class GraphSlam:
         self.keyframes_merged = 0
         self.loops_closed = 0
         self.loops_tried = 0
+        # Refused loop searches, by the check that refused them.
+        self.loop_refusals: dict[str, int] = {}
 
     @property
     def pose(self) -> Pose2D:
@@ -298,6 +301,24 @@ class GraphSlam:
 
     # -- loop closure -------------------------------------------------------------------
 
+    def _reverse_agrees(self, cand: int, k: int, z: Pose2D) -> bool:
+        """The independent check of a closure: match the old keyframe's scan the other way,
+        into the current local map from its own graph pose (a different prior, a different
+        map), and require the same relative pose. A match biased by the submap's partial
+        view (it slides the scan towards where the submap has walls) is not repeated the
+        other way round; a true one is."""
+        cfg = self.config
+        back = search_loop(
+            cfg, self._local, subsample(self._kf_points[cand], cfg.loop_max_points), self.graph.pose(cand)
+        )
+        if back.match is None:
+            return False
+        z_back = self.graph.pose(k).relative_to(back.match.pose)
+        return (
+            math.hypot(z_back.x_m - z.x_m, z_back.y_m - z.y_m) <= cfg.loop_agree_m
+            and abs(wrap_angle(z_back.theta_rad - z.theta_rad)) <= cfg.loop_agree_rad
+        )
+
     def _try_loop(self, k: int) -> bool:
         cfg = self.config
         poses = self.graph.poses_array()
@@ -322,18 +343,10 @@ class GraphSlam:
         for i in range(lo, hi):
             sub.insert(self.graph.pose(i), self._kf_points[i])
         guess = self.graph.pose(k)
-        wide = np.diag([cfg.loop_search_xy_m**2, cfg.loop_search_xy_m**2, cfg.loop_search_theta_rad**2])
-        result = sub.match(
-            subsample(self._kf_points[k], cfg.loop_max_points),
-            guess,
-            wide * 100.0,
-            cfg.loop_search_xy_m,
-            cfg.loop_search_theta_rad,
-        )
-        if not result.matched or result.mean_score < cfg.loop_min_score:
-            return False
-        sxy = math.sqrt(max(np.linalg.eigvalsh(result.covariance[:2, :2])))
-        if sxy > cfg.loop_max_sigma_m:
+        found = search_loop(cfg, sub, subsample(self._kf_points[k], cfg.loop_max_points), guess)
+        result = found.match
+        if result is None:
+            self.loop_refusals[found.reason] = self.loop_refusals.get(found.reason, 0) + 1
             return False
         # Gate: the correction must be one the drift since the last closure can explain.
         # Periodic structure (a corridor's doors) gives confident matches one period off;
@@ -341,10 +354,14 @@ class GraphSlam:
         correction = math.hypot(result.pose.x_m - guess.x_m, result.pose.y_m - guess.y_m)
         driven = self._kf_path_m[k] - self._path_at_close_m
         if correction > cfg.loop_gate_min_m + cfg.loop_gate_per_m * driven:
+            self.loop_refusals["gate"] = self.loop_refusals.get("gate", 0) + 1
             return False
         # The submap is rigid in the world frame of node ``cand``: the closure is the
         # matched pose of k seen from cand's current estimate.
         z = result.pose.relative_to(centre)
+        if cfg.loop_reverse_check and not self._reverse_agrees(cand, k, z):
+            self.loop_refusals["reverse"] = self.loop_refusals.get("reverse", 0) + 1
+            return False
         floor = np.diag([cfg.loop_min_sigma_m**2] * 2 + [cfg.loop_min_sigma_rad**2])
         info = np.asarray(np.linalg.inv(result.covariance + floor), dtype=np.float64)
         self.graph.add_edge(Edge(cand, k, z, info, robust=True))

@@ -6,7 +6,6 @@ import itertools
 import math
 
 import numpy as np
-import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -123,11 +122,6 @@ def _rooms_world(rooms: int = 5, blank_m: float = 14.0) -> FloatArray:
     return np.asarray(segs, dtype=np.float64)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known weakness (issue 17): the loop search accepts a closure that scores well "
-    "in a row of identical rooms / a blank corridor; needs a whole-window uniqueness check",
-)
 def test_a_wrong_closure_in_a_row_of_identical_rooms_is_rejected() -> None:
     # Out along the corridor and back; the wheels slip (12 % over-reading) on the blank
     # stretch, where the scans cannot see motion along the axis, so on the way back the
