@@ -3,8 +3,10 @@
 Layers, bottom up: ``field`` (the matcher's likelihood field), ``correlative`` (Olson-style
 window search), ``gauss_newton`` (Hector-style refinement with the odometry prior),
 ``matcher`` (the three together, covariance from the sampled posterior), ``motion``
-(the odometry prior's noise), ``posegraph`` (sparse Gauss-Newton) + ``graph_slam``
-(keyframes, local map, loop closures), ``source`` (the ``PoseSource``), ``bench``.
+(the odometry prior's noise), ``global_search`` (branch-and-bound over a whole grid and
+every heading, with the runner-up for uniqueness; also for localisation in a known map),
+``loop_closure`` (the checked wide search), ``posegraph`` (sparse Gauss-Newton) +
+``graph_slam`` (keyframes, local map, loop closures), ``source`` (the ``PoseSource``).
 """
 
 from __future__ import annotations

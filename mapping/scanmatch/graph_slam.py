@@ -3,9 +3,11 @@
 Each scan is matched against a local likelihood field built from the last few keyframes
 (so consecutive poses are consistent with each other). A scan becomes a keyframe when the
 robot has moved or turned enough since the last one; keyframes are the pose-graph nodes,
-joined by the tracked relative motion. Each new keyframe is also matched, with a wide
-search window, against a submap around the nearest old keyframe; a confident match adds
-a loop-closure edge and the graph is re-optimised. Every scan remembers its pose
+joined by the tracked relative motion. Each new keyframe is also searched for, by
+branch-and-bound over a wide window and every heading (``loop_closure``), in a submap
+around the nearest old keyframe; a match that is unique, well constrained, within the
+drift gate and confirmed by the reverse match adds a robust (Cauchy) loop-closure edge,
+and the graph is re-optimised. Every scan remembers its pose
 relative to its keyframe, so ``optimized_trajectory()`` returns all scans on the
 optimised graph.
 """

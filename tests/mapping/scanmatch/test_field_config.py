@@ -73,6 +73,10 @@ def test_defaults_are_valid_and_dict_overrides_apply() -> None:
         ({"search_xy_m": 50.0}, "search_xy_m"),
         ({"max_range_m": 0.05}, "max_range_m"),
         ({"gn_iterations": float("nan")}, "gn_iterations"),
+        ({"loop_search_theta_rad": 3.5}, "loop_search_theta_rad"),
+        ({"loop_basin_m": 0.0}, "loop_basin_m"),
+        ({"loop_min_uniqueness": 1.5}, "loop_min_uniqueness"),
+        ({"loop_reverse_check": "yes"}, "loop_reverse_check"),
     ],
 )
 def test_bad_settings_name_the_key(table: dict[str, object], key: str) -> None:
