@@ -257,19 +257,25 @@ class GraphSlam:
         return closed
 
     def _redundant_keyframe(self, pose: Pose2D) -> int | None:
-        """An old keyframe that already covers ``pose`` (closer than
-        ``keyframe_merge_fraction`` of the keyframe spacing in position and heading), when
-        the estimate is tied to the old map: a loop closure was accepted in the last few
-        keyframes, or the tracking already runs on old keyframes. None otherwise (and with
-        ``keyframe_merge`` off)."""
+        """A keyframe that already covers ``pose`` (closer than ``keyframe_merge_fraction``
+        of the keyframe spacing in position and heading): one of the local map's keyframes
+        (tracked against, so consistent with the estimate: driving back and forth), or an
+        old one when the estimate is tied to the old map (a loop closure was accepted in the
+        last few keyframes, or the tracking already runs on old keyframes). None otherwise
+        (and with ``keyframe_merge`` off)."""
         cfg = self.config
         n = len(self.graph)
+        if not cfg.keyframe_merge or n == 0:
+            return None
         recent = n - 1 - self._last_close_kf <= cfg.loop_after_close_keyframes
-        if not cfg.keyframe_merge or not (self._revisiting or recent):
+        ids = set(self._local_ids)
+        if self._revisiting or recent:
+            ids.update(range(max(0, n - cfg.local_keyframes)))
+        ids.discard(self._anchor)
+        if not ids:
             return None
-        poses = self.graph.poses_array()[: max(0, n - cfg.local_keyframes)]
-        if poses.shape[0] == 0:
-            return None
+        cand = np.fromiter(sorted(ids), dtype=np.int64)
+        poses = self.graph.poses_array()[cand]
         dist = np.hypot(poses[:, 0] - pose.x_m, poses[:, 1] - pose.y_m)
         turn = np.abs((poses[:, 2] - pose.theta_rad + math.pi) % (2.0 * math.pi) - math.pi)
         near = (dist < cfg.keyframe_merge_fraction * cfg.keyframe_distance_m) & (
@@ -277,7 +283,7 @@ class GraphSlam:
         )
         if not near.any():
             return None
-        return int(np.flatnonzero(near)[np.argmin(dist[near])])
+        return int(cand[np.flatnonzero(near)[np.argmin(dist[near])]])
 
     def _rebuild_local(self) -> None:
         """Local map = the last ``local_keyframes`` keyframes at their graph poses; when

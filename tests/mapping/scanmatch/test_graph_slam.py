@@ -6,6 +6,7 @@ import itertools
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -152,3 +153,36 @@ def test_a_wrong_closure_in_a_row_of_identical_rooms_is_rejected() -> None:
         if edge.robust:
             z = truth[keyframe_scan[edge.j]].relative_to(truth[keyframe_scan[edge.i]])
             assert math.hypot(edge.z.x_m - z.x_m, edge.z.y_m - z.y_m) < 0.25 * ROOM_PERIOD_M
+
+
+def _back_and_forth(passes: int) -> list[Pose2D]:
+    """Along the room's lower side and back, turning in place at both ends, 0.1 m a scan."""
+    out = [Pose2D(1.5 + 0.1 * k, 1.0, 0.0) for k in range(60)]
+    turn_a = [Pose2D(7.5, 1.0, math.radians(15.0 * k)) for k in range(1, 13)]
+    back = [Pose2D(7.5 - 0.1 * k, 1.0, math.pi) for k in range(60)]
+    turn_b = [Pose2D(1.5, 1.0, math.pi + math.radians(15.0 * k)) for k in range(1, 13)]
+    return (out + turn_a + back + turn_b) * passes
+
+
+@pytest.mark.parametrize("loop_closure", [True, False])
+def test_keyframe_store_stays_flat_while_the_robot_drives_back_and_forth(loop_closure: bool) -> None:
+    # Also without loop closures: the keyframes the robot returns to are still in the local
+    # map, so they are merged into rather than duplicated.
+    path = _back_and_forth(8)
+    per_pass = len(path) // 8
+    world = room_world()
+    rng = np.random.default_rng(5)
+    slam = GraphSlam(ScanMatchConfig(loop_closure=loop_closure))
+    counts = []
+    for i, truth in enumerate(path):
+        slam.step(i * 100_000_000, truth, scan_points(world, truth, noise_m=0.01, rng=rng))
+        if (i + 1) % per_pass == 0:
+            counts.append(len(slam.graph))
+    # One pass makes about 2 x 20 driving + 2 x 18 turning keyframes (measured 60-80).
+    assert counts[0] > 40
+    assert counts[-1] - counts[1] <= 0.1 * counts[0]
+    # The control: without merging every pass adds about a pass's worth.
+    control = GraphSlam(ScanMatchConfig(loop_closure=loop_closure, keyframe_merge=False))
+    for i, truth in enumerate(path[: 3 * per_pass]):
+        control.step(i * 100_000_000, truth, scan_points(world, truth))
+    assert len(control.graph) > 2.5 * counts[0]
