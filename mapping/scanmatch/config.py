@@ -117,8 +117,8 @@ class ScanMatchConfig:
     loop_min_gap_keyframes: int = 40
     loop_radius_m: float = 4.0
     loop_submap_keyframes: int = 10
-    loop_search_xy_m: float = 4.0
-    loop_search_theta_rad: float = math.pi
+    loop_search_xy_m: float = 2.5
+    loop_search_theta_rad: float = math.radians(45.0)
     loop_min_score: float = 0.55
     loop_search_resolution_m: float = 0.1
     loop_min_uniqueness: float = 0.1

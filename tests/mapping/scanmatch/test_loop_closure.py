@@ -30,12 +30,13 @@ def test_a_revisit_far_outside_the_old_window_is_found() -> None:
     points = subsample(scan_points(world, truth, noise_m=0.01, rng=np.random.default_rng(2)), 150)
     # The estimate has drifted 2.5 m and 60 degrees: beyond the old +-1.5 m / +-15 deg.
     guess = Pose2D(truth.x_m + 2.0, truth.y_m - 1.5, truth.theta_rad - math.radians(60.0))
-    found = search_loop(CFG, sub, points, guess)
+    wide = ScanMatchConfig(loop_search_xy_m=4.0, loop_search_theta_rad=math.pi)
+    found = search_loop(wide, sub, points, guess)
     assert found.reason == "ok" and found.match is not None
     p = found.match.pose
     assert math.hypot(p.x_m - truth.x_m, p.y_m - truth.y_m) < 0.05
     assert abs(math.remainder(p.theta_rad - truth.theta_rad, 2 * math.pi)) < math.radians(1.0)
-    assert found.uniqueness >= CFG.loop_min_uniqueness
+    assert found.uniqueness >= wide.loop_min_uniqueness
     # The same search with the window too small to hold the truth finds nothing good.
     narrow = ScanMatchConfig(loop_search_xy_m=0.5, loop_search_theta_rad=math.radians(15.0))
     missed = search_loop(narrow, sub, points, guess)
