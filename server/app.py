@@ -107,7 +107,8 @@ def create_app(
         if settings.server.gps_tiles_file:
             # A bad archive never stops the robot's server: the GPS panel says why and falls
             # back to the tile URL or the lat/lon grid.
-            from server.http.tile_sources import TileSourceError, open_tiles
+            from server.errors import TileSourceError
+            from server.http.tile_sources import open_tiles
 
             try:
                 shared.tiles = await asyncio.to_thread(open_tiles, settings.server.gps_tiles_file)
