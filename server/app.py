@@ -39,7 +39,7 @@ from server.http.limits import BodyLimitMiddleware
 from server.http.pool import BoundedPool
 from server.http.session_store import SESSIONS_FILE, SessionFile
 from server.http.sessions import Session
-from server.maps.persistence import MAP_FILE, Autosaver, load_map
+from server.maps.persistence import MAP_FILE, POSE_FILE, Autosaver, load_map, load_pose
 from server.settings import Settings
 from server.stream.history import EVENTS_FILE, EventLog
 from server.stream.hub import Hub
@@ -133,6 +133,8 @@ def create_app(
         stream = MapStream(lambda: mapper.grid, revisions)
         hub = Hub(stream)
         runtime = RobotRuntime(mapper, hub, settings.safety, settings.devices.infrared, clock)
+        if grid is not None:  # where the robot is on the continued map is not known yet
+            runtime.localization.require(load_pose(state_dir / POSE_FILE), "continuing the saved map")
         if revisions is not None:
             loop = asyncio.get_running_loop()
 
@@ -148,6 +150,7 @@ def create_app(
             lambda: mapper.grid,
             lambda: stream.version,
             settings.persistence.autosave_period_s,
+            pose=lambda: runtime.pose if runtime.localization.localized else None,
         )
         runtime.on_save_map = lambda: asyncio.get_running_loop().create_task(autosaver.save_now())
         runtime.recordings_dir = state_dir / "recordings"

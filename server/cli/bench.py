@@ -35,6 +35,7 @@ SECTIONS = {
     "autonomy": "server.bench.autonomy",
     "autonomy_link": "server.bench.autonomy_link",
     "safety": "server.bench.safety",
+    "localize": "server.bench.localize",
 }
 
 

@@ -6,9 +6,10 @@ change or a hidden tab) is handed to the control thread with ``ControlLoop.submi
 Who may do what: anyone may e-stop, resume the map stream, report tab visibility and
 watch the video (``Video*``, handed to ``server.video.service``);
 operators may take the lease, reset the e-stop, save the map and record; only the lease
-holder drives, moves the arms, switches cameras and stair mode, and starts autonomy
-(``server.control.autonomy``, which sees every message first: teleop input pre-empts it).
-A refusal is returned as a reason string, which the websocket answers with an ``Error``.
+holder drives, moves the arms, switches cameras and stair mode, sets the pose, and starts
+autonomy (``server.control.autonomy``, which sees every message first: teleop input
+pre-empts it). A refusal is returned as a reason string, which the websocket answers with
+an ``Error``.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
+from mapping.types import Pose2D
 from server.control.control_core import ControlCore
 from server.stream import protocol as p
 
@@ -141,7 +143,13 @@ def handle_command(rt: RobotRuntime, ch: ClientChannel, msg: p.ClientMessage, re
         reply(rt.recording_action(msg.action))
         return
     if not holder:
+        if isinstance(msg, p.SetPose):
+            reply("take the control lease first to set the pose")
+            return
         reply("take the control lease first")
+        return
+    if isinstance(msg, p.SetPose):
+        reply(rt.localization.set_pose(Pose2D(msg.x_m, msg.y_m, msg.heading_rad), ch.user))
         return
     _holder_command(rt, ch, msg, reply)
 

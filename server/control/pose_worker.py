@@ -71,6 +71,16 @@ class PoseWorker:
         else:
             self._submit(self.mapper.on_compass, sample)
 
+    def set_pose(self, pose: Pose2D) -> None:
+        """Re-anchor the pose source at ``pose`` (``PoseSource.set_pose``), ordered after the
+        inputs already queued, so later motion is added to it."""
+        if self.closed:
+            return
+        if self._executor is None:
+            self.mapper.pose_source.set_pose(pose)
+        else:
+            self._submit(self.mapper.pose_source.set_pose, pose)
+
     def scan(self, beams: Beams, done: ScanDone) -> bool:
         """Estimate the pose of ``beams`` and integrate them; ``done(update)`` runs on the loop.
 

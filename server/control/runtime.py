@@ -55,6 +55,7 @@ from server.control.commands import handle_command
 from server.control.control_core import ControlCore
 from server.control.control_loop import ControlLoop, Reply
 from server.control.lease import ControlLease
+from server.control.localization import Localizer
 from server.control.ports import (
     FoxgloveSink,
     PlcOutput,
@@ -134,6 +135,16 @@ class RobotRuntime:
         self.hub = hub
         # After a loop closure the map is re-composed from its submaps on a worker thread.
         self.recomposer = Recomposer(mapper, self._map_recomposed)
+        # Not localized on a continued or uploaded map: scans are then streamed, not mapped.
+        self.localization = Localizer(
+            lambda: self.mapper.grid,
+            lambda: self.mapper.pose,
+            self.pose_worker,
+            hub,
+            mapper.config.laser_mount,
+            mapper.config.preprocess,
+            clock=clock,
+        )
         # The supervisor starts with the laser and the PLC faulted: never connected is faulted.
         self.control_core = ControlCore(safety_config, clock, self.on_safety_event, hub.publish)
         self.control = ControlLoop(self.control_core, 1.0 / control_hz)
@@ -183,6 +194,7 @@ class RobotRuntime:
         await self.control.call(lambda c: c.flush(force=True))
         self._publish_health()
         self.hub.publish("RecordingState", p.encode_json(self.recording))
+        self.localization.publish()
         pose, telemetry = self._periods
         self._tasks = [
             asyncio.create_task(self._every(pose, self._publish_pose), name="pose"),
@@ -202,6 +214,7 @@ class RobotRuntime:
         self._tasks = []
         self.pose_worker.close()
         self.recomposer.close()
+        self.localization.close()
         await self.control.call(ControlCore.shutdown)
 
     async def _every(self, period_s: float, step: Callable[[], None]) -> None:
@@ -253,6 +266,10 @@ class RobotRuntime:
             beams = preprocess_urg(
                 msg.ranges_mm, msg.first_step, msg.cluster, msg.host_stamp_ns, self.mapper.config.preprocess
             )
+            if not self.localization.localized:
+                self._scan_unmapped(beams)
+                self.localization.offer_scan(msg)
+                return
             self.pose_worker.scan(beams, lambda update: self._scan_integrated(beams, update))
         except ValueError as exc:
             self.scan_errors += 1
@@ -283,6 +300,14 @@ class RobotRuntime:
         for cb in self.scan_listeners:
             cb(update.stamp_ns)
         self.recomposer.poke()
+
+    def _scan_unmapped(self, beams: Beams) -> None:
+        """Not localized: the scan is shown at the current pose (and offered to the search)."""
+        pts = beams_to_laser_points(beams)[np.asarray(beams.hit, dtype=bool)]
+        robot_pts = laser_to_robot(pts, self.mapper.config.laser_mount) if len(pts) else pts
+        pose = self.mapper.pose
+        scan = pb.scan_from_points(beams.stamp_ns, (pose.x_m, pose.y_m, pose.theta_rad), robot_pts)
+        self.hub.publish("Scan", pb.encode(scan))
 
     def _map_recomposed(self, tiles: set[tuple[int, int]]) -> None:
         """A re-composition was swapped in: stream its tiles, and give the recording and the
@@ -475,6 +500,7 @@ class RobotRuntime:
         """Continue mapping on another grid (an uploaded map); clients get a snapshot."""
         self.mapper.replace_grid(grid)
         self.hub.map_changed((), grew=True)
+        self.localization.require(None, "a map was loaded")
 
     # ------------------------------------------------------------------ clients
     def client_gone(self, ch: ClientChannel) -> None:

@@ -8,6 +8,10 @@ previous or the new complete file, and loses at most one autosave period of mapp
 that cannot be read at start-up is moved aside (``map.npz.corrupt-<ns>``), never
 overwritten, and mapping starts fresh.
 
+The robot's pose at each save goes beside it, in ``<state_dir>/pose.json`` (the same atomic
+write; not written while the robot is not localized): after a restart it is the first guess
+of the localization (``server.control.localization``).
+
 The grid is copied on the event loop (cheap) and compressed and written on a worker
 thread, so a big map never stalls the control loop.
 """
@@ -15,7 +19,9 @@ thread, so a big map never stalls the control loop.
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
+import math
 import os
 import tempfile
 import time
@@ -23,11 +29,35 @@ from collections.abc import Callable
 from pathlib import Path
 
 from mapping.grid import GridConfig, OccupancyGrid
-from mapping.mapfiles import MapFileError, load_npz, save_npz
+from mapping.mapfiles import MapFileError, atomic_write_bytes, load_npz, save_npz
+from mapping.types import Pose2D
 
 log = logging.getLogger("amr.persistence")
 
 MAP_FILE = "map.npz"
+POSE_FILE = "pose.json"
+
+
+def save_pose(path: Path, pose: Pose2D) -> None:
+    """Atomically write ``{"x_m", "y_m", "heading_rad"}`` to ``path``."""
+    data = {"x_m": pose.x_m, "y_m": pose.y_m, "heading_rad": pose.theta_rad}
+    atomic_write_bytes(path, json.dumps(data).encode())
+
+
+def load_pose(path: Path) -> Pose2D | None:
+    """The pose saved with the map, or None when there is none or it is unreadable (logged)."""
+    try:
+        data = json.loads(path.read_text())
+        pose = Pose2D(float(data["x_m"]), float(data["y_m"]), float(data["heading_rad"]))
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError, TypeError, KeyError) as exc:
+        log.warning("saved pose %s is unreadable (%s); no first guess", path, exc)
+        return None
+    if not all(math.isfinite(v) for v in (pose.x_m, pose.y_m, pose.theta_rad)):
+        log.warning("saved pose %s is not finite; no first guess", path)
+        return None
+    return pose
 
 
 def npz_bytes(grid: OccupancyGrid) -> bytes:
@@ -78,6 +108,8 @@ class Autosaver:
         grid: returns the live grid.
         version: returns the map version (a save is skipped when unchanged).
         period_s: the autosave period.
+        pose: returns the pose to save beside the map (``POSE_FILE`` in the same folder),
+            or None to leave the saved one (not localized).
     """
 
     def __init__(
@@ -86,8 +118,10 @@ class Autosaver:
         grid: Callable[[], OccupancyGrid],
         version: Callable[[], int],
         period_s: float,
+        pose: Callable[[], Pose2D | None] | None = None,
     ) -> None:
         self.path = path
+        self._pose = pose
         self._grid = grid
         self._version = version
         self._period_s = period_s
@@ -103,8 +137,11 @@ class Autosaver:
             if version == self._saved_version and self.path.exists():
                 return False
             grid = self._grid().copy()
+            pose = self._pose() if self._pose is not None else None
             try:
                 await asyncio.to_thread(save_npz, grid, self.path)
+                if pose is not None:
+                    await asyncio.to_thread(save_pose, self.path.with_name(POSE_FILE), pose)
             except OSError as exc:
                 self.last_error = f"cannot save the map to {self.path}: {exc}"
                 log.error("%s", self.last_error)

@@ -40,6 +40,7 @@ from server.stream.protocol_client import (
     ReleaseLease,
     Resume,
     SaveMap,
+    SetPose,
     StairMode,
     TakeLease,
     VideoAck,
@@ -300,6 +301,37 @@ class LinkQuality:
     good: bool
 
 
+@dataclass(frozen=True, slots=True)
+class PoseGuess:
+    """A pose offered to the operator (T_world_robot, map frame)."""
+
+    x_m: float
+    y_m: float
+    heading_rad: float
+
+
+@dataclass(frozen=True, slots=True)
+class Localization:
+    """Whether the robot knows where it is on the map (on connect and on change).
+
+    ``localized`` False (after a restart that continues the saved map, or a map upload):
+    scans are streamed but not integrated into the map until the operator sends
+    ``SetPose`` or the global search finds a unique pose. ``source``: who localized it
+    (``start`` for a fresh map, ``operator``, ``search``). ``first_guess``: the pose saved
+    with the autosave, tried first by the search. ``searching``: a search is running;
+    ``last_score``/``last_uniqueness`` (0..1) and ``message``: the last attempt's outcome.
+    """
+
+    localized: bool
+    source: Literal["start", "operator", "search"] | None
+    first_guess: PoseGuess | None
+    searching: bool
+    attempts: int
+    last_score: float | None
+    last_uniqueness: float | None
+    message: str
+
+
 ServerMessage = (
     Hello
     | LeaseState
@@ -317,6 +349,7 @@ ServerMessage = (
     | AutonomyState
     | Ping
     | LinkQuality
+    | Localization
 )
 
 #: Every server -> client message type name: JSON ones here, binary ones decoded by the client
@@ -342,6 +375,7 @@ MESSAGE_TYPES: tuple[str, ...] = (
     "AutonomyState",
     "Ping",
     "LinkQuality",
+    "Localization",
 )
 
 
@@ -395,11 +429,13 @@ __all__ = [
     "IrDistance",
     "LeaseState",
     "LinkQuality",
+    "Localization",
     "MapInfo",
     "PastEvent",
     "Ping",
     "Pong",
     "Pose",
+    "PoseGuess",
     "Recording",
     "RecordingState",
     "ReleaseLease",
@@ -408,6 +444,7 @@ __all__ = [
     "SafetyState",
     "SaveMap",
     "ServerMessage",
+    "SetPose",
     "StairMode",
     "TakeLease",
     "Telemetry",

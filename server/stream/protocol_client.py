@@ -149,6 +149,20 @@ class VideoAck:
 
 
 @dataclass(frozen=True, slots=True)
+class SetPose:
+    """Set the robot's pose on the map (lease holder only; the "2D pose estimate" tool).
+
+    T_world_robot in the map frame; the robot becomes localized and scans are mapped again
+    from this pose. ``x_m``/``y_m`` within +-``MAX_COORDINATE_M`` (and inside the map),
+    ``heading_rad`` within +-2 pi.
+    """
+
+    x_m: float
+    y_m: float
+    heading_rad: float
+
+
+@dataclass(frozen=True, slots=True)
 class VideoStop:
     """Stop this client's video (closes its WebRTC peer and leaves the JPEG lane)."""
 
@@ -228,6 +242,7 @@ ClientMessage = (
     | Explore
     | AutonomyControl
     | Pong
+    | SetPose
 )
 
 CLIENT_TYPES: dict[str, type[Any]] = {
@@ -254,6 +269,7 @@ CLIENT_TYPES: dict[str, type[Any]] = {
         Explore,
         AutonomyControl,
         Pong,
+        SetPose,
     )
 }
 #: Types that may exceed ``MAX_CLIENT_MESSAGE_BYTES`` (up to ``MAX_SIGNALLING_BYTES``).
@@ -370,6 +386,9 @@ _RANGES: dict[tuple[str, str], tuple[float, float]] = {
     ("Waypoint", "x_m"): (-MAX_COORDINATE_M, MAX_COORDINATE_M),
     ("Waypoint", "y_m"): (-MAX_COORDINATE_M, MAX_COORDINATE_M),
     ("Waypoint", "theta_rad"): (-2 * math.pi, 2 * math.pi),
+    ("SetPose", "x_m"): (-MAX_COORDINATE_M, MAX_COORDINATE_M),
+    ("SetPose", "y_m"): (-MAX_COORDINATE_M, MAX_COORDINATE_M),
+    ("SetPose", "heading_rad"): (-2 * math.pi, 2 * math.pi),
 }
 
 
