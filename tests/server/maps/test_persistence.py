@@ -136,7 +136,9 @@ def test_kill_9_during_mapping_then_restart_resumes_the_autosaved_map(tmp_path: 
             uploaded_at = time.time()
             saved = state / "map.npz"
             deadline = time.monotonic() + 10000 * MS
-            while not (saved.exists() and saved.stat().st_mtime > uploaded_at + 0.5):
+            # After the upload the robot is not localized: the map does not change until the
+            # pose is set, so one autosave (of the uploaded map) follows it.
+            while not (saved.exists() and saved.stat().st_mtime > uploaded_at):
                 assert time.monotonic() < deadline, "no autosave after the upload"
                 time.sleep(50 * MS)
         proc.send_signal(signal.SIGKILL)  # no shutdown handler runs
