@@ -762,6 +762,13 @@ def test_every_console_command_parses_on_the_server(browser: Any, static_site: s
         page.mouse.down()
         page.mouse.up()
         page.click("#stair-mode")
+        # Not localized, with a first guess: the holder sets the pose to it (SetPose).
+        page.evaluate(
+            "window.amr.handle({type: 'Localization', localized: false, source: null, searching: false,"
+            " first_guess: {x_m: 1.5, y_m: 0.5, heading_rad: 0.25}, attempts: 0, last_score: null,"
+            " last_uniqueness: null, message: 'continuing the saved map'})"
+        )
+        page.click("#use-guess")
         page.keyboard.down("Space")
         page.keyboard.down("KeyD")
         page.wait_for_function("window.sent.some((m) => m.type === 'Drive' && m.deadman)", timeout=WAIT_MS)

@@ -12,6 +12,7 @@ import { renderTelemetry, renderPose, renderDevices, renderSafety, addEvent } fr
 import { LinkWatch } from "./field.js";
 import { View3DPlacement } from "./view3d.js";
 import { AutonomyPanel } from "./autonomy.js";
+import { Localization } from "./localize.js";
 
 const $ = (id) => document.getElementById(id);
 
@@ -131,6 +132,11 @@ $("gps-panel").addEventListener("toggle", async (ev) => {
   }
 });
 
+const localization = new Localization(view, {
+  send: (m) => { if (!conn.send(m)) toast("not connected: pose not sent"); },
+  canSet: () => state.connected && holdsLease() && state.role === "operator",
+  toast,
+});
 const video = new VideoPanel({ send: (m) => conn.send(m), toast });
 const plots = new Plots($("plot-speed"), $("plot-attitude"));
 const placement = new View3DPlacement(view, { toast });
@@ -283,6 +289,9 @@ function handle(msg) {
     case "Scan":
       view.setScan(msg);
       break;
+    case "Localization":
+      localization.update(msg);
+      break;
     case "VideoAnswer":
       video.onAnswer(msg);
       break;
@@ -307,5 +316,5 @@ function handle(msg) {
 }
 
 // Diagnostics for people (and the browser tests) poking at a live console.
-window.amr = { state, view, teleop, conn, editor, handle, watch, gps, video, placement, autonomy };
+window.amr = { state, view, teleop, conn, editor, handle, watch, gps, video, placement, autonomy, localization };
 conn.start();

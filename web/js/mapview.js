@@ -58,7 +58,7 @@ export class MapView {
     this.markEdits = false; // tint hand-edited cells (the "mark edits" toggle)
     this.edits = null; // the last GET /api/map/edits answer
     this.editMask = null; // Uint8Array, one per grid cell: 1 = set by a revision
-    this.overlays = []; // more drawers (the autonomy path and goals): function(ctx, view)
+    this.overlays = []; // more drawers (the autonomy path and goals, web/js/localize.js): function(ctx, view)
     this.dirty = true;
     this.repaintedCells = 0; // cells written by the last grid update (for tests/diagnostics)
     this.drag = null;
