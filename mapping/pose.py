@@ -149,6 +149,10 @@ class OdometryPoseSource:
 
     def set_pose(self, pose: Pose2D) -> None:
         self._pose = pose
+        if self._raw:
+            # Logged odometry: the motion before the re-anchor is not added to ``pose``.
+            self._anchor_raw = self._raw[-1]
+            self._anchor_stamp_ns = self._stamps[-1]
         if self._encoder_stamps:
             # Poses before the re-anchor are in the old frame: interpolate from here on.
             last = self._encoder_stamps[-1]
