@@ -123,6 +123,7 @@ def test_set_pose_tool_press_drag_release_localizes_the_robot(browser: Any, serv
         page.wait_for_selector("#loc-banner", state="visible", timeout=WAIT_MS)
         page.click("#set-pose")
         assert page.get_attribute("#set-pose", "aria-pressed") == "true"
+        page.evaluate(FRAMES, 3)  # any layout change has been drawn
         box = page.locator("#map").bounding_box()
         assert box is not None
         x0, y0 = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2

@@ -78,7 +78,8 @@ export class Localization {
     this.drag = null;
     this.view.panEnabled = !on;
     this.$("set-pose").setAttribute("aria-pressed", String(on));
-    this.$("set-pose-hint").hidden = !on;
+    // A toast, not a line in the page: arming the tool must not move the map under the pointer.
+    if (on) this.toast("Set pose: press on the map where the robot stands, drag towards where it faces, release.");
     this.view.dirty = true;
   }
 
