@@ -46,7 +46,8 @@ def test_verbs_then_update_report_the_generation_and_a_driving_command() -> None
     try:
         worker.submit(3, lambda nav: nav.go_to(Goal(7.0, 3.0, 0.0)))
         worker.feed(NavInputs(Pose2D(2.0, 3.0, 0.0), room(), None))
-        gen, cmd, status, ms = results.get(timeout=10_000 * MS)
+        # the first plan may compile the numba planner (cold cache): allow for it
+        gen, cmd, status, ms = results.get(timeout=60_000 * MS)
         assert gen == 3 and status.state == "active" and status.mode == "goal"
         assert cmd.driving and ms >= 0  # the first period has no time to accelerate in
         assert len(status.path) >= 2
