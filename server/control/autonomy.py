@@ -283,6 +283,8 @@ class AutonomyService:
             return "autonomy is starting up (compiling the planner); try again in a few seconds"
         if starting and rt.safety_state.estop:
             return "e-stop latched: reset it before starting autonomy"
+        if starting and not rt.localization.localized:
+            return "not localized: set the pose (or wait for the search) before starting autonomy"
         if isinstance(msg, p.Goal):
             goal = _goal(msg)
             self._begin(ch, lambda nav: nav.go_to(goal))

@@ -149,6 +149,8 @@ def handle_command(rt: RobotRuntime, ch: ClientChannel, msg: p.ClientMessage, re
         reply("take the control lease first")
         return
     if isinstance(msg, p.SetPose):
+        if auto is not None:
+            auto.preempt("the pose was set")  # the mission's path was planned in the old frame
         reply(rt.localization.set_pose(Pose2D(msg.x_m, msg.y_m, msg.heading_rad), ch.user))
         return
     _holder_command(rt, ch, msg, reply)

@@ -500,6 +500,8 @@ class RobotRuntime:
         """Continue mapping on another grid (an uploaded map); clients get a snapshot."""
         self.mapper.replace_grid(grid)
         self.hub.map_changed((), grew=True)
+        if self.autonomy is not None:
+            self.autonomy.preempt("a map was loaded")  # its path and goals were in the old map
         self.localization.require(None, "a map was loaded")
 
     # ------------------------------------------------------------------ clients

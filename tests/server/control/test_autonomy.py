@@ -188,6 +188,22 @@ async def test_estop_during_autonomy_latches_and_cancels(server: Running) -> Non
         assert "e-stop latched" in e[0]["reason"]
 
 
+async def test_not_localized_refuses_autonomy_and_a_set_pose_preempts_it(server: Running) -> None:
+    async with console(server) as con:
+        ws = con.ws
+        x, y = await _goal_and_move(server, con, 3.0)
+        pose = server.runtime.mapper.pose
+        await ws.send({"type": "SetPose", "x_m": pose.x_m, "y_m": pose.y_m, "heading_rad": pose.theta_rad})
+        st = await wait_state(ws, ("cancelled",), 2000, "pre-empted by the pose estimate")
+        assert "the pose was set" in st["reason"]
+        await ws.wait_for(lambda _: left(server) == 0.0, 1000, "zero")
+        server.runtime.localization.require(None, "test")  # as after a restart on a saved map
+        await ws.send({"type": "Goal", "x_m": x, "y_m": y})
+        e = await ws.wait_for(lambda c: [m for m in c.of("Error") if m["msg_type"] == "Goal"], 2000)
+        assert "not localized" in e[0]["reason"]
+        assert left(server) == 0.0
+
+
 async def _goal_and_move(server: Running, con: Console, distance_m: float) -> tuple[float, float]:
     ws = con.ws
     await ws.wait_for(lambda _: server.runtime.scans_integrated >= 20, 20000, "scans")
