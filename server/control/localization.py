@@ -62,7 +62,11 @@ class LocalizationConfig:
     marks hits only to ``d_th``, 4 m; the farther echoes add context that tells places
     apart, and the map holds those walls from nearer views);
     ``max_points``: hits used per search (evenly thinned); ``retry_s``: the shortest time
-    between two searches; ``auto_search``: search at all (else only ``SetPose`` localizes).
+    between two searches; ``auto_search``: search at all (else only ``SetPose`` localizes);
+    ``max_search_cells``: the largest map searched at all (2000 x 2000 cells): the search
+    copies the map and builds its bound grids, so a bigger map (up to the 8000 x 8000
+    upload limit) would take seconds of CPU and hundreds of MB per try; there only
+    ``SetPose`` localizes.
     """
 
     min_score: float = 0.5
@@ -76,6 +80,7 @@ class LocalizationConfig:
     min_points: int = 20
     retry_s: float = 2.0
     auto_search: bool = True
+    max_search_cells: int = 4_000_000
 
 
 @dataclass(frozen=True, slots=True)
@@ -269,11 +274,22 @@ class Localizer:
         now = self._clock()
         if self.localized or self._searching or not cfg.auto_search or now < self._next_search_ns:
             return
+        grid = self._grid()
+        cells = grid.width * grid.height
+        if cells > cfg.max_search_cells:
+            self._next_search_ns = now + int(cfg.retry_s * 1e9)
+            message = (
+                f"not localized: the map ({grid.width} x {grid.height} cells) is too large for "
+                f"a global search (at most {cfg.max_search_cells} cells): set the pose on the map"
+            )
+            if message != self._message:
+                self._message = message
+                self.publish()
+            return
         beams = search_beams(
             msg.ranges_mm, msg.first_step, msg.cluster, msg.host_stamp_ns, self._pre, cfg.hit_range_m
         )
         points = robot_hits(beams, self._mount, cfg.max_points)
-        grid = self._grid()
         key = (id(grid), grid.version)
         cached = self._bb if self._bb is not None and self._bb[:2] == key else None
         logodds = grid.logodds.copy() if cached is None else np.zeros((1, 1))

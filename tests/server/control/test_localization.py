@@ -265,3 +265,22 @@ async def test_autosave_keeps_the_pose_and_not_while_unlocalized(restarted: Runn
     saved = load_pose(pose_file)
     assert saved is not None and _close(saved, Pose2D(2.0, 2.2, 0.0), 0.5, math.radians(10.0)), saved
     await olga.close()
+
+
+async def test_a_map_too_large_for_the_search_asks_for_the_pose_and_searches_nothing(server: Running) -> None:
+    loc_ = server.runtime.localization
+    loc_.config = dataclasses.replace(loc_.config, max_search_cells=1000)  # the 60 x 40 map below is over it
+    viewer = await server.ws(await server.login(VIEWER))
+    await _localization(viewer, lambda m: True, "Localization")
+    occ = np.full((40, 60), -1, np.int8)
+    occ[5, 5:55] = 100
+    from mapping.grid import OccupancyGrid
+
+    body = map_zip_bytes(OccupancyGrid.from_occupancy(occ, 0.1, -3.0, -2.0))
+    async with server.http(cookies={COOKIE_NAME: await server.login(OPERATOR)}) as c:
+        r = await c.post("/api/map", files={"file": ("office.zip", body, "application/zip")})
+        assert r.status_code == 200, r.text
+    loc = await _localization(viewer, lambda m: "too large for a global search" in m["message"], "too large")
+    assert loc["localized"] is False
+    assert loc_.attempts == 0  # no copy of the map, no bound grids: only SetPose localizes here
+    await viewer.close()
