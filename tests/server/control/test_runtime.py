@@ -202,7 +202,8 @@ async def test_estop_from_speed_is_zero_on_the_next_write(server: Running) -> No
 
     await ws.send({"type": "EStop", "reason": "test"})
     await registers_until(server, record, 1000, "zero")
-    assert seen == [0.5, 0.0]  # from full speed straight to zero: no ramp
+    # from full speed (the register's last ramp step may read 0.499) straight to zero: no ramp down
+    assert len(seen) == 2 and seen[0] >= 0.499 and seen[1] == 0.0, seen
     await driving
     await ws.close()
 
