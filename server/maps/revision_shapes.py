@@ -19,6 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from server.errors import RevisionError
+from server.maps.revision_kernel import paint_segments
 
 Int8Grid = npt.NDArray[np.int8]
 #: World-space bounds (x0_m, y0_m, x1_m, y1_m) with x0 <= x1 and y0 <= y1.
@@ -231,26 +232,14 @@ def paint_cost_m2(shape: Shape) -> float:
 def _paint_stroke(out: Int8Grid, s: Stroke, ox: float, oy: float, res: float, col0: int, row0: int) -> None:
     # Each segment is drawn in its own window (its box grown by the radius), so a long
     # stroke costs the sum of its segments' areas, not segments x the whole stroke's box.
+    # The loop is compiled and releases the GIL (``revision_kernel``): the control thread
+    # must not wait on a long stroke.
     h, w = out.shape
     value = np.int8(s.value)
-    r, r2 = s.radius_m, s.radius_m * s.radius_m
-    for (ax, ay), (bx, by) in _segments(s):
-        box = (min(ax, bx) - r, min(ay, by) - r, max(ax, bx) + r, max(ay, by) + r)
-        win = _cell_window(box, ox, oy, res, w, h, col0, row0)
-        if win is None:
-            continue
-        c0, r0, c1, r1 = win
-        cx = (ox + (np.arange(c0, c1, dtype=np.float64) + 0.5) * res)[np.newaxis, :]
-        cy = (oy + (np.arange(r0, r1, dtype=np.float64) + 0.5) * res)[:, np.newaxis]
-        dx, dy = bx - ax, by - ay
-        len2 = dx * dx + dy * dy
-        if len2 > 0.0:
-            t = np.clip(((cx - ax) * dx + (cy - ay) * dy) / len2, 0.0, 1.0)
-            mask = (cx - (ax + t * dx)) ** 2 + (cy - (ay + t * dy)) ** 2 <= r2
-        else:
-            mask = (cx - ax) ** 2 + (cy - ay) ** 2 <= r2
-        region = out[r0 - row0 : r1 - row0, c0 - col0 : c1 - col0]
-        region[mask] = value
+    seg = np.array([(ax, ay, bx, by) for (ax, ay), (bx, by) in _segments(s)], dtype=np.float64).reshape(-1, 4)
+    paint_segments(
+        out, seg, float(s.radius_m), float(ox), float(oy), float(res), int(col0), int(row0), int(value)
+    )
     for x, y in s.points_m:  # the cell under each point, whatever the radius
         col, row = math.floor((x - ox) / res) - col0, math.floor((y - oy) / res) - row0
         if 0 <= col < w and 0 <= row < h:
