@@ -5,17 +5,14 @@ localizes the robot on the server and the banner goes."""
 
 from __future__ import annotations
 
-import asyncio
 import dataclasses
 import math
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-import uvicorn
 
 from mapping.types import Pose2D
 from server.app import create_app
@@ -26,6 +23,7 @@ from sim.world import corridor_office_world
 from tests.server.control.test_localization import _saved_state, _with_search
 from tests.server.harness import OPERATOR, make_users
 from tests.util import MS, free_port
+from tests.web.app_thread import serve_in_thread
 from tests.web.test_console_e2e import shot
 from tests.web.test_console_layout import FRAMES, IN_VIEW, SIZES, SPILLS
 
@@ -52,28 +50,8 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
         server=dataclasses.replace(ServerSettings(), port=port, state_dir=str(state), sim=True, viz3d=False)
     )
     app = create_app(settings, start_devices=_with_search(False))
-    srv = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="on"))
-    started = threading.Event()
-
-    def run() -> None:
-        async def main() -> None:
-            task = asyncio.create_task(srv.serve())
-            while not srv.started and not task.done():  # noqa: ASYNC110 (uvicorn has only a flag)
-                await asyncio.sleep(5 * MS)
-            started.set()
-            await task
-
-        asyncio.run(main())
-
-    thread = threading.Thread(target=run, name="localize-server", daemon=True)
-    thread.start()
-    if not started.wait(60_000 * MS) or not srv.started:
-        pytest.fail("the test server did not start")
-    try:
+    with serve_in_thread(app, port, "localize-server"):
         yield Server(f"http://127.0.0.1:{port}", app)
-    finally:
-        srv.should_exit = True
-        thread.join(30_000 * MS)
 
 
 def _operator_page(browser: Any, server: Server, size: str) -> Any:

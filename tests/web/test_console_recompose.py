@@ -14,7 +14,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-import uvicorn
 
 from server.app import create_app
 from server.app_state import get_state
@@ -22,6 +21,7 @@ from server.bench.server import _shift_submaps
 from server.settings import ServerSettings, Settings
 from tests.server.harness import VIEWER, make_users
 from tests.util import MS, free_port
+from tests.web.app_thread import serve_in_thread
 from tests.web.test_console_e2e import SHOTS
 
 pytestmark = pytest.mark.browser
@@ -52,30 +52,8 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
         server=dataclasses.replace(ServerSettings(), port=port, state_dir=str(state), sim=True, viz3d=False)
     )
     app = create_app(settings)
-    srv = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="on"))
-    started = threading.Event()
-    loops: list[asyncio.AbstractEventLoop] = []
-
-    def run() -> None:
-        async def main() -> None:
-            loops.append(asyncio.get_running_loop())
-            task = asyncio.create_task(srv.serve())
-            while not srv.started and not task.done():  # noqa: ASYNC110 (uvicorn has only a flag)
-                await asyncio.sleep(5 * MS)
-            started.set()
-            await task
-
-        asyncio.run(main())
-
-    thread = threading.Thread(target=run, name="recompose-server", daemon=True)
-    thread.start()
-    if not started.wait(60_000 * MS) or not srv.started:
-        pytest.fail("the test server did not start")
-    try:
-        yield Server(f"http://127.0.0.1:{port}", app, loops[0])
-    finally:
-        srv.should_exit = True
-        thread.join(30_000 * MS)
+    with serve_in_thread(app, port, "recompose-server") as loop:
+        yield Server(f"http://127.0.0.1:{port}", app, loop)
 
 
 def console_cells(page: Any) -> tuple[int, np.ndarray]:

@@ -22,7 +22,6 @@ from typing import Any
 
 import httpx
 import pytest
-import uvicorn
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 from websockets.typing import Origin
@@ -33,6 +32,7 @@ from server.http.auth import COOKIE_NAME
 from server.settings import DeviceSettings, ServerSettings, Settings, VideoSettings
 from tests.server.harness import OPERATOR, VIEWER, make_users
 from tests.util import MS, free_port
+from tests.web.app_thread import serve_in_thread
 from tests.web.test_console_e2e import SHOTS
 
 
@@ -78,31 +78,8 @@ def _serve(state: Path, **video: Any) -> Iterator[VideoServer]:
         devices=DeviceSettings(video=dataclasses.replace(VideoSettings(), **video)),
     )
     app = create_app(settings)
-    config = uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="on")
-    srv = uvicorn.Server(config)
-    started = threading.Event()
-    loops: list[asyncio.AbstractEventLoop] = []
-
-    def run() -> None:
-        async def main() -> None:
-            loops.append(asyncio.get_running_loop())
-            task = asyncio.create_task(srv.serve())
-            while not srv.started and not task.done():  # noqa: ASYNC110 (uvicorn has only a flag)
-                await asyncio.sleep(5 * MS)
-            started.set()
-            await task
-
-        asyncio.run(main())
-
-    thread = threading.Thread(target=run, name="video-server", daemon=True)
-    thread.start()
-    if not started.wait(60_000 * MS) or not srv.started:
-        pytest.fail("the video test server did not start")
-    try:
-        yield VideoServer(f"http://127.0.0.1:{port}", app, loops[0])
-    finally:
-        srv.should_exit = True
-        thread.join(30_000 * MS)
+    with serve_in_thread(app, port, "video-server") as loop:
+        yield VideoServer(f"http://127.0.0.1:{port}", app, loop)
 
 
 @pytest.fixture(scope="module")
