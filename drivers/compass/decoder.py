@@ -9,7 +9,7 @@ payloads are counted (``checksum_errors``, ``resyncs``) and the latest reason is
 
 from __future__ import annotations
 
-from drivers.compass.codec import NmeaAttitudeTracker, NmeaCompassParser
+from drivers.compass.nmea_stream import NmeaAttitudeTracker, NmeaCompassParser
 from drivers.compass.types import COMPASS_FORMATS, CompassAttitude, CompassFormat
 from drivers.compass.xsens import Mid, XsensFrame, XsensParser, attitude_from_euler
 from drivers.compass.xsens_data import LegacyOutputConfig, MtData, MtData2

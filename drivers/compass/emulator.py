@@ -22,12 +22,12 @@ from collections.abc import Callable
 
 from drivers.compass.codec import (
     HprSentence,
-    NmeaCompassParser,
     NmeaHeading,
     NmeaQuery,
     NmeaTransducers,
     Transducer,
 )
+from drivers.compass.nmea_stream import NmeaCompassParser
 from drivers.compass.types import COMPASS_FORMATS, AttitudeSource, CompassFormat, yaw_rad_to_heading_deg
 from drivers.compass.xsens import (
     ERROR_INVALID_MESSAGE,

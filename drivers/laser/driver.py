@@ -22,11 +22,11 @@ import time
 from collections import deque
 from collections.abc import Callable
 from types import TracebackType
-from typing import Protocol
 
 from drivers.errors import DeviceMismatch, DeviceStatusError, DeviceTimeout, DriverError
 from drivers.io.transport import Transport, open_transport, parse_url
 from drivers.laser.codec import ScipParser
+from drivers.laser.delivery import LaserListener, NullListener, ScanStamper, reply_command
 from drivers.laser.messages import (
     AMAX,
     AMIN,
@@ -38,7 +38,6 @@ from drivers.laser.messages import (
     SensorParams,
     SensorStatus,
     StatusReply,
-    TimeReply,
     VersionInfo,
 )
 from drivers.laser.scip_kernel import warm_up
@@ -46,26 +45,6 @@ from drivers.laser.timing import TimestampMapper
 from drivers.state import DeviceState, LinkState
 
 _log = logging.getLogger(__name__)
-
-STEP_NS = 97_656  # 60 s / (600 rpm * 1024 steps)
-SCAN_PERIOD_NS = 100_000_000
-_WRAP_MS = 1 << 24
-
-
-class LaserListener(Protocol):
-    """Receives the driver's output; subclass and override what you need."""
-
-    def on_scan(self, scan: LaserScanMsg) -> None:
-        """One decoded scan (called on the event loop; must not block)."""
-        return None
-
-    def on_state(self, state: DeviceState) -> None:
-        """Link state changes, and about once per second while running."""
-        return None
-
-
-class _NullListener(LaserListener):
-    pass
 
 
 class _Silent(DeviceTimeout):
@@ -110,7 +89,7 @@ class LaserDriver:
         self.scan_command = ScanCommand(mode, first_step, last_step, cluster)
         self.scan_command.check()
         self.url = url
-        self.listener: LaserListener = listener if listener is not None else _NullListener()
+        self.listener: LaserListener = listener if listener is not None else NullListener()
         self._clock = clock
         self.baud = baud
         self.target_baud = target_baud
@@ -125,12 +104,11 @@ class LaserDriver:
         self.max_backoff_s = max_backoff_s
         self.parser = ScipParser(max_reply_bytes=max_reply_bytes)
         warm_up()
-        self.timestamps = TimestampMapper()
+        self._stamper = ScanStamper(self.scan_command)
         self.version: VersionInfo | None = None
         self.params: SensorParams | None = None
         self.status: SensorStatus | None = None
         self.scans = 0
-        self.gaps = 0  # MD scans missing according to the device timer
         self.stale_scans = 0  # scans not of our window or before start-up finished
         self.listener_errors = 0  # exceptions raised by the listener (logged, not fatal)
         self.reconnects = 0
@@ -138,7 +116,6 @@ class LaserDriver:
         self._last_error: str | None = None
         self._sessions = 0
         self._stamps: deque[int] = deque(maxlen=64)
-        self._last_scan_ms: int | None = None
         self._transport: Transport | None = None
         self._waiting: tuple[str, asyncio.Future[ScipReply]] | None = None
         self._scan_event = asyncio.Event()
@@ -147,6 +124,16 @@ class LaserDriver:
         self._stream_error: DeviceStatusError | None = None
 
     # ------------------------------------------------------------------ public API
+
+    @property
+    def gaps(self) -> int:
+        """Continuous scans missing according to the device timer."""
+        return self._stamper.gaps
+
+    @property
+    def timestamps(self) -> TimestampMapper:
+        """The device-timer to host-time mapping in use."""
+        return self._stamper.timestamps
 
     @property
     def state(self) -> DeviceState:
@@ -228,8 +215,7 @@ class LaserDriver:
     async def _session(self, transport: Transport) -> None:
         self._transport = transport
         self.parser.reset()
-        self.timestamps.reset()
-        self._last_scan_ms = None
+        self._stamper.reset()
         reader = asyncio.create_task(self._read_loop(transport))
         try:
             await self._handshake(transport)
@@ -372,18 +358,7 @@ class LaserDriver:
             else:
                 # e.g. MD data another client left running, arriving before our QT stops it
                 self.stale_scans += 1
-            name = reply.command
-        elif isinstance(reply, StatusReply):
-            name = reply.command
-        elif isinstance(reply, VersionInfo):
-            name = "VV"
-        elif isinstance(reply, SensorParams):
-            name = "PP"
-        elif isinstance(reply, SensorStatus):
-            name = "II"
-        else:
-            assert isinstance(reply, TimeReply)
-            name = "TM"
+        name = reply_command(reply)
         if (
             isinstance(reply, StatusReply)
             and not reply.ok
@@ -401,31 +376,11 @@ class LaserDriver:
             waiting[1].set_result(reply)
 
     def _wanted(self, scan: ScanReply) -> bool:
-        c = self.scan_command
-        return (
-            self._link == LinkState.CONNECTED
-            and scan.command == c.name
-            and (scan.first_step, scan.last_step, max(scan.cluster, 1))
-            == (c.first_step, c.last_step, max(c.cluster, 1))
-        )
+        return self._link == LinkState.CONNECTED and self._stamper.wanted(scan)
 
     def _deliver(self, scan: ScanReply) -> None:
         now = self._clock()
-        if scan.command[0] == "M" and self._last_scan_ms is not None:
-            step_ms = SCAN_PERIOD_NS // 1_000_000 * (self.scan_command.interval + 1)
-            dt = (scan.timestamp_ms - self._last_scan_ms) % _WRAP_MS
-            if dt > step_ms * 3 // 2:
-                self.gaps += round(dt / step_ms) - 1
-        self._last_scan_ms = scan.timestamp_ms
-        latency = scan.last_step * STEP_NS
-        msg = LaserScanMsg(
-            host_stamp_ns=self.timestamps.map(scan.timestamp_ms, now, latency),
-            device_stamp_ms=scan.timestamp_ms,
-            first_step=scan.first_step,
-            last_step=scan.last_step,
-            cluster=max(scan.cluster, 1),
-            ranges_mm=scan.ranges_mm,
-        )
+        msg = self._stamper.stamp(scan, now)
         self.scans += 1
         self._stamps.append(now)
         self._scan_event.set()

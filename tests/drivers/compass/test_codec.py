@@ -12,15 +12,13 @@ from hypothesis import strategies as st
 
 from drivers.compass.codec import (
     HprSentence,
-    NmeaAttitudeTracker,
-    NmeaCompassParser,
     NmeaHeading,
     NmeaMessage,
     NmeaQuery,
     NmeaTransducers,
     Transducer,
-    attitude_from_degrees,
 )
+from drivers.compass.nmea_stream import NmeaAttitudeTracker, NmeaCompassParser, attitude_from_degrees
 from drivers.compass.types import heading_deg_to_yaw_rad, yaw_rad_to_heading_deg
 from drivers.compass.xsens import (
     EulerDeg,

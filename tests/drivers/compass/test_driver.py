@@ -10,9 +10,10 @@ from pathlib import Path
 
 import pytest
 
-from drivers.compass.codec import HprSentence, NmeaCompassParser, NmeaHeading, NmeaQuery, NmeaTransducers
+from drivers.compass.codec import HprSentence, NmeaHeading, NmeaQuery, NmeaTransducers
 from drivers.compass.driver import CompassDriver, CompassListener
 from drivers.compass.emulator import XSENS_DEVICE_ID, CompassEmulator, FixedAttitude
+from drivers.compass.nmea_stream import NmeaCompassParser
 from drivers.compass.types import COMPASS_FORMATS, CompassFormat, CompassMsg
 from drivers.compass.xsens import Mid, XsensFrame, XsensParser
 from drivers.compass.xsens_data import LegacyOutputConfig, MtData

@@ -12,8 +12,9 @@ from collections.abc import AsyncIterator, Callable
 
 import pytest
 
-from drivers.compass.codec import HprSentence, NmeaCompassParser
+from drivers.compass.codec import HprSentence
 from drivers.compass.emulator import CompassEmulator, FixedAttitude
+from drivers.compass.nmea_stream import NmeaCompassParser
 from drivers.io.emulate import EXIT_CANNOT_START, Emulator, SelfHosted, host, run
 from drivers.io.transport import open_transport
 from drivers.plc.driver import PlcDriver, PlcListener
