@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from mapping.grid import OccupancyGrid
 from mapping.planning.costmap import Costmap, CostmapConfig, build_costmap
 from mapping.planning.navigator import Goal, NavCommand, Navigator, NavStatus
 from mapping.types import Pose2D
@@ -38,6 +39,29 @@ class GridCopy:
     origin_x_m: float
     origin_y_m: float
     version: int
+
+
+class GridFeed:
+    """Copies of the live grid for the thread: one when the grid changed, at most every
+    ``period_s`` (copying a large grid on the loop is not free)."""
+
+    def __init__(self, period_s: float) -> None:
+        self._period_ns = int(period_s * 1e9)
+        self._version = -1
+        self._next_ns = 0
+
+    def refresh(self) -> None:
+        """The next ``copy`` copies whatever the version (a new mission starts fresh)."""
+        self._next_ns = 0
+
+    def copy(self, grid: OccupancyGrid, now_ns: int) -> GridCopy | None:
+        if grid.version == self._version and self._next_ns:
+            return None
+        if now_ns < self._next_ns:
+            return None
+        self._next_ns = now_ns + self._period_ns
+        self._version = grid.version
+        return GridCopy(grid.occupancy(), grid.resolution_m, grid.origin_x_m, grid.origin_y_m, grid.version)
 
 
 @dataclass(frozen=True)
