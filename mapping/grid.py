@@ -7,8 +7,13 @@ y), so bounds are half-open. ``logodds`` holds the absolute log-odds of every ce
 recursive form of Bayes' rule), clamped to ``[logit(p_clamp_min), logit(p_clamp_max)]``.
 
 Inverse sensor model (paper Table 1): the cell holding a beam's end point gets ``p_hit``
-(high), every cell the beam passes through gets ``p_miss`` (low), whatever the cell held
-before. Within one scan each cell is updated at most once and a hit beats a pass-through.
+(high), every cell the beam passes through before it gets ``p_miss`` (low), whatever the
+cell held before. Within one scan each cell is updated at most once and a hit beats a
+pass-through. A beam without a hit leaves its end cell alone as well: a free ray that ends
+on an echo (a reading beyond ``d_th``, see ``mapping.preprocess``) ends in the cell of the
+surface that returned it, and clearing that cell would erase the wall it saw (in the default
+sim-eval run that was the most common way a seen wall cell ended up free); a no-return's
+end is only where trust in it stops, so its end cell holds no evidence either way.
 With ``distance_fade_m > 0`` an update at distance d from the laser is scaled by
 ``1 / (1 + d / distance_fade_m)`` (far readings are less certain).
 
@@ -36,14 +41,13 @@ import numpy.typing as npt
 
 from mapping import grid_kernel
 from mapping.grid_config import GridConfig, logit
+from mapping.grid_readout import ReadOut
 from mapping.grid_region import RegionWrites
 from mapping.types import Beams, Pose2D
 
 __all__ = ["ChangeSet", "GridConfig", "OccupancyGrid", "logit"]
 
-Int8Array = npt.NDArray[np.int8]
 Float32Array = npt.NDArray[np.float32]
-BoolArray = npt.NDArray[np.bool_]
 
 #: Stamps live in int32; renumber well before 2 * scan_id + 1 would overflow.
 _MAX_SCAN_ID = (2**31 - 1) // 2 - 1
@@ -61,7 +65,7 @@ class ChangeSet:
     grew: bool
 
 
-class OccupancyGrid(RegionWrites):
+class OccupancyGrid(ReadOut, RegionWrites):
     """A log-odds occupancy grid; see the module docstring for layout and model.
 
     Attributes: ``resolution_m``, ``origin_x_m``, ``origin_y_m``, ``width``, ``height``,
@@ -141,7 +145,7 @@ class OccupancyGrid(RegionWrites):
         Args:
             sensor_pose: T_world_laser (see ``mapping.frames.sensor_pose``).
             beams: the scan in the laser frame; ``hit`` beams mark their end cell occupied,
-                every beam marks the cells before its end free.
+                every beam marks the cells before its end cell free.
             track_tiles: False leaves the returned tile set empty (a grid nobody streams,
                 such as a submap, saves building it; the version still counts).
 
@@ -300,45 +304,6 @@ class OccupancyGrid(RegionWrites):
         grid._scan_id = 0
         grid._set_model()
         return grid
-
-    # --- read-out ----------------------------------------------------------------------
-
-    def known_mask(self) -> BoolArray:
-        """True where some scan (or a loaded map) has observed the cell."""
-        known: BoolArray = self._stamps != 0
-        return known
-
-    def probability(self) -> Float32Array:
-        """Occupancy probability per cell (``p_init`` where unknown), float32 [height, width]."""
-        return (1.0 / (1.0 + np.exp(-self.logodds))).astype(np.float32)
-
-    def _occupancy_of(self, logodds: Float32Array, stamps: npt.NDArray[np.int32]) -> Int8Array:
-        p = 1.0 / (1.0 + np.exp(-logodds.astype(np.float64)))
-        occ = np.rint(p * 100.0).astype(np.int8)
-        occ[stamps == 0] = -1
-        return occ
-
-    def occupancy(self) -> Int8Array:
-        """int8 [height, width]: -1 unknown, else probability x 100 rounded (0..100)."""
-        return self._occupancy_of(self.logodds, self._stamps)
-
-    def tile_bounds(self, tc: int, tr: int) -> tuple[int, int, int, int]:
-        """(col0, row0, w, h) of tile (tc, tr); edge tiles may be smaller than tile_size.
-
-        Raises:
-            IndexError: the tile is outside the grid.
-        """
-        if not (0 <= tc < self.tiles_x and 0 <= tr < self.tiles_y):
-            raise IndexError(f"tile ({tc}, {tr}) outside {self.tiles_x} x {self.tiles_y} tiles")
-        ts = self.tile_size
-        col0, row0 = tc * ts, tr * ts
-        return col0, row0, min(ts, self.width - col0), min(ts, self.height - row0)
-
-    def tile_occupancy(self, tc: int, tr: int) -> Int8Array:
-        """``occupancy()`` of one tile, int8 [h, w] (see ``tile_bounds``)."""
-        col0, row0, w, h = self.tile_bounds(tc, tr)
-        sl = (slice(row0, row0 + h), slice(col0, col0 + w))
-        return self._occupancy_of(self.logodds[sl], self._stamps[sl])
 
     # --- copies and construction ---------------------------------------------------------
 

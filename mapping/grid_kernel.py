@@ -13,6 +13,8 @@ Contract (the caller in ``grid.py`` guarantees it):
   origin_y_m, resolution_m, hit log-odds delta, miss log-odds delta, lower clamp, upper clamp,
   distance fade (m; 0 = off). Scalars travel packed in one array because every numba argument
   costs dispatch time, and the call must stay cheap at tens of thousands of scans per second.
+- A beam clears the cells its ray crosses before the cell its range ends in, hit or not; that
+  end cell is marked occupied by a hit and left alone otherwise (``grid.py`` says why).
 
 The signatures are explicit, so the import compiles eagerly and ``cache=True`` keeps the
 machine code on disk: a fresh interpreter loads it instead of compiling.
@@ -123,7 +125,7 @@ def integrate_scan(
             changed[n_changed, 1] = t // tiles_x
             n_changed += 1
 
-    # Pass 2: free cells along every ray (Bresenham, 8-connected), excluding a hit's end cell.
+    # Pass 2: free cells along every ray (Bresenham, 8-connected), excluding its end cell.
     for i in range(n):
         r = ranges_m[i]
         dx = ends[i, 0]
@@ -179,7 +181,8 @@ def integrate_scan(
             y = min(max(int(gy0 + t0 * dy), 0), height - 1)
             x1 = min(max(int(gx0 + t1 * dx), 0), width - 1)
             y1 = min(max(int(gy0 + t1 * dy), 0), height - 1)
-        skip_last = hit[i] and end_inside
+        # The cell a beam's range ends in is never cleared (module docstring).
+        skip_last = end_inside
         ddx = abs(x1 - x)
         ddy = abs(y1 - y)
         stepx = 1 if x1 >= x else -1

@@ -9,8 +9,13 @@ Steps, in order, for one scan (all vectorised, decisions taken on the raw scan):
    ``d[n-1] != 0, d[n] == 0, d[n+1] != 0 -> d[n] = (d[n-1] + d[n+1]) / 2`` and
    ``d[n-1] == 0, d[n] != 0, d[n+1] == 0 -> d[n] = 0``. The first and last beams have one
    neighbour only and are left alone.
-3. The out-of-range rule: ``d > d_th`` becomes a free ray of ``out_of_range_free_mm``
-   (5600 mm) flagged "no obstacle" (``hit = False``).
+3. The out-of-range rule: ``d > d_th`` becomes a free ray flagged "no obstacle"
+   (``hit = False``) that reaches the reading itself, capped at ``out_of_range_free_mm``
+   (5600 mm, the URG-04LX's farthest reading). The paper writes it as ``d_n = 5600``; taken
+   literally, a 4.5 m echo off a wall would clear the wall and 1.1 m behind it. A reading
+   says nothing about the space beyond its echo, so the ray stops there (and the grid leaves
+   the echo's cell alone). In the default ``sim-eval`` run the literal rule cleared the
+   room behind the office walls and most of the wall cells the map missed.
 4. Beams still without a reading follow ``no_return``: ``"skip"`` drops them, ``"free"``
    turns the no-echo ones (value exactly 0) into free rays to ``d_th``. Error codes are never
    free rays: "too close" or "too bright" says nothing about free space.
@@ -174,7 +179,8 @@ def _beams(
     keep = hit.copy()
     if d_th is not None:
         far = dist > d_th
-        ranges[far] = oor_free
+        # Free as far as the echo, never past it (module docstring, step 3).
+        ranges[far] = np.minimum(dist[far], oor_free)
         hit[far] = False
     if cfg.no_return == "free":
         # Only beams that had no echo and were not filled by the noise rule.
@@ -239,7 +245,7 @@ def preprocess_scan(scan: RangeScan, cfg: PreprocessConfig | None = None) -> Bea
     that a beam without a reading is never filled in from its neighbours: on these lasers
     it is a no-return (the readers mark maximum-range readings invalid), never a hit. The
     out-of-range rule only with ``cfg.generic_d_th_m``
-    (free rays of ``out_of_range_free_mm``).
+    (free rays to the reading, at most ``out_of_range_free_mm``).
 
     Raises:
         ValueError: arrays of different lengths, more than ``MAX_BEAMS`` beams, or

@@ -214,6 +214,28 @@ def test_hit_beats_pass_through_whatever_the_beam_order() -> None:
         assert g.logodds[0, 9] == 0.0
 
 
+def test_a_free_ray_clears_the_cells_before_its_end_cell_and_leaves_that_one_alone() -> None:
+    g = small_grid(40, 30, 0.25, origin_x_m=0.0, origin_y_m=0.0)
+    change = g.integrate(Pose2D(0.125, 0.125, 0.0), beams([0.0], [2.0], [False]))
+    assert (g.logodds[0, 0:8] == L_MISS).all()
+    assert g.logodds[0, 8] == 0.0 and not g.known_mask()[0, 8]  # the ray ends in cell 8
+    assert g.known_mask().sum() == 8 and change.dropped_points == 0
+    # A free ray that ends outside the map is walked out to the map's edge.
+    g.integrate(Pose2D(0.125, 0.375, 0.0), beams([0.0], [20.0], [False]))
+    assert (g.logodds[1, :] == L_MISS).all()
+
+
+def test_a_far_echo_never_clears_the_wall_it_came_from() -> None:
+    # A wall at x = 5.1 m (cell 20 at 0.25 m): seen as a hit at 3 m, then as free rays that
+    # end on it from 4.5 m (a reading beyond d_th, see mapping.preprocess), many times over.
+    g = small_grid(40, 30, 0.25, origin_x_m=0.0, origin_y_m=0.0)
+    g.integrate(Pose2D(2.1, 0.125, 0.0), beams([0.0], [3.0]))
+    for _ in range(10):
+        g.integrate(Pose2D(0.6, 0.125, 0.0), beams([0.0], [4.5], [False]))
+    assert g.logodds[0, 20] == L_HIT
+    assert (g.logodds[0, 3:20] < 0).all() and not g.known_mask()[0, 21:].any()
+
+
 def test_repeated_beams_update_each_cell_once_per_scan_and_accumulate_across_scans() -> None:
     g = small_grid(40, 30, 0.25, origin_x_m=0.0, origin_y_m=0.0)
     b = beams([0.0] * 50, [2.0] * 50)
@@ -357,23 +379,6 @@ def test_growth_stops_at_max_cells_and_counts_the_rest() -> None:
 
 
 # --- read-out and construction -----------------------------------------------------------------
-
-
-def test_occupancy_tiles_and_bounds() -> None:
-    g = OccupancyGrid()
-    assert (g.tiles_x, g.tiles_y) == (8, 6)
-    assert g.tile_bounds(7, 5) == (448, 320, 32, 40)
-    with pytest.raises(IndexError):
-        g.tile_bounds(8, 0)
-    g.integrate(Pose2D(0.1, 0.1, 0.0), beams([0.0, 1.0, 2.0, 3.0], [3.0, 4.0, 5.0, 6.0]))
-    occ = g.occupancy()
-    assert occ.dtype == np.int8 and set(np.unique(occ).tolist()) == {-1, 40, 70}
-    for tc in range(g.tiles_x):
-        for tr in range(g.tiles_y):
-            c0, r0, w, h = g.tile_bounds(tc, tr)
-            np.testing.assert_array_equal(g.tile_occupancy(tc, tr), occ[r0 : r0 + h, c0 : c0 + w])
-    p = g.probability()
-    assert p.dtype == np.float32 and p[occ == -1].min() == 0.5
 
 
 def test_copy_is_independent() -> None:

@@ -75,10 +75,14 @@ def test_values_below_20mm_are_error_codes_never_distances() -> None:
     np.testing.assert_allclose(free.angles_rad, [0.0, 2 * STEP_RAD])
 
 
-def test_out_of_range_rule_gives_free_rays_to_5600mm() -> None:
+def test_out_of_range_rule_gives_free_rays_that_stop_at_the_echo() -> None:
     b = urg([4000, 4001, 5580, 300])
-    np.testing.assert_allclose(b.ranges_m, [4.0, 5.6, 5.6, 0.3])
+    np.testing.assert_allclose(b.ranges_m, [4.0, 4.001, 5.58, 0.3])
     assert b.hit.tolist() == [True, False, False, True]
+    # out_of_range_free_mm caps the free ray; it never reaches past the reading.
+    capped = urg([4500, 5580], PreprocessConfig(noise_rules=False, out_of_range_free_mm=5000))
+    np.testing.assert_allclose(capped.ranges_m, [4.5, 5.0])
+    assert not capped.hit.any()
     c = urg([4500], PreprocessConfig(noise_rules=False, d_th_mm=5000, out_of_range_free_mm=5500))
     assert c.hit.tolist() == [True] and c.ranges_m.tolist() == [4.5]
 
@@ -143,10 +147,13 @@ def test_any_scan_gives_consistent_beams(values: list[int], noise: bool, policy:
     all_angles = urg_steps_to_angles(44, 44 + max(len(values), 1) - 1, 1)
     assert np.isin(b.angles_rad, all_angles).all() and (np.diff(b.angles_rad) > 0).all()
     assert (b.ranges_m[b.hit] >= 0.02).all() and (b.ranges_m[b.hit] <= 4.0).all()
-    assert np.isin(b.ranges_m[~b.hit], [4.0, 5.6]).all()
+    # A free ray is a no-echo ray to d_th or a far reading's ray to that reading.
+    free = b.ranges_m[~b.hit]
+    assert ((free == 4.0) | ((free > 4.0) & (free <= 5.6))).all()
     if not noise and policy == "skip":
         assert n == sum(v >= 20 for v in values)
         assert b.hit.sum() == sum(20 <= v <= 4000 for v in values)
+        np.testing.assert_allclose(free, [v / 1000 for v in values if v > 4000])
 
 
 def test_bad_urg_input_is_rejected() -> None:

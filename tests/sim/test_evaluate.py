@@ -34,6 +34,17 @@ def test_perfect_odometry_gives_near_zero_ate_and_a_clean_map() -> None:
     assert result.precision > 0.97
 
 
+def test_with_true_poses_the_map_keeps_the_walls_it_saw() -> None:
+    # The whole default route on perfect odometry: only the sensor model can lose a wall.
+    # Free rays that ran past their echo (the literal out-of-range rule, d_n = 5600 mm) and
+    # cleared the echo's cell left this at 0.875 recall.
+    result, _ = run_eval(
+        SimConfig(seed=1, tracks=PERFECT), sources=["odometry"], map_source="odometry", links=direct_links
+    )
+    assert result.route_done and result.ate_m["encoders"] < 0.01
+    assert result.precision > 0.97 and result.recall > 0.97, (result.precision, result.recall)
+
+
 def test_map_scores_drop_when_the_map_is_misplaced() -> None:
     config = SimConfig(seed=1, tracks=PERFECT)
     _, mappers = run_eval(
