@@ -28,7 +28,7 @@ class GridConfig:
 
     Sensor model: the defaults 0.7 / 0.4 are the common textbook pair. Measured on exp2
     (encoder dead reckoning, 0.05 m), ``p_hit = 0.9`` gives about twice the occupied wall
-    cells (7316 against 3520) and visibly more continuous walls: with 0.7 a wall cell seen
+    cells (7795 against 4218) and visibly more continuous walls: with 0.7 a wall cell seen
     once is erased by two pass-throughs from a drifted pose. Set it per robot in the config.
     """
 

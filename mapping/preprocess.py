@@ -27,16 +27,19 @@ built from encoder dead reckoning on an 800 x 800 grid at 0.05 m with the defaul
 model (p_hit 0.7, p_miss 0.4), everything else equal. 55 % of the exp2 readings (52 % in
 exp1) are 0 and 2.5 % are error codes; the zeros are not only open space (the URG-04LX also
 gets no echo from dark or glancing surfaces), so they come in runs along walls. With
-``"free"`` (free rays to d_th = 4 m) the occupied cells (p >= 0.65) fall from 3520 to 850
-on exp2 and from 3963 to 927 on exp1 (with p_hit 0.9: 7316 to 2224 and 7334 to 2009): the
-walls are erased, and the exp2 map turns into one white blob bounded by 4 m arcs. With
-``"skip"`` the walls stay continuous and the free space is still filled by the beams that
-do return. So the default is ``"skip"``.
+``"free"`` (free rays to d_th = 4 m) the occupied cells (p >= 0.65) fall from 4218 to 970
+on exp2 and from 4713 to 978 on exp1 (with p_hit 0.9: 7795 to 2373 and 8136 to 2089;
+re-measured after step 3 and the grid stopped clearing echo cells): the walls are erased,
+and the exp2 map turns into one white blob bounded by 4 m arcs. With ``"skip"`` the walls
+stay continuous and the free space is still filled by the beams that do return. So the
+default is ``"skip"``.
 
 ``d_th`` defaults to 4000 mm, the URG-04LX's specified range (it reports up to 5.6 m, less
 accurately). On exp2 that rule turns the 2.4 % of readings above 4 m into free rays; with
-d_th = 5600 those readings become hits instead (4935 occupied cells instead of 3520), many
-of them scattered specks outside the walls.
+d_th = 5600 those readings become hits instead (4939 occupied cells instead of 4218), many
+of them scattered specks outside the walls. While those free rays still ran to 5.6 m
+whatever the reading (the literal rule of step 3), exp2 kept only 3520 occupied cells and
+exp1 3973 instead of 4713: the far rays erased walls and drew free space behind them.
 """
 
 from __future__ import annotations
