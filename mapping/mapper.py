@@ -165,6 +165,33 @@ class Mapper:
         self.submaps = SubmapStore(grid.config, self.submaps.config)
         self._base_pending = True
         self._journal = None
+        # The graph (restored or live) belongs to the old map: the next one is new.
+        self._anchoring.reset()
+        forget = getattr(self.pose_source, "forget_restored_graph", None)
+        if forget is not None:
+            forget()
+
+    def restore_submaps(self, store: SubmapStore, generation: int, slam: object | None) -> None:
+        """Continue the submaps of a save (``mapping.slam_file``) on the map saved with them
+        (:attr:`grid`), instead of making that map the base layer. ``slam``: the restored graph
+        (its ``generation`` submaps hang on its nodes; the pose source holds it), or None."""
+        self.submaps = store
+        self._base_pending = False
+        if slam is not None:
+            self._anchoring.adopt(slam, generation)
+        else:
+            self._anchoring.adopt(object(), generation)  # later graphs are new generations
+
+    @property
+    def graph_owner(self) -> object | None:
+        """The pose source's graph owner whose nodes the current submaps hang on, or None."""
+        slam = getattr(self.pose_source, "slam", None)
+        return slam if slam is not None and slam is self._anchoring.slam else None
+
+    @property
+    def submap_generation(self) -> int:
+        """The generation of the submaps of :attr:`graph_owner`."""
+        return self._anchoring.generation
 
     @property
     def recompose_due(self) -> bool:

@@ -36,6 +36,24 @@ class Anchoring:
         self._anchor: int | None = None
         self._loops = -1
 
+    @property
+    def slam(self) -> object | None:
+        """The graph owner (``source.slam``) the current generation's submaps hang on."""
+        return self._slam
+
+    def adopt(self, slam: object, generation: int) -> None:
+        """Continue a restored graph: its submaps carry ``generation``; the next scan
+        starts a new submap on its newest node."""
+        self._slam = slam
+        self.generation = generation
+        self._anchor = None
+        self._loops = int(getattr(slam, "loops_closed", 0))
+
+    def reset(self) -> None:
+        """The map was replaced: whatever graph comes next is a new generation."""
+        self._slam = None
+        self._anchor = None
+
     def observe(self, source: object) -> Anchor | None:
         """The anchor for the scan the source just estimated, or None (no pose graph)."""
         slam = getattr(source, "slam", None)

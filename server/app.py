@@ -40,6 +40,7 @@ from server.http.pool import BoundedPool
 from server.http.session_store import SESSIONS_FILE, SessionFile
 from server.http.sessions import Session
 from server.maps.persistence import MAP_FILE, POSE_FILE, Autosaver, load_map, load_pose
+from server.maps.slam_persistence import SLAM_FILE, SlamSaver, restore_slam
 from server.settings import Settings
 from server.stream.history import EVENTS_FILE, EventLog
 from server.stream.hub import Hub
@@ -130,6 +131,8 @@ def create_app(
         if grid is not None:
             log.info("continuing the saved map (%dx%d cells)", grid.width, grid.height)
         mapper = Mapper(config, grid)
+        # The submaps and pose graph saved with that map, so closures can still move them.
+        await asyncio.to_thread(restore_slam, state_dir / SLAM_FILE, mapper if grid is not None else None)
         revisions = _revision_store(state_dir / REVISIONS_FILE)
         stream = MapStream(lambda: mapper.grid, revisions)
         hub = Hub(stream)
@@ -152,6 +155,7 @@ def create_app(
             lambda: stream.version,
             settings.persistence.autosave_period_s,
             pose=lambda: runtime.pose if runtime.localization.localized else None,
+            extra=SlamSaver(state_dir / SLAM_FILE, lambda: runtime.mapper, runtime.pose_worker).capture,
         )
         runtime.on_save_map = lambda: asyncio.get_running_loop().create_task(autosaver.save_now())
         runtime.recordings_dir = state_dir / "recordings"

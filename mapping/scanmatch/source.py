@@ -14,6 +14,7 @@ import numpy as np
 from mapping.frames import beams_to_laser_points, laser_to_robot
 from mapping.scanmatch.config import ScanMatchConfig
 from mapping.scanmatch.graph_slam import GraphSlam
+from mapping.scanmatch.graph_store import resume
 from mapping.types import Beams, CompassSample, EncoderSample, FloatArray, OdometryPoseSample, Pose2D
 
 if TYPE_CHECKING:
@@ -44,6 +45,8 @@ class ScanMatchSource:
         self.config = config
         self.inner = inner
         self.slam = GraphSlam(config)
+        # A graph restored from a save (``restore_graph``): the next ``set_pose`` resumes it.
+        self._resume: GraphSlam | None = None
         # Trajectories of earlier sessions (before a ``set_pose`` re-anchor).
         self._finished: list[tuple[int, Pose2D]] = []
         self.last_covariance: FloatArray | None = None
@@ -82,10 +85,27 @@ class ScanMatchSource:
 
     def set_pose(self, pose: Pose2D) -> None:
         """Re-anchor: start a new map and graph at ``pose`` (the old one is kept for
-        :meth:`optimized_trajectory`)."""
-        self._finished.extend(self.slam.optimized_trajectory())
-        self.slam = GraphSlam(self.config)
+        :meth:`optimized_trajectory`); or, the first time after :meth:`restore_graph`,
+        continue the restored graph from ``pose`` (``graph_store.resume``)."""
+        resumed, self._resume = self._resume, None
+        if resumed is not None and resumed is self.slam:
+            resume(resumed, pose)
+        else:
+            self._finished.extend(self.slam.optimized_trajectory())
+            self.slam = GraphSlam(self.config)
         self.inner.set_pose(pose)
+
+    def restore_graph(self, slam: GraphSlam) -> None:
+        """Take a graph restored from a save (``graph_store.restore``): it is the graph
+        (and is saved again) from now, and the next :meth:`set_pose` (the localization on
+        the saved map) continues it instead of starting a new one."""
+        self.slam = slam
+        self._resume = slam
+
+    def forget_restored_graph(self) -> None:
+        """The map the restored graph belongs to was replaced: the next :meth:`set_pose`
+        starts a new graph."""
+        self._resume = None
 
     def optimized_trajectory(self) -> list[tuple[int, Pose2D]]:
         """Every scan's (stamp_ns, T_world_robot) after pose-graph optimisation.

@@ -120,6 +120,17 @@ class PoseWorker:
         future.add_done_callback(hand_back)
         return True
 
+    async def run(self, fn: Callable[[], T]) -> T:
+        """``fn()`` on the pose thread, after the inputs already queued (a consistent view of
+        the pose source, e.g. for the autosave); inline when not threaded. After
+        :meth:`close` it waits for the thread to finish and runs ``fn`` on the loop."""
+        if self._executor is None:
+            return fn()
+        if self.closed:
+            await asyncio.to_thread(self._executor.shutdown, True)
+            return fn()
+        return await asyncio.wrap_future(self._executor.submit(fn))
+
     def close(self) -> None:
         """Stop the worker thread (pending inputs are discarded, later ones dropped)."""
         self.closed = True

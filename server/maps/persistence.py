@@ -25,7 +25,7 @@ import math
 import os
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from pathlib import Path
 
 from mapping.grid import GridConfig, OccupancyGrid
@@ -110,6 +110,9 @@ class Autosaver:
         period_s: the autosave period.
         pose: returns the pose to save beside the map (``POSE_FILE`` in the same folder),
             or None to leave the saved one (not localized).
+        extra: called on the loop with the map copy (in the same tick it was made): returns
+            a writer run on the worker thread before the map is written (the submaps and
+            graph, ``server.maps.slam_persistence``).
     """
 
     def __init__(
@@ -119,8 +122,10 @@ class Autosaver:
         version: Callable[[], int],
         period_s: float,
         pose: Callable[[], Pose2D | None] | None = None,
+        extra: Callable[[OccupancyGrid], Awaitable[Callable[[], None]]] | None = None,
     ) -> None:
         self.path = path
+        self._extra = extra
         self._pose = pose
         self._grid = grid
         self._version = version
@@ -138,6 +143,11 @@ class Autosaver:
                 return False
             grid = self._grid().copy()
             pose = self._pose() if self._pose is not None else None
+            if self._extra is not None:
+                try:
+                    await asyncio.to_thread(await self._extra(grid))
+                except Exception:  # the map is still saved; its submaps load as base then
+                    log.exception("cannot save the submaps and graph beside %s", self.path)
             try:
                 await asyncio.to_thread(save_npz, grid, self.path)
                 if pose is not None:

@@ -1,0 +1,144 @@
+"""Submaps and pose graph saved with the map autosave, and continued after a restart.
+
+Beside ``map.npz`` the autosave writes ``slam.npz`` (``mapping.slam_file``): every submap
+and, with the ``scanmatch`` pose source, the pose graph (nodes, odometry and loop-closure
+edges with their robust flag, the keyframe scans the loop search matches against). At
+start-up, when the map came back, :func:`restore_slam` gives the mapper its submaps again
+(instead of making the whole map a fixed base layer) and the pose source its graph. The
+robot is still not localized (``server.control.localization``); the pose that localizes it
+joins the restored graph (``graph_store.resume``), so later scans extend that graph and a
+later loop closure moves the submaps mapped before the restart too.
+
+Consistency: the submaps are copied on the loop in the same tick as the map (the grid is
+written only there); the graph is copied on the pose thread right after, in order with
+its inputs (``PoseWorker.run``), so it may be a scan newer than the submaps: on restore the
+submaps take the graph's node poses (and are re-composed if those moved them). The slam
+file carries the map's version and CRC-32; a file that does not match the map beside it
+(a kill between the two renames), or that is unreadable, is moved aside
+(``slam.npz.corrupt-<ns>``) with the reason logged, and the map loads as the base layer as
+before. Nothing here raises at start-up.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from mapping import submap_store
+from mapping.errors import MapFileError
+from mapping.grid import OccupancyGrid
+from mapping.mapper import Mapper
+from mapping.scanmatch import graph_store
+from mapping.scanmatch.graph_slam import GraphSlam
+from mapping.scanmatch.source import ScanMatchSource
+from mapping.slam_file import SlamState, load_slam, map_crc32, save_slam
+from server.control.pose_worker import PoseWorker
+from server.maps.persistence import remove_orphans
+
+log = logging.getLogger("amr.persistence")
+
+SLAM_FILE = "slam.npz"
+
+
+def set_aside(path: Path, why: str) -> Path:
+    """Move ``path`` to ``<name>.corrupt-<ns>`` and log ``why``; returns the new path."""
+    aside = path.with_name(f"{path.name}.corrupt-{time.time_ns()}")
+    try:
+        os.replace(path, aside)
+    except OSError as exc:
+        log.error("saved submaps and graph %s not used (%s) and cannot be moved aside: %s", path, why, exc)
+        return path
+    log.error("saved submaps and graph %s not used (%s); moved to %s, the map is the base", path, why, aside)
+    return aside
+
+
+def restore_slam(path: Path, mapper: Mapper | None) -> SlamState | None:
+    """Give ``mapper`` (just built on the restored map) the submaps and graph saved with
+    that map; returns what was restored, or None (no file, or set aside: logged).
+    ``mapper`` None: no map came back, so a slam file has nothing to belong to."""
+    remove_orphans(path)
+    if not path.exists():
+        return None
+    if mapper is None:
+        set_aside(path, "no saved map beside it")
+        return None
+    grid = mapper.grid
+    try:
+        state = load_slam(path)
+        if state.map_version != grid.version or state.map_crc32 != map_crc32(grid):
+            raise MapFileError(
+                f"saved with another map (version {state.map_version}, the map's is {grid.version})"
+            )
+        store = submap_store.restore(state.submaps, grid.config, mapper.submaps.config)
+        source = mapper.pose_source
+        slam: GraphSlam | None = None
+        if state.graph is not None and isinstance(source, ScanMatchSource):
+            slam = graph_store.restore(state.graph, source.config)
+    except MapFileError as exc:
+        set_aside(path, str(exc))
+        return None
+    except (OSError, ValueError) as exc:  # a graph the pose graph refuses, a file system error
+        set_aside(path, f"{type(exc).__name__}: {exc}")
+        return None
+    if state.graph is not None and slam is None:
+        log.warning("%s holds a pose graph but the pose source has none: the submaps stay put", path)
+    if slam is not None:
+        assert isinstance(source, ScanMatchSource)
+        source.restore_graph(slam)
+        poses = slam.graph.poses_array()
+        if any(
+            k[0] == state.generation and (s.pose.x_m, s.pose.y_m, s.pose.theta_rad) != tuple(poses[k[1]])
+            for k, s in store.submaps.items()
+        ):
+            store.update_poses(state.generation, poses)  # the graph is the newer of the two
+    mapper.restore_submaps(store, state.generation, slam)
+    log.info(
+        "continuing %d submaps%s",
+        len(store.submaps),
+        f" and a pose graph of {len(slam.graph)} nodes" if slam is not None else "",
+    )
+    return state
+
+
+class SlamSaver:
+    """The autosave's second half (``Autosaver(extra=...)``): captures submaps and graph
+    for the map copy being saved and returns the writer to run off the loop.
+
+    Args:
+        path: the slam file.
+        mapper: returns the live mapper.
+        pose_worker: the thread the graph is stepped on.
+    """
+
+    def __init__(self, path: Path, mapper: Callable[[], Mapper], pose_worker: PoseWorker) -> None:
+        self.path = path
+        self._mapper = mapper
+        self._pose_worker = pose_worker
+        self.last_state: SlamState | None = None
+
+    async def capture(self, grid: OccupancyGrid) -> Callable[[], None]:
+        """Call on the loop in the same tick as ``grid`` was copied (before any await)."""
+        mapper = self._mapper()
+        submaps = submap_store.snapshot(mapper.submaps)
+        generation = mapper.submap_generation
+        owner = mapper.graph_owner
+        graph = None
+        if isinstance(owner, GraphSlam):
+            slam = owner
+            graph = await self._pose_worker.run(lambda: graph_store.snapshot(slam))
+        path = self.path
+
+        def write() -> None:
+            if not submaps.records and graph is None:
+                # Nothing to keep (no submaps yet, or a new map): no stale file beside it.
+                path.unlink(missing_ok=True)
+                self.last_state = None
+                return
+            state = SlamState(grid.version, map_crc32(grid), generation, submaps, graph)
+            save_slam(path, state)
+            self.last_state = state
+
+        return write
