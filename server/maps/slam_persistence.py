@@ -13,14 +13,17 @@ Consistency: the submaps are copied on the loop in the same tick as the map (the
 written only there); the graph is copied on the pose thread right after, in order with
 its inputs (``PoseWorker.run``), so it may be a scan newer than the submaps: on restore the
 submaps take the graph's node poses (and are re-composed if those moved them). The slam
-file carries the map's version and CRC-32; a file that does not match the map beside it
-(a kill between the two renames), or that is unreadable, is moved aside
-(``slam.npz.corrupt-<ns>``) with the reason logged, and the map loads as the base layer as
-before. Nothing here raises at start-up.
+file carries the map's version and CRC-32. Each save first renames the last slam file to
+``slam.prev.npz``, then writes the new one, then the map: whenever a kill lands, one of the
+two slam files belongs to the map on disk, and the restore takes that one. A file that is
+unreadable or belongs to another map is moved aside (``slam.npz.corrupt-<ns>``) with the
+reason logged, and the map loads as the base layer as before. Nothing here raises at
+start-up.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import time
@@ -41,6 +44,7 @@ from server.maps.persistence import remove_orphans
 log = logging.getLogger("amr.persistence")
 
 SLAM_FILE = "slam.npz"
+AHEAD = "saved with another map"
 
 
 def set_aside(path: Path, why: str) -> Path:
@@ -55,32 +59,68 @@ def set_aside(path: Path, why: str) -> Path:
     return aside
 
 
+def previous_path(path: Path) -> Path:
+    """Where the save before the newest is kept (``slam.prev.npz`` beside ``slam.npz``)."""
+    return path.with_name(f"{path.stem}.prev{path.suffix}")
+
+
+def _candidate(path: Path, grid: OccupancyGrid) -> tuple[SlamState | None, str | None]:
+    """(state, None) when ``path`` belongs to ``grid``; (None, why not) otherwise."""
+    try:
+        state = load_slam(path)
+    except MapFileError as exc:
+        return None, str(exc)
+    if state.map_version != grid.version or state.map_crc32 != map_crc32(grid):
+        return None, f"{AHEAD} (version {state.map_version}, the map's is {grid.version})"
+    return state, None
+
+
 def restore_slam(path: Path, mapper: Mapper | None) -> SlamState | None:
     """Give ``mapper`` (just built on the restored map) the submaps and graph saved with
     that map; returns what was restored, or None (no file, or set aside: logged).
-    ``mapper`` None: no map came back, so a slam file has nothing to belong to."""
+    ``mapper`` None: no map came back, so a slam file has nothing to belong to.
+
+    Of ``path`` and :func:`previous_path` the one saved with the map is used (a kill after
+    the new slam file but before the new map leaves the previous pair on disk); a newer
+    file without its map is removed, an unreadable or foreign one is set aside."""
+    prev = previous_path(path)
     remove_orphans(path)
-    if not path.exists():
+    found = [p for p in (path, prev) if p.exists()]
+    if not found:
         return None
     if mapper is None:
-        set_aside(path, "no saved map beside it")
+        for p in found:
+            set_aside(p, "no saved map beside it")
         return None
     grid = mapper.grid
+    state: SlamState | None = None
+    reasons: dict[Path, str] = {}
+    for p in found:
+        state, why = _candidate(p, grid)
+        if state is not None:
+            if p == prev and path.exists():
+                why_not = reasons.get(path, "")
+                if why_not.startswith(AHEAD):  # the newest slam file's map was never written
+                    log.info("%s is a save ahead of the map; using %s", path, prev)
+                    path.unlink(missing_ok=True)
+                else:
+                    set_aside(path, why_not)
+                with contextlib.suppress(OSError):
+                    os.replace(prev, path)
+            break
+        assert why is not None
+        reasons[p] = why
+    if state is None:
+        for p, why in reasons.items():
+            set_aside(p, why)
+        return None
     try:
-        state = load_slam(path)
-        if state.map_version != grid.version or state.map_crc32 != map_crc32(grid):
-            raise MapFileError(
-                f"saved with another map (version {state.map_version}, the map's is {grid.version})"
-            )
         store = submap_store.restore(state.submaps, grid.config, mapper.submaps.config)
         source = mapper.pose_source
         slam: GraphSlam | None = None
         if state.graph is not None and isinstance(source, ScanMatchSource):
             slam = graph_store.restore(state.graph, source.config)
-    except MapFileError as exc:
-        set_aside(path, str(exc))
-        return None
-    except (OSError, ValueError) as exc:  # a graph the pose graph refuses, a file system error
+    except (MapFileError, ValueError) as exc:  # another resolution; a graph the pose graph refuses
         set_aside(path, f"{type(exc).__name__}: {exc}")
         return None
     if state.graph is not None and slam is None:
@@ -135,9 +175,14 @@ class SlamSaver:
             if not submaps.records and graph is None:
                 # Nothing to keep (no submaps yet, or a new map): no stale file beside it.
                 path.unlink(missing_ok=True)
+                previous_path(path).unlink(missing_ok=True)
                 self.last_state = None
                 return
             state = SlamState(grid.version, map_crc32(grid), generation, submaps, graph)
+            # The pair on disk stays whole at every instant of a kill: the previous file
+            # (still the map's) is kept until the new map replaces the old one.
+            if path.exists():
+                os.replace(path, previous_path(path))
             save_slam(path, state)
             self.last_state = state
 
