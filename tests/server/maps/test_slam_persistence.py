@@ -334,3 +334,32 @@ def _same_but_poses(a: SubmapsState, b: SubmapsState) -> bool:
         x.key == y.key and np.array_equal(x.logodds, y.logodds) and x.composed_pose == y.composed_pose
         for x, y in zip(a.records, b.records, strict=True)
     )
+
+
+def test_a_kill_between_the_new_slam_file_and_its_map_restores_the_previous_pair(tmp_path: Path) -> None:
+    mapper = mapped()
+    path = tmp_path / SLAM_FILE
+    slam = mapper.pose_source.slam  # type: ignore[attr-defined]
+    pair = SlamState(
+        mapper.grid.version,
+        map_crc32(mapper.grid),
+        0,
+        submap_store.snapshot(mapper.submaps),
+        graph_store.snapshot(slam),
+    )
+    save_slam(path, pair)
+    for newer in ("ahead", "corrupt"):
+        # The next save renamed the pair's file to slam.prev.npz and wrote a new slam file;
+        # the kill came before the new map.
+        (tmp_path / "slam.prev.npz").write_bytes(path.read_bytes())
+        if newer == "ahead":
+            save_slam(path, SlamState(pair.map_version + 5, 1, 0, pair.submaps, pair.graph))
+        else:
+            path.write_bytes(b"PK\x03\x04half")
+        fresh = Mapper(CONFIG, mapper.grid.copy())
+        back = restore_slam(path, fresh)
+        assert back is not None and back.equals(pair)
+        assert load_slam(path).equals(pair) and not (tmp_path / "slam.prev.npz").exists()
+        aside = [p.name for p in tmp_path.iterdir() if ".corrupt-" in p.name]
+        # A save ahead of its map is dropped; a damaged one is kept aside for a look.
+        assert len(aside) == (1 if newer == "corrupt" else 0)
