@@ -124,3 +124,24 @@ async def test_inputs_after_close_are_dropped_not_errors(threaded: bool) -> None
     worker.compass(CompassSample(2, 0.1, 0.0, 0.0))
     assert worker.scan(beams(3), done.append) is False
     assert source.inputs == [] and done == [] and worker.errors == 0
+
+
+async def test_run_waits_for_the_queued_inputs_then_runs_on_the_pose_thread() -> None:
+    mapper, source = make()
+    worker = PoseWorker(mapper, threaded=True)
+    worker.scan(beams(1), lambda u: None)  # held at the gate
+    seen: list[tuple[str, list[str]]] = []
+    job = asyncio.ensure_future(
+        worker.run(lambda: seen.append((threading.current_thread().name, [*source.inputs])))
+    )
+    await asyncio.sleep(0)
+    assert not job.done()  # ordered after the held estimate (the gate holds it)
+    source.gate.set()
+    await asyncio.wait_for(job, 5000 * MS)
+    name, inputs = seen[0]
+    assert name.startswith("pose") and inputs and inputs[-1].startswith("scan")
+    worker.close()
+    # After close (the final save at shutdown): the thread is joined, then it runs here.
+    assert await worker.run(lambda: threading.current_thread().name) == threading.current_thread().name
+    inline = PoseWorker(make()[0], threaded=False)
+    assert await inline.run(lambda: 7) == 7
