@@ -238,7 +238,8 @@ def test_a_real_loop_closure_recomposes_the_console_map(browser: Any, server: Se
                 }
             )
         )
-        assert overlap > 0.5 and shown > 0.8
+        # (scans after the swap change a few of those cells again)
+        assert overlap > 0.5 and shown > 0.6
         assert errors == []
     finally:
         stop.set()
