@@ -135,8 +135,13 @@ def pgm_yaml_bytes(grid: OccupancyGrid, image_name: str = "map.pgm") -> tuple[by
     return pgm, encode_yaml(_meta(grid, image_name))
 
 
-def map_zip_bytes(grid: OccupancyGrid, stem: str = "map") -> bytes:
-    """A zip holding ``<stem>.pgm`` and ``<stem>.yaml`` (for a download)."""
+#: The keep-out mask's YAML in a map zip (``map_zip_bytes`` ``extra``); loading a zip skips it.
+KEEPOUT_YAML = "keepout.yaml"
+
+
+def map_zip_bytes(grid: OccupancyGrid, stem: str = "map", extra: dict[str, bytes] | None = None) -> bytes:
+    """A zip holding ``<stem>.pgm`` and ``<stem>.yaml`` (for a download), and the ``extra``
+    files (name -> bytes; the console's download adds the keep-out mask's PGM+YAML)."""
     if not re.fullmatch(r"[A-Za-z0-9._\-]{1,64}", stem) or stem.startswith("."):
         raise ValueError(f"zip stem must be a plain file name, got {stem!r}")
     pgm, yml = pgm_yaml_bytes(grid, f"{stem}.pgm")
@@ -144,6 +149,8 @@ def map_zip_bytes(grid: OccupancyGrid, stem: str = "map") -> bytes:
     with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
         zf.writestr(f"{stem}.pgm", pgm)
         zf.writestr(f"{stem}.yaml", yml)
+        for name, data in (extra or {}).items():
+            zf.writestr(name, data)
     return buf.getvalue()
 
 
@@ -231,13 +238,16 @@ def load_pgm_yaml_bytes(image: bytes, yaml_bytes: bytes, config: GridConfig | No
 def load_zip_bytes(
     data: bytes, config: GridConfig | None = None, max_pixels: int = MAX_PIXELS
 ) -> OccupancyGrid:
-    """Load a zip holding one ``.yaml`` and the image it names (as ``map_zip_bytes`` writes).
+    """Load a zip holding one map ``.yaml`` and the image it names (as ``map_zip_bytes``
+    writes; a ``keepout.yaml`` beside it, a keep-out mask, is not the map and is skipped).
 
     ``max_pixels`` caps the image (checked from its header before decoding)."""
     try:
         with zipfile.ZipFile(io.BytesIO(data)) as zf:
             names = zf.namelist()
-            yamls = [n for n in names if n.endswith((".yaml", ".yml"))]
+            yamls = [
+                n for n in names if n.endswith((".yaml", ".yml")) and n.rpartition("/")[2] != KEEPOUT_YAML
+            ]
             if len(yamls) != 1:
                 raise MapFileError(f"map zip: expected one .yaml, found {len(yamls)}")
             info = zf.getinfo(yamls[0])

@@ -216,7 +216,8 @@ def create_app(
             await runtime.start()
             from server.control.autonomy import AutonomyService
 
-            autonomy = runtime.autonomy = AutonomyService(runtime, settings.autonomy)
+            keepout = revisions.keepout_cells if revisions is not None else None
+            autonomy = runtime.autonomy = AutonomyService(runtime, settings.autonomy, keepout)
             await autonomy.start()
             if settings.server.record:
                 reason = runtime.start_recording(Path(settings.server.record))

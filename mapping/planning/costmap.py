@@ -3,7 +3,9 @@
 Layers, strongest first (``Costmap.layer`` holds which one decided each cell):
 
 - ``KEEPOUT``: operator keep-out zones (``mapping.planning.keepout``); impassable. They are
-  a layer of their own, so mapping never overwrites them.
+  a layer of their own, so mapping never overwrites them. With ``keepout_inflated`` (the
+  default) they are also inflated like obstacles, so the lethal zone keeps the robot's
+  centre ``lethal_radius_m`` away and its sides out of the zone, not only its centre.
 - ``OBSTACLE``: cells with occupancy >= ``occupied_threshold``; ``SCAN``: the end points of
   the latest scan, marked before the grid has caught up with them. Both impassable.
 - ``LETHAL``: within ``lethal_radius_m`` of an obstacle (centre to centre); impassable for
@@ -74,6 +76,8 @@ class CostmapConfig:
     free_threshold: int = 20
     unknown: Literal["forbidden", "cost"] = "cost"
     unknown_cost: float = 3.0
+    #: Inflate keep-out zones like obstacles (else only their own cells are impassable).
+    keepout_inflated: bool = True
 
     def __post_init__(self) -> None:
         for key in ("length_m", "width_m"):
@@ -208,7 +212,15 @@ def build_costmap(
         rows = np.floor((pts[:, 1] - origin_y_m) / resolution_m)
         inside = (cols >= 0) & (cols < w) & (rows >= 0) & (rows < h)
         scan[rows[inside].astype(np.int64), cols[inside].astype(np.int64)] = True
-    dist = obstacle_distance_m(obstacle | scan, resolution_m, cfg.inflation_radius_m)
+    ko: BoolArray | None = None
+    if keepout is not None:
+        ko = np.asarray(keepout, dtype=np.bool_)
+        if ko.shape != (h, w):
+            raise ValueError(f"keepout shape {ko.shape} does not match the occupancy {occ.shape}")
+    sources = obstacle | scan
+    if ko is not None and cfg.keepout_inflated:
+        sources |= ko
+    dist = obstacle_distance_m(sources, resolution_m, cfg.inflation_radius_m)
     layer = np.full((h, w), FREE, dtype=np.uint8)
     cost = np.ones((h, w), dtype=np.float32)
     near = np.isfinite(dist)
@@ -228,10 +240,7 @@ def build_costmap(
     scan_only = scan & ~obstacle
     cost[scan_only] = np.inf
     layer[scan_only] = SCAN
-    if keepout is not None:
-        ko = np.asarray(keepout, dtype=np.bool_)
-        if ko.shape != (h, w):
-            raise ValueError(f"keepout shape {ko.shape} does not match the occupancy {occ.shape}")
+    if ko is not None:
         cost[ko] = np.inf
         layer[ko] = KEEPOUT
     return Costmap(cost, layer, free, unknown, resolution_m, origin_x_m, origin_y_m, version)

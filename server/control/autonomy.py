@@ -50,7 +50,8 @@ from server.control.autonomy_status import (
     state_message,
     to_goal,
 )
-from server.control.autonomy_worker import GridFeed, NavInputs, NavWorker
+from server.control.autonomy_worker import GridFeed, KeepoutSource, NavInputs, NavWorker
+from server.control.explore_progress import ExploreProgress
 from server.control.link import LinkMonitor
 from server.control.safety import SafetyEvent
 from server.stream import protocol as p
@@ -75,12 +76,18 @@ class AutonomyService:
     ``await stop()``. All methods run on the event loop thread.
     """
 
-    def __init__(self, runtime: RobotRuntime, config: AutonomyConfig | None = None) -> None:
+    def __init__(
+        self,
+        runtime: RobotRuntime,
+        config: AutonomyConfig | None = None,
+        keepout: KeepoutSource | None = None,
+    ) -> None:
         self.config = config if config is not None else AutonomyConfig()
         self._rt = runtime
         self._clock = runtime.clock
         nav = Navigator(self.config.navigator, runtime.clock, runtime.mapper.config.kinematics)
-        self._worker = NavWorker(nav, self.config.costmap, self._from_thread)
+        self._worker = NavWorker(nav, self.config.costmap, self._from_thread, keepout)
+        self.progress = ExploreProgress()
         wireless = Path(self.config.wireless_path) if self.config.wireless_path else None
         self.link = LinkMonitor(
             runtime.clock,
@@ -370,6 +377,10 @@ class AutonomyService:
         if self._ticks % round(TICK_HZ) == 0:
             self.link.sample_wifi()
             rt.hub.publish("LinkQuality", p.encode_json(self.link_message()))
+            mode = self._status.mode if self._status is not None else "none"
+            exploring = self.active and mode in ("explore", "return")
+            if self.progress.update(self._clock(), exploring, self._worker.explored_m2):
+                rt.hub.publish("ExploreProgress", p.encode_json(self.progress.message()))
         if self.active and self._ticks % nav_every == 0:
             self._worker.feed(
                 NavInputs(pose, self._grid_feed.copy(rt.mapper.grid, self._clock()), self._scan_xy)

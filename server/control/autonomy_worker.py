@@ -7,6 +7,11 @@ on each feed, applies the verbs in order, builds the costmap when a new grid cop
 runs one ``Navigator.update`` and reports ``(generation, command, status)`` through
 ``on_result``, which the service marshals back onto the loop. Inputs are latest-only: if
 an update is slow, older inputs are skipped, never queued.
+
+The operator keep-out zones come from ``keepout`` (``RevisionStore.keepout_cells``), asked
+here on the thread for each new grid copy's geometry (it may paint the keep-out layer, which
+must not happen on the loop); the costmap makes them impassable. Each costmap's known-free
+area is kept in ``explored_m2`` (exploration progress, ``server.control.explore_progress``).
 """
 
 from __future__ import annotations
@@ -71,6 +76,8 @@ class NavInputs:
     scan_xy: npt.NDArray[np.float64] | None
 
 
+#: (origin_x_m, origin_y_m, resolution_m, width, height) -> keep-out mask (True = keep out) or None.
+KeepoutSource = Callable[[tuple[float, float, float, int, int]], npt.NDArray[np.bool_] | None]
 #: (generation, command, status, milliseconds spent in the update) -> None; called on the thread.
 ResultCallback = Callable[[int, NavCommand, NavStatus, float], None]
 NavOp = Callable[[Navigator], object]
@@ -80,9 +87,16 @@ class NavWorker:
     """Runs one ``Navigator`` on a dedicated thread (see the module docstring)."""
 
     def __init__(
-        self, navigator: Navigator, costmap_config: CostmapConfig, on_result: ResultCallback
+        self,
+        navigator: Navigator,
+        costmap_config: CostmapConfig,
+        on_result: ResultCallback,
+        keepout: KeepoutSource | None = None,
     ) -> None:
         self._nav = navigator
+        self._keepout = keepout
+        #: known-free area (m²) of the last costmap built, None before the first
+        self.explored_m2: float | None = None
         self._cm_cfg = costmap_config
         self._on_result = on_result
         self._lock = threading.Lock()
@@ -176,15 +190,20 @@ class NavWorker:
         if inputs is not None:
             if inputs.grid is not None:
                 g = inputs.grid
+                h, w = g.occupancy.shape
+                geometry = (g.origin_x_m, g.origin_y_m, g.resolution_m, w, h)
+                keepout = self._keepout(geometry) if self._keepout is not None else None
                 self._costmap = build_costmap(
                     g.occupancy,
                     g.resolution_m,
                     g.origin_x_m,
                     g.origin_y_m,
                     self._cm_cfg,
+                    keepout=keepout,
                     scan_xy=inputs.scan_xy,
                     version=g.version,
                 )
+                self.explored_m2 = float(np.count_nonzero(self._costmap.free)) * g.resolution_m**2
             if inputs.scan_xy is not None:
                 self._scan_xy = inputs.scan_xy
             if self._costmap is not None:

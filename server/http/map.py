@@ -1,6 +1,10 @@
-"""Map downloads and upload: ``/api/map.{pgm,yaml,png,zip,npz}``, ``POST /api/map``.
+"""Map downloads and upload: ``/api/map.{pgm,yaml,png,zip,npz}``, ``/api/map/keepout.{pgm,yaml}``,
+``POST /api/map``.
 
-Downloads show the live map with the map revisions applied (what the console shows).
+Downloads show the live map with the map revisions applied (what the console shows). The
+operator keep-out zones (revisions of value ``keep-out``) are not in the map: they download
+as a second PGM+YAML, a nav2 keepout mask on the map's geometry (``keepout.pgm``,
+``keepout.yaml``; also inside ``map.zip``; docs/http-api.md gives the convention).
 ``POST /api/map`` (operators) replaces the live map with an uploaded PGM+YAML zip, so
 mapping continues on a known map; anything else gets a 4xx naming the problem.
 
@@ -15,7 +19,7 @@ while decoding: about 40 bytes per cell, so ~170 MB at the limit; docs/http-api.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Annotated, Any, TypeVar
+from typing import TYPE_CHECKING, Annotated, Any, TypeVar
 
 import numpy as np
 from fastapi import APIRouter, Depends, File, HTTPException, Request, Response, UploadFile, status
@@ -23,16 +27,23 @@ from pydantic import BaseModel
 
 from mapping import mapfiles
 from mapping.grid import OccupancyGrid
+from mapping.planning.keepout import KeepoutMask
 from server.app_state import get_state
 from server.control.runtime import RobotRuntime
 from server.http.auth import Principal, check_origin, require_operator, require_user
 from server.http.pool import BoundedPool, PoolBusyError
 from server.maps.persistence import npz_bytes
 
+if TYPE_CHECKING:
+    from server.maps.revisions import RevisionStore
+
 #: Largest accepted upload (bytes).
 MAX_UPLOAD_BYTES = 32 * 1024 * 1024
 #: Largest map accepted by an upload (cells, e.g. 2048 x 2048: 102 m square at 5 cm).
 MAX_MAP_CELLS = 2048 * 2048
+
+#: The keep-out mask's image name (in the zip and as a download).
+KEEPOUT_PGM = "keepout.pgm"
 
 _T = TypeVar("_T")
 router = APIRouter(prefix="/api", tags=["map"])
@@ -94,6 +105,15 @@ def _view(rt: RobotRuntime) -> OccupancyGrid:
     )
 
 
+def _keepout(rt: RobotRuntime, store: RevisionStore | None) -> KeepoutMask:
+    """The active keep-out zones on the live grid's geometry (runs on the export pool: it may
+    paint the keep-out layer); an empty mask when there is none."""
+    g = rt.mapper.grid
+    res, ox, oy, w, h = g.resolution_m, g.origin_x_m, g.origin_y_m, g.width, g.height
+    cells = store.keepout_cells((ox, oy, res, w, h)) if store is not None else None
+    return KeepoutMask(cells if cells is not None else np.zeros((h, w), dtype=np.bool_), res, ox, oy)
+
+
 def _download(content: bytes, media: str, name: str) -> Response:
     return Response(
         content,
@@ -143,8 +163,35 @@ async def map_png(request: Request, user: UserDep) -> Response:
 async def map_zip(request: Request, user: UserDep) -> Response:
     del user
     rt = _runtime(request)
-    body = await _off_loop(request, lambda: mapfiles.map_zip_bytes(_view(rt)))
+    store = get_state(request).revisions
+
+    def build() -> bytes:
+        ko_pgm, ko_yaml = _keepout(rt, store).pgm_yaml_bytes(KEEPOUT_PGM)
+        extra = {KEEPOUT_PGM: ko_pgm, mapfiles.KEEPOUT_YAML: ko_yaml}
+        return mapfiles.map_zip_bytes(_view(rt), extra=extra)
+
+    body = await _off_loop(request, build)
     return _download(body, "application/zip", "map.zip")
+
+
+@router.get(
+    "/map/keepout.pgm", response_class=Response, responses=_BINARY, summary="Keep-out mask image (nav2)"
+)
+async def keepout_pgm(request: Request, user: UserDep) -> Response:
+    del user
+    rt, store = _runtime(request), get_state(request).revisions
+    pgm, _ = await _off_loop(request, lambda: _keepout(rt, store).pgm_yaml_bytes(KEEPOUT_PGM))
+    return _download(pgm, "image/x-portable-graymap", KEEPOUT_PGM)
+
+
+@router.get(
+    "/map/keepout.yaml", response_class=Response, responses=_BINARY, summary="Keep-out mask YAML (nav2)"
+)
+async def keepout_yaml(request: Request, user: UserDep) -> Response:
+    del user
+    rt, store = _runtime(request), get_state(request).revisions
+    _, yml = await _off_loop(request, lambda: _keepout(rt, store).pgm_yaml_bytes(KEEPOUT_PGM))
+    return _download(yml, "application/yaml", mapfiles.KEEPOUT_YAML)
 
 
 @router.get("/map.npz", response_class=Response, responses=_BINARY, summary="Raw log-odds (numpy npz)")

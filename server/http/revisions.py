@@ -62,7 +62,7 @@ class _SafeValidationRoute(APIRoute):
 
 router = APIRouter(prefix="/api/revisions", tags=["revisions"], route_class=_SafeValidationRoute)
 
-CellValueName = Literal["free", "occupied", "unknown"]
+CellValueName = Literal["free", "occupied", "unknown", "keep-out"]
 Coord = Annotated[float, Field(allow_inf_nan=False, ge=-10_000.0, le=10_000.0)]
 Point = tuple[Coord, Coord]
 

@@ -4,7 +4,9 @@ Streaming a tile, a snapshot, a download or the 3D view then only composites the
 over the live occupancy (``np.where``), instead of drawing every revision again.
 
 The layer is an int8 array the size of the grid holding the value each edit sets (-1, 0,
-100), or ``NO_EDIT`` where no active revision touches the cell. It is kept up to date
+100), or ``NO_EDIT`` where no active revision touches the cell. The store keeps a second
+layer of the same kind for the keep-out zones (``Selection.KEEPOUT``), which never touches
+the map. It is kept up to date
 incrementally:
 
 * a new revision on top of the history paints only its own shapes;
@@ -26,7 +28,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from server.maps.revision_shapes import Bounds, Int8Grid, PaintLayer, PaintList
+from server.maps.revision_shapes import Bounds, Int8Grid, PaintLayer, PaintList, Selection
 
 #: A cell no active revision sets.
 NO_EDIT = np.int8(-2)
@@ -46,9 +48,13 @@ def _shift(old: Geometry, new: Geometry) -> tuple[int, int] | None:
 
 
 class RevisionLayer:
-    """The rasterised layer for one geometry; thread-safe (one lock around every change)."""
+    """The rasterised layer for one geometry; thread-safe (one lock around every change).
 
-    def __init__(self) -> None:
+    ``select`` chooses the shapes it holds: the map edits (the default) or the keep-out
+    zones (``Selection.KEEPOUT``: cells hold ``CellValue.KEEPOUT`` or ``NO_EDIT``)."""
+
+    def __init__(self, select: Selection = Selection.MAP) -> None:
+        self.select = select
         self._lock = threading.Lock()
         self._geometry: Geometry | None = None
         self._cells: Int8Grid | None = None
@@ -106,7 +112,7 @@ class RevisionLayer:
     def _rebuild_locked(self, geometry: Geometry, version: int, layers: Sequence[PaintLayer]) -> Int8Grid:
         ox, oy, res, w, h = geometry
         cells = np.full((h, w), NO_EDIT, dtype=np.int8)
-        PaintList(layers).paint(cells, ox, oy, res)
+        PaintList(layers, self.select).paint(cells, ox, oy, res)
         self._cells, self._geometry, self._version = cells, geometry, version
         self.rebuilds += 1
         self.cells_painted += w * h
@@ -136,7 +142,7 @@ class RevisionLayer:
                 return
             assert self._cells is not None and self._geometry is not None
             ox, oy, res, _, _ = self._geometry
-            PaintList([layer]).paint(self._cells, ox, oy, res)
+            PaintList([layer], self.select).paint(self._cells, ox, oy, res)
             self._version = version
 
     def repaint(self, version: int, bounds: Bounds, layers: Sequence[PaintLayer]) -> None:
@@ -152,7 +158,7 @@ class RevisionLayer:
             r1 = min(h, math.floor((bounds[3] - oy) / res) + 2)
             if c0 < c1 and r0 < r1:
                 window = np.full((r1 - r0, c1 - c0), NO_EDIT, dtype=np.int8)
-                PaintList(layers).paint(window, ox, oy, res, c0, r0)
+                PaintList(layers, self.select).paint(window, ox, oy, res, c0, r0)
                 self._cells[r0:r1, c0:c1] = window
                 self.cells_painted += window.size
             self._version = version

@@ -1,5 +1,9 @@
 """World-space edit shapes of map revisions: validation, JSON form and rasterization.
 
+Each shape sets cells to a value: free, occupied or unknown (map edits, composited over the
+live occupancy) or keep-out (an operator keep-out zone: painted on a layer of its own, never
+into the map; ``Selection``).
+
 A shape is a brush stroke (a polyline with a radius; a line is a two-point stroke) or an
 axis-aligned rectangle, in the world frame, in metres. Shapes are rasterized onto any grid
 (``rasterize``), so they stay put in the world when the grid grows and its origin moves.
@@ -33,18 +37,34 @@ MAX_ABS_COORD_M = 10_000.0
 
 
 class CellValue(enum.IntEnum):
-    """What an edit sets a cell to, in the grid's int8 occupancy encoding."""
+    """What an edit sets a cell to: the grid's int8 occupancy encoding (-1, 0, 100), or
+    ``KEEPOUT``, which is no occupancy: it marks an operator keep-out zone, painted on a
+    layer of its own (``Selection.KEEPOUT``) and never into the map."""
 
     UNKNOWN = -1
     FREE = 0
     OCCUPIED = 100
+    KEEPOUT = 101
 
 
 VALUE_NAMES: dict[str, CellValue] = {
     "unknown": CellValue.UNKNOWN,
     "free": CellValue.FREE,
     "occupied": CellValue.OCCUPIED,
+    "keep-out": CellValue.KEEPOUT,
 }
+_NAMES: dict[CellValue, str] = {v: k for k, v in VALUE_NAMES.items()}
+
+
+class Selection(enum.Enum):
+    """Which shapes a paint list holds: the map edits (free/occupied/unknown, composited
+    over the occupancy) or the keep-out zones (their own layer)."""
+
+    MAP = "map"
+    KEEPOUT = "keepout"
+
+    def holds(self, value: CellValue) -> bool:
+        return (value is CellValue.KEEPOUT) == (self is Selection.KEEPOUT)
 
 
 @dataclass(frozen=True, slots=True)
@@ -139,8 +159,8 @@ def shape_from_json(d: Any) -> Shape:
     if not isinstance(d, dict):
         raise RevisionError("a shape must be an object")
     value_name = d.get("value")
-    if value_name not in VALUE_NAMES:
-        raise RevisionError("shape value must be one of free, occupied, unknown")
+    if not isinstance(value_name, str) or value_name not in VALUE_NAMES:
+        raise RevisionError("shape value must be one of free, occupied, unknown, keep-out")
     value = VALUE_NAMES[value_name]
     kind = d.get("kind")
     if kind == "brush":
@@ -166,7 +186,7 @@ def _is_num(v: Any) -> bool:
 
 
 def _value_name(v: CellValue) -> str:
-    return {CellValue.UNKNOWN: "unknown", CellValue.FREE: "free", CellValue.OCCUPIED: "occupied"}[v]
+    return _NAMES[v]
 
 
 def shape_to_json(s: Shape) -> dict[str, Any]:
@@ -261,12 +281,14 @@ def _paint_rect(out: Int8Grid, s: Rect, ox: float, oy: float, res: float, col0: 
 
 
 class PaintList:
-    """The shapes of the active layers in paint order, with their bounds as one array, so
-    painting a small window (one map tile) skips the shapes that miss it without a Python
-    loop over the whole history."""
+    """The shapes of the active layers in paint order (those ``select`` holds: map edits by
+    default, or keep-outs), with their bounds as one array, so painting a small window (one
+    map tile) skips the shapes that miss it without a Python loop over the whole history."""
 
-    def __init__(self, layers: Sequence[PaintLayer]) -> None:
-        self.shapes: tuple[Shape, ...] = tuple(s for layer in layers if layer.active for s in layer.shapes)
+    def __init__(self, layers: Sequence[PaintLayer], select: Selection = Selection.MAP) -> None:
+        self.shapes: tuple[Shape, ...] = tuple(
+            s for layer in layers if layer.active for s in layer.shapes if select.holds(s.value)
+        )
         self.bounds = np.array([s.bounds() for s in self.shapes], dtype=np.float64).reshape(-1, 4)
 
     def __len__(self) -> int:
@@ -309,7 +331,8 @@ class PaintList:
 def rasterize(
     out: Int8Grid, revisions: Sequence[PaintLayer], origin_x_m: float, origin_y_m: float, resolution_m: float
 ) -> None:
-    """Paint the active revisions onto ``out`` in place, in order.
+    """Paint the active revisions' map edits onto ``out`` in place, in order (keep-outs are
+    not map edits: ``PaintList(revisions, Selection.KEEPOUT)`` paints those).
 
     ``out`` is row-major with row 0 the lowest y; its cell (0, 0)'s lower-left corner is at
     (``origin_x_m``, ``origin_y_m``) in the world frame.

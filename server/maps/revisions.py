@@ -1,6 +1,8 @@
 """Hand-made map revisions: a layer of world-space edits on top of the live grid.
 
-Operators set cells free, occupied or unknown with a brush stroke, a line or a rectangle.
+Operators set cells free, occupied or unknown with a brush stroke, a line or a rectangle,
+or mark them keep-out (an operator keep-out zone for autonomy: a layer of its own,
+``keepout_cells``, never composited into the map).
 Each committed revision keeps its author and time and is stored as world-space shapes,
 never as cells: the shapes are rasterized onto whatever grid is current when the map is
 streamed or downloaded, so a grid that grows (its origin moves) does not shift the edits,
@@ -12,11 +14,9 @@ re-applies what ``undo`` took back, and ``revert(id)`` takes back any single rev
 from the history list (``restore(id)`` brings it back). A new commit clears the redo
 stack. Later active revisions paint over earlier ones.
 
-Persistence: one JSON document, written atomically (temporary file, fsync, rename) after
-every change, so a crash leaves either the old or the new file, never a torn one. A file
-that cannot be read is moved aside (``*.corrupt-<ns>``) and never overwritten; a readable
-file with some bad revisions keeps the good ones and writes only the bad ones aside
-(``*.bad-<ns>``).
+Persistence: one JSON document, written atomically after every change
+(``server.maps.revision_file``: the record, its JSON and the file; a file that cannot be
+read is moved aside, never overwritten).
 
 Thread safety: every public method may be called from any thread (the mapper thread calls
 ``overlay_region``); a lock guards the state and rasterization works on an immutable
@@ -25,39 +25,50 @@ snapshot.
 
 from __future__ import annotations
 
-import json
 import logging
-import os
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from server.atomic import atomic_write
 from server.errors import RevisionConflict, RevisionError, RevisionNotFound
+from server.maps.revision_file import (
+    FILE_FORMAT,
+    DocumentText,
+    Revision,
+    read_history,
+    revision_to_json,
+    shape_points,
+    write_bad,
+)
 from server.maps.revision_layer import Geometry, RevisionLayer
 from server.maps.revision_shapes import (
     Bounds,
+    CellValue,
     Int8Grid,
     PaintList,
-    Rect,
+    Selection,
     Shape,
     paint_cost_m2,
-    shape_from_json,
-    shape_to_json,
     union_bounds,
 )
 
-__all__ = ["Revision", "RevisionConflict", "RevisionError", "RevisionNotFound", "RevisionStore"]
+__all__ = [
+    "FILE_FORMAT",
+    "Revision",
+    "RevisionConflict",
+    "RevisionError",
+    "RevisionNotFound",
+    "RevisionStore",
+    "revision_to_json",
+]
 
 log = logging.getLogger(__name__)
-
-FILE_FORMAT = 1
-_SEP = (",", ":")
 
 # Limits on the history (shape limits live in server.maps.revision_shapes).
 MAX_SHAPES_PER_REVISION = 256
@@ -73,61 +84,6 @@ MAX_REVISION_COST_M2 = 40_000.0
 MAX_TOTAL_COST_M2 = 400_000.0
 MAX_AUTHOR_LEN = 64
 MAX_NOTE_LEN = 200
-
-
-@dataclass(frozen=True, slots=True)
-class Revision:
-    """One committed edit: shapes painted in order, with who made it and when (ns, wall)."""
-
-    id: int
-    author: str
-    stamp_ns: int
-    shapes: tuple[Shape, ...]
-    note: str = ""
-    active: bool = True
-    #: Who took it back last and when (None while it was never reverted).
-    reverted_by: str | None = None
-    reverted_ns: int | None = None
-
-    def bounds(self) -> Bounds:
-        return union_bounds([s.bounds() for s in self.shapes])
-
-
-def revision_to_json(r: Revision) -> dict[str, Any]:
-    """The JSON form of a revision, as stored and as the API answers it."""
-    return {
-        "id": r.id,
-        "author": r.author,
-        "stamp_ns": r.stamp_ns,
-        "note": r.note,
-        "active": r.active,
-        "reverted_by": r.reverted_by,
-        "reverted_ns": r.reverted_ns,
-        "bounds_m": list(r.bounds()),
-        "shapes": [shape_to_json(s) for s in r.shapes],
-    }
-
-
-def _revision_from_json(d: Any) -> Revision:
-    if not isinstance(d, dict):
-        raise RevisionError("a stored revision must be an object")
-    shapes = d.get("shapes")
-    if not isinstance(shapes, list) or not shapes:
-        raise RevisionError("a stored revision needs shapes")
-    rid, stamp = d.get("id"), d.get("stamp_ns")
-    if not isinstance(rid, int) or not isinstance(stamp, int):
-        raise RevisionError("a stored revision needs integer id and stamp_ns")
-    rev_by, rev_ns = d.get("reverted_by"), d.get("reverted_ns")
-    return Revision(
-        id=rid,
-        author=str(d.get("author", "")),
-        stamp_ns=stamp,
-        shapes=tuple(shape_from_json(s) for s in shapes),
-        note=str(d.get("note", "")),
-        active=bool(d.get("active", True)),
-        reverted_by=None if rev_by is None else str(rev_by),
-        reverted_ns=rev_ns if isinstance(rev_ns, int) else None,
-    )
 
 
 # --- the store ----------------------------------------------------------------------------
@@ -163,6 +119,7 @@ class RevisionStore:
         self._lock = threading.Lock()
         self._mutate = threading.Lock()  # one change at a time, painting included
         self.layer = RevisionLayer()
+        self.keepout = RevisionLayer(Selection.KEEPOUT)
         self._revisions: list[Revision] = []
         self._undo: list[int] = []  # revision ids applied by commit/redo, newest last
         self._redo: list[int] = []
@@ -171,11 +128,7 @@ class RevisionStore:
         self._total_points = 0
         self._total_cost_m2 = 0.0
         self._rebuilding = False
-        # Each revision's JSON text, encoded once (a revision only changes when it is undone,
-        # redone, reverted or restored): the file is then joined from these in about a
-        # millisecond. Encoding the whole history on every change took ~50 ms for a full one,
-        # inside json.dumps, which holds the GIL all along and so stalled the control thread.
-        self._json: dict[int, tuple[Revision, str]] = {}
+        self._doc = DocumentText()
         self._unsaved: str | None = None
         self.load_error: str | None = None
         self._load()
@@ -247,6 +200,17 @@ class RevisionStore:
             self._rebuild_in_background(geometry)
         return cells
 
+    def keepout_cells(self, geometry: Geometry) -> npt.NDArray[np.bool_] | None:
+        """The active keep-out zones on a grid geometry (True = keep out; row 0 = lowest y),
+        or None when there is none. May paint the keep-out layer (a new geometry): call it
+        off the event loop (the planner's thread, the export pool)."""
+        revisions, version = tuple(self._revisions), self._version
+        if not any(r.active and any(s.value is CellValue.KEEPOUT for s in r.shapes) for r in revisions):
+            self.keepout.note_geometry(geometry)
+            return None
+        cells = self.keepout.cells(geometry, version, revisions, wait=True)
+        return None if cells is None else cells == np.int8(CellValue.KEEPOUT)
+
     def _rebuild_in_background(self, geometry: Geometry) -> None:
         """The loop needed a layer only a full redraw gives: draw it on a thread, then tell
         the listeners every edited area changed so it is streamed again."""
@@ -283,7 +247,7 @@ class RevisionStore:
             raise RevisionError(f"author must be 1..{MAX_AUTHOR_LEN} characters")
         if len(note) > MAX_NOTE_LEN:
             raise RevisionError(f"note must be at most {MAX_NOTE_LEN} characters")
-        points = sum(_points(s) for s in shapes)
+        points = sum(shape_points(s) for s in shapes)
         cost = sum(paint_cost_m2(s) for s in shapes)
         if cost > MAX_REVISION_COST_M2:
             raise RevisionError(
@@ -309,6 +273,7 @@ class RevisionStore:
                 version, revisions = self._version, tuple(self._revisions)
             self._write_unsaved()  # outside the lock: readers on the event loop never wait for it
             self.layer.paint_on_top(version, rev, revisions)
+            self.keepout.paint_on_top(version, rev, revisions)
         self._notify(rev.bounds())
         return rev
 
@@ -326,7 +291,7 @@ class RevisionStore:
                 self._changed_locked()
                 version, revisions = self._version, tuple(self._revisions)
             self._write_unsaved()  # outside the lock: readers on the event loop never wait for it
-            self.layer.repaint(version, rev.bounds(), revisions)
+            self._repaint(version, rev, revisions)
         self._notify(rev.bounds())
         return rev
 
@@ -344,7 +309,7 @@ class RevisionStore:
                 self._changed_locked()
                 version, revisions = self._version, tuple(self._revisions)
             self._write_unsaved()  # outside the lock: readers on the event loop never wait for it
-            self.layer.repaint(version, rev.bounds(), revisions)
+            self._repaint(version, rev, revisions)
         self._notify(rev.bounds())
         return rev
 
@@ -359,7 +324,7 @@ class RevisionStore:
                 self._changed_locked()
                 version, revisions = self._version, tuple(self._revisions)
             self._write_unsaved()  # outside the lock: readers on the event loop never wait for it
-            self.layer.repaint(version, rev.bounds(), revisions)
+            self._repaint(version, rev, revisions)
         self._notify(rev.bounds())
         return rev
 
@@ -374,7 +339,7 @@ class RevisionStore:
                 self._changed_locked()
                 version, revisions = self._version, tuple(self._revisions)
             self._write_unsaved()  # outside the lock: readers on the event loop never wait for it
-            self.layer.repaint(version, rev.bounds(), revisions)
+            self._repaint(version, rev, revisions)
         self._notify(rev.bounds())
         return rev
 
@@ -408,6 +373,10 @@ class RevisionStore:
         if text is not None:
             atomic_write(self._path, text, 0o644)
 
+    def _repaint(self, version: int, rev: Revision, revisions: Sequence[Revision]) -> None:
+        self.layer.repaint(version, rev.bounds(), revisions)
+        self.keepout.repaint(version, rev.bounds(), revisions)
+
     def _notify(self, bounds: Bounds) -> None:
         if self.on_change is not None:
             self.on_change(bounds)
@@ -416,81 +385,25 @@ class RevisionStore:
         atomic_write(self._path, self._doc_text_locked(), 0o644)
 
     def _doc_text_locked(self) -> str:
-        """The file's text: the same bytes as ``json.dumps`` of the whole document with
-        ``separators=(",", ":")``, joined from each revision's cached text."""
-        texts: list[str] = []
-        cache: dict[int, tuple[Revision, str]] = {}
-        for r in self._revisions:
-            hit = self._json.get(r.id)
-            text = (
-                hit[1]
-                if hit is not None and hit[0] is r
-                else json.dumps(revision_to_json(r), separators=_SEP)
-            )
-            cache[r.id] = (r, text)
-            texts.append(text)
-        self._json = cache
-        head = json.dumps(
-            {"format": FILE_FORMAT, "version": self._version, "undo": self._undo, "redo": self._redo},
-            separators=_SEP,
-        )
-        return head[:-1] + ',"revisions":[' + ",".join(texts) + "]}"
+        return self._doc.text(self._revisions, self._version, self._undo, self._redo)
 
     def _load(self) -> None:
-        if not self._path.exists():
-            return
-        try:
-            doc = json.loads(self._path.read_text(encoding="utf-8"))
-            if not isinstance(doc, dict) or doc.get("format") != FILE_FORMAT:
-                raise RevisionError(f"not a revisions file of format {FILE_FORMAT}")
-            entries = doc.get("revisions", [])
-            if not isinstance(entries, list):
-                raise RevisionError("revisions must be a list")
-            version = doc.get("version", 0)
-            if not isinstance(version, int):
-                raise RevisionError("version must be an integer")
-            undo_raw, redo_raw = doc.get("undo", []), doc.get("redo", [])
-            if not isinstance(undo_raw, list) or not isinstance(redo_raw, list):
-                raise RevisionError("undo and redo must be lists")
-        except (OSError, ValueError, TypeError, KeyError) as exc:
-            aside = self._path.with_name(f"{self._path.name}.corrupt-{time.time_ns()}")
-            os.replace(self._path, aside)
-            self.load_error = f"could not read {self._path} ({exc}); moved it to {aside}"
+        found = read_history(self._path)
+        if found.error is not None:
+            self.load_error = found.error
             log.error("map revisions: %s", self.load_error)
             return
-        revisions: list[Revision] = []
-        bad: list[tuple[Any, str]] = []
-        for entry in entries:
-            try:
-                rev = _revision_from_json(entry)
-                if revisions and rev.id <= revisions[-1].id:
-                    raise RevisionError(f"revision id {rev.id} is not above the one before it")
-            except (RevisionError, ValueError, TypeError) as exc:
-                bad.append((entry, str(exc)[:200]))
-                continue
-            revisions.append(rev)
-        ids = {r.id for r in revisions}
-        self._undo = [i for i in undo_raw if i in ids]
-        self._redo = [i for i in redo_raw if i in ids]
-        self._revisions, self._version = revisions, version
-        self._total_points = sum(_points(s) for r in revisions for s in r.shapes)
-        self._total_cost_m2 = sum(paint_cost_m2(s) for r in revisions for s in r.shapes)
-        if bad:
-            self._set_aside(bad)
-
-    def _set_aside(self, bad: list[tuple[Any, str]]) -> None:
-        """Keep the good entries; write the bad ones beside the file, then rewrite it."""
-        aside = self._path.with_name(f"{self._path.name}.bad-{time.time_ns()}")
-        doc = {"format": FILE_FORMAT, "bad": [{"entry": e, "error": why} for e, why in bad]}
-        aside.write_text(json.dumps(doc), encoding="utf-8")
-        self._version += 1  # the history changed: clients re-read it
-        with self._lock:
-            self._save_locked()
-        self.load_error = (
-            f"{len(bad)} unreadable revision(s) of {self._path} set aside in {aside}: {bad[0][1]}"
-        )
-        log.error("map revisions: %s", self.load_error)
-
-
-def _points(shape: Shape) -> int:
-    return 2 if isinstance(shape, Rect) else len(shape.points_m)
+        self._revisions, self._version = found.revisions, found.version
+        self._undo, self._redo = found.undo, found.redo
+        self._total_points = sum(shape_points(s) for r in self._revisions for s in r.shapes)
+        self._total_cost_m2 = sum(paint_cost_m2(s) for r in self._revisions for s in r.shapes)
+        if found.bad:
+            aside = write_bad(self._path, found.bad)
+            self._version += 1  # the history changed: clients re-read it
+            with self._lock:
+                self._save_locked()
+            self.load_error = (
+                f"{len(found.bad)} unreadable revision(s) of {self._path} set aside in {aside}: "
+                f"{found.bad[0][1]}"
+            )
+            log.error("map revisions: %s", self.load_error)

@@ -283,6 +283,19 @@ class AutonomyState:
 
 
 @dataclass(frozen=True, slots=True)
+class ExploreProgress:
+    """Explored (known-free) area against mission time (1 Hz while exploring, and once at the
+    end; ``server.control.explore_progress``). ``samples``: ``[[t_s, area_m2], ...]`` since
+    the exploration started, at most 120 (thinned evenly on long missions); ``active``:
+    exploring now (false: the last exploration's curve, kept until the next)."""
+
+    active: bool
+    mission_s: float
+    explored_m2: float | None
+    samples: tuple[tuple[float, float], ...]
+
+
+@dataclass(frozen=True, slots=True)
 class Ping:
     """Link probe to the lease holder (``autonomy.ping_hz``); answer with ``Pong`` echoing ``n``."""
 
@@ -347,6 +360,7 @@ ServerMessage = (
     | VideoAnswer
     | VideoState
     | AutonomyState
+    | ExploreProgress
     | Ping
     | LinkQuality
     | Localization
@@ -373,6 +387,7 @@ MESSAGE_TYPES: tuple[str, ...] = (
     "VideoState",
     "VideoFrame",
     "AutonomyState",
+    "ExploreProgress",
     "Ping",
     "LinkQuality",
     "Localization",
@@ -423,6 +438,7 @@ __all__ = [
     "Error",
     "EventHistory",
     "Explore",
+    "ExploreProgress",
     "Goal",
     "GpsFix",
     "Hello",

@@ -96,6 +96,19 @@ def test_keepout_wins_over_every_other_layer() -> None:
         build_costmap(occ, RES, 0, 0, keepout=ko[:, :3])
 
 
+def test_keepouts_are_inflated_like_obstacles_unless_configured_off() -> None:
+    occ = free_grid()
+    ko = np.zeros_like(occ, dtype=bool)
+    ko[:, 10] = True  # a keep-out column at x = 1.0..1.1 m
+    cm = build_costmap(occ, RES, 0, 0, keepout=ko)
+    # Lethal radius 0.30 m: columns 7..9 and 11..13 are lethal, 14 is only costlier.
+    assert (cm.layer[:, 7:10] == cmod.LETHAL).all() and (cm.layer[:, 11:14] == cmod.LETHAL).all()
+    assert cm.layer[0, 14] == cmod.INFLATED and np.isfinite(cm.cost[0, 14])
+    bare = build_costmap(occ, RES, 0, 0, CostmapConfig(keepout_inflated=False), keepout=ko)
+    assert (bare.layer[:, 10] == cmod.KEEPOUT).all()
+    assert (bare.layer[:, 9] == cmod.FREE).all() and (bare.cost[:, 9] == 1.0).all()
+
+
 def test_costmap_of_grid_resamples_a_stored_keepout_and_keeps_the_version() -> None:
     occ = free_grid(20, 20)
     grid = OccupancyGrid.from_occupancy(occ, 0.1, -1.0, -1.0)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import queue
 import threading
+from pathlib import Path
 
 import numpy as np
 
@@ -12,6 +13,8 @@ from mapping.planning.costmap import CostmapConfig
 from mapping.planning.navigator import Goal, NavCommand, Navigator, NavStatus
 from mapping.types import Pose2D
 from server.control.autonomy_worker import GridCopy, NavInputs, NavWorker
+from server.maps.revision_shapes import CellValue, make_rect
+from server.maps.revisions import RevisionStore
 from tests.util import MS
 
 Result = tuple[int, NavCommand, NavStatus, float]
@@ -95,5 +98,38 @@ def test_an_exception_in_an_update_cancels_the_mission_and_the_thread_lives_on()
         worker.feed(NavInputs(Pose2D(2.0, 3.0, 0.0), None, None))
         gen, cmd, status, _ = results.get(timeout=10_000 * MS)
         assert gen == 2 and status.state == "active"
+    finally:
+        worker.close()
+
+
+def test_the_plan_routes_around_a_keepout_from_the_revision_store(tmp_path: Path) -> None:
+    """A hand-made room, a keep-out band across it drawn as a revision with a gap at the top:
+    the worker asks the store for the mask on the grid's geometry and the planned path goes
+    through the gap, never through the zone (nor its lethal margin)."""
+    store = RevisionStore(tmp_path / "revisions.json")
+    store.commit("ann", [make_rect(4.61, 0.0, 5.39, 4.39, CellValue.KEEPOUT)], note="wet floor")
+    asked: list[tuple[float, float, float, int, int]] = []
+
+    def keepout(geometry: tuple[float, float, float, int, int]) -> np.ndarray | None:
+        asked.append(geometry)
+        return store.keepout_cells(geometry)
+
+    clock = Clock()
+    results: queue.Queue[Result] = queue.Queue()
+    worker = NavWorker(Navigator(None, clock), CostmapConfig(), lambda *r: results.put(r), keepout)
+    worker.start()
+    try:
+        assert worker.ready.wait(60_000 * MS)
+        worker.submit(1, lambda nav: nav.go_to(Goal(8.0, 2.0, None)))
+        worker.feed(NavInputs(Pose2D(2.0, 2.0, 0.0), room(), None))
+        _, _, status, _ = results.get(timeout=60_000 * MS)
+        assert status.state == "active", status.reason
+        assert asked == [(0.0, 0.0, 0.1, 100, 60)]
+        path = np.array(status.path)
+        crossing = path[(path[:, 0] > 4.3) & (path[:, 0] < 5.7)]
+        assert len(crossing) > 0 and (crossing[:, 1] > 4.4 + 0.3).all()  # above the zone and its margin
+        cm = worker.costmap
+        assert cm is not None and (cm.layer == 6).sum() == 8 * 44  # KEEPOUT cells: 0.8 m x 4.4 m
+        assert worker.explored_m2 is not None and worker.explored_m2 > 40.0
     finally:
         worker.close()

@@ -169,7 +169,7 @@ async def test_map_downloads_match_the_streamed_map(server: Running) -> None:
         png = Image.open(io.BytesIO((await c.get("/api/map.png")).content))
         assert np.array_equal(np.asarray(png), want[::-1])
         z = zipfile.ZipFile(io.BytesIO((await c.get("/api/map.zip")).content))
-        assert sorted(z.namelist()) == ["map.pgm", "map.yaml"]
+        assert sorted(z.namelist()) == ["keepout.pgm", "keepout.yaml", "map.pgm", "map.yaml"]
         loaded = mapfiles.load_zip_bytes((await c.get("/api/map.zip")).content).occupancy()
         assert np.array_equal(loaded >= 65, occ >= 65)
         npz = np.load(io.BytesIO((await c.get("/api/map.npz")).content))

@@ -157,7 +157,7 @@ def test_kill_9_during_mapping_then_restart_resumes_the_autosaved_map(tmp_path: 
         _wait_http(base, proc)
         with _login(base) as c:
             z = zipfile.ZipFile(io.BytesIO(c.get("/api/map.zip").content))
-            assert sorted(z.namelist()) == ["map.pgm", "map.yaml"]
+            assert sorted(z.namelist()) == ["keepout.pgm", "keepout.yaml", "map.pgm", "map.yaml"]
             back = mapfiles.load_zip_bytes(c.get("/api/map.zip").content).occupancy()
             assert back.shape == (200, 240)
             assert (back[180:190, 10:30] >= 65).all()

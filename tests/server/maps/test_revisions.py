@@ -355,3 +355,71 @@ def test_the_file_is_the_whole_history_as_json_after_every_kind_of_change(tmp_pa
         assert path.read_text(encoding="utf-8") == json.dumps(whole, separators=(",", ":"))
     again = RevisionStore(path)
     assert again.revisions() == store.revisions() and again.version == store.version
+
+
+# --- keep-out zones: a value of their own, on a layer of their own -------------------------
+
+KEEPOUT = CellValue.KEEPOUT
+
+
+def test_keepout_is_a_layer_of_its_own_never_the_map(tmp_path: Path) -> None:
+    store, changes = new_store(tmp_path)
+    geometry = (0.0, 0.0, 1.0, 4, 3)
+    assert store.keepout_cells(geometry) is None
+    ko = store.commit("ann", [make_rect(1.2, 0.2, 2.8, 0.8, KEEPOUT)], note="bay")
+    store.commit("bob", [make_rect(0.1, 2.1, 0.9, 2.9, OCC)])
+    mask = store.keepout_cells(geometry)
+    assert mask is not None and mask.dtype == np.bool_
+    assert sorted(zip(*np.nonzero(mask), strict=True)) == [(0, 1), (0, 2)]
+    # The map overlay holds the occupied edit only: a keep-out never becomes an occupancy.
+    out = store.overlay(unknown(3, 4), 0.0, 0.0, 1.0)
+    expected = unknown(3, 4)
+    expected[2, 0] = 100
+    np.testing.assert_array_equal(out, expected)
+    layer = store.layer_cells(geometry)
+    assert layer is not None and not (layer == np.int8(KEEPOUT)).any()
+    assert changes[0] == ko.bounds()
+
+
+def test_keepout_undo_redo_revert_and_restart(tmp_path: Path) -> None:
+    store, _ = new_store(tmp_path)
+    geometry = (-1.0, -1.0, 0.5, 8, 8)
+    a = store.commit("ann", [make_stroke([(0.25, 0.25)], 0.0, KEEPOUT)])
+    store.commit("ann", [make_rect(-0.9, -0.9, -0.6, -0.6, KEEPOUT)])
+    both = store.keepout_cells(geometry)
+    assert both is not None and int(both.sum()) == 2
+    store.undo("ann")
+    one = store.keepout_cells(geometry)
+    assert one is not None and sorted(zip(*np.nonzero(one), strict=True)) == [(2, 2)]
+    store.redo("ann")
+    store.revert(a.id, "bob")
+    left = store.keepout_cells(geometry)
+    assert left is not None and sorted(zip(*np.nonzero(left), strict=True)) == [(0, 0)]
+    store.restore(a.id, "bob")
+    stored = json.loads((tmp_path / "revisions.json").read_text())
+    assert [s["value"] for r in stored["revisions"] for s in r["shapes"]] == ["keep-out", "keep-out"]
+    again = RevisionStore(tmp_path / "revisions.json", clock=Clock())  # a restart
+    assert again.revisions() == store.revisions() and again.load_error is None
+    np.testing.assert_array_equal(again.keepout_cells(geometry), both)
+    # A grown grid (origin moved by whole cells) keeps them where they are in the world.
+    grown = again.keepout_cells((-2.0, -1.0, 0.5, 10, 8))
+    assert grown is not None and sorted(zip(*np.nonzero(grown), strict=True)) == [(0, 2), (2, 4)]
+    store.revert(a.id, "bob")
+    store.undo("ann")
+    assert store.keepout_cells(geometry) is None
+
+
+def test_keepout_value_round_trips_through_json() -> None:
+    shape = {"kind": "line", "p0_m": [0, 0], "p1_m": [1, 0], "width_m": 0.4, "value": "keep-out"}
+    parsed = shape_from_json(shape)
+    assert parsed.value is KEEPOUT
+    assert shape_to_json(parsed) == {
+        "kind": "brush",
+        "points_m": [[0.0, 0.0], [1.0, 0.0]],
+        "radius_m": 0.2,
+        "value": "keep-out",
+    }
+    with pytest.raises(RevisionError, match="keep-out"):
+        shape_from_json({**shape, "value": "keepout"})
+    with pytest.raises(RevisionError, match="value"):
+        shape_from_json({**shape, "value": 101})
