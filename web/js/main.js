@@ -6,6 +6,8 @@ import { MapView } from "./mapview.js";
 import { Teleop, describeDrive } from "./teleop.js";
 import { Plots } from "./plots.js";
 import { RevisionEditor } from "./revisions.js";
+import { KeepoutLayer } from "./keepout.js";
+import { ExploreProgressView } from "./explore.js";
 import { installControls, applyRole, renderCamera, renderRecording } from "./controls.js";
 import { VideoPanel } from "./video.js";
 import { renderTelemetry, renderPose, renderDevices, renderSafety, addEvent } from "./telemetry.js";
@@ -140,10 +142,12 @@ const localization = new Localization(view, {
 const video = new VideoPanel({ send: (m) => conn.send(m), toast });
 const plots = new Plots($("plot-speed"), $("plot-attitude"));
 const placement = new View3DPlacement(view, { toast });
+const keepout = new KeepoutLayer(view);
+const explored = new ExploreProgressView();
 const editor = new RevisionEditor(view, {
   toast,
   canEdit: () => state.role === "operator",
-  onRefresh: () => placement.refreshEdits(),
+  onRefresh: (listing) => { placement.refreshEdits(); keepout.update(listing); },
 });
 const autonomy = new AutonomyPanel(view, {
   send: (m) => conn.send(m),
@@ -307,6 +311,9 @@ function handle(msg) {
     case "LinkQuality":
       autonomy.onLink(msg);
       break;
+    case "ExploreProgress":
+      explored.update(msg);
+      break;
     case "VideoFrame":
       video.onJpeg(msg).catch((err) => console.warn("bad JPEG frame", err));
       break;
@@ -316,5 +323,7 @@ function handle(msg) {
 }
 
 // Diagnostics for people (and the browser tests) poking at a live console.
-window.amr = { state, view, teleop, conn, editor, handle, watch, gps, video, placement, autonomy, localization };
+window.amr = {
+  state, view, teleop, conn, editor, handle, watch, gps, video, placement, autonomy, localization, keepout, explored,
+};
 conn.start();

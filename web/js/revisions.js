@@ -1,5 +1,5 @@
 // Map revision tools: brush (radius), line and rectangle set cells free, occupied or
-// unknown. Each finished stroke is committed at once as one revision (POST
+// unknown, or mark a keep-out zone for autonomy (drawn by web/js/keepout.js). Each finished stroke is committed at once as one revision (POST
 // /api/revisions); the server applies it to the streamed map, so the canvas updates
 // through the normal tile deltas. Undo/redo and revert act on the server's history.
 import { api } from "./api.js";
@@ -102,9 +102,10 @@ export class RevisionEditor {
   drawPreview(ctx, v) {
     const d = this.drawing;
     if (!d) return;
+    const rgb = this.value === "keep-out" ? "214, 40, 200" : "255, 170, 0";
     ctx.save();
-    ctx.strokeStyle = "rgba(255, 170, 0, 0.9)";
-    ctx.fillStyle = "rgba(255, 170, 0, 0.35)";
+    ctx.strokeStyle = `rgba(${rgb}, 0.9)`;
+    ctx.fillStyle = `rgba(${rgb}, 0.35)`;
     ctx.lineCap = "round";
     ctx.lineJoin = "round";
     if (this.tool === "rect") {
@@ -114,7 +115,7 @@ export class RevisionEditor {
     } else {
       const pts = this.tool === "line" ? [d.start, d.end] : d.points;
       ctx.lineWidth = Math.max(2, 2 * this.radius_m * v.scale);
-      ctx.strokeStyle = "rgba(255, 170, 0, 0.5)";
+      ctx.strokeStyle = `rgba(${rgb}, 0.5)`;
       ctx.beginPath();
       pts.forEach((p, i) => {
         const [sx, sy] = v.toScreen(p[0], p[1]);
