@@ -188,3 +188,88 @@ def test_esc_latches_the_estop_during_autonomy(browser: Any, console: Console, e
         viewer.context.close()
         page.context.close()
     assert not errors
+
+
+EXPLORED = "window.amr.explored.msg"
+
+
+def test_explore_shows_the_explored_area_rising_at_every_size(
+    browser: Any, console: Console, errors: list[str]
+) -> None:
+    from tests.web.test_console_layout import FRAMES, SPILLS, login
+
+    page = open_console(browser, console, OPERATOR, errors)
+    others: list[Any] = []
+    try:
+        take_lease(page)
+        wait_ready(page)
+        page.click("#auto-explore")
+        st = wait_state(page, ("active", "blocked"))
+        assert st["mode"] == "explore"
+        started = f"{EXPLORED} && {EXPLORED}.active && {EXPLORED}.samples.length >= 2"
+        page.wait_for_function(started, timeout=WAIT_MS)
+        first = page.evaluate(EXPLORED)["samples"][0]
+        # The figure rises as the robot maps new ground (2 m² more than at the start).
+        rose = f"(a0) => {{ const m = {EXPLORED}; return m.active && m.explored_m2 > a0 + 2; }}"
+        paused = "(() => window.amr.autonomy.state.state === 'paused')()"
+        try:
+            for _ in range(5):
+                # On this loaded machine the sim's PLC link may fault for a moment, which
+                # pauses the mission (as it should); the operator resumes it once it clears.
+                page.wait_for_function(f"({rose})({first[1]}) || {paused}", timeout=GOAL_WAIT_MS)
+                if page.evaluate(rose, first[1]):
+                    break
+                page.wait_for_selector("#auto-resume:enabled", timeout=WAIT_MS)
+                page.wait_for_function(
+                    "(() => !window.amr.state.safety.reasons.some((r) => r.includes('fault')))()",
+                    timeout=WAIT_MS,
+                )
+                page.click("#auto-resume")
+            assert page.evaluate(rose, first[1])
+        except Exception as exc:
+            shot(page, "explore-timeout")
+            seen = page.evaluate(f"[{EXPLORED}, window.amr.autonomy.state, window.amr.state.pose]")
+            raise AssertionError(f"the explored area did not rise: {seen}") from exc
+        msg = page.evaluate(EXPLORED)
+        times = [t for t, _ in msg["samples"]]
+        assert times == sorted(times) and times[0] == 0.0 and msg["mission_s"] >= times[-1]
+        assert msg["samples"][-1][1] > first[1]
+        text = page.text_content("#auto-area") or ""
+        assert text.startswith("explored ") and "m²" in text, text
+        assert page.is_visible("#auto-spark")
+        ink = page.evaluate(
+            "(() => { const c = document.getElementById('auto-spark');"
+            " const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;"
+            " let n = 0; for (let i = 3; i < d.length; i += 4) if (d[i] > 0) n++; return n; })()"
+        )
+        assert ink > 20  # the curve is drawn
+        page.locator("#auto-explored").scroll_into_view_if_needed()
+        shot(page, "explore-progress-desktop")
+        # Everyone sees it (the server keeps the curve): tablet and phone, nothing spills.
+        for size in ("tablet", "phone"):
+            other = login(browser, console, size)
+            others.append(other)
+            other.wait_for_selector("#auto-explored", state="visible", timeout=WAIT_MS)
+            other.evaluate(FRAMES, 5)
+            spill = other.evaluate(SPILLS)
+            assert spill["scrollWidth"] <= spill["W"], (size, spill)
+            assert spill["out"] == [], (size, spill["out"])
+            box = other.locator("#auto-explored").bounding_box()
+            panel = other.locator("#autonomy-panel").bounding_box()
+            assert box is not None and panel is not None and box["width"] > 100
+            assert box["x"] + box["width"] <= panel["x"] + panel["width"] + 0.5, (size, box, panel)
+            assert "m²" in (other.text_content("#auto-area") or "")
+            other.locator("#auto-explored").scroll_into_view_if_needed()
+            shot(other, f"explore-progress-{size}")
+            assert other.errors == []
+        page.click("#auto-cancel")
+        wait_state(page, ("cancelled",))
+        page.wait_for_function(f"!{EXPLORED}.active", timeout=WAIT_MS)
+        assert "(done)" in (page.text_content("#auto-area") or "")
+        tracks_stopped(page)
+        release(page)
+    finally:
+        for other in others:
+            other.context.close()
+        page.context.close()
+    assert not errors

@@ -1,6 +1,7 @@
 // Exploration progress in the autonomy panel (docs/websocket.md, ExploreProgress): the
-// explored (known-free) area against mission time as a small sparkline, with the current
-// figure in m² and the mission time beside it. The server keeps the curve (the last
+// explored (known-free) area against mission time as a small sparkline (time from the start
+// to now across, area from the start's figure to the largest up), with the current figure
+// in m² and the mission time beside it. The server keeps the curve (the last
 // exploration's stays until the next), so a console that connects late still sees it.
 
 const LINE = "#7ee787";
@@ -44,10 +45,13 @@ export class ExploreProgressView {
     const pts = msg.samples;
     if (!pts.length) return;
     const tMax = Math.max(pts[pts.length - 1][0], 1);
-    const aMax = Math.max(...pts.map((p) => p[1]), 1);
-    const pad = 2 * dpr;
+    // The area axis spans what was explored during the mission (the growth is the point),
+    // at least 1 m² so a flat start does not look like a climb.
+    const aMin = Math.min(...pts.map((p) => p[1]));
+    const aSpan = Math.max(Math.max(...pts.map((p) => p[1])) - aMin, 1);
+    const pad = 3 * dpr;
     const x = (t) => pad + (t / tMax) * (w - 2 * pad);
-    const y = (a) => h - pad - (a / aMax) * (h - 2 * pad);
+    const y = (a) => h - pad - ((a - aMin) / aSpan) * (h - 2 * pad);
     ctx.beginPath();
     pts.forEach(([t, a], i) => (i === 0 ? ctx.moveTo(x(t), y(a)) : ctx.lineTo(x(t), y(a))));
     ctx.strokeStyle = LINE;
