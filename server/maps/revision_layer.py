@@ -145,6 +145,13 @@ class RevisionLayer:
             PaintList([layer], self.select).paint(self._cells, ox, oy, res)
             self._version = version
 
+    def advance(self, version: int) -> None:
+        """A change that has no shape on this layer: it stays as it is, at ``version`` (if it
+        was in step; else the next ``cells`` rebuilds it)."""
+        with self._lock:
+            if self._cells is not None and self._version == version - 1:
+                self._version = version
+
     def repaint(self, version: int, bounds: Bounds, layers: Sequence[PaintLayer]) -> None:
         """Repaint the window ``bounds`` from ``layers`` (after undo/redo/revert/restore)."""
         with self._lock:

@@ -66,6 +66,9 @@ class Selection(enum.Enum):
     def holds(self, value: CellValue) -> bool:
         return (value is CellValue.KEEPOUT) == (self is Selection.KEEPOUT)
 
+    def holds_any(self, shapes: Sequence[Shape]) -> bool:
+        return any(self.holds(s.value) for s in shapes)
+
 
 @dataclass(frozen=True, slots=True)
 class Stroke:

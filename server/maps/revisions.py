@@ -129,6 +129,7 @@ class RevisionStore:
         self._total_cost_m2 = 0.0
         self._rebuilding = False
         self._doc = DocumentText()
+        self._active: dict[Selection, tuple[int, bool]] = {}  # (version, any active shape)
         self._unsaved: str | None = None
         self.load_error: str | None = None
         self._load()
@@ -192,7 +193,7 @@ class RevisionStore:
         ``(origin_x_m, origin_y_m, resolution_m, width, height)``; None when there is no
         active edit (or, with ``wait=False``, while a first layer is still being painted)."""
         revisions, version = tuple(self._revisions), self._version
-        if not any(r.active for r in revisions):
+        if not self._any_active(Selection.MAP, version, revisions):
             self.layer.note_geometry(geometry)
             return None
         cells = self.layer.cells(geometry, version, revisions, wait)
@@ -200,12 +201,22 @@ class RevisionStore:
             self._rebuild_in_background(geometry)
         return cells
 
+    def _any_active(self, select: Selection, version: int, revisions: Sequence[Revision]) -> bool:
+        """Whether an active revision has a shape of ``select``; worked out once per version
+        (the stream and the planner ask often, and a walk over a full history holds the GIL
+        for tens of ms)."""
+        hit = self._active.get(select)
+        if hit is None or hit[0] != version:
+            hit = (version, any(r.active and select.holds_any(r.shapes) for r in revisions))
+            self._active[select] = hit
+        return hit[1]
+
     def keepout_cells(self, geometry: Geometry) -> npt.NDArray[np.bool_] | None:
         """The active keep-out zones on a grid geometry (True = keep out; row 0 = lowest y),
         or None when there is none. May paint the keep-out layer (a new geometry): call it
         off the event loop (the planner's thread, the export pool)."""
         revisions, version = tuple(self._revisions), self._version
-        if not any(r.active and any(s.value is CellValue.KEEPOUT for s in r.shapes) for r in revisions):
+        if not self._any_active(Selection.KEEPOUT, version, revisions):
             self.keepout.note_geometry(geometry)
             return None
         cells = self.keepout.cells(geometry, version, revisions, wait=True)
@@ -272,8 +283,11 @@ class RevisionStore:
                 self._changed_locked()
                 version, revisions = self._version, tuple(self._revisions)
             self._write_unsaved()  # outside the lock: readers on the event loop never wait for it
-            self.layer.paint_on_top(version, rev, revisions)
-            self.keepout.paint_on_top(version, rev, revisions)
+            for layer in (self.layer, self.keepout):
+                if layer.select.holds_any(rev.shapes):
+                    layer.paint_on_top(version, rev, revisions)
+                else:
+                    layer.advance(version)
         self._notify(rev.bounds())
         return rev
 
@@ -374,8 +388,12 @@ class RevisionStore:
             atomic_write(self._path, text, 0o644)
 
     def _repaint(self, version: int, rev: Revision, revisions: Sequence[Revision]) -> None:
-        self.layer.repaint(version, rev.bounds(), revisions)
-        self.keepout.repaint(version, rev.bounds(), revisions)
+        # A layer the revision has no shape on is unchanged by it (no walk over the history).
+        for layer in (self.layer, self.keepout):
+            if layer.select.holds_any(rev.shapes):
+                layer.repaint(version, rev.bounds(), revisions)
+            else:
+                layer.advance(version)
 
     def _notify(self, bounds: Bounds) -> None:
         if self.on_change is not None:

@@ -11,22 +11,31 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from server.maps.revision_layer import NO_EDIT, composite
-from server.maps.revision_shapes import CellValue, PaintList, make_rect, make_stroke, paint_cost_m2
+from server.maps.revision_shapes import (
+    CellValue,
+    PaintList,
+    Selection,
+    make_rect,
+    make_stroke,
+    paint_cost_m2,
+)
 from server.maps.revisions import MAX_REVISION_COST_M2, RevisionError, RevisionStore
 
 RES = 0.1
 GEOM = (-3.0, -2.0, RES, 80, 60)
 
 
-def full_redraw(store: RevisionStore, geom: tuple[float, float, float, int, int]) -> np.ndarray:
+def full_redraw(
+    store: RevisionStore, geom: tuple[float, float, float, int, int], select: Selection = Selection.MAP
+) -> np.ndarray:
     ox, oy, res, w, h = geom
     out = np.full((h, w), NO_EDIT, dtype=np.int8)
-    PaintList(store.revisions()).paint(out, ox, oy, res)
+    PaintList(store.revisions(), select).paint(out, ox, oy, res)
     return out
 
 
 coord = st.floats(-4.0, 6.0)
-value = st.sampled_from([CellValue.FREE, CellValue.OCCUPIED, CellValue.UNKNOWN])
+value = st.sampled_from([CellValue.FREE, CellValue.OCCUPIED, CellValue.UNKNOWN, CellValue.KEEPOUT])
 shape = st.one_of(
     st.builds(
         lambda pts, r, v: make_stroke(pts, r, v),
@@ -49,8 +58,10 @@ def test_incremental_layer_equals_a_full_redraw(steps: list[tuple[str, object]])
     with tempfile.TemporaryDirectory() as d:
         store = RevisionStore(Path(d) / "r.json")
         store.commit("a", [make_rect(0, 0, 0.5, 0.5, CellValue.OCCUPIED)])
-        assert store.layer_cells(GEOM) is not None  # the layer exists from here on
-        rebuilds = store.layer.rebuilds
+        store.commit("a", [make_rect(1, 1, 1.5, 1.5, CellValue.KEEPOUT)])
+        assert store.layer_cells(GEOM) is not None  # the layers exist from here on
+        assert store.keepout_cells(GEOM) is not None
+        rebuilds, keepout_rebuilds = store.layer.rebuilds, store.keepout.rebuilds
         for kind, arg in steps:
             try:
                 if kind == "commit":
@@ -63,11 +74,19 @@ def test_incremental_layer_equals_a_full_redraw(steps: list[tuple[str, object]])
                 continue
         layer = store.layer_cells(GEOM)
         want = full_redraw(store, GEOM)
+        assert not (want == np.int8(CellValue.KEEPOUT)).any()  # keep-outs never reach the map
         if layer is None:
             assert (want == NO_EDIT).all()
         else:
             assert np.array_equal(layer, want)
             assert store.layer.rebuilds == rebuilds  # incremental: never redrawn in full
+        keepout = store.keepout_cells(GEOM)
+        want_ko = full_redraw(store, GEOM, Selection.KEEPOUT) == np.int8(CellValue.KEEPOUT)
+        if keepout is None:
+            assert not want_ko.any()
+        else:
+            assert np.array_equal(keepout, want_ko)
+            assert store.keepout.rebuilds == keepout_rebuilds
 
 
 def test_a_grown_grid_shifts_the_layer_without_a_redraw(tmp_path: Path) -> None:
