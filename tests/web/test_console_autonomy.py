@@ -95,6 +95,33 @@ def wait_state(page: Any, states: tuple[str, ...], timeout: float = WAIT_MS) -> 
     return st
 
 
+PAUSED_BY_FAULT = (
+    "(() => { const s = window.amr.autonomy.state;"
+    " return s.state === 'paused' && (s.reason || '').includes('fault'); })()"
+)
+NO_FAULT = "(() => !window.amr.state.safety.reasons.some((r) => r.includes('fault')))()"
+
+
+def resume_after_fault(page: Any) -> None:
+    """On this loaded machine the sim's PLC link may fault for a moment (a corrupt reply),
+    which pauses the mission, as it should; the operator resumes it once it clears."""
+    page.wait_for_function(NO_FAULT, timeout=WAIT_MS)
+    page.wait_for_selector("#auto-resume:enabled", timeout=WAIT_MS)
+    page.click("#auto-resume")
+    page.wait_for_function(f"!{PAUSED_BY_FAULT}", timeout=WAIT_MS)
+
+
+def wait_end(page: Any, timeout: float = GOAL_WAIT_MS, resumes: int = 5) -> dict[str, Any]:
+    """The mission's end state, resuming it after transient device faults."""
+    ends = "['succeeded', 'failed', 'cancelled'].includes(window.amr.autonomy.state.state)"
+    for _ in range(resumes):
+        page.wait_for_function(f"{ends} || {PAUSED_BY_FAULT}", timeout=timeout)
+        if not page.evaluate(PAUSED_BY_FAULT):
+            break
+        resume_after_fault(page)
+    return wait_state(page, ("succeeded", "failed", "cancelled"), timeout)
+
+
 def wait_moving(page: Any) -> None:
     page.wait_for_function(
         "(() => { const t = window.amr.state.telemetry;"
@@ -211,20 +238,12 @@ def test_explore_shows_the_explored_area_rising_at_every_size(
         first = page.evaluate(EXPLORED)["samples"][0]
         # The figure rises as the robot maps new ground (2 m² more than at the start).
         rose = f"(a0) => {{ const m = {EXPLORED}; return m.active && m.explored_m2 > a0 + 2; }}"
-        paused = "(() => window.amr.autonomy.state.state === 'paused')()"
         try:
             for _ in range(5):
-                # On this loaded machine the sim's PLC link may fault for a moment, which
-                # pauses the mission (as it should); the operator resumes it once it clears.
-                page.wait_for_function(f"({rose})({first[1]}) || {paused}", timeout=GOAL_WAIT_MS)
+                page.wait_for_function(f"({rose})({first[1]}) || {PAUSED_BY_FAULT}", timeout=GOAL_WAIT_MS)
                 if page.evaluate(rose, first[1]):
                     break
-                page.wait_for_selector("#auto-resume:enabled", timeout=WAIT_MS)
-                page.wait_for_function(
-                    "(() => !window.amr.state.safety.reasons.some((r) => r.includes('fault')))()",
-                    timeout=WAIT_MS,
-                )
-                page.click("#auto-resume")
+                resume_after_fault(page)
             assert page.evaluate(rose, first[1])
         except Exception as exc:
             shot(page, "explore-timeout")

@@ -12,7 +12,7 @@ from typing import Any
 
 import pytest
 
-from tests.web.test_console_autonomy import CONFIG, GOAL_WAIT_MS, client_xy, wait_ready, wait_state
+from tests.web.test_console_autonomy import CONFIG, client_xy, wait_end, wait_ready, wait_state
 from tests.web.test_console_e2e import (
     OPERATOR,
     WAIT_MS,
@@ -103,7 +103,7 @@ def test_a_drawn_keepout_is_stored_drawn_and_the_path_goes_around_it(
         assert all(q[1] > box[3] + MARGIN_M for q in beside), path  # ...above it, with room
         assert not any(inside(q[0], q[1], box, MARGIN_M) for q in path), path
         shot(page, "keepout-path-desktop")
-        end = wait_state(page, ("succeeded", "failed", "cancelled"), GOAL_WAIT_MS)
+        end = wait_end(page)
         assert end["state"] == "succeeded", end["reason"]
         driven = page.evaluate("window.__poses")
         assert len(driven) > 10
