@@ -23,6 +23,7 @@ from server.maps.revisions import FILE_FORMAT, Revision, RevisionStore, revision
 
 RES = 0.05
 SIDE = 2000
+KEEPOUTS = 20
 
 
 def _store(folder: Path, n: int, rng: np.random.Generator) -> RevisionStore:
@@ -72,6 +73,16 @@ def run(quick: bool) -> dict[str, Any]:
             out[f"revisions_overlay_tile_ms_{n}"] = round(tile_ms, 4)
             grid_ms = _median_ms(lambda s=store: s.overlay(grid, 0.0, 0.0, RES), grid_repeats)
             out[f"revisions_overlay_grid_ms_{n}"] = round(grid_ms, 2)
+        # The keep-out mask the planner's thread asks for every costmap period: painted once
+        # per geometry or change, then the cached layer compared into a bool mask.
+        store = _store(Path(tmp), counts[-1], rng)
+        for i in range(KEEPOUTS):
+            x, y = (float(v) for v in rng.uniform(0.0, SIDE * RES - 5.0, 2))
+            store.commit("bench", [make_rect(x, y, x + 4.0, y + 2.5, CellValue.KEEPOUT)], note=f"zone {i}")
+        geometry = (0.0, 0.0, RES, SIDE, SIDE)
+        out["keepout_mask_first_ms"] = round(_median_ms(lambda: store.keepout_cells(geometry), 1), 2)
+        cached_ms = _median_ms(lambda: store.keepout_cells(geometry), grid_repeats)
+        out["keepout_mask_cached_ms"] = round(cached_ms, 2)
     shapes = "seeded random revisions (numpy default_rng(7)), half rectangles, half 20-point strokes"
     for n in counts:
         inputs[f"revisions_overlay_tile_ms_{n}"] = (
@@ -81,4 +92,11 @@ def run(quick: bool) -> dict[str, Any]:
         inputs[f"revisions_overlay_grid_ms_{n}"] = (
             f"{n} {shapes}; the whole {SIDE}x{SIDE} grid at {RES} m, median of {grid_repeats}"
         )
+    inputs["keepout_mask_first_ms"] = (
+        f"{KEEPOUTS} keep-out rectangles 4 m x 2.5 m over {counts[-1]} map revisions; "
+        f"RevisionStore.keepout_cells of the {SIDE}x{SIDE} grid at {RES} m, the first call (paints the layer)"
+    )
+    inputs["keepout_mask_cached_ms"] = (
+        f"the same, later calls (the planner's every costmap period), median of {grid_repeats}"
+    )
     return with_inputs("revisions", out, inputs)

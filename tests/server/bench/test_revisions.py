@@ -28,3 +28,9 @@ def test_quick_run_reports_every_count_with_its_input() -> None:
             assert result["revisions_inputs"][key].startswith(f"{n} seeded random revisions")
     assert "64x64 tile" in result["revisions_inputs"]["revisions_overlay_tile_ms_10"]
     assert "2000x2000 grid" in result["revisions_inputs"]["revisions_overlay_grid_ms_100"]
+
+
+def test_quick_run_times_the_keepout_mask_with_its_input() -> None:
+    result = bench.run(quick=True)
+    assert result["keepout_mask_first_ms"] > 0 and result["keepout_mask_cached_ms"] > 0
+    assert result["revisions_inputs"]["keepout_mask_first_ms"].startswith("20 keep-out rectangles")
