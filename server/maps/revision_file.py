@@ -1,4 +1,5 @@
-"""The map revisions' record and file form: ``Revision``, its JSON, and the history document.
+"""The map revisions' record and file form: ``Revision``, what one may hold (``check_new``),
+its JSON, and the history document.
 
 One JSON document holds the whole history: ``{"format": 1, "version", "undo", "redo",
 "revisions": [Revision...]}``. It is written atomically (temporary file, fsync, rename)
@@ -18,15 +19,33 @@ from __future__ import annotations
 import json
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from server.errors import RevisionError
-from server.maps.revision_shapes import Bounds, Rect, Shape, shape_from_json, shape_to_json, union_bounds
+from server.maps.revision_shapes import (
+    Bounds,
+    Rect,
+    Shape,
+    paint_cost_m2,
+    shape_from_json,
+    shape_to_json,
+    union_bounds,
+)
 
 FILE_FORMAT = 1
 _SEP = (",", ":")
+
+# What one revision may hold (the history's totals: server.maps.revisions).
+MAX_SHAPES_PER_REVISION = 256
+#: Rasterisation cost (``paint_cost_m2``: the area painting visits) of one revision. At 5 cm
+#: cells 1 m² is 400 cells: one revision paints at most 16 M cells (~0.2 s on the robot PC,
+#: once, on a worker thread).
+MAX_REVISION_COST_M2 = 40_000.0
+MAX_AUTHOR_LEN = 64
+MAX_NOTE_LEN = 200
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,6 +69,25 @@ class Revision:
 def shape_points(shape: Shape) -> int:
     """Points a shape stores (stroke vertices, rectangle corners): the history's size unit."""
     return 2 if isinstance(shape, Rect) else len(shape.points_m)
+
+
+def check_new(author: str, shapes: Sequence[Shape], note: str) -> tuple[str, int, float]:
+    """Validate a new revision's parts; returns (the stripped author, its points, its
+    rasterisation cost in m²). Raises ``RevisionError`` naming the broken rule."""
+    if not shapes or len(shapes) > MAX_SHAPES_PER_REVISION:
+        raise RevisionError(f"a revision needs 1..{MAX_SHAPES_PER_REVISION} shapes")
+    author = author.strip()
+    if not author or len(author) > MAX_AUTHOR_LEN:
+        raise RevisionError(f"author must be 1..{MAX_AUTHOR_LEN} characters")
+    if len(note) > MAX_NOTE_LEN:
+        raise RevisionError(f"note must be at most {MAX_NOTE_LEN} characters")
+    cost = sum(paint_cost_m2(s) for s in shapes)
+    if cost > MAX_REVISION_COST_M2:
+        raise RevisionError(
+            f"the revision paints {cost:.0f} m² (strokes count each segment's box); "
+            f"the limit is {MAX_REVISION_COST_M2:.0f} m²: use fewer points or a smaller radius"
+        )
+    return author, sum(shape_points(s) for s in shapes), cost
 
 
 def revision_to_json(r: Revision) -> dict[str, Any]:

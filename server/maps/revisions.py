@@ -39,8 +39,13 @@ from server.atomic import atomic_write
 from server.errors import RevisionConflict, RevisionError, RevisionNotFound
 from server.maps.revision_file import (
     FILE_FORMAT,
+    MAX_AUTHOR_LEN,
+    MAX_NOTE_LEN,
+    MAX_REVISION_COST_M2,
+    MAX_SHAPES_PER_REVISION,
     DocumentText,
     Revision,
+    check_new,
     read_history,
     revision_to_json,
     shape_points,
@@ -60,6 +65,10 @@ from server.maps.revision_shapes import (
 
 __all__ = [
     "FILE_FORMAT",
+    "MAX_AUTHOR_LEN",
+    "MAX_NOTE_LEN",
+    "MAX_REVISION_COST_M2",
+    "MAX_SHAPES_PER_REVISION",
     "Revision",
     "RevisionConflict",
     "RevisionError",
@@ -70,20 +79,15 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-# Limits on the history (shape limits live in server.maps.revision_shapes).
-MAX_SHAPES_PER_REVISION = 256
+# Limits on the history (one revision's: server.maps.revision_file; shapes':
+# server.maps.revision_shapes).
 MAX_REVISIONS = 5000
 #: Points (stroke vertices, rectangle corners) over the whole history: every change rewrites
 #: the file, so this bounds both its size (~40 bytes a point) and the cost of a commit.
 MAX_TOTAL_POINTS = 500_000
-#: Rasterisation cost (``paint_cost_m2``: the area painting visits) of one revision and of
-#: the whole history. At 5 cm cells 1 m² is 400 cells: one revision paints at most 16 M
-#: cells (~0.2 s on the robot PC, once, on a worker thread) and a full rebuild of the layer
-#: (a new map geometry) at most 160 M.
-MAX_REVISION_COST_M2 = 40_000.0
+#: Rasterisation cost (``paint_cost_m2``) of the whole history: a full rebuild of the layer
+#: (a new map geometry) paints at most 160 M cells at 5 cm.
 MAX_TOTAL_COST_M2 = 400_000.0
-MAX_AUTHOR_LEN = 64
-MAX_NOTE_LEN = 200
 
 
 # --- the store ----------------------------------------------------------------------------
@@ -251,20 +255,7 @@ class RevisionStore:
 
     def commit(self, author: str, shapes: Sequence[Shape], note: str = "") -> Revision:
         """Store a new active revision and return it."""
-        if not shapes or len(shapes) > MAX_SHAPES_PER_REVISION:
-            raise RevisionError(f"a revision needs 1..{MAX_SHAPES_PER_REVISION} shapes")
-        author = author.strip()
-        if not author or len(author) > MAX_AUTHOR_LEN:
-            raise RevisionError(f"author must be 1..{MAX_AUTHOR_LEN} characters")
-        if len(note) > MAX_NOTE_LEN:
-            raise RevisionError(f"note must be at most {MAX_NOTE_LEN} characters")
-        points = sum(shape_points(s) for s in shapes)
-        cost = sum(paint_cost_m2(s) for s in shapes)
-        if cost > MAX_REVISION_COST_M2:
-            raise RevisionError(
-                f"the revision paints {cost:.0f} m² (strokes count each segment's box); "
-                f"the limit is {MAX_REVISION_COST_M2:.0f} m²: use fewer points or a smaller radius"
-            )
+        author, points, cost = check_new(author, shapes, note)
         with self._mutate:
             with self._lock:
                 if len(self._revisions) >= MAX_REVISIONS:

@@ -5,9 +5,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
+
+from server.errors import RevisionError
 from server.maps.revision_file import (
     DocumentText,
     Revision,
+    check_new,
     read_history,
     revision_to_json,
     write_bad,
@@ -54,3 +58,16 @@ def test_out_of_order_ids_are_bad_entries_and_write_bad_keeps_them(tmp_path: Pat
     aside = write_bad(path, got.bad)
     assert aside.name.startswith("revisions.json.bad-")
     assert json.loads(aside.read_text())["bad"][0]["error"].startswith("revision id 1")
+
+
+def test_check_new_names_the_broken_rule() -> None:
+    rect = make_rect(0, 0, 1, 1, CellValue.OCCUPIED)
+    assert check_new("  ann ", [rect], "") == ("ann", 2, 1.0)
+    for args, reason in (
+        (("ann", [], ""), "1..256 shapes"),
+        ((" ", [rect], ""), "author"),
+        (("ann", [rect], "x" * 201), "note"),
+        (("ann", [make_rect(0, 0, 150, 150, CellValue.FREE)] * 2, ""), "45000 m²"),
+    ):
+        with pytest.raises(RevisionError, match=reason):
+            check_new(*args)
