@@ -111,6 +111,15 @@ def test_a_drawn_keepout_is_stored_drawn_and_the_path_goes_around_it(
         assert max(y for x, y in driven if box[0] <= x <= box[2]) > box[3] + 0.15
         shot(page, "keepout-done-desktop")
         assert math.hypot(pose(page)["x_m"] - (x0 + GOAL_AHEAD_M), pose(page)["y_m"] - y0) < 0.3
+        # Undo takes the zone back (off the canvas too), redo brings it again.
+        page.click("#undo")
+        page.wait_for_function("window.amr.keepout.shapes.length === 0", timeout=WAIT_MS)
+        r, g, b = page.evaluate(PIXEL, list(centre))
+        assert max(r, g, b) - min(r, g, b) < 20, (r, g, b)
+        page.click("#redo")
+        page.wait_for_function("window.amr.keepout.shapes.length === 1", timeout=WAIT_MS)
+        r, g, b = page.evaluate(PIXEL, list(centre))
+        assert r > g + 60 and b > g + 60, (r, g, b)
         release(page)
     finally:
         page.context.close()
