@@ -406,3 +406,40 @@ async def test_tip_guard_stops_and_pauses_autonomy(fed: tuple[Running, FedDevice
     finally:
         await con.stop()
         await ws.close()
+
+
+async def test_explore_reports_the_explored_area_against_time(server: Running) -> None:
+    """``ExploreProgress`` over the real websocket: a sample a second from t = 0 while the
+    exploration runs, the area measured from the planner's costmaps, and a last message
+    (``active`` false) when it ends, which a client connecting later still gets."""
+    async with console(server) as con:
+        ws = con.ws
+        await ws.wait_for(lambda _: server.runtime.scans_integrated >= 20, 20000, "scans")
+        await ws.send({"type": "Explore", "return_home": False})
+        await wait_state(ws, ("active", "blocked", "paused"), 3000, "exploring")
+
+        def progressed(c: WsClient) -> Any:
+            m = c.last("ExploreProgress")
+            return m is not None and m["active"] and len(m["samples"]) >= 3 and m
+
+        msg = await ws.wait_for(progressed, 20000, "three progress samples")
+        times = [t for t, _ in msg["samples"]]
+        assert times[0] == 0.0 and times == sorted(times) and msg["mission_s"] >= times[-1]
+        # The known-free area of the live grid (the planner's copy is at most one costmap
+        # period older, and mapping only adds to it while the robot explores slowly).
+        grid = server.runtime.mapper.grid
+        occ = grid.occupancy()
+        live_m2 = float(((occ >= 0) & (occ <= 20)).sum()) * grid.resolution_m**2
+        assert 0 < msg["explored_m2"] == msg["samples"][-1][1] <= live_m2 * 1.1 + 0.5
+        await ws.send({"type": "AutonomyControl", "action": "cancel"})
+        await wait_state(ws, ("cancelled",), 3000, "cancelled")
+        end = await ws.wait_for(
+            lambda c: (m := c.last("ExploreProgress")) is not None and not m["active"] and m, 5000, "the end"
+        )
+        assert len(end["samples"]) >= len(msg["samples"])
+    late = await holder(server)
+    try:
+        kept = await late.wait_for(lambda c: c.last("ExploreProgress"), 5000, "the kept curve")
+        assert kept["samples"] == end["samples"] and not kept["active"]
+    finally:
+        await late.close()
