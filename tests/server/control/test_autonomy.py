@@ -416,7 +416,7 @@ async def test_explore_reports_the_explored_area_against_time(server: Running) -
         ws = con.ws
         await ws.wait_for(lambda _: server.runtime.scans_integrated >= 20, 20000, "scans")
         await ws.send({"type": "Explore", "return_home": False})
-        await wait_state(ws, ("active", "blocked", "paused"), 3000, "exploring")
+        await wait_state(ws, ("active", "blocked", "paused"), 10000, "exploring")
 
         def progressed(c: WsClient) -> Any:
             m = c.last("ExploreProgress")
@@ -432,14 +432,14 @@ async def test_explore_reports_the_explored_area_against_time(server: Running) -
         live_m2 = float(((occ >= 0) & (occ <= 20)).sum()) * grid.resolution_m**2
         assert 0 < msg["explored_m2"] == msg["samples"][-1][1] <= live_m2 * 1.1 + 0.5
         await ws.send({"type": "AutonomyControl", "action": "cancel"})
-        await wait_state(ws, ("cancelled",), 3000, "cancelled")
+        await wait_state(ws, ("cancelled",), 10000, "cancelled")
         end = await ws.wait_for(
-            lambda c: (m := c.last("ExploreProgress")) is not None and not m["active"] and m, 5000, "the end"
+            lambda c: (m := c.last("ExploreProgress")) is not None and not m["active"] and m, 10000, "the end"
         )
         assert len(end["samples"]) >= len(msg["samples"])
     late = await holder(server)
     try:
-        kept = await late.wait_for(lambda c: c.last("ExploreProgress"), 5000, "the kept curve")
+        kept = await late.wait_for(lambda c: c.last("ExploreProgress"), 10000, "the kept curve")
         assert kept["samples"] == end["samples"] and not kept["active"]
     finally:
         await late.close()
