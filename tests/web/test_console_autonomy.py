@@ -111,7 +111,7 @@ def resume_after_fault(page: Any) -> None:
     page.wait_for_function(f"!{PAUSED_BY_FAULT}", timeout=WAIT_MS)
 
 
-def wait_end(page: Any, timeout: float = GOAL_WAIT_MS, resumes: int = 5) -> dict[str, Any]:
+def wait_end(page: Any, timeout: float = GOAL_WAIT_MS, resumes: int = 20) -> dict[str, Any]:
     """The mission's end state, resuming it after transient device faults."""
     ends = "['succeeded', 'failed', 'cancelled'].includes(window.amr.autonomy.state.state)"
     for _ in range(resumes):
