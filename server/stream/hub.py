@@ -19,7 +19,7 @@ from __future__ import annotations
 import asyncio
 import secrets
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 
 from server.stream.mapstream import MapStream, TileKey
 from server.stream.protocol import SafetyEvent, encode_json
@@ -61,11 +61,20 @@ class ClientChannel:
         self.closed = False
         self.frames_sent = 0
         self.bytes_sent = 0
+        # id(frame) -> (frame, callback) for frames whose writer wants to know where in the
+        # socket's byte stream they ended (the JPEG lane's goodput measurement).
+        self._on_written: dict[int, tuple[Frame, Callable[[int], None]]] = {}
 
     # -- producers
-    def put(self, topic: str, frame: Frame) -> None:
-        """Replace the unsent value of a state topic."""
+    def put(self, topic: str, frame: Frame, on_written: Callable[[int], None] | None = None) -> None:
+        """Replace the unsent value of a state topic. ``on_written(bytes_sent)`` is called
+        once the frame has been written to the socket, with the socket's byte count after it."""
+        old = self._state.get(topic)
+        if old is not None:
+            self._on_written.pop(id(old), None)
         self._state[topic] = frame
+        if on_written is not None:
+            self._on_written[id(frame)] = (frame, on_written)
         self._wake.set()
 
     def has_unsent(self, topic: str) -> bool:
@@ -117,6 +126,14 @@ class ClientChannel:
         self._wake.set()
 
     # -- consumer
+    def note_sent(self, frame: Frame) -> None:
+        """The sender wrote ``frame`` to the socket (counts it; runs its ``on_written``)."""
+        self.frames_sent += 1
+        self.bytes_sent += len(frame)
+        hook = self._on_written.pop(id(frame), None)
+        if hook is not None and hook[0] is frame:
+            hook[1](self.bytes_sent)
+
     def pending(self) -> bool:
         return bool(
             self._events or self._state or (not self._map_held and (self._needs_snapshot or self._dirty))

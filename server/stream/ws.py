@@ -90,8 +90,7 @@ async def _sender(ws: WebSocket, ch: ClientChannel) -> None:
                     await ws.send_bytes(frame)
                 else:
                     await ws.send_text(frame)
-                ch.frames_sent += 1
-                ch.bytes_sent += len(frame)
+                ch.note_sent(frame)
         if ch.close_code is not None:  # revoked (logout, password or role change): close now
             await ws.close(code=ch.close_code, reason=ch.close_reason[:120])
     except (WebSocketDisconnect, RuntimeError, OSError):

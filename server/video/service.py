@@ -15,9 +15,10 @@ sends nothing for ``STALE_S`` is ``faulted`` and is retried until it comes back.
 
 The JPEG lane: clients that ask for it (``VideoFallback``) get ``VideoFrame`` binary frames
 at most ``jpeg_fps`` per second, each client with its own :class:`JpegFlow`: at most a few
-frames unacknowledged (``VideoAck``), and the size, quality and rate stepped down when the
-frames' delay grows (``server.video.jpeg_lane``), so a slow link gets the newest frame a
-little later, never a queue. While an MCAP recording runs, every frame is
+frames unacknowledged (``VideoAck``), the size, quality and rate sized to the goodput its
+acks measure on the client's socket, less the socket's other traffic
+(``server.video.jpeg_lane``), so a slow link gets the newest frame a little later, never a
+queue. While an MCAP recording runs, every frame is
 encoded once and recorded (``record_image`` on the recorder, ``foxglove.CompressedImage``).
 """
 
@@ -25,6 +26,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import io
 import logging
 import time
@@ -309,7 +311,7 @@ class VideoService:
                 self.fallback.pop(cid, None)
                 continue
             # The previous frame still waits in the channel (the socket is slow): skip.
-            if ch.has_unsent(VIDEO_TOPIC) or not flow.admit(frame.stamp_ns, self._clock()):
+            if ch.has_unsent(VIDEO_TOPIC) or not flow.admit(frame.stamp_ns, self._clock(), ch.bytes_sent):
                 continue
             rung = flow.rung
             w, h = scaled_size(frame.image.width, frame.image.height, rung)
@@ -323,5 +325,6 @@ class VideoService:
                 encoded[key] = jpeg
             jpeg = encoded[key]
             n = flow.on_sent(len(jpeg), self._clock())
-            ch.put(VIDEO_TOPIC, pb.encode(pb.VideoFrame(frame.stamp_ns, w, h, frame.camera, jpeg, n)))
+            data = pb.encode(pb.VideoFrame(frame.stamp_ns, w, h, frame.camera, jpeg, n))
+            ch.put(VIDEO_TOPIC, data, functools.partial(flow.on_written, n))
             self.jpeg_frames_sent += 1

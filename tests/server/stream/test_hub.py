@@ -74,3 +74,19 @@ def test_connection_caps_per_user_and_address() -> None:
     closed = [ch for ch in hub.clients.values() if ch.session_id == "s1"]
     assert hub.close_session("s1", "logged out") == 2
     assert all(ch.closed and ch.close_code == 1008 and ch.close_reason == "logged out" for ch in closed)
+
+
+def test_a_frame_written_reports_where_it_ended_in_the_socket_stream() -> None:
+    hub, _ = make_hub()
+    ch = hub.connect("ada", "viewer")
+    ch.take_batch()  # the latest values a new client starts with
+    ends: list[tuple[str, int]] = []
+    ch.put("Pose", "p" * 10)
+    ch.put("VideoFrame", b"old", lambda n: ends.append(("old", n)))
+    ch.put("VideoFrame", b"v" * 100, lambda n: ends.append(("new", n)))  # replaces the unsent one
+    for frame in ch.take_batch():
+        ch.note_sent(frame)
+    assert ends == [("new", 110)]  # the replaced frame never went out: no call for it
+    assert ch.bytes_sent == 110 and ch.frames_sent == 2
+    ch.note_sent(b"v" * 100)  # an equal but different object: not the tracked frame
+    assert ends == [("new", 110)] and ch.bytes_sent == 210

@@ -184,19 +184,25 @@ async def test_jpeg_lane_is_flow_controlled_and_the_recorder_gets_every_frame(hu
         assert service.jpeg_frames_sent == 1
         got = video_frames(ch)
         assert len(got) == 1 and got[0].jpeg[:2] == b"\xff\xd8" and got[0].camera == 1
-        assert (got[0].width, got[0].height) == (640, 480) and got[0].seq == 1
-        # Taken but never acknowledged: at most the window (3) goes out.
-        for _ in range(3):
-            await until(service, health, rec.more(3), "more recorded frames")
+        # Nothing measured yet: it starts small (docs/video.md, JPEG lane).
+        assert got[0].width <= 320 and got[0].seq == 1
+        flow = service.fallback[ch.id][1]
+        assert (got[0].width, got[0].height) == (flow.rung.width, flow.rung.height)
+        # Taken but never acknowledged: one more per half ack timeout (1 s), at most the
+        # window (3) in flight.
+        await until(service, health, rec.more(3), "more recorded frames")
+        assert video_frames(ch) == []  # before the first ack, one frame at a time
+        while len(got) < 3:
+            await until(service, health, rec.more(0), "a recorded frame")
             got += video_frames(ch)
         assert [f.seq for f in got] == [1, 2, 3]
-        flow = service.fallback[ch.id][1]
-        assert flow.in_flight == 3
+        waiting = flow.in_flight  # the first may have been given up on (2 s) by now
+        assert 2 <= waiting <= 3
         # Acknowledged: the next frames go out, at no more than jpeg_fps.
         for f in got:
             service.ack(ch.id, f.seq)
         service.ack(ch.id, 777)  # unknown numbers are ignored
-        assert flow.in_flight == 0 and flow.acked == 3
+        assert flow.in_flight == 0 and flow.acked == waiting
         acked_at = len(rec.images)
         while flow.sent < 8:
             await until(service, health, rec.more(0), "a recorded frame")
