@@ -107,11 +107,15 @@ class JpegFlow:
         self.share = share
         self.grow_per_s = grow_per_s
         self.max_queue_s = max_queue_s
+        #: Late frames step the rung down only while the video is at least this share of the
+        #: goodput; below it the delay is the link's (stalls behind the other traffic), and a
+        #: smaller picture would not shorten it.
+        self.share_for_blame = 0.25
         self._timeout_ns = int(ack_timeout_s * 1e9)
         self._down_ns = int(down_hold_s * 1e9)
         self._base_up_ns = int(up_hold_s * 1e9)
         self._max_up_ns = int(max_up_hold_s * 1e9)
-        self._up_ns = self._base_up_ns
+        self._up_wait: dict[int, int] = {}  # rung index -> the hold before probing it again
         self._rate_ns = int(rate_window_s * 1e9)
         self._sizes: dict[int, float] = {}  # rung index -> running mean of its frames' bytes
         self._last_sized: int | None = None
@@ -120,7 +124,10 @@ class JpegFlow:
         self._queueing = False  # the last clean ack found a standing queue
         self._seq = 0
         self._video_bytes = 0  # video bytes handed to the socket so far
-        self._acks: deque[tuple[int, int]] = deque()  # (ack time, end offset) within the rate window
+        # (ack time, end offset in the socket's stream, video bytes acknowledged so far) within
+        # the rate window.
+        self._acks: deque[tuple[int, int, int]] = deque()
+        self._video_acked = 0
         self._stream: deque[tuple[int, int, int]] = deque()  # (time, socket bytes, video bytes)
         # (time, late) of the acks and window stalls within the last hold (bounded: a flood of
         # acks inside one hold must not make each check slower).
@@ -130,6 +137,7 @@ class JpegFlow:
         self._grown_at: int | None = None
         self._changed_at: int | None = None
         self._last_up_at: int | None = None
+        self._last_up_to = 0
         self._epoch = 0
         self._tokens = 0.0
         self._tokens_at: int | None = None
@@ -159,7 +167,11 @@ class JpegFlow:
 
     @property
     def up_hold_s(self) -> float:
-        return self._up_ns * 1e-9
+        """The hold before probing the next rung up (longer after failed probes of it)."""
+        return self._hold_before(self.index - 1) * 1e-9
+
+    def _hold_before(self, index: int) -> int:
+        return self._up_wait.get(index, self._base_up_ns)
 
     def expected_bytes(self, index: int) -> float:
         """The expected size of a frame at rung ``index`` (measured, or scaled from one that was)."""
@@ -181,10 +193,19 @@ class JpegFlow:
         """The socket's bytes acknowledged per second over the rate window (all its traffic)."""
         if len(self._acks) < 2:
             return None
-        (t0, o0), (t1, o1) = self._acks[0], self._acks[-1]
+        (t0, o0, _), (t1, o1, _) = self._acks[0], self._acks[-1]
         if t1 - t0 < self._rate_ns // 4:
             return None
         return (o1 - o0) * 8e9 / (t1 - t0)
+
+    def video_goodput_bps(self) -> float | None:
+        """The video's own bytes acknowledged per second over the rate window."""
+        if len(self._acks) < 2:
+            return None
+        (t0, _, v0), (t1, _, v1) = self._acks[0], self._acks[-1]
+        if t1 - t0 < self._rate_ns // 4:
+            return None
+        return (v1 - v0) * 8e9 / (t1 - t0)
 
     def written_bps(self) -> float | None:
         """What was written to the socket per second over the rate window (all its traffic)."""
@@ -227,10 +248,11 @@ class JpegFlow:
             return False  # the budget has not paid for this frame yet (an idle link may overdraw once)
         idle = self._sent_at is None or now_ns - self._sent_at > self._timeout_ns // 2
         if self.backlog_bytes(now_ns, stream_bytes) > 0 and not idle:
-            # The frame would wait behind the socket's other bytes: let them drain. A due frame
-            # held back like this says the link is full, as a full window does.
+            # The frame would wait behind the socket's bytes: let them drain. While the video
+            # is a fair part of them, a due frame held back says the link is full, as a full
+            # window does (when it is not, the backlog is the other traffic's).
             due = self.pacer.due(stamp_ns, self.fps)
-            if self._acks and self._all_clean() and due and not self._blocked_noted:
+            if due and self._all_clean() and not self._blocked_noted and self._video_to_blame():
                 self.blocked += 1
                 self._blocked_noted = True
                 self._events.append((now_ns, True))
@@ -247,7 +269,7 @@ class JpegFlow:
             return float("inf") if self._in_flight else 0.0
         if stream_bytes is None:
             return 0.0
-        at, delivered = self._acks[-1]
+        at, delivered, _ = self._acks[-1]
         goodput = max(self.goodput_bps() or self.budget_bps, self.other_bps())
         carried = goodput / 8 * (now_ns - at) * 1e-9
         # The bytes on the way (a round trip's worth: the ack took half of it to come back)
@@ -282,8 +304,9 @@ class JpegFlow:
         if f is None:
             return False
         self.acked += 1
+        self._video_acked += f.size_bytes
         if not self._acks or f.end_offset > self._acks[-1][1]:
-            self._acks.append((now_ns, f.end_offset))
+            self._acks.append((now_ns, f.end_offset, self._video_acked))
             while len(self._acks) > 2 and now_ns - self._acks[1][0] >= self._rate_ns:
                 self._acks.popleft()
         delay = now_ns - f.sent_ns
@@ -333,6 +356,11 @@ class JpegFlow:
         late = sum(1 for _, bad in self._events if bad)
         return late >= 2 and 2 * late >= len(self._events)
 
+    def _video_to_blame(self) -> bool:
+        """Is the video at least ``share_for_blame`` of what the link carries lately?"""
+        goodput, video = self.goodput_bps(), self.video_goodput_bps()
+        return goodput is None or video is None or video >= self.share_for_blame * goodput
+
     def _fitting(self) -> int:
         for i in range(len(self.ladder)):
             if self.need_bps(i) <= self.budget_bps:
@@ -356,30 +384,38 @@ class JpegFlow:
         if best > self.index:
             self._move(best, now_ns)
         elif best < self.index and not self._queueing:
-            settled = self._changed_at is None or now_ns - self._changed_at >= self._up_ns
-            if settled:
-                up, cut = self._last_up_at, self._cut_at
-                if up is not None and cut is not None and cut < up:
-                    self._up_ns = self._base_up_ns  # the last probe held: climb at the normal pace
+            hold = self._hold_before(self.index - 1)
+            if self._changed_at is None or now_ns - self._changed_at >= hold:
                 self._move(self.index - 1, now_ns)
-                self._last_up_at = now_ns
+                self._last_up_at, self._last_up_to = now_ns, self.index
+        up = self._last_up_at
+        held = up is not None and now_ns - up > 2 * self._hold_before(self.index)
+        if held and self.index <= self._last_up_to:
+            self._up_wait.pop(self._last_up_to, None)  # the last probe held: its rung climbs normally again
 
     def _cut(self, now_ns: int) -> None:
-        goodput = self.goodput_bps()
+        goodput, written, video = self.goodput_bps(), self.written_bps(), self.video_goodput_bps()
         persisting = self._cut_at is not None and now_ns - self._cut_at <= 3 * max(self._down_ns, 1)
-        if goodput is None:
+        need = self.need_bps(self.index)
+        if goodput is None or video is None:
             target = 0.5 * self.budget_bps  # nothing measured yet: halve
+        elif written is not None and goodput < 0.9 * written:
+            # The link carries less than the socket is given: that is its capacity, and the
+            # video gets its share of what the other traffic leaves.
+            target = self.share * (goodput - self.other_bps())
+        elif video < 0.5 * need:
+            target = self.share * video  # the link carried far less video than the rung sends
+        elif persisting and self._video_to_blame():
+            target = 0.85 * min(self.budget_bps, need)  # still late: one rung down
         else:
-            carried = goodput - self.other_bps()  # what the link carried of the video
-            if persisting or carried < 0.5 * self.need_bps(self.index):
-                # Still (or far) too much: what the acks measured is what the link has left.
-                target = self.share * carried
-            else:  # once (a stalled segment, a burst of other traffic): trim to the rung
-                target = max(self.share * carried, min(0.85 * self.budget_bps, self.need_bps(self.index)))
+            # Once (a stalled segment, a burst of other traffic), or the video is too small a
+            # part of what the link carries to be what delays it: trim the surplus only.
+            target = need
         self.budget_bps = max(self.min_bps, min(self.budget_bps, target))
-        failed_probe = self._last_up_at is not None and now_ns - self._last_up_at <= 2 * self._up_ns
-        if failed_probe:
-            self._up_ns = min(2 * self._up_ns, self._max_up_ns)
+        up, to = self._last_up_at, self._last_up_to
+        if up is not None and self.index == to and now_ns - up <= 2 * self._hold_before(to):
+            # A failed probe of this rung: the next probe of it waits twice as long.
+            self._up_wait[to] = min(2 * self._hold_before(to), self._max_up_ns)
         self._cut_at = now_ns
         self.cuts += 1
         self._events.clear()  # what was late led to this cut; the next one needs new evidence

@@ -21,6 +21,7 @@ import contextlib
 import fractions
 import logging
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -77,6 +78,8 @@ class LatestFrameTrack(MediaStreamTrack):  # type: ignore[misc]  # aiortc is unt
         self.frames_skipped = 0
         self.frames_paced = 0
         self.size: tuple[int, int] | None = None
+        #: Capture (arrival on the server) to the frame handed to the encoder, ms, lately.
+        self.handoff_ms: deque[float] = deque(maxlen=1024)
 
     def on_estimate(self, bitrate_bps: int) -> None:
         """The receiver's estimate of what the link carries (REMB), bit/s."""
@@ -107,6 +110,7 @@ class LatestFrameTrack(MediaStreamTrack):  # type: ignore[misc]  # aiortc is unt
         out.pts = self._pts
         out.time_base = _TIME_BASE
         self.frames_sent += 1
+        self.handoff_ms.append((self._clock() - frame.stamp_ns) / 1e6)
         return out
 
 

@@ -75,6 +75,9 @@ export class VideoPanel {
     this.size = null; // [width, height] of the picture as received (it adapts to the link)
     this.jpegBytes = 0;
     this.prevStats = null;
+    // The receiver's own counters (inbound-rtp): jitter-buffer and decode time, key frames;
+    // the benchmark breaks the glass-to-glass delay down with them.
+    this.rtp = null;
     this.noFrameTimer = null;
     this.startedT = performance.now();
     this.timing = {}; // performance.now() of the last start's steps (bench)
@@ -267,6 +270,15 @@ export class VideoPanel {
       this.fps = s.framesPerSecond ?? null;
       this.size = s.frameWidth ? [s.frameWidth, s.frameHeight] : null;
       this.prevStats = { lane: "webrtc", timestamp: s.timestamp, bytes: s.bytesReceived };
+      this.rtp = {
+        jitterBufferDelay: s.jitterBufferDelay ?? 0,
+        jitterBufferEmittedCount: s.jitterBufferEmittedCount ?? 0,
+        totalDecodeTime: s.totalDecodeTime ?? 0,
+        totalProcessingDelay: s.totalProcessingDelay ?? 0,
+        framesDecoded: s.framesDecoded ?? 0,
+        keyFramesDecoded: s.keyFramesDecoded ?? 0,
+        framesDropped: s.framesDropped ?? 0,
+      };
     });
   }
 

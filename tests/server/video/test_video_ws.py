@@ -6,6 +6,7 @@ import dataclasses
 import io
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from PIL import Image
@@ -26,6 +27,37 @@ def frame_code(c: WsClient) -> tuple[int, int] | None:
     assert isinstance(msg, pb.VideoFrame)
     img = np.asarray(Image.open(io.BytesIO(msg.jpeg)).convert("RGB"))
     return read_code(img, scale=msg.width / 640)
+
+
+def protobuf_fields(data: bytes) -> dict[int, Any]:
+    """The top-level fields of a protobuf message (varints as ints, length-delimited as bytes);
+    enough to read a ``foxglove.CompressedImage`` back without its generated class."""
+    out: dict[int, Any] = {}
+    i = 0
+
+    def varint() -> int:
+        nonlocal i
+        value = shift = 0
+        while True:
+            b = data[i]
+            i += 1
+            value |= (b & 0x7F) << shift
+            shift += 7
+            if not b & 0x80:
+                return value
+
+    while i < len(data):
+        key = varint()
+        field, wire = key >> 3, key & 7
+        if wire == 0:
+            out[field] = varint()
+        elif wire == 2:
+            n = varint()
+            out[field] = data[i : i + n]
+            i += n
+        else:
+            raise ValueError(f"wire type {wire} not expected in CompressedImage")
+    return out
 
 
 def settings(**video: object) -> Settings:
@@ -107,3 +139,48 @@ async def test_a_client_that_does_not_acknowledge_gets_the_window_not_a_queue(tm
         assert silent < len(seqs)
         await ws.close()
         await acker.close()
+
+
+async def test_a_recording_holds_the_selected_camera_as_compressed_images(tmp_path: Path) -> None:
+    from mcap.reader import make_reader
+
+    async with running_server(tmp_path / "s", settings(wiring="per_camera")) as server:
+        ws = await server.ws(await server.login(OPERATOR))
+        await ws.wait_type("Hello")
+        await ws.send({"type": "TakeLease"})
+        await ws.wait_for(lambda c: (c.last("LeaseState") or {}).get("holder_user") == OPERATOR[0], WAIT_MS)
+        await ws.send({"type": "Recording", "action": "start"})
+        state = await ws.wait_for(lambda c: [s for s in c.of("RecordingState") if s["active"]], WAIT_MS)
+        path = Path(state[0]["path"])
+        video = server.runtime.video
+        assert video is not None
+        start = video.images_recorded
+        await ws.wait_for(lambda _c: video.images_recorded >= start + 5, WAIT_MS, "camera 1 recorded")
+        await ws.send({"type": "Camera", "n": 2})
+        await ws.wait_for(lambda c: (c.last("VideoState") or {}).get("camera") == 2, WAIT_MS, "camera 2")
+        switched = video.images_recorded
+        await ws.wait_for(lambda _c: video.images_recorded >= switched + 10, WAIT_MS, "camera 2 recorded")
+        await ws.send({"type": "Recording", "action": "stop"})
+        await ws.wait_for(lambda c: not (c.last("RecordingState") or {"active": True})["active"], WAIT_MS)
+        await ws.close()
+    with path.open("rb") as f:
+        images = [(s, ch, m) for s, ch, m in make_reader(f).iter_messages(topics=["/camera/image"])]
+    schema, channel = images[0][0], images[0][1]
+    assert schema.name == "foxglove.CompressedImage" and channel.message_encoding == "protobuf"
+    seen: dict[str, set[int]] = {}
+    stamps = []
+    for _s, _c, m in images:
+        fields = protobuf_fields(m.data)
+        assert fields[3] == b"jpeg"
+        img = np.asarray(Image.open(io.BytesIO(fields[2])).convert("RGB"))
+        assert img.shape == (480, 640, 3)  # the full picture, whatever the lanes send
+        code = read_code(img)
+        assert code is not None
+        seen.setdefault(fields[4].decode(), set()).add(code[1])
+        stamp = protobuf_fields(fields[1])  # google.protobuf.Timestamp: seconds (1), nanos (2)
+        stamps.append(int(stamp.get(1, 0)) * 10**9 + int(stamp.get(2, 0)))
+    # Each frame is labelled with the camera it shows (the frame code drawn by that mount);
+    # a frame captured around the switch may still carry the old camera's label.
+    assert {"camera1", "camera2"} <= set(seen)
+    assert seen["camera2"] >= {2} and seen["camera1"] >= {1}
+    assert stamps == sorted(stamps)
