@@ -60,6 +60,14 @@ def protobuf_fields(data: bytes) -> dict[int, Any]:
     return out
 
 
+def read_topic(path: Path, topic: str) -> list[tuple[Any, Any, Any]]:
+    """(schema, channel, message) of every message on ``topic`` of an MCAP file."""
+    from mcap.reader import make_reader
+
+    with path.open("rb") as f:
+        return list(make_reader(f).iter_messages(topics=[topic]))
+
+
 def settings(**video: object) -> Settings:
     return Settings(devices=DeviceSettings(video=dataclasses.replace(VideoSettings(), **video)))  # type: ignore[arg-type]
 
@@ -142,8 +150,6 @@ async def test_a_client_that_does_not_acknowledge_gets_the_window_not_a_queue(tm
 
 
 async def test_a_recording_holds_the_selected_camera_as_compressed_images(tmp_path: Path) -> None:
-    from mcap.reader import make_reader
-
     async with running_server(tmp_path / "s", settings(wiring="per_camera")) as server:
         ws = await server.ws(await server.login(OPERATOR))
         await ws.wait_type("Hello")
@@ -163,8 +169,7 @@ async def test_a_recording_holds_the_selected_camera_as_compressed_images(tmp_pa
         await ws.send({"type": "Recording", "action": "stop"})
         await ws.wait_for(lambda c: not (c.last("RecordingState") or {"active": True})["active"], WAIT_MS)
         await ws.close()
-    with path.open("rb") as f:
-        images = [(s, ch, m) for s, ch, m in make_reader(f).iter_messages(topics=["/camera/image"])]
+    images = read_topic(path, "/camera/image")
     schema, channel = images[0][0], images[0][1]
     assert schema.name == "foxglove.CompressedImage" and channel.message_encoding == "protobuf"
     seen: dict[str, set[int]] = {}
