@@ -399,12 +399,14 @@ class JpegFlow:
         need = self.need_bps(self.index)
         if goodput is None or video is None:
             target = 0.5 * self.budget_bps  # nothing measured yet: halve
-        elif written is not None and goodput < 0.9 * written:
-            # The link carries less than the socket is given: that is its capacity, and the
-            # video gets its share of what the other traffic leaves.
-            target = self.share * (goodput - self.other_bps())
         elif video < 0.5 * need:
             target = self.share * video  # the link carried far less video than the rung sends
+        elif written is not None and goodput < 0.9 * written:
+            # The link carries less than the socket is given: that is its capacity, and the
+            # video gets its share of what the other traffic leaves. (At most halved at once:
+            # the two rates are measured over windows an ack apart, and a small video is a
+            # noisy difference of the two.)
+            target = max(self.share * (goodput - self.other_bps()), 0.5 * min(self.budget_bps, need))
         elif persisting and self._video_to_blame():
             target = 0.85 * min(self.budget_bps, need)  # still late: one rung down
         else:

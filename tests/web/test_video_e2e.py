@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import itertools
 import threading
 import time
 from collections.abc import Iterator
@@ -159,12 +160,15 @@ def test_webrtc_frames_advance_and_cameras_switch(browser: Any, server: VideoSer
     page = open_console(browser, server, OPERATOR, errors)
     try:
         got = wait_frames(page, "webrtc", 15, camera=1)
-        stamps = [s["latency_ms"] for s in got]
         assert all(s["camera"] == 1 for s in got)
-        # The capture times advance (each frame is newer; latency stays bounded, not growing).
+        # The capture times read from the picture advance: each frame shown is a newer one
+        # (at most 2^32 ms wrap, not within a test), and the latency stays bounded.
+        stamps = [s["stamp_ms"] for s in got]
+        assert all(b > a for a, b in itertools.pairwise(stamps)), stamps
+        assert stamps[-1] - stamps[0] >= 300  # 15 frames at up to 15 fps: about a second
         codes = page.evaluate("window.amr.video.lastCode")
         assert codes["camera"] == 1
-        assert max(stamps) < 5000
+        assert max(s["latency_ms"] for s in got) < 5000
         first = picture(page)
         page.click("#take-lease")
         page.wait_for_selector("#drive-panel", state="visible", timeout=WAIT_MS)

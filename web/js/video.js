@@ -228,7 +228,7 @@ export class VideoPanel {
     if (code === null) return;
     this.lastCode = code;
     if (this.samples.length >= SAMPLES) this.samples.shift();
-    this.samples.push({ t: now, latency_ms: codeAgeMs(code.stampMs), camera: code.camera, lane: this.lane });
+    this.samples.push({ t: now, latency_ms: codeAgeMs(code.stampMs), stamp_ms: code.stampMs, camera: code.camera, lane: this.lane });
   }
 
   tick() {
