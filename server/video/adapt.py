@@ -169,3 +169,54 @@ class FramePacer:
         base = stamp_ns if self._due_ns is None else max(self._due_ns, stamp_ns - period // 2)
         self._due_ns = base + period
         return True
+
+
+class BitrateHold:
+    """The encoder bitrate to apply from the receiver's estimates, moved only by a real step.
+
+    aiortc's VP8 encoder starts a new encoder, i.e. sends a key frame (several times the
+    size of a delta frame: a burst on the link and a longer encode and decode), whenever its
+    target moves by more than 10 %, and the receiver's REMB estimate moves by that much
+    nearly every second on a busy machine. So the estimate (clamped to the encoder's range)
+    is applied only when it is ``down`` times the current level or lower (the link got
+    worse: follow at once), or has stayed ``up`` times above it for ``up_hold_s``.
+    """
+
+    def __init__(
+        self,
+        min_bps: int,
+        max_bps: int,
+        start_bps: int,
+        down: float = 0.8,
+        up: float = 1.4,
+        up_hold_s: float = 2.0,
+    ) -> None:
+        if not 0 < min_bps <= start_bps <= max_bps or not 0 < down < 1 < up or up_hold_s < 0:
+            raise ValueError("0 < min_bps <= start_bps <= max_bps, 0 < down < 1 < up, up_hold_s >= 0")
+        self.min_bps, self.max_bps = min_bps, max_bps
+        self.level_bps = start_bps
+        self._down, self._up = down, up
+        self._hold_ns = int(up_hold_s * 1e9)
+        self._above_since: int | None = None
+        self.changes = 0
+
+    def observe(self, estimate_bps: float, now_ns: int) -> int | None:
+        """A new estimate: the level to apply now, or None to keep the current one."""
+        est = int(max(self.min_bps, min(self.max_bps, estimate_bps)))
+        if est <= self._down * self.level_bps:
+            self._above_since = None
+            return self._apply(est)
+        if est >= self._up * self.level_bps or (est == self.max_bps and est > self.level_bps):
+            if self._above_since is None:
+                self._above_since = now_ns
+            if now_ns - self._above_since >= self._hold_ns:
+                self._above_since = None
+                return self._apply(est)
+            return None
+        self._above_since = None
+        return None
+
+    def _apply(self, est: int) -> int:
+        self.level_bps = est
+        self.changes += 1
+        return est

@@ -27,10 +27,11 @@ from typing import Any
 
 import av
 from aiortc import RTCConfiguration, RTCPeerConnection, RTCRtpSender, RTCSessionDescription
+from aiortc.codecs.vpx import DEFAULT_BITRATE, MAX_BITRATE, MIN_BITRATE
 from aiortc.mediastreams import MediaStreamTrack
-from aiortc.rtp import RTCP_PSFB_APP, RtcpPsfbPacket, unpack_remb_fci
+from aiortc.rtp import RTCP_PSFB_APP, RtcpPsfbPacket, pack_remb_fci, unpack_remb_fci
 
-from server.video.adapt import AdaptPolicy, FramePacer, Rung
+from server.video.adapt import AdaptPolicy, BitrateHold, FramePacer, Rung
 from server.video.source import FrameSlot
 
 log = logging.getLogger("amr.video.webrtc")
@@ -122,12 +123,21 @@ def scaled_size(width: int, height: int, rung: Rung) -> tuple[int, int]:
     return max(2, round(width * scale / 2) * 2), max(2, round(height * scale / 2) * 2)
 
 
-def observe_remb(sender: RTCRtpSender, on_estimate: Callable[[int], None]) -> None:
-    """Call ``on_estimate`` with every REMB the receiver sends about ``sender``'s stream.
+def observe_remb(
+    sender: RTCRtpSender,
+    on_estimate: Callable[[int], None],
+    hold: BitrateHold | None = None,
+    clock: Callable[[], int] = time.monotonic_ns,
+) -> None:
+    """Call ``on_estimate`` with every REMB the receiver sends about ``sender``'s stream,
+    and pass the encoder only the steps ``hold`` lets through.
 
     aiortc hands each RTCP packet for a sender to its ``_handle_rtcp_packet`` (where it sets
     the encoder's bitrate from REMB); this wraps that method on the one sender so the same
-    estimates also pick the resolution and frame rate.
+    estimates also pick the resolution and frame rate, and so the encoder's bitrate (each
+    change of which restarts VP8 with a key frame) moves only by real steps
+    (:class:`~server.video.adapt.BitrateHold`): a REMB for this stream that does not change
+    the level is not handed on; one that does is handed on with the level.
     """
     handle = sender._handle_rtcp_packet
 
@@ -137,6 +147,12 @@ def observe_remb(sender: RTCRtpSender, on_estimate: Callable[[int], None]) -> No
                 bitrate, ssrcs = unpack_remb_fci(packet.fci)
                 if sender._ssrc in ssrcs:
                     on_estimate(int(bitrate))
+                    if hold is not None:
+                        level = hold.observe(bitrate, clock())
+                        if level is None:
+                            return
+                        fci = pack_remb_fci(level, ssrcs)
+                        packet = RtcpPsfbPacket(packet.fmt, packet.ssrc, packet.media_ssrc, fci)
         await handle(packet)
 
     sender._handle_rtcp_packet = observed  # type: ignore[method-assign]
@@ -158,6 +174,7 @@ class WebRtcPeers:
         self._clock = clock
         self.peers: dict[str, RTCPeerConnection] = {}
         self.tracks: dict[str, LatestFrameTrack] = {}
+        self.holds: dict[str, BitrateHold] = {}
         self.on_state: Callable[[str, str], None] | None = None
 
     async def answer(self, client_id: str, offer_sdp: str) -> str:
@@ -184,7 +201,9 @@ class WebRtcPeers:
             # shapes the answer (aiortc matches the offered video m-line to it).
             track = LatestFrameTrack(self._slot, self._policy(), self._clock)
             transceiver = pc.addTransceiver(track, direction="sendonly")
-            observe_remb(transceiver.sender, track.on_estimate)
+            hold = BitrateHold(MIN_BITRATE, MAX_BITRATE, DEFAULT_BITRATE)
+            observe_remb(transceiver.sender, track.on_estimate, hold, self._clock)
+            self.holds[client_id] = hold
             caps = RTCRtpSender.getCapabilities("video").codecs
             transceiver.setCodecPreferences([c for c in caps if c.mimeType in ("video/VP8", "video/rtx")])
             await pc.setRemoteDescription(RTCSessionDescription(sdp=without_mdns(offer_sdp), type="offer"))
@@ -205,6 +224,7 @@ class WebRtcPeers:
     async def close(self, client_id: str) -> None:
         pc = self.peers.pop(client_id, None)
         track = self.tracks.pop(client_id, None)
+        self.holds.pop(client_id, None)
         if track is not None:
             track.stop()
         if pc is not None:

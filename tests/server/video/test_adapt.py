@@ -5,10 +5,10 @@ from __future__ import annotations
 import itertools
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from server.video.adapt import WEBRTC_LADDER, AdaptPolicy, FramePacer, Rung, fitting
+from server.video.adapt import WEBRTC_LADDER, AdaptPolicy, BitrateHold, FramePacer, Rung, fitting
 from server.video.webrtc import scaled_size
 
 S = 1_000_000_000  # ns per second
@@ -159,3 +159,49 @@ def test_scaled_sizes_keep_the_aspect_and_are_even() -> None:
     assert scaled_size(1280, 720, Rung(320, 240, 15, 0)) == (320, 180)
     w, h = scaled_size(1001, 333, Rung(160, 120, 5, 0))
     assert w % 2 == 0 and h % 2 == 0 and w <= 160
+
+
+def test_the_encoder_bitrate_moves_only_by_real_steps() -> None:
+    hold = BitrateHold(250_000, 1_500_000, 500_000, down=0.8, up=1.4, up_hold_s=2.0)
+    # Jitter of the estimate within -20 % .. +40 %: nothing reaches the encoder.
+    for i, est in enumerate([520e3, 450e3, 610e3, 480e3, 690e3, 410e3]):
+        assert hold.observe(est, i * S // 2) is None
+    assert hold.level_bps == 500_000 and hold.changes == 0
+    # A drop applies at once; below the encoder's floor it is the floor.
+    assert hold.observe(100e3, 4 * S) == 250_000
+    # A rise applies only after staying up for the hold (the first estimate of it starts it).
+    assert hold.observe(900e3, 5 * S) is None
+    assert hold.observe(950e3, 6 * S) is None
+    assert hold.observe(1e6, 7 * S) == 1_000_000
+    # A rise that falls back before the hold is not applied.
+    assert hold.observe(1.6e6, 8 * S) is None
+    assert hold.observe(1.1e6, 9 * S) is None
+    assert hold.observe(1.45e6, 10 * S) is None
+    assert hold.level_bps == 1_000_000
+    # The ceiling: anything above it is the ceiling, reached after the hold.
+    assert hold.observe(9e6, 11 * S) is None and hold.observe(9e6, 13 * S) == 1_500_000
+    assert hold.observe(9e6, 20 * S) is None
+    assert hold.changes == 3
+
+
+def test_bitrate_hold_refuses_bad_arguments() -> None:
+    with pytest.raises(ValueError):
+        BitrateHold(500_000, 250_000, 300_000)
+    with pytest.raises(ValueError):
+        BitrateHold(250_000, 1_500_000, 500_000, down=1.2)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.floats(0, 1e8), min_size=1, max_size=60))
+def test_any_estimates_keep_the_level_in_range_and_change_it_rarely(estimates: list[float]) -> None:
+    hold = BitrateHold(250_000, 1_500_000, 500_000)
+    for i, est in enumerate(estimates):
+        before = hold.level_bps
+        level = hold.observe(est, i * S // 10)
+        assert 250_000 <= hold.level_bps <= 1_500_000
+        if level is None:
+            assert hold.level_bps == before
+        else:
+            assert level == hold.level_bps and (
+                level <= 0.8 * before or level >= 1.4 * before or level == 1_500_000
+            )

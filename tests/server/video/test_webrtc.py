@@ -207,9 +207,13 @@ async def test_remb_from_the_receiver_scales_the_picture_down_and_back_up() -> N
         assert [c[0] for c in low] == sorted(c[0] for c in low)
         track = peers.tracks["c1"]
         assert track.policy.rung == Rung(160, 120, 10.0, 80_000)  # 100 kbit/s: the 80 kbit/s rung
+        # Ten REMBs a second, all alike: the encoder's bitrate moved once (to its floor).
+        hold = peers.holds["c1"]
+        assert hold.level_bps == 250_000 and hold.changes == 1
         forced["bps"] = 5_000_000
         await frames_until((640, 480))  # climbs back, one rung per hold
         assert track.policy.changes >= 4
+        assert hold.level_bps == 1_500_000 and hold.changes == 2  # and the bitrate in one step
     finally:
         stop.set()
         await feeder
