@@ -144,6 +144,7 @@ def _watch(
     init: str = "",
     sizes: dict[str, int] | None = None,
     rtp: list[dict[str, float] | None] | None = None,
+    before_close: Any = None,
 ) -> tuple[list[dict[str, Any]], float]:
     ctx = browser.new_context(viewport={"width": 1400, "height": 900})
     if init:
@@ -157,12 +158,16 @@ def _watch(
         page.wait_for_url(f"{base}/")
         page.wait_for_function("window.amr && window.amr.video.firstFrameT !== null", timeout=60_000)
         first_ms = float(page.evaluate("window.amr.video.firstFrameT"))
+        if rtp is not None:  # the receiver's counters are polled once a second
+            page.wait_for_function("window.amr.video.rtp !== null", timeout=10_000)
         start = float(page.evaluate("performance.now()"))
         if rtp is not None:
             rtp.append(page.evaluate("window.amr.video.rtp"))
         seen = _sizes_over(page, seconds)
         if rtp is not None:
             rtp.append(page.evaluate("window.amr.video.rtp"))
+        if before_close is not None:  # while the peer (and its track's figures) still exists
+            before_close()
         if sizes is not None:
             sizes.update(seen)
         samples: list[dict[str, Any]] = page.evaluate(
@@ -194,8 +199,11 @@ def _glass_to_glass(quick: bool) -> dict[str, Any]:
                     sizes: dict[str, int] = {}
                     rtp: list[dict[str, float] | None] = []
                     with _EncoderTimer() as enc:
-                        samples, first_ms = _watch(browser, base, seconds, sizes=sizes, rtp=rtp)
-                    out["video_webrtc_breakdown_ms"] = _breakdown(server, enc, rtp)
+
+                        def breakdown() -> None:
+                            out["video_webrtc_breakdown_ms"] = _breakdown(server, enc, rtp)
+
+                        samples, first_ms = _watch(browser, base, seconds, sizes=sizes, rtp=rtp, before_close=breakdown)
                     lat = [s["latency_ms"] for s in samples if s["lane"] == "webrtc"]
                     out["video_time_to_first_frame_ms"] = round(first_ms, 1)
                     out["video_webrtc_picture_sizes_s"] = sizes
@@ -256,15 +264,21 @@ class _EncoderTimer:
 
 
 def _breakdown(server: Any, enc: _EncoderTimer, rtp: list[dict[str, float] | None]) -> dict[str, Any]:
-    """Where the glass-to-glass time goes: on the server, capture to the encoder's input (the
-    track's wait, scaling and conversion) and the encoding; in Chromium (``inbound-rtp``
+    """Where the glass-to-glass time goes: on the server, capture (the frame's arrival from
+    the capture thread) to the track taking it from the slot, and to the encoder's input
+    (after scaling and conversion), and the encoding; in Chromium (``inbound-rtp``
     over the window), the jitter buffer, the decoding, and receive-to-decoded in all."""
     from server.app_state import get_state
 
     out: dict[str, Any] = {}
     runtime = get_state(server.config.app).runtime
     video = getattr(runtime, "video", None)
-    handoff = [ms for t in (video.peers.tracks.values() if video else []) for ms in t.handoff_ms]
+    tracks = list(video.peers.tracks.values()) if video else []
+    taken = [ms for t in tracks for ms in t.taken_ms]
+    if taken:
+        out["server_capture_to_track_p50"] = _pct(taken, 50)
+        out["server_capture_to_track_p99"] = _pct(taken, 99)
+    handoff = [ms for t in tracks for ms in t.handoff_ms]
     if handoff:
         out["server_capture_to_encoder_p50"] = _pct(handoff, 50)
         out["server_capture_to_encoder_p99"] = _pct(handoff, 99)

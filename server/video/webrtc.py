@@ -30,6 +30,7 @@ from aiortc import RTCConfiguration, RTCPeerConnection, RTCRtpSender, RTCSession
 from aiortc.codecs.vpx import DEFAULT_BITRATE, MAX_BITRATE, MIN_BITRATE
 from aiortc.mediastreams import MediaStreamTrack
 from aiortc.rtp import RTCP_PSFB_APP, RtcpPsfbPacket, pack_remb_fci, unpack_remb_fci
+from av.video.frame import PictureType
 
 from server.video.adapt import AdaptPolicy, BitrateHold, FramePacer, Rung
 from server.video.source import FrameSlot
@@ -79,7 +80,9 @@ class LatestFrameTrack(MediaStreamTrack):  # type: ignore[misc]  # aiortc is unt
         self.frames_skipped = 0
         self.frames_paced = 0
         self.size: tuple[int, int] | None = None
-        #: Capture (arrival on the server) to the frame handed to the encoder, ms, lately.
+        #: Capture (arrival on the server) to the frame taken from the slot, and to the frame
+        #: handed to the encoder (scaled and converted), ms, lately (the benchmark's breakdown).
+        self.taken_ms: deque[float] = deque(maxlen=1024)
         self.handoff_ms: deque[float] = deque(maxlen=1024)
 
     def on_estimate(self, bitrate_bps: int) -> None:
@@ -96,6 +99,7 @@ class LatestFrameTrack(MediaStreamTrack):  # type: ignore[misc]  # aiortc is unt
             if self._pacer.admit(frame.stamp_ns, rung.fps):
                 break
             self.frames_paced += 1
+        self.taken_ms.append((self._clock() - frame.stamp_ns) / 1e6)
         width, height = scaled_size(frame.image.width, frame.image.height, rung)
         # A copy per viewer (each track stamps its own pts); the encoder wants yuv420p anyway.
         # Converted on a worker thread (PyAV releases the GIL): the event loop runs control.
@@ -103,6 +107,11 @@ class LatestFrameTrack(MediaStreamTrack):  # type: ignore[misc]  # aiortc is unt
         out = await asyncio.to_thread(
             frame.image.reformat, width=width, height=height, format="yuv420p", interpolation="AREA"
         )
+        # A decoder marks every frame of an intra-only stream (rawvideo, MJPEG: what capture
+        # devices give) as an I picture, reformat keeps the mark, and ffmpeg's libvpx wrapper
+        # turns a marked frame into a key frame: every frame would be one (~17 times the size
+        # of a delta frame at 640x480). Key frames are aiortc's to ask for (PLI, restarts).
+        out.pict_type = PictureType.NONE
         self.size = (width, height)
         if self._t0_ns is None:
             self._t0_ns = frame.stamp_ns

@@ -100,6 +100,37 @@ async def test_the_track_skips_to_the_newest_frame() -> None:
     assert track.frames_skipped == 2 and track._seq == 9
 
 
+async def test_frames_a_capture_decoder_marks_as_intra_are_encoded_as_delta_frames() -> None:
+    # What a capture device gives: a decoder of rawvideo or MJPEG marks each frame as an I
+    # picture. The track must not pass that on, or libvpx makes every frame a key frame.
+    from aiortc.codecs.vpx import Vp8Encoder, VpxPayloadDescriptor
+
+    def is_key_frame(payloads: list[bytes]) -> bool:
+        _descriptor, vp8 = VpxPayloadDescriptor.parse(payloads[0])
+        return vp8[0] & 0x01 == 0  # the VP8 frame tag's inverse key frame bit (RFC 6386)
+
+    renderer = CameraRenderer(corridor_office_world())
+    slot = FrameSlot()
+    track = LatestFrameTrack(slot)
+    encoder = Vp8Encoder()
+    keys = []
+    for i in range(8):
+        img = renderer.render(Pose2D(2.0 + 0.02 * i, 2.2, 0.0), 1)
+        draw_code(img, 1000 + 67 * i, 1)
+        frame = av.VideoFrame.from_ndarray(img, format="rgb24")
+        frame.pict_type = av.video.frame.PictureType.I
+        slot.put(frame, i * 66_666_667, 1)
+        out = await track.recv()
+        assert out.pict_type == av.video.frame.PictureType.NONE
+        keys.append(is_key_frame(encoder.encode(out)[0]))
+    assert keys == [True] + [False] * 7  # the first is a key frame, the rest delta frames
+    # (The same frame marked I, as the decoder left it, is a key frame.)
+    frame.pict_type = av.video.frame.PictureType.I
+    marked = frame.reformat(format="yuv420p")
+    marked.pts, marked.time_base = out.pts + 6000, out.time_base
+    assert is_key_frame(encoder.encode(marked)[0])
+
+
 async def test_bad_offers_and_too_many_viewers_are_refused() -> None:
     peers = WebRtcPeers(FrameSlot(), max_peers=1)
     with pytest.raises(ValueError, match="no video m-line"):  # aiortc reads junk as no media
