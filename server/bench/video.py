@@ -203,7 +203,9 @@ def _glass_to_glass(quick: bool) -> dict[str, Any]:
                         def breakdown() -> None:
                             out["video_webrtc_breakdown_ms"] = _breakdown(server, enc, rtp)
 
-                        samples, first_ms = _watch(browser, base, seconds, sizes=sizes, rtp=rtp, before_close=breakdown)
+                        samples, first_ms = _watch(
+                            browser, base, seconds, sizes=sizes, rtp=rtp, before_close=breakdown
+                        )
                     lat = [s["latency_ms"] for s in samples if s["lane"] == "webrtc"]
                     out["video_time_to_first_frame_ms"] = round(first_ms, 1)
                     out["video_webrtc_picture_sizes_s"] = sizes

@@ -24,6 +24,7 @@ from typing import Any
 
 import av
 import av.error
+from av.video.frame import PictureType
 
 from drivers.state import LinkState
 
@@ -31,6 +32,17 @@ log = logging.getLogger("amr.video")
 
 #: Options that stop ffmpeg from reading ahead at open (``probesize``) or buffering frames.
 LOW_DELAY_OPTIONS = {"fflags": "nobuffer", "probesize": "32", "analyzeduration": "0"}
+
+
+def for_encoding(image: av.VideoFrame) -> av.VideoFrame:
+    """The captured frame as the encoders want it, converted here on the capture thread
+    (once per frame, not once per viewer, and without a hop to a worker thread and back
+    for each: on a busy machine each hop costs a scheduling delay): yuv420p, and without
+    the I-picture mark a decoder of an intra-only stream (rawvideo, MJPEG) puts on every
+    frame, which ffmpeg's libvpx wrapper would turn into a key frame per frame."""
+    out = image if image.format.name == "yuv420p" else image.reformat(format="yuv420p")
+    out.pict_type = PictureType.NONE
+    return out
 
 
 @dataclass(frozen=True, slots=True)
@@ -49,11 +61,16 @@ class FrameSlot:
 
     def __init__(self) -> None:
         self.latest: Frame | None = None
+        #: The first frame's stamp: the tracks' presentation times count from it (the same
+        #: for every viewer, so a frame handed to several encoders gets one pts).
+        self.epoch_ns: int | None = None
         self._seq = 0
         self._changed = asyncio.Event()
 
     def put(self, image: av.VideoFrame, stamp_ns: int, camera: int) -> Frame:
         self._seq += 1
+        if self.epoch_ns is None:
+            self.epoch_ns = stamp_ns
         frame = Frame(image, stamp_ns, camera, self._seq)
         self.latest = frame
         changed, self._changed = self._changed, asyncio.Event()
@@ -163,7 +180,8 @@ class CaptureSource:
                 if first:
                     self._call(self._on_link, LinkState.CONNECTED, None)
                     first = False
-                self._call(self._on_frame, image, self._clock())
+                stamp_ns = self._clock()
+                self._call(self._on_frame, for_encoding(image), stamp_ns)
             return f"{spec.url}: the stream ended"
         except (av.error.FFmpegError, OSError, ValueError) as exc:
             return f"{spec.url}: {exc}"

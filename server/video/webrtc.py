@@ -74,7 +74,6 @@ class LatestFrameTrack(MediaStreamTrack):  # type: ignore[misc]  # aiortc is unt
         self._clock = clock
         self._pacer = FramePacer()
         self._seq = 0
-        self._t0_ns: int | None = None
         self._pts = -1
         self.frames_sent = 0
         self.frames_skipped = 0
@@ -101,21 +100,25 @@ class LatestFrameTrack(MediaStreamTrack):  # type: ignore[misc]  # aiortc is unt
             self.frames_paced += 1
         self.taken_ms.append((self._clock() - frame.stamp_ns) / 1e6)
         width, height = scaled_size(frame.image.width, frame.image.height, rung)
-        # A copy per viewer (each track stamps its own pts); the encoder wants yuv420p anyway.
-        # Converted on a worker thread (PyAV releases the GIL): the event loop runs control.
-        # AREA keeps the frame code's black/white cells readable at a quarter of the size.
-        out = await asyncio.to_thread(
-            frame.image.reformat, width=width, height=height, format="yuv420p", interpolation="AREA"
-        )
+        image = frame.image
+        if (width, height) == (image.width, image.height) and image.format.name == "yuv420p":
+            # The capture thread converted it already (``source.for_encoding``): hand it on
+            # as it is, shared by every viewer (the pts below is the same for each).
+            out = image
+        else:
+            # Scaled per viewer on a worker thread (PyAV releases the GIL): the event loop
+            # runs control. AREA keeps the frame code's cells readable at a quarter of the size.
+            out = await asyncio.to_thread(
+                image.reformat, width=width, height=height, format="yuv420p", interpolation="AREA"
+            )
         # A decoder marks every frame of an intra-only stream (rawvideo, MJPEG: what capture
         # devices give) as an I picture, reformat keeps the mark, and ffmpeg's libvpx wrapper
         # turns a marked frame into a key frame: every frame would be one (~17 times the size
         # of a delta frame at 640x480). Key frames are aiortc's to ask for (PLI, restarts).
         out.pict_type = PictureType.NONE
         self.size = (width, height)
-        if self._t0_ns is None:
-            self._t0_ns = frame.stamp_ns
-        pts = (frame.stamp_ns - self._t0_ns) * VIDEO_CLOCK_HZ // 1_000_000_000
+        epoch = self._slot.epoch_ns if self._slot.epoch_ns is not None else frame.stamp_ns
+        pts = (frame.stamp_ns - epoch) * VIDEO_CLOCK_HZ // 1_000_000_000
         self._pts = max(self._pts + 1, pts)
         out.pts = self._pts
         out.time_base = _TIME_BASE

@@ -8,6 +8,7 @@ import av
 
 from drivers.state import LinkState
 from server.video.source import CaptureSource, DeviceSpec, FrameSlot
+from sim.camera import read_code
 from sim.camera_device import CameraDevice
 from sim.simulation import SimConfig, Simulation
 from tests.util import MS
@@ -48,7 +49,11 @@ async def test_capture_source_delivers_frames_reports_its_link_and_stops() -> No
         source.start()
         try:
             image, stamp = await asyncio.wait_for(frames.get(), WAIT_S)
-            assert (image.width, image.height, image.format.name) == (640, 480, "rgb24")
+            # The device sends rgb24; the frame arrives ready for the encoders: yuv420p, and
+            # without the rawvideo decoder's I-picture mark (it would make a key frame).
+            assert (image.width, image.height, image.format.name) == (640, 480, "yuv420p")
+            assert image.pict_type == av.video.frame.PictureType.NONE
+            assert read_code(image.to_ndarray(format="rgb24")) is not None  # the picture survives
             assert stamp > 0
             assert links[:2] == [(LinkState.CONNECTING, None), (LinkState.CONNECTED, None)]
         finally:

@@ -89,10 +89,12 @@ async def test_the_track_skips_to_the_newest_frame() -> None:
     for i in range(5):
         slot.put(img, 1_000_000 * i, 1)
     first = await track.recv()
-    assert track._seq == 5 and first.pts == 0  # four old frames were never sent
+    # Four old frames were never sent; the pts counts from the slot's first frame (the same
+    # for every viewer), at 90 kHz from the capture times.
+    assert track._seq == 5 and first.pts == 4_000_000 * 90_000 // 1_000_000_000
     slot.put(img, 100_000_000, 1)
     second = await track.recv()
-    assert second.pts == (100_000_000 - 4_000_000) * 90_000 // 1_000_000_000  # 90 kHz from the capture times
+    assert second.pts == 100_000_000 * 90_000 // 1_000_000_000
     assert track.frames_skipped == 0
     for i in range(3):
         slot.put(img, 200_000_000 + i, 1)
