@@ -10,9 +10,10 @@ never sends blind; one :class:`JpegFlow` per client:
   ``VideoAck {seq}`` once a frame is drawn). A frame not acknowledged within
   ``ack_timeout_s`` is given up on (and counts as congestion), so a stalled client costs a
   window of frames per timeout, never a queue.
-* **measured goodput:** the caller tells the flow where in the socket's byte stream each
-  frame ended (``on_written``, the socket's byte count after it) and how many bytes the
-  socket has carried so far (``admit(..., stream_bytes=)``). TCP delivers in order, so the
+* **measured goodput** (``server.video.link_meter``): the caller tells the flow where in
+  the socket's byte stream each frame ended (``on_written``, the socket's byte count after
+  it) and how many bytes the socket has carried so far (``admit(..., stream_bytes=)``).
+  TCP delivers in order, so the
   ack of a frame says that every byte up to its end has arrived: the bytes acknowledged per
   second over the last ``rate_window_s`` are the link's **goodput** (video *and* the other
   traffic), and the bytes written per second that were not video are the **other** load.
@@ -47,6 +48,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from server.video.adapt import JPEG_LADDER, FramePacer, Rung
+from server.video.link_meter import LinkMeter
 
 SEQ_MOD = 1 << 16  # the VideoFrame header's u16 sequence number
 
@@ -116,19 +118,13 @@ class JpegFlow:
         self._base_up_ns = int(up_hold_s * 1e9)
         self._max_up_ns = int(max_up_hold_s * 1e9)
         self._up_wait: dict[int, int] = {}  # rung index -> the hold before probing it again
-        self._rate_ns = int(rate_window_s * 1e9)
+        self.meter = LinkMeter(rate_window_s)
         self._sizes: dict[int, float] = {}  # rung index -> running mean of its frames' bytes
         self._last_sized: int | None = None
         self._in_flight: dict[int, _InFlight] = {}
         self._delays: deque[tuple[int, int]] = deque(maxlen=floor_samples)  # (delay, frame bytes)
         self._queueing = False  # the last clean ack found a standing queue
         self._seq = 0
-        self._video_bytes = 0  # video bytes handed to the socket so far
-        # (ack time, end offset in the socket's stream, video bytes acknowledged so far) within
-        # the rate window.
-        self._acks: deque[tuple[int, int, int]] = deque()
-        self._video_acked = 0
-        self._stream: deque[tuple[int, int, int]] = deque()  # (time, socket bytes, video bytes)
         # (time, late) of the acks and window stalls within the last hold (bounded: a flood of
         # acks inside one hold must not make each check slower).
         self._events: deque[tuple[int, bool]] = deque(maxlen=256)
@@ -191,46 +187,26 @@ class JpegFlow:
 
     def goodput_bps(self) -> float | None:
         """The socket's bytes acknowledged per second over the rate window (all its traffic)."""
-        if len(self._acks) < 2:
-            return None
-        (t0, o0, _), (t1, o1, _) = self._acks[0], self._acks[-1]
-        if t1 - t0 < self._rate_ns // 4:
-            return None
-        return (o1 - o0) * 8e9 / (t1 - t0)
+        return self.meter.goodput_bps()
 
     def video_goodput_bps(self) -> float | None:
         """The video's own bytes acknowledged per second over the rate window."""
-        if len(self._acks) < 2:
-            return None
-        (t0, _, v0), (t1, _, v1) = self._acks[0], self._acks[-1]
-        if t1 - t0 < self._rate_ns // 4:
-            return None
-        return (v1 - v0) * 8e9 / (t1 - t0)
+        return self.meter.video_goodput_bps()
 
     def written_bps(self) -> float | None:
         """What was written to the socket per second over the rate window (all its traffic)."""
-        if len(self._stream) < 2 or self._stream[-1][0] - self._stream[0][0] < self._rate_ns // 4:
-            return None
-        (t0, s0, _), (t1, s1, _) = self._stream[0], self._stream[-1]
-        return (s1 - s0) * 8e9 / (t1 - t0)
+        return self.meter.written_bps()
 
     def other_bps(self) -> float:
         """What the socket carried per second besides the video, over the rate window."""
-        if len(self._stream) < 2:
-            return 0.0
-        (t0, s0, v0), (t1, s1, v1) = self._stream[0], self._stream[-1]
-        if t1 <= t0:
-            return 0.0
-        return max(0.0, ((s1 - v1) - (s0 - v0)) * 8e9 / (t1 - t0))
+        return self.meter.other_bps()
 
     # ------------------------------------------------------------------ events
     def admit(self, stamp_ns: int, now_ns: int, stream_bytes: int | None = None) -> bool:
         """May the frame captured at ``stamp_ns`` go out now? (The window, the budget's tokens
         and the rung's rate.) ``stream_bytes``: the socket's byte count so far."""
         if stream_bytes is not None:
-            self._stream.append((now_ns, stream_bytes, self._video_bytes))
-            while len(self._stream) > 2 and now_ns - self._stream[1][0] >= self._rate_ns:
-                self._stream.popleft()
+            self.meter.note_stream(now_ns, stream_bytes)
         self._expire(now_ns)
         self._refill(now_ns)
         if self._in_flight and len(self._in_flight) >= self.window:
@@ -265,11 +241,12 @@ class JpegFlow:
         has carried since (the map, a burst of scans; the video waits for them to drain).
         Before the first ack only one frame goes out; with nothing sent for half the ack
         timeout one goes anyway (its ack measures the link again)."""
-        if not self._acks:
+        last = self.meter.last_ack
+        if last is None:
             return float("inf") if self._in_flight else 0.0
         if stream_bytes is None:
             return 0.0
-        at, delivered, _ = self._acks[-1]
+        at, delivered = last
         goodput = max(self.goodput_bps() or self.budget_bps, self.other_bps())
         carried = goodput / 8 * (now_ns - at) * 1e-9
         # The bytes on the way (a round trip's worth: the ack took half of it to come back)
@@ -280,9 +257,9 @@ class JpegFlow:
     def on_sent(self, size_bytes: int, now_ns: int) -> int:
         """A frame of ``size_bytes`` went out: its sequence number for the header."""
         self._seq = (self._seq + 1) % SEQ_MOD
-        self._video_bytes += size_bytes
+        own_end = self.meter.note_sent(size_bytes)
         clean = all(f.epoch == self._epoch for f in self._in_flight.values())
-        self._in_flight[self._seq] = _InFlight(now_ns, size_bytes, self._epoch, clean, self._video_bytes)
+        self._in_flight[self._seq] = _InFlight(now_ns, size_bytes, self._epoch, clean, own_end)
         self._blocked_noted = False
         self._tokens -= size_bytes
         self._sent_at = now_ns
@@ -304,11 +281,7 @@ class JpegFlow:
         if f is None:
             return False
         self.acked += 1
-        self._video_acked += f.size_bytes
-        if not self._acks or f.end_offset > self._acks[-1][1]:
-            self._acks.append((now_ns, f.end_offset, self._video_acked))
-            while len(self._acks) > 2 and now_ns - self._acks[1][0] >= self._rate_ns:
-                self._acks.popleft()
+        self.meter.note_ack(now_ns, f.end_offset, f.size_bytes)
         delay = now_ns - f.sent_ns
         self.last_delay_s = delay * 1e-9
         if f.epoch != self._epoch or not f.clean:  # the previous rung's, or queued behind them
