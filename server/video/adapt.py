@@ -13,6 +13,14 @@ picture gets smaller and the frames fewer instead.
 * **up** one rung at a time, when the estimate stays at ``up_margin`` times the next rung's
   ``min_bps`` for ``up_hold_s``, and no sooner than ``up_hold_s`` after the last change.
 
+The receiver's estimate cannot rise much above what it receives, so a sender that sends
+less than a rung's ``min_bps`` (a simple picture compresses well) would read a low estimate
+as a weak link and spiral down the ladder. So when the sender's own rate is known and the
+estimate is ``APP_LIMITED`` times it or more (the receiver is not reporting overuse: it
+cuts its estimate below what it receives when it does), the link is not the limit: no step
+down, and a step up after the hold (a probe; one undone within two holds doubles the next
+hold, up to ``max_up_hold_s``).
+
 :class:`FramePacer` thins the captured frames to a rung's frame rate (the newest frame
 wins; nothing is queued). The JPEG lane steps through its own ladder by delay
 (``server.video.jpeg_lane``).
@@ -58,6 +66,10 @@ JPEG_LADDER: tuple[Rung, ...] = (
 )
 
 
+#: An estimate at least this many times the sent rate is the sender's limit, not the link's.
+APP_LIMITED = 1.2
+
+
 def fitting(ladder: tuple[Rung, ...], estimate_bps: float) -> int:
     """The index of the best rung ``estimate_bps`` carries (the last rung when none)."""
     for i, rung in enumerate(ladder):
@@ -84,13 +96,14 @@ class AdaptPolicy:
         up_hold_s: float = 4.0,
         up_margin: float = 1.3,
         start: int = 0,
+        max_up_hold_s: float = 30.0,
     ) -> None:
         if not ladder:
             raise ValueError("the ladder has no rungs")
         if not 0 <= start < len(ladder):
             raise ValueError(f"start rung {start} is not on a ladder of {len(ladder)}")
-        if down_hold_s < 0 or up_hold_s < 0 or up_margin < 1.0:
-            raise ValueError("hold times must be >= 0 and up_margin >= 1")
+        if down_hold_s < 0 or up_hold_s < 0 or up_margin < 1.0 or max_up_hold_s < up_hold_s:
+            raise ValueError("hold times must be >= 0, max_up_hold_s >= up_hold_s and up_margin >= 1")
         self.ladder = ladder
         self.index = start
         self.estimate_bps: float | None = None
@@ -101,22 +114,40 @@ class AdaptPolicy:
         self._below_since: int | None = None
         self._above_since: int | None = None
         self._changed_at: int | None = None
+        self._up_at: int | None = None
+        self._base_up_ns = self._up_ns
+        self._max_up_ns = int(max_up_hold_s * 1e9)
+        self.sent_bps: float | None = None
 
     @property
     def rung(self) -> Rung:
         return self.ladder[self.index]
 
-    def observe(self, estimate_bps: float, now_ns: int) -> Rung:
-        """A new estimate of what the link carries (bit/s)."""
+    def observe(self, estimate_bps: float, now_ns: int, sent_bps: float | None = None) -> Rung:
+        """A new estimate of what the link carries (bit/s), and what the sender sent lately."""
         self.estimate_bps = max(0.0, float(estimate_bps))
+        self.sent_bps = sent_bps
         return self.update(now_ns)
+
+    @property
+    def app_limited(self) -> bool:
+        """Is the estimate above what the sender sends (``APP_LIMITED`` times or more)?
+
+        The receiver's estimate (Chromium's GCC) cannot rise much above what it receives
+        (about 1.5 times), and falls below it only when the link is overused. So an
+        estimate well above the sent rate says the link is not the limit, however low it
+        is: a simple picture the encoder sends at a low rate must not take the picture
+        down (it would send less, the estimate would follow, and so on down the ladder).
+        """
+        est, sent = self.estimate_bps, self.sent_bps
+        return est is not None and sent is not None and est >= APP_LIMITED * sent
 
     def update(self, now_ns: int) -> Rung:
         """Apply the hold times at ``now_ns`` (call it per frame too: estimates are sparse)."""
         est = self.estimate_bps
         if est is None:
             return self.rung
-        if est < self.rung.min_bps:
+        if est < self.rung.min_bps and not self.app_limited:
             self._above_since = None
             if self._below_since is None:
                 self._below_since = now_ns
@@ -124,7 +155,8 @@ class AdaptPolicy:
                 self._move(max(self.index + 1, fitting(self.ladder, est)), now_ns)
             return self.rung
         self._below_since = None
-        if self.index > 0 and est >= self._margin * self.ladder[self.index - 1].min_bps:
+        room = est >= self._margin * self.ladder[self.index - 1].min_bps if self.index > 0 else False
+        if self.index > 0 and (room or self.app_limited):
             if self._above_since is None:
                 self._above_since = now_ns
             settled = self._changed_at is None or now_ns - self._changed_at >= self._up_ns
@@ -137,6 +169,13 @@ class AdaptPolicy:
     def _move(self, index: int, now_ns: int) -> None:
         index = min(index, len(self.ladder) - 1)
         up = index < self.index
+        if up:
+            self._up_at = now_ns
+        elif index > self.index and self._up_at is not None and now_ns - self._up_at <= 2 * self._up_ns:
+            # A step up undone within two holds was a failed probe: wait twice as long next time.
+            self._up_ns = min(2 * self._up_ns, self._max_up_ns)
+        elif index > self.index:
+            self._up_ns = self._base_up_ns
         if index != self.index:
             self.index = index
             self.changes += 1

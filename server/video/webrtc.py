@@ -84,9 +84,10 @@ class LatestFrameTrack(MediaStreamTrack):  # type: ignore[misc]  # aiortc is unt
         self.taken_ms: deque[float] = deque(maxlen=1024)
         self.handoff_ms: deque[float] = deque(maxlen=1024)
 
-    def on_estimate(self, bitrate_bps: int) -> None:
-        """The receiver's estimate of what the link carries (REMB), bit/s."""
-        self.policy.observe(bitrate_bps, self._clock())
+    def on_estimate(self, bitrate_bps: int, sent_bps: float | None = None) -> None:
+        """The receiver's estimate of what the link carries (REMB), and what the sender sent
+        lately, bit/s."""
+        self.policy.observe(bitrate_bps, self._clock(), sent_bps)
 
     async def recv(self) -> av.VideoFrame:
         while True:
@@ -137,7 +138,7 @@ def scaled_size(width: int, height: int, rung: Rung) -> tuple[int, int]:
 
 def observe_remb(
     sender: RTCRtpSender,
-    on_estimate: Callable[[int], None],
+    on_estimate: Callable[[int, float | None], None],
     hold: BitrateHold | None = None,
     clock: Callable[[], int] = time.monotonic_ns,
 ) -> None:
@@ -146,19 +147,37 @@ def observe_remb(
 
     aiortc hands each RTCP packet for a sender to its ``_handle_rtcp_packet`` (where it sets
     the encoder's bitrate from REMB); this wraps that method on the one sender so the same
-    estimates also pick the resolution and frame rate, and so the encoder's bitrate (each
-    change of which restarts VP8 with a key frame) moves only by real steps
+    estimates, with the rate the sender actually sent (``on_estimate(bitrate, sent_bps)``,
+    for :attr:`AdaptPolicy.app_limited`), also pick the resolution and frame rate, and so
+    the encoder's bitrate (each change of which restarts VP8 with a key frame) moves only
+    by real steps
     (:class:`~server.video.adapt.BitrateHold`): a REMB for this stream that does not change
     the level is not handed on; one that does is handed on with the level.
     """
     handle = sender._handle_rtcp_packet
+    sent: deque[tuple[int, int]] = deque()  # (time, bytes sent) over the last seconds
+
+    async def sent_bps() -> float | None:
+        """What the sender sent per second over the last ~2 s (its outbound-rtp stats)."""
+        report: Any = await sender.getStats()
+        total = next(
+            (int(s.bytesSent) for s in report.values() if getattr(s, "type", "") == "outbound-rtp"), None
+        )
+        if total is None:
+            return None
+        now = clock()
+        sent.append((now, total))
+        while len(sent) > 2 and now - sent[1][0] >= 2_000_000_000:
+            sent.popleft()
+        (t0, b0), (t1, b1) = sent[0], sent[-1]
+        return None if t1 - t0 < 500_000_000 else (b1 - b0) * 8e9 / (t1 - t0)
 
     async def observed(packet: Any) -> None:
         if isinstance(packet, RtcpPsfbPacket) and packet.fmt == RTCP_PSFB_APP:
             with contextlib.suppress(ValueError):
                 bitrate, ssrcs = unpack_remb_fci(packet.fci)
                 if sender._ssrc in ssrcs:
-                    on_estimate(int(bitrate))
+                    on_estimate(int(bitrate), await sent_bps())
                     if hold is not None:
                         level = hold.observe(bitrate, clock())
                         if level is None:

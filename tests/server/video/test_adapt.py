@@ -205,3 +205,41 @@ def test_any_estimates_keep_the_level_in_range_and_change_it_rarely(estimates: l
             assert level == hold.level_bps and (
                 level <= 0.8 * before or level >= 1.4 * before or level == 1_500_000
             )
+
+
+def test_a_low_estimate_above_what_the_sender_sends_is_not_a_weak_link() -> None:
+    # A simple picture: the encoder sends 200 kbit/s at 640x480, and the receiver's estimate
+    # (which cannot rise far above what it receives) sits at 1.5 times that, under the
+    # rung's 450 kbit/s. That is the sender's limit, not the link's: no step down.
+    policy = AdaptPolicy(down_hold_s=1.0, up_hold_s=4.0)
+    for i in range(20):
+        policy.observe(300e3, i * S, sent_bps=200e3)
+    assert policy.app_limited and policy.index == 0 and policy.changes == 0
+    # Overuse: the receiver cuts its estimate below what it receives. Down it goes.
+    for i in range(20, 23):
+        policy.observe(170e3, i * S, sent_bps=200e3)
+    assert not policy.app_limited and sizes(policy) == (320, 240, 10.0)
+
+
+def test_an_app_limited_sender_probes_up_and_a_failed_probe_backs_off() -> None:
+    policy = AdaptPolicy(down_hold_s=1.0, up_hold_s=2.0, start=3)
+    t = 0
+    for _ in range(3):  # 160x120 at 10 fps sends 50 kbit/s; the estimate follows at 1.5 times
+        t += S
+        policy.observe(75e3, t, sent_bps=50e3)
+    assert policy.index == 2  # climbed a rung after the hold: a probe
+    t += S // 2
+    for _ in range(3):  # the probe overused the link: the estimate falls below the sent rate
+        t += S // 2
+        policy.observe(85e3, t, sent_bps=90e3)
+    assert policy.index == 3
+    probed = t
+    while policy.index == 3:
+        t += S // 2
+        policy.observe(75e3, t, sent_bps=50e3)
+    assert t - probed >= 4 * S  # the next probe waited twice the hold
+
+
+def test_the_policy_refuses_a_max_hold_below_the_hold() -> None:
+    with pytest.raises(ValueError, match="max_up_hold_s"):
+        AdaptPolicy(up_hold_s=10.0, max_up_hold_s=5.0)
