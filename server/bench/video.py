@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from server.bench.video_breakdown import EncoderTimer, breakdown
 from server.errors import BenchError
 
 CHROMIUM = "/usr/bin/chromium"
@@ -138,7 +139,13 @@ def _sizes_over(page: Any, seconds: float) -> dict[str, int]:
 
 
 def _watch(
-    browser: Any, base: str, seconds: float, init: str = "", sizes: dict[str, int] | None = None
+    browser: Any,
+    base: str,
+    seconds: float,
+    init: str = "",
+    sizes: dict[str, int] | None = None,
+    rtp: list[dict[str, float] | None] | None = None,
+    before_close: Any = None,
 ) -> tuple[list[dict[str, Any]], float]:
     ctx = browser.new_context(viewport={"width": 1400, "height": 900})
     if init:
@@ -152,8 +159,16 @@ def _watch(
         page.wait_for_url(f"{base}/")
         page.wait_for_function("window.amr && window.amr.video.firstFrameT !== null", timeout=60_000)
         first_ms = float(page.evaluate("window.amr.video.firstFrameT"))
+        if rtp is not None:  # the receiver's counters are polled once a second
+            page.wait_for_function("window.amr.video.rtp !== null", timeout=10_000)
         start = float(page.evaluate("performance.now()"))
+        if rtp is not None:
+            rtp.append(page.evaluate("window.amr.video.rtp"))
         seen = _sizes_over(page, seconds)
+        if rtp is not None:
+            rtp.append(page.evaluate("window.amr.video.rtp"))
+        if before_close is not None:  # while the peer (and its track's figures) still exists
+            before_close()
         if sizes is not None:
             sizes.update(seen)
         samples: list[dict[str, Any]] = page.evaluate(
@@ -183,7 +198,15 @@ def _glass_to_glass(quick: bool) -> dict[str, Any]:
                 try:
                     _watch(browser, base, 2.0)  # warm up (numba, codecs) once
                     sizes: dict[str, int] = {}
-                    samples, first_ms = _watch(browser, base, seconds, sizes=sizes)
+                    rtp: list[dict[str, float] | None] = []
+                    with EncoderTimer() as enc:
+
+                        def take_breakdown() -> None:
+                            out["video_webrtc_breakdown_ms"] = breakdown(server, enc, rtp)
+
+                        samples, first_ms = _watch(
+                            browser, base, seconds, sizes=sizes, rtp=rtp, before_close=take_breakdown
+                        )
                     lat = [s["latency_ms"] for s in samples if s["lane"] == "webrtc"]
                     out["video_time_to_first_frame_ms"] = round(first_ms, 1)
                     out["video_webrtc_picture_sizes_s"] = sizes

@@ -89,15 +89,48 @@ async def test_the_track_skips_to_the_newest_frame() -> None:
     for i in range(5):
         slot.put(img, 1_000_000 * i, 1)
     first = await track.recv()
-    assert track._seq == 5 and first.pts == 0  # four old frames were never sent
+    # Four old frames were never sent; the pts counts from the slot's first frame (the same
+    # for every viewer), at 90 kHz from the capture times.
+    assert track._seq == 5 and first.pts == 4_000_000 * 90_000 // 1_000_000_000
     slot.put(img, 100_000_000, 1)
     second = await track.recv()
-    assert second.pts == (100_000_000 - 4_000_000) * 90_000 // 1_000_000_000  # 90 kHz from the capture times
+    assert second.pts == 100_000_000 * 90_000 // 1_000_000_000
     assert track.frames_skipped == 0
     for i in range(3):
         slot.put(img, 200_000_000 + i, 1)
     await track.recv()
     assert track.frames_skipped == 2 and track._seq == 9
+
+
+async def test_frames_a_capture_decoder_marks_as_intra_are_encoded_as_delta_frames() -> None:
+    # What a capture device gives: a decoder of rawvideo or MJPEG marks each frame as an I
+    # picture. The track must not pass that on, or libvpx makes every frame a key frame.
+    from aiortc.codecs.vpx import Vp8Encoder, VpxPayloadDescriptor
+
+    def is_key_frame(payloads: list[bytes]) -> bool:
+        _descriptor, vp8 = VpxPayloadDescriptor.parse(payloads[0])
+        return vp8[0] & 0x01 == 0  # the VP8 frame tag's inverse key frame bit (RFC 6386)
+
+    renderer = CameraRenderer(corridor_office_world())
+    slot = FrameSlot()
+    track = LatestFrameTrack(slot)
+    encoder = Vp8Encoder()
+    keys = []
+    for i in range(8):
+        img = renderer.render(Pose2D(2.0 + 0.02 * i, 2.2, 0.0), 1)
+        draw_code(img, 1000 + 67 * i, 1)
+        frame = av.VideoFrame.from_ndarray(img, format="rgb24")
+        frame.pict_type = av.video.frame.PictureType.I
+        slot.put(frame, i * 66_666_667, 1)
+        out = await track.recv()
+        assert out.pict_type == av.video.frame.PictureType.NONE
+        keys.append(is_key_frame(encoder.encode(out)[0]))
+    assert keys == [True] + [False] * 7  # the first is a key frame, the rest delta frames
+    # (The same frame marked I, as the decoder left it, is a key frame.)
+    frame.pict_type = av.video.frame.PictureType.I
+    marked = frame.reformat(format="yuv420p")
+    marked.pts, marked.time_base = out.pts + 6000, out.time_base
+    assert is_key_frame(encoder.encode(marked)[0])
 
 
 async def test_bad_offers_and_too_many_viewers_are_refused() -> None:
@@ -207,9 +240,13 @@ async def test_remb_from_the_receiver_scales_the_picture_down_and_back_up() -> N
         assert [c[0] for c in low] == sorted(c[0] for c in low)
         track = peers.tracks["c1"]
         assert track.policy.rung == Rung(160, 120, 10.0, 80_000)  # 100 kbit/s: the 80 kbit/s rung
+        # Ten REMBs a second, all alike: the encoder's bitrate moved once (to its floor).
+        hold = peers.holds["c1"]
+        assert hold.level_bps == 250_000 and hold.changes == 1
         forced["bps"] = 5_000_000
         await frames_until((640, 480))  # climbs back, one rung per hold
         assert track.policy.changes >= 4
+        assert hold.level_bps == 1_500_000 and hold.changes == 2  # and the bitrate in one step
     finally:
         stop.set()
         await feeder
