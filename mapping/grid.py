@@ -41,11 +41,12 @@ import numpy.typing as npt
 
 from mapping import grid_kernel
 from mapping.grid_config import GridConfig, logit
+from mapping.grid_mirror import Mirror
 from mapping.grid_readout import ReadOut
 from mapping.grid_region import RegionWrites
 from mapping.types import Beams, Pose2D
 
-__all__ = ["ChangeSet", "GridConfig", "OccupancyGrid", "logit"]
+__all__ = ["ChangeSet", "GridConfig", "Mirror", "OccupancyGrid", "logit"]
 
 Float32Array = npt.NDArray[np.float32]
 
@@ -139,7 +140,13 @@ class OccupancyGrid(ReadOut, RegionWrites):
 
     # --- integration -------------------------------------------------------------------
 
-    def integrate(self, sensor_pose: Pose2D, beams: Beams, track_tiles: bool = True) -> ChangeSet:
+    def integrate(
+        self,
+        sensor_pose: Pose2D,
+        beams: Beams,
+        track_tiles: bool = True,
+        mirror: Mirror | None = None,
+    ) -> ChangeSet:
         """Fold one preprocessed scan into the map.
 
         Args:
@@ -148,6 +155,10 @@ class OccupancyGrid(ReadOut, RegionWrites):
                 every beam marks the cells before its end cell free.
             track_tiles: False leaves the returned tile set empty (a grid nobody streams,
                 such as a submap, saves building it; the version still counts).
+            mirror: a second grid (same resolution and sensor model, unrotated, its cells
+                on this grid's cell lattice) that gets the same update of every cell of this
+                grid the scan updates, in the same ray walk (``mapping.submaps``: the
+                active submap). Its cells outside this grid are not touched.
 
         Returns:
             The tiles changed, the new version, the hits dropped outside the map and whether
@@ -178,6 +189,9 @@ class OccupancyGrid(ReadOut, RegionWrites):
         self._scan_id += 1
         if self._scan_id > _MAX_SCAN_ID:
             self._renumber()
+        m_lo, m_stamps, m_dc, m_dr = grid_kernel.NO_MIRROR_LO, grid_kernel.NO_MIRROR_STAMPS, 0, 0
+        if mirror is not None:  # after a growth: the offset is in this grid's current cells
+            m_lo, m_stamps, m_dc, m_dr = mirror.target(self)
         p = self._params
         p[grid_kernel.P_SX] = sx
         p[grid_kernel.P_SY] = sy
@@ -194,6 +208,10 @@ class OccupancyGrid(ReadOut, RegionWrites):
             hit,
             self._tile_shift,
             self.tiles_x,
+            m_lo,
+            m_stamps,
+            m_dc,
+            m_dr,
         )
         if n_changed < 0:
             self._reject(dropped, angles, ranges)

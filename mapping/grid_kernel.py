@@ -30,7 +30,8 @@ from numba import njit
 
 _SIG = (
     "UniTuple(int64, 2)(float32[:, ::1], int32[:, ::1], int32[::1], int64[:, ::1], int64,"
-    " float64[::1], float64[::1], float64[::1], boolean[::1], int64, int64)"
+    " float64[::1], float64[::1], float64[::1], boolean[::1], int64, int64,"
+    " float32[:, ::1], int32[:, ::1], int64, int64)"
 )
 
 # Index of each scalar inside ``params``.
@@ -39,6 +40,27 @@ N_PARAMS = 11
 #: Beams beyond these are rejected (the kernel returns ``(-1, index)`` and changes nothing).
 MAX_RANGE_M = 1.0e6
 MAX_ANGLE_RAD = 1.0e6
+
+
+@njit(cache=True, nogil=True, boundscheck=False, inline="always")
+def _mirror(
+    lo: npt.NDArray[np.float32],
+    stamps: npt.NDArray[np.int32],
+    row: int,
+    col: int,
+    delta: float,
+    l_min: float,
+    l_max: float,
+) -> None:
+    """The mirror grid's copy of one cell update (see ``integrate_scan``)."""
+    if 0 <= row < lo.shape[0] and 0 <= col < lo.shape[1]:
+        lo[row, col] = min(max(lo[row, col] + delta, l_min), l_max)
+        stamps[row, col] = 1
+
+
+#: An empty mirror: ``integrate_scan`` updates its own grid only.
+NO_MIRROR_LO = np.zeros((0, 0), dtype=np.float32)
+NO_MIRROR_STAMPS = np.zeros((0, 0), dtype=np.int32)
 
 
 @njit(_SIG, cache=True, nogil=True, boundscheck=False)
@@ -54,6 +76,10 @@ def integrate_scan(
     hit: npt.NDArray[np.bool_],
     tile_shift: int,
     tiles_x: int,
+    mirror_lo: npt.NDArray[np.float32],
+    mirror_stamps: npt.NDArray[np.int32],
+    mirror_dc: int,
+    mirror_dr: int,
 ) -> tuple[int, int]:
     """Integrate one scan; return (number of changed tiles written to ``changed``, dropped hits).
 
@@ -62,6 +88,12 @@ def integrate_scan(
 
     A hit whose end point is outside the map is dropped (and counted); the part of any ray
     inside the map is still walked, so the free space it saw is kept.
+
+    Mirror (``mirror_lo`` non-empty): a second grid on the same cell lattice whose cell
+    ``(c - mirror_dc, r - mirror_dr)`` is this grid's cell ``(c, r)`` (an unrotated submap,
+    ``mapping.submaps``) gets the same update of every cell this scan updates here (its own
+    clamp of its own value; stamp 1 = observed), so a scan is walked once for both grids.
+    Cells outside the mirror are skipped.
     """
     height, width = logodds.shape
     sx = params[P_SX]
@@ -85,6 +117,8 @@ def integrate_scan(
     n = angles_rad.shape[0]
     fw = float(width)
     fh = float(height)
+    mh, mw = mirror_lo.shape
+    mirror = mh > 0 and mw > 0
 
     # Reject bad beams before touching the grid (NaN fails every comparison).
     for i in range(n):
@@ -118,6 +152,8 @@ def integrate_scan(
             delta = l_hit / (1.0 + ranges_m[i] / fade)
         v = logodds[row, c] + delta
         logodds[row, c] = min(max(v, l_min), l_max)
+        if mirror:
+            _mirror(mirror_lo, mirror_stamps, row - mirror_dr, c - mirror_dc, delta, l_min, l_max)
         t = (row >> tile_shift) * tiles_x + (c >> tile_shift)
         if tile_stamps[t] != tile_stamp:
             tile_stamps[t] = tile_stamp
@@ -205,6 +241,8 @@ def integrate_scan(
                     delta = l_miss / (1.0 + (t0 * r + s * step_m) / fade)
                 v = logodds[y, x] + delta
                 logodds[y, x] = min(max(v, l_min), l_max)
+                if mirror:
+                    _mirror(mirror_lo, mirror_stamps, y - mirror_dr, x - mirror_dc, delta, l_min, l_max)
                 t = (y >> tile_shift) * tiles_x + (x >> tile_shift)
                 if tile_stamps[t] != tile_stamp:
                     tile_stamps[t] = tile_stamp

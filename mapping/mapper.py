@@ -50,7 +50,8 @@ class Mapper:
             pose source has a pose graph (``scanmatch``), so ``odometry`` and ``fused``
             map into the single grid exactly as before.
 
-    Submaps and re-composition: every scan also goes into the active submap; when the
+    Submaps and re-composition: every scan also goes into the active submap (in the same
+    ray walk as the live grid, ``mapping.submaps``); when the
     pose graph is optimised, :attr:`recompose_due` turns True and :meth:`recompose` (or
     :meth:`begin_recompose` / ``compose.run`` / :meth:`finish_recompose`, to compose on a
     worker thread) rebuilds the moved part of :attr:`grid` from the submaps.
@@ -144,20 +145,25 @@ class Mapper:
             # The map this mapper continues on, before this scan, is the fixed base layer.
             self._base_pending = False
             self.submaps.set_base(self.grid)
-        change = self.grid.integrate(laser, beams)
-        if anchor is not None:
-            self._to_submaps(laser, beams, anchor)
+        if anchor is None:
+            change = self.grid.integrate(laser, beams)
+        else:
+            change = self._to_submaps(laser, beams, anchor)
         self.scans += 1
         if self.trajectory is not None:
             self.trajectory.append((beams.stamp_ns, pose))
         return MapUpdate(beams.stamp_ns, pose, change, covariance)
 
-    def _to_submaps(self, laser: Pose2D, beams: Beams, anchor: Anchor) -> None:
+    def _to_submaps(self, laser: Pose2D, beams: Beams, anchor: Anchor) -> ChangeSet:
+        """The scan into the live grid and the active submap (one ray walk for both while
+        the submap's anchor has not moved)."""
         if anchor.node_poses is not None:
             self.submaps.update_poses(anchor.generation, anchor.node_poses)
-        self.submaps.integrate(laser, beams, anchor)
+        change = self.submaps.integrate(laser, beams, anchor, live=self.grid)
+        assert change is not None
         if self._journal is not None:
             self._journal.append((laser, beams))
+        return change
 
     def replace_grid(self, grid: OccupancyGrid) -> None:
         """Continue on another map (an upload): it becomes the base layer of new submaps."""

@@ -1,10 +1,18 @@
 """Submaps: local log-odds grids, each rigid in the frame of one pose-graph node.
 
-Scans are integrated twice: into the live global grid at their pose (exactly as without
-submaps, so the live map and its change tracking are unchanged), and into the *active*
-submap, in the frame of the submap's anchor node. When the pose graph is optimised (a loop
-closure), the anchors move; ``mapping.compose`` then rebuilds the part of the global grid
-the moved submaps cover from every submap at its optimised pose.
+Every scan goes into the live global grid at its pose (exactly as without submaps, so the
+live map and its change tracking are unchanged) and into the *active* submap. When the pose
+graph is optimised (a loop closure), the anchors move; ``mapping.compose`` then rebuilds
+the part of the global grid the moved submaps cover from every submap at its optimised pose.
+
+A submap's cells are in its own frame ``F``, rigid with its anchor node (``frame_in_node``
+is ``T_node_F``; ``pose`` is F's world pose, ``anchor_pose * frame_in_node``). Given the
+live grid (:meth:`SubmapStore.integrate` with ``live``), F is the live grid's cell lattice
+shifted by whole cells near the anchor, unrotated: while the anchor has not moved since the
+submap started, a scan is then walked once for both grids (``mapping.grid_mirror``) and the
+submap holds exactly the updates the live grid got. After its anchor moved (a closure while
+it is active), or for a scan that reaches outside a fixed-size live grid, the scan is
+integrated into each grid on its own, in F. Without ``live``, F is the anchor node's frame.
 
 Each submap uses the global grid's sensor model, resolution and once-per-scan-per-cell
 rule (it is an :class:`~mapping.grid.OccupancyGrid` driven by the same kernel); it grows in
@@ -25,8 +33,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from mapping.grid import OccupancyGrid
+from mapping.grid import ChangeSet, OccupancyGrid
 from mapping.grid_config import GridConfig
+from mapping.grid_mirror import Mirror
 from mapping.types import Beams, Pose2D
 
 Float32Array = npt.NDArray[np.float32]
@@ -78,9 +87,11 @@ class Anchor:
 class Submap:
     """One local grid. ``grid`` while active; ``logodds``/``known`` once finished.
 
-    ``pose``: the anchor's current world pose; ``composed_pose``: the pose at which the
-    submap's content is in the global grid (None: never composed, its scans are in the
-    global grid at their live poses, i.e. at ``pose_at_integration``).
+    ``pose``: the current world pose of the submap's frame (its anchor's pose times
+    ``frame_in_node``); ``composed_pose``: the pose at which the submap's content is in the
+    global grid. ``aligned``: (anchor pose, frame pose) while the submap is active and the
+    frame is the live grid's lattice as long as the anchor is at that pose (a scan is then
+    walked once for both grids); None otherwise.
     """
 
     key: SubmapKey
@@ -93,6 +104,8 @@ class Submap:
     origin_y_m: float = 0.0
     composed_pose: Pose2D = field(default_factory=lambda: Pose2D(0.0, 0.0, 0.0))
     scans: int = 0
+    frame_in_node: Pose2D = field(default_factory=lambda: Pose2D(0.0, 0.0, 0.0))
+    aligned: tuple[Pose2D, Pose2D] | None = None
 
     def arrays(self) -> tuple[Float32Array, BoolArray, float, float]:
         """(log-odds, observed mask, origin x, origin y) in the submap frame; an active
@@ -151,6 +164,7 @@ class Submap:
         self.origin_x_m = g.origin_x_m + c0 * res
         self.origin_y_m = g.origin_y_m + r0 * res
         self.grid = None
+        self.aligned = None
 
     def nbytes(self) -> int:
         if self.grid is not None:
@@ -228,24 +242,50 @@ class SubmapStore:
         )
         self.submaps[BASE_KEY] = base
 
-    def integrate(self, sensor_world: Pose2D, beams: Beams, anchor: Anchor) -> None:
+    def integrate(
+        self, sensor_world: Pose2D, beams: Beams, anchor: Anchor, live: OccupancyGrid | None = None
+    ) -> ChangeSet | None:
         """Integrate one scan (laser pose in the world) into the submap ``anchor`` names
-        (the active one; a new anchor finishes it and starts the next)."""
+        (the active one; a new anchor finishes it and starts the next) and, given ``live``,
+        into the live grid too; returns the live grid's change (None without ``live``)."""
         sub = self.active
         if sub is None or sub.key[0] != anchor.generation or sub.key[1] != anchor.node:
-            sub = self._start(anchor, beams)
+            sub = self._start(anchor, beams, live)
         grid = sub.grid
         assert grid is not None
-        # The scan in the anchor frame: anchor^-1 * sensor (inlined: this runs per scan).
-        ap = anchor.pose if sub.key == (anchor.generation, anchor.node) else sub.pose
-        c, s = math.cos(ap.theta_rad), math.sin(ap.theta_rad)
-        dx, dy = sensor_world.x_m - ap.x_m, sensor_world.y_m - ap.y_m
-        local = Pose2D(c * dx + s * dy, -s * dx + c * dy, sensor_world.theta_rad - ap.theta_rad)
-        self._fit(grid, local, beams)
-        grid.integrate(local, beams, track_tiles=False)
         sub.scans += 1
+        n = beams.ranges_m.shape[0]
+        reach = float(beams.ranges_m.max()) if n else 0.0  # not finite: the kernel rejects it
+        own = sub.key == (anchor.generation, anchor.node)
+        if own and sub.aligned is not None and anchor.pose == sub.aligned[0] and live is not None:
+            # The frame is the live lattice shifted by whole cells: one walk for both grids.
+            fx, fy = sub.aligned[1].x_m, sub.aligned[1].y_m
+            local = Pose2D(sensor_world.x_m - fx, sensor_world.y_m - fy, sensor_world.theta_rad)
+            self._fit(grid, local, reach)
+            if live.config.growth == "grow" or self._inside(live, sensor_world, reach):
+                return live.integrate(sensor_world, beams, mirror=Mirror(grid, fx, fy))
+        else:
+            # The scan in the submap frame: frame^-1 * sensor (inlined: this runs per scan).
+            fp = anchor.pose.compose(sub.frame_in_node) if own else sub.pose
+            c, s = math.cos(fp.theta_rad), math.sin(fp.theta_rad)
+            dx, dy = sensor_world.x_m - fp.x_m, sensor_world.y_m - fp.y_m
+            local = Pose2D(c * dx + s * dy, -s * dx + c * dy, sensor_world.theta_rad - fp.theta_rad)
+            self._fit(grid, local, reach)
+        grid.integrate(local, beams, track_tiles=False)
+        return live.integrate(sensor_world, beams) if live is not None else None
 
-    def _start(self, anchor: Anchor, beams: Beams) -> Submap:
+    @staticmethod
+    def _inside(grid: OccupancyGrid, sensor: Pose2D, reach: float) -> bool:
+        """Is every ray within ``reach`` of the sensor inside ``grid`` (so one walk clipped
+        to it misses nothing)?"""
+        x0 = grid.origin_x_m
+        y0 = grid.origin_y_m
+        x1 = x0 + grid.width * grid.resolution_m
+        y1 = y0 + grid.height * grid.resolution_m
+        inside_x = x0 < sensor.x_m - reach and sensor.x_m + reach < x1
+        return inside_x and y0 < sensor.y_m - reach and sensor.y_m + reach < y1
+
+    def _start(self, anchor: Anchor, beams: Beams, live: OccupancyGrid | None) -> Submap:
         key = (anchor.generation, anchor.node)
         existing = self.submaps.get(key)
         if existing is not None and existing.grid is None:
@@ -257,17 +297,31 @@ class SubmapStore:
         reach = float(beams.ranges_m.max()) if beams.ranges_m.shape[0] else 0.0
         self._reach_m = max(self._reach_m, reach if math.isfinite(reach) else 0.0)
         fresh = OccupancyGrid(self._local_config(self._reach_m))
-        sub = Submap(key, anchor.pose, fresh.resolution_m, fresh, composed_pose=anchor.pose)
+        frame: Pose2D = anchor.pose
+        aligned: tuple[Pose2D, Pose2D] | None = None
+        if live is not None and live.resolution_m == fresh.resolution_m:
+            # The live lattice's cell corner nearest the anchor, unrotated (see the module doc).
+            res = live.resolution_m
+            fx = live.origin_x_m + round((anchor.pose.x_m - live.origin_x_m) / res) * res
+            fy = live.origin_y_m + round((anchor.pose.y_m - live.origin_y_m) / res) * res
+            frame = Pose2D(fx, fy, 0.0)
+            aligned = (anchor.pose, frame)
+        sub = Submap(
+            key,
+            frame,
+            fresh.resolution_m,
+            fresh,
+            composed_pose=frame,
+            frame_in_node=anchor.pose.inverse().compose(frame),
+            aligned=aligned,
+        )
         self.submaps[key] = sub
         self.active = sub
         return sub
 
-    def _fit(self, grid: OccupancyGrid, local: Pose2D, beams: Beams) -> None:
-        """Grow the local grid (whole tiles, with a margin) so the scan's rays fit."""
-        if beams.ranges_m.shape[0] == 0:
-            return
-        reach = float(beams.ranges_m.max())
-        if not math.isfinite(reach):
+    def _fit(self, grid: OccupancyGrid, local: Pose2D, reach: float) -> None:
+        """Grow the local grid (whole tiles, with a margin) so rays of ``reach`` fit."""
+        if not (math.isfinite(reach) and reach >= 0.0):
             return  # the kernel rejects the scan
         res = grid.resolution_m
         ts = grid.tile_size
@@ -297,7 +351,11 @@ class SubmapStore:
         for (gen, node), sub in self.submaps.items():
             if gen == generation and 0 <= node < n:
                 x, y, t = (float(v) for v in node_poses[node])
-                sub.pose = Pose2D(x, y, t)
+                node_pose = Pose2D(x, y, t)
+                if sub.aligned is not None and node_pose == sub.aligned[0]:
+                    sub.pose = sub.aligned[1]  # exactly where it started, not a rounded product
+                else:
+                    sub.pose = node_pose.compose(sub.frame_in_node)
         self.dirty = True
 
     def moved(self) -> list[Submap]:

@@ -4,7 +4,8 @@
 at their encoder dead-reckoning poses) integrated into the active submap
 (``SubmapStore.integrate``: the anchor-frame transform, the growth check and the kernel),
 on the grids of the ``mapping`` section; ``live_plus_submap_scans_per_s``: the per-scan work
-of the ``scanmatch`` mode, the live grid and the submap both. Medians over repetitions,
+of the ``scanmatch`` mode, the live grid and the submap both (``integrate`` with ``live``:
+one ray walk updates both grids). Medians over repetitions,
 wall clock, with CPU-time twins and the 1-minute load average (2 shared cores).
 
 ``recompose_*``: a 100 m x 100 m map at 0.05 m holding 5 x 5 copies of the exp2 run 20 m
@@ -52,9 +53,7 @@ def _rates(
         grid = OccupancyGrid(config)
         t0, c0 = time.perf_counter(), time.thread_time()
         for pose, b in zip(poses, beams, strict=True):
-            if live:
-                grid.integrate(pose, b)
-            store.integrate(pose, b, anchor)
+            store.integrate(pose, b, anchor, grid if live else None)
         c1, t1 = time.thread_time(), time.perf_counter()
         wall.append(len(beams) / (t1 - t0))
         cpu.append(len(beams) / max(c1 - c0, 1e-9))

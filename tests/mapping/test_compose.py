@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -17,6 +18,7 @@ from tests.mapping.submap_world import cast, drift, loop, wall_distance
 RES = 0.05
 CFG = GridConfig(width_cells=256, height_cells=192, resolution_m=RES, p_hit=0.9)
 PER_SUBMAP = 6
+BIG = GridConfig(width_cells=512, height_cells=448, resolution_m=RES, p_hit=0.9)
 
 
 def occupied_distances(grid: OccupancyGrid) -> np.ndarray:
@@ -26,11 +28,14 @@ def occupied_distances(grid: OccupancyGrid) -> np.ndarray:
     return wall_distance(xs, ys)
 
 
-def drifted_run() -> tuple[OccupancyGrid, SubmapStore, list[Pose2D]]:
-    """Scans at the true poses, integrated at drifted estimates (live grid + submaps)."""
+def drifted_run(
+    one_walk: bool = False, cfg: GridConfig = CFG
+) -> tuple[OccupancyGrid, SubmapStore, list[Pose2D]]:
+    """Scans at the true poses, integrated at drifted estimates (live grid + submaps;
+    ``one_walk``: through ``SubmapStore.integrate`` with the live grid, as the mapper does)."""
     truth = loop()
-    live = OccupancyGrid(CFG)
-    store = SubmapStore(CFG, SubmapConfig(keyframes_per_submap=PER_SUBMAP))
+    live = OccupancyGrid(cfg)
+    store = SubmapStore(cfg, SubmapConfig(keyframes_per_submap=PER_SUBMAP))
     estimates = []
     for k, true_pose in enumerate(truth):
         i = k // PER_SUBMAP
@@ -39,13 +44,21 @@ def drifted_run() -> tuple[OccupancyGrid, SubmapStore, list[Pose2D]]:
         anchor_node = i * PER_SUBMAP
         anchor_pose = drift(i).compose(truth[anchor_node])
         beams = cast(true_pose, k)
-        live.integrate(est, beams)
-        store.integrate(est, beams, Anchor(0, anchor_node, anchor_pose))
+        if one_walk:
+            store.integrate(est, beams, Anchor(0, anchor_node, anchor_pose), live)
+        else:
+            live.integrate(est, beams)
+            store.integrate(est, beams, Anchor(0, anchor_node, anchor_pose))
     return live, store, truth
 
 
-def test_after_the_closure_the_composed_walls_fall_on_the_true_walls() -> None:
-    live, store, truth = drifted_run()
+@pytest.mark.parametrize("one_walk", [False, True], ids=["anchor_frames", "one_walk"])
+def test_after_the_closure_the_composed_walls_fall_on_the_true_walls(one_walk: bool) -> None:
+    # One walk needs a live grid that holds every ray of a scan (else each grid walks its own).
+    live, store, truth = drifted_run(one_walk, BIG if one_walk else CFG)
+    if one_walk:  # the active submap took its scans in the live grid's walk ("observed" stamps)
+        assert store.active is not None and store.active.grid is not None
+        assert set(np.unique(store.active.grid.stamps).tolist()) == {0, 1}
     before = occupied_distances(live)
     # Before: the drifted scans put walls well away from the true walls.
     assert np.mean(before > 1.5 * RES) > 0.2
