@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -53,13 +54,11 @@ class Piece:
 
 
 class Workspace:
-    """Accumulator buffers kept between compositions (one composition at a time): fresh
-    pages cost more than the composing itself on a large map."""
+    """Buffers kept between compositions (one composition at a time): fresh pages cost
+    more than the composing itself on a large map."""
 
     def __init__(self) -> None:
         self._sum = np.zeros(0, dtype=np.float32)
-        self._count = np.zeros(0, dtype=np.int32)
-        self._first = np.zeros(0, dtype=np.float32)
         # The arrays a whole-grid swap replaced: the next composition writes into them.
         self._spare: tuple[Float32Array, npt.NDArray[np.int32]] | None = None
 
@@ -74,19 +73,12 @@ class Workspace:
         """Keep arrays a grid gave up for the next :meth:`output`."""
         self._spare = arrays
 
-    def take(self, rows: int, cols: int) -> tuple[Float32Array, npt.NDArray[np.int32], Float32Array]:
-        """Zeroed ``[rows, cols]`` sum, count and first-value arrays (C-contiguous views)."""
+    def scratch(self, rows: int, cols: int) -> Float32Array:
+        """A ``[rows, cols]`` evidence-sum array (C-contiguous view; the kernel clears it)."""
         n = rows * cols
         if self._sum.size < n:
-            self._sum = np.zeros(n, dtype=np.float32)
-            self._count = np.zeros(n, dtype=np.int32)
-            self._first = np.zeros(n, dtype=np.float32)
-        out = []
-        for buf in (self._sum, self._count, self._first):
-            view = buf[:n]
-            view.fill(0)
-            out.append(view.reshape(rows, cols))
-        return out[0], out[1], out[2]  # type: ignore[return-value]
+            self._sum = np.empty(n, dtype=np.float32)
+        return self._sum[:n].reshape(rows, cols)
 
 
 @dataclass(slots=True)
@@ -196,50 +188,101 @@ def prepare(
     )
 
 
-def compose_region(job: ComposeJob) -> tuple[Float32Array, npt.NDArray[np.int32]]:
-    """The region's log-odds (float32) and stamps (1 observed, 0 unknown) from the pieces."""
+#: Threads that compose one region (interleaved bands of tile rows; the machine has 2 cores).
+THREADS = 2
+
+
+def _row_bounds(piece: Piece, goy: float, res: float) -> tuple[float, float]:
+    """Region rows ``[row0, row1)`` (from the region's lower edge ``goy``) the piece covers."""
+    h, w = piece.logodds.shape
+    x0, y0 = piece.origin_x_m, piece.origin_y_m
+    x1, y1 = x0 + w * piece.resolution_m, y0 + h * piece.resolution_m
+    c, s = math.cos(piece.pose.theta_rad), math.sin(piece.pose.theta_rad)
+    ys = [piece.pose.y_m + s * x + c * y for x in (x0, x1) for y in (y0, y1)]
+    return math.floor((min(ys) - goy) / res) - 1, math.floor((max(ys) - goy) / res) + 2
+
+
+def _compose(
+    job: ComposeJob, live: OccupancyGrid | None, threads: int
+) -> tuple[Float32Array, npt.NDArray[np.int32], npt.NDArray[np.bool_]]:
+    """The region's log-odds, stamps (0/1) and per-tile "differs from ``live``" flags."""
     rows, cols = job.row1 - job.row0, job.col1 - job.col0
-    acc_sum, acc_count, acc_first = (job.workspace or Workspace()).take(rows, cols)
+    ts = job.tile_size
+    acc_sum = (job.workspace or Workspace()).scratch(rows, cols)
+    lo, stamps = (
+        job.workspace.output(rows, cols)
+        if job.workspace is not None
+        else (np.empty((rows, cols), dtype=np.float32), np.empty((rows, cols), dtype=np.int32))
+    )
     ox, oy, res, _, _ = job.geometry
-    params = np.zeros(ck.N_PARAMS, dtype=np.float64)
-    params[ck.G_OX] = ox + job.col0 * res
-    params[ck.G_OY] = oy + job.row0 * res
-    params[ck.G_RES] = res
-    params[ck.L0] = job.l0
+    goy = oy + job.row0 * res
+    pieces = []
     for piece in job.pieces:
+        params = np.zeros(ck.N_BAND_PARAMS, dtype=np.float64)
+        params[ck.G_OX] = ox + job.col0 * res
+        params[ck.G_OY] = goy
+        params[ck.G_RES] = res
+        params[ck.L0] = job.l0
         params[ck.S_OX] = piece.origin_x_m
         params[ck.S_OY] = piece.origin_y_m
         params[ck.S_RES] = piece.resolution_m
         params[ck.S_PX] = piece.pose.x_m
         params[ck.S_PY] = piece.pose.y_m
         params[ck.S_PTH] = piece.pose.theta_rad
-        ck.accumulate(
+        params[ck.ROW0], params[ck.ROW1] = _row_bounds(piece, goy, res)
+        sub_lo = np.ascontiguousarray(piece.logodds, dtype=np.float32)
+        pieces.append((sub_lo, np.ascontiguousarray(piece.known, dtype=np.bool_), params))
+    per_tile = np.zeros((-(-rows // ts), -(-cols // ts)), dtype=np.bool_)
+    if live is not None:
+        sl = (slice(job.row0, job.row1), slice(job.col0, job.col1))
+        live_lo, live_stamps = live.logodds[sl], live.stamps[sl]
+    else:
+        live_lo, live_stamps = lo, stamps
+
+    def bands(start: int, step: int) -> None:
+        ck.clear_bands(acc_sum, stamps, ts, start, step)
+        for sub_lo, sub_known, params in pieces:
+            ck.accumulate_bands(acc_sum, stamps, lo, sub_lo, sub_known, params, ts, start, step)
+        ck.finalize_bands(
             acc_sum,
-            acc_count,
-            acc_first,
-            np.ascontiguousarray(piece.logodds, dtype=np.float32),
-            np.ascontiguousarray(piece.known, dtype=np.bool_),
-            params,
+            lo,
+            stamps,
+            job.l0,
+            job.lmin,
+            job.lmax,
+            live_lo,
+            live_stamps,
+            live is not None,
+            ts,
+            start,
+            step,
+            per_tile,
         )
-    lo, stamps = (
-        job.workspace.output(rows, cols)
-        if job.workspace is not None
-        else (
-            np.empty((rows, cols), dtype=np.float32),
-            np.empty((rows, cols), dtype=np.int32),
-        )
-    )
-    ck.finalize(acc_sum, acc_count, acc_first, job.l0, job.lmin, job.lmax, lo, stamps)
+
+    n = max(1, min(threads, per_tile.shape[0]))
+    helpers = [threading.Thread(target=bands, args=(k, n), name="compose") for k in range(1, n)]
+    for t in helpers:
+        t.start()
+    try:
+        bands(0, n)
+    finally:
+        for t in helpers:
+            t.join()
+    return lo, stamps, per_tile
+
+
+def compose_region(job: ComposeJob, threads: int = THREADS) -> tuple[Float32Array, npt.NDArray[np.int32]]:
+    """The region's log-odds (float32) and stamps (1 observed, 0 unknown) from the pieces."""
+    lo, stamps, _ = _compose(job, None, threads)
     return lo, stamps
 
 
-def run(job: ComposeJob, live: OccupancyGrid) -> ComposeResult:
-    """Compose the job's region and compare it with ``live`` (which may be written while
-    this runs: a torn read only affects tiles the scans since ``prepare`` touch, and
-    :func:`apply` reports those anyway)."""
-    lo, stamps = compose_region(job)
-    sl = (slice(job.row0, job.row1), slice(job.col0, job.col1))
-    per_tile = ck.diff_tiles(lo, stamps, live.logodds[sl], live.stamps[sl], job.tile_size)
+def run(job: ComposeJob, live: OccupancyGrid, threads: int = THREADS) -> ComposeResult:
+    """Compose the job's region on ``threads`` threads (the kernels release the GIL) and
+    compare it with ``live`` (which may be written while this runs: a torn read only
+    affects tiles the scans since ``prepare`` touch, and :func:`apply` reports those
+    anyway)."""
+    lo, stamps, per_tile = _compose(job, live, threads)
     tr, tc = np.nonzero(per_tile)
     t0c, t0r = job.col0 // job.tile_size, job.row0 // job.tile_size
     tiles = {(int(c) + t0c, int(r) + t0r) for r, c in zip(tr, tc, strict=True)}

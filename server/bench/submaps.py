@@ -11,8 +11,9 @@ wall clock, with CPU-time twins and the 1-minute load average (2 shared cores).
 ``recompose_*``: a 100 m x 100 m map at 0.05 m holding 5 x 5 copies of the exp2 run 20 m
 apart (one submap per 64 scans), then a loop closure that moves every submap (a rotation
 growing to 0.3 degrees and a shift growing to 0.4 m along the run): the time to plan on the
-loop (``prepare``), compose on the worker (``run``) and swap in on the loop (``apply``), the
-tiles changed and the bytes of the MapTiles delta that streams them (zlib 6), and the same
+loop (``prepare``), compose on the worker (``run``, on ``compose.THREADS`` threads; its CPU
+time counts both) and swap in on the loop (``apply``), the tiles changed and the bytes of
+the MapTiles delta that streams them (zlib 6) with the time to encode it, and the same
 for a closure that moves only the last tenth of the submaps. The mapper keeps its
 composition buffers, so the first composition (``recompose_first_all_moved``) also pays
 for their fresh pages; the medians are over further closures on the same map, each moving
@@ -98,14 +99,15 @@ def _recompose(
     job = compose.prepare(store, grid, workspace=workspace)
     t1 = time.perf_counter()
     assert job is not None
-    c1 = time.thread_time()
+    c1 = time.process_time()  # both composing threads (nothing else runs in this process)
     result = compose.run(job, grid)
-    c2 = time.thread_time()
+    c2 = time.process_time()
     t2 = time.perf_counter()
     tiles = compose.apply(result, grid, [])
     t3 = time.perf_counter()
     assert tiles is not None
     frame = stream.tiles_frame(tiles)
+    t4 = time.perf_counter()
     return {
         "prepare_ms": (t1 - t0) * 1e3,
         "run_ms": (t2 - t1) * 1e3,
@@ -115,6 +117,7 @@ def _recompose(
         "moved_submaps": float(len(store.submaps) - first),
         "tiles": float(len(tiles)),
         "delta_bytes": float(len(frame)),
+        "delta_encode_ms": (t4 - t3) * 1e3,
     }
 
 

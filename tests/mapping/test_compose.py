@@ -195,3 +195,21 @@ def test_a_submap_moved_by_whole_cells_and_quarter_turns_lands_cell_for_cell(
     assert full_known[gr[inside], gc[inside]].all()
     assert np.array_equal(full_lo[gr[inside], gc[inside]], lo[rows[inside], cols[inside]])
     assert full_known.sum() == inside.sum()  # and nothing else
+
+
+def test_two_threads_compose_the_same_region_as_one() -> None:
+    live, store, truth = drifted_run()
+    # Move every node by a different rigid correction, so pieces overlap at odd angles.
+    poses = np.array([[p.x_m + 0.01 * i, p.y_m - 0.02, p.theta_rad + 0.003 * i] for i, p in enumerate(truth)])
+    store.update_poses(0, poses)
+    job = compose.prepare(store, live)
+    assert job is not None and len(job.pieces) > 5
+    one = compose.run(job, live, threads=1)
+    lo1, st1 = one.logodds.copy(), one.stamps.copy()
+    two = compose.run(job, live, threads=2)
+    three = compose.run(job, live, threads=3)
+    for other in (two, three):
+        assert other.logodds.tobytes() == lo1.tobytes()
+        assert np.array_equal(other.stamps, st1)
+        assert other.tiles == one.tiles and one.tiles
+    assert set(np.unique(st1).tolist()) == {0, 1}
