@@ -34,6 +34,7 @@ from server.control.estop_store import ESTOP_FILE, EStopStore
 from server.control.runtime import RobotRuntime
 from server.control.safety import SafetyEvent
 from server.errors import AuthError
+from server.gc_pause import frozen_heap
 from server.http.auth import COOKIE_NAME, Auth, UserStore, load_or_create_secret
 from server.http.limits import BodyLimitMiddleware
 from server.http.pool import BoundedPool
@@ -225,6 +226,8 @@ def create_app(
                     raise RuntimeError(f"--record: {reason}")
             saver = asyncio.create_task(autosaver.run(), name="autosave")
             watcher = asyncio.create_task(_watch_users(auth), name="users-watch")
+            # Everything is built: later GC passes skip the start-up heap (server.gc_pause).
+            stack.enter_context(frozen_heap())
             try:
                 yield
             finally:
