@@ -8,7 +8,8 @@ Each connected client gets a :class:`ClientChannel`. Publishing never waits for 
   the oldest are dropped and counted, and the client is told how many it missed;
 * the map is a set of dirty tiles (or "needs a snapshot") per client; the frame is built
   from the map stream's cached tiles when the client's sender is ready, so it always
-  carries the newest content.
+  carries the newest content (a large delta, such as a re-composition's, is compressed
+  off the loop first, and viewers that are equally up to date share one frame).
 
 Each client's sender task (``server.stream.ws``) awaits :meth:`ClientChannel.next_batch` and writes
 the frames; a slow socket only delays its own task. Everything runs on the event loop thread.
@@ -182,6 +183,8 @@ class ClientChannel:
             await self._wake.wait()
         if self._needs_snapshot and not self._map_held:
             await self._stream.prepare_snapshot()  # encoded off the loop, shared by all clients
+        elif self._dirty and not self._map_held:
+            await self._stream.prepare_tiles(self._dirty)  # a large delta: likewise
         return self.take_batch()
 
 

@@ -62,6 +62,8 @@ class Overlay(Protocol):
 
 
 _TILE = struct.Struct("<HHIIHHI")
+#: A client's delta with at least this many uncached tiles is compressed off the loop.
+OFFLOAD_TILES = 64
 _HEAD = struct.Struct("<BBHqdddIII")
 
 
@@ -86,7 +88,11 @@ class MapStream:
         self._cache: dict[TileKey, bytes] = {}
         self._snapshot: tuple[int, MapInfo, bytes] | None = None
         self._encoding: asyncio.Future[tuple[int, MapInfo, bytes]] | None = None
+        self._tile_job: asyncio.Future[list[bytes]] | None = None
+        # The last MapTiles frame: (version, epoch, tiles) -> bytes, shared by the viewers.
+        self._last_frame: tuple[tuple[int, int, tuple[TileKey, ...]], bytes] | None = None
         self.snapshots_encoded = 0
+        self.tile_batches_encoded = 0
         g = grid()
         self._geometry = self._geom(g)
 
@@ -175,27 +181,68 @@ class MapStream:
             occ = composite(occ, layer)
         return np.ascontiguousarray(occ, dtype=np.int8)
 
+    def _encode_tile(self, g: GridLike, layer: Int8Grid | None, key: TileKey) -> bytes:
+        tc, tr = key
+        c0, r0, w, h = g.tile_bounds(tc, tr)
+        cells = g.tile_occupancy(tc, tr)
+        if layer is not None and layer.shape == (g.height, g.width):
+            cells = composite(cells, layer[r0 : r0 + h, c0 : c0 + w])
+        z = zlib.compress(np.ascontiguousarray(cells, dtype=np.int8).tobytes(), self._level)
+        return _TILE.pack(tc, tr, c0, r0, w, h, len(z)) + z
+
     def _tile_payload(self, key: TileKey) -> bytes:
         cached = self._cache.get(key)
         if cached is not None:
             return cached
         g = self._grid()
-        tc, tr = key
-        c0, r0, w, h = g.tile_bounds(tc, tr)
-        cells = g.tile_occupancy(tc, tr)
-        layer = self._layer(g, False)
-        if layer is not None and layer.shape == (g.height, g.width):
-            cells = composite(cells, layer[r0 : r0 + h, c0 : c0 + w])
-        z = zlib.compress(np.ascontiguousarray(cells, dtype=np.int8).tobytes(), self._level)
-        payload = _TILE.pack(tc, tr, c0, r0, w, h, len(z)) + z
+        payload = self._encode_tile(g, self._layer(g, False), key)
         self._cache[key] = payload
         return payload
+
+    def _in_bounds(self, tiles: Iterable[TileKey]) -> list[TileKey]:
+        g = self._grid()
+        ntx, nty = -(-g.width // g.tile_size), -(-g.height // g.tile_size)
+        return sorted(t for t in set(tiles) if 0 <= t[0] < ntx and 0 <= t[1] < nty)
+
+    async def prepare_tiles(self, tiles: Iterable[TileKey]) -> None:
+        """Encode the uncached ones of ``tiles`` on a worker thread when there are at least
+        :data:`OFFLOAD_TILES` of them (a re-composition's delta: hundreds of tiles, a stall of
+        the loop if compressed on it); one batch at a time, shared by every client waiting.
+        The grid is read while the loop goes on: a payload is kept only if its tile has not
+        changed since the batch started (else the next frame encodes it afresh)."""
+        if self._tile_job is not None:
+            await asyncio.shield(self._tile_job)
+        missing = [t for t in self._in_bounds(tiles) if t not in self._cache]
+        if len(missing) < OFFLOAD_TILES:
+            return
+        g = self._grid()
+        layer = self._layer(g, False)
+        versions = [self._tile_versions.get(t, 0) for t in missing]
+        geom = self._geom(g)
+
+        def encode() -> list[bytes]:
+            return [self._encode_tile(g, layer, t) for t in missing]
+
+        job = asyncio.ensure_future(asyncio.to_thread(encode))
+        self._tile_job = job
+        try:
+            payloads = await asyncio.shield(job)
+        finally:
+            self._tile_job = None
+        if self._grid() is not g or self._geometry != geom:
+            return
+        for key, version, payload in zip(missing, versions, payloads, strict=True):
+            if self._tile_versions.get(key, 0) == version and key not in self._cache:
+                self._cache[key] = payload
+        self.tile_batches_encoded += 1
 
     def tiles_frame(self, tiles: Iterable[TileKey]) -> bytes:
         """A MapTiles frame (``server.stream.protocol_binary``) with the current content of ``tiles``."""
         g = self._grid()
-        ntx, nty = -(-g.width // g.tile_size), -(-g.height // g.tile_size)
-        keys = sorted(t for t in set(tiles) if 0 <= t[0] < ntx and 0 <= t[1] < nty)
+        keys = self._in_bounds(tiles)
+        shared = (self.version, self._epoch, tuple(keys))
+        if self._last_frame is not None and self._last_frame[0] == shared:
+            return self._last_frame[1]  # the same delta for every viewer that is up to date
         head = _HEAD.pack(
             pb.FrameKind.MAP_TILES,
             pb.FORMAT,
@@ -208,7 +255,9 @@ class MapStream:
             g.height,
             len(keys),
         )
-        return head + b"".join(self._tile_payload(k) for k in keys)
+        frame = head + b"".join(self._tile_payload(k) for k in keys)
+        self._last_frame = (shared, frame)
+        return frame
 
     def _encode_snapshot(
         self, g: GridLike, version: int, info: MapInfo, wait: bool
