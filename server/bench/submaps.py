@@ -73,8 +73,7 @@ def _big_map(poses: list[Pose2D], beams: list[Beams]) -> tuple[OccupancyGrid, Su
                 if k % SCANS_PER_SUBMAP == 0:
                     node += 1
                     anchor = Anchor(0, node, world)
-                grid.integrate(world, b)
-                store.integrate(world, b, anchor)
+                store.integrate(world, b, anchor, grid)  # as the mapper does: one walk
     return grid, store
 
 
