@@ -188,8 +188,11 @@ def prepare(
     )
 
 
-#: Threads that compose one region (interleaved bands of tile rows; the machine has 2 cores).
+#: Threads that compose one region (interleaved bands of tile rows; the machine has 2 cores)
+#: when it has at least ``THREADED_CELLS`` cells: a small region takes a millisecond, less
+#: than starting a thread and handing the GIL between its per-submap calls under load.
 THREADS = 2
+THREADED_CELLS = 1 << 20
 
 
 def _row_bounds(piece: Piece, goy: float, res: float) -> tuple[float, float]:
@@ -203,7 +206,7 @@ def _row_bounds(piece: Piece, goy: float, res: float) -> tuple[float, float]:
 
 
 def _compose(
-    job: ComposeJob, live: OccupancyGrid | None, threads: int
+    job: ComposeJob, live: OccupancyGrid | None, threads: int, threaded_cells: int
 ) -> tuple[Float32Array, npt.NDArray[np.int32], npt.NDArray[np.bool_]]:
     """The region's log-odds, stamps (0/1) and per-tile "differs from ``live``" flags."""
     rows, cols = job.row1 - job.row0, job.col1 - job.col0
@@ -259,7 +262,7 @@ def _compose(
             per_tile,
         )
 
-    n = max(1, min(threads, per_tile.shape[0]))
+    n = max(1, min(threads, per_tile.shape[0])) if rows * cols >= threaded_cells else 1
     helpers = [threading.Thread(target=bands, args=(k, n), name="compose") for k in range(1, n)]
     for t in helpers:
         t.start()
@@ -271,18 +274,22 @@ def _compose(
     return lo, stamps, per_tile
 
 
-def compose_region(job: ComposeJob, threads: int = THREADS) -> tuple[Float32Array, npt.NDArray[np.int32]]:
+def compose_region(
+    job: ComposeJob, threads: int = THREADS, threaded_cells: int = THREADED_CELLS
+) -> tuple[Float32Array, npt.NDArray[np.int32]]:
     """The region's log-odds (float32) and stamps (1 observed, 0 unknown) from the pieces."""
-    lo, stamps, _ = _compose(job, None, threads)
+    lo, stamps, _ = _compose(job, None, threads, threaded_cells)
     return lo, stamps
 
 
-def run(job: ComposeJob, live: OccupancyGrid, threads: int = THREADS) -> ComposeResult:
-    """Compose the job's region on ``threads`` threads (the kernels release the GIL) and
-    compare it with ``live`` (which may be written while this runs: a torn read only
-    affects tiles the scans since ``prepare`` touch, and :func:`apply` reports those
-    anyway)."""
-    lo, stamps, per_tile = _compose(job, live, threads)
+def run(
+    job: ComposeJob, live: OccupancyGrid, threads: int = THREADS, threaded_cells: int = THREADED_CELLS
+) -> ComposeResult:
+    """Compose the job's region (on ``threads`` threads if it has ``threaded_cells`` cells
+    or more; the kernels release the GIL) and compare it with ``live`` (which may be
+    written while this runs: a torn read only affects tiles the scans since ``prepare``
+    touch, and :func:`apply` reports those anyway)."""
+    lo, stamps, per_tile = _compose(job, live, threads, threaded_cells)
     tr, tc = np.nonzero(per_tile)
     t0c, t0r = job.col0 // job.tile_size, job.row0 // job.tile_size
     tiles = {(int(c) + t0c, int(r) + t0r) for r, c in zip(tr, tc, strict=True)}

@@ -206,8 +206,8 @@ def test_two_threads_compose_the_same_region_as_one() -> None:
     assert job is not None and len(job.pieces) > 5
     one = compose.run(job, live, threads=1)
     lo1, st1 = one.logodds.copy(), one.stamps.copy()
-    two = compose.run(job, live, threads=2)
-    three = compose.run(job, live, threads=3)
+    two = compose.run(job, live, threads=2, threaded_cells=0)
+    three = compose.run(job, live, threads=3, threaded_cells=0)
     for other in (two, three):
         assert other.logodds.tobytes() == lo1.tobytes()
         assert np.array_equal(other.stamps, st1)
