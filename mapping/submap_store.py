@@ -1,8 +1,10 @@
 """The submaps of a :class:`~mapping.submaps.SubmapStore` as plain arrays.
 
-Each submap keeps its key ``(generation, node)``, its anchor's current pose, the pose it is
-composed at in the global grid, its local log-odds and observed mask (in its own frame),
-their origin and its scan count. The active submap is stored like a finished one (its
+Each submap keeps its key ``(generation, node)``, its frame's current world pose, the pose it
+is composed at in the global grid, its local log-odds and observed mask (in its own frame),
+their origin, its scan count and its frame in its anchor node's frame (``frame_in_node``;
+a table written without those three columns is read with the identity: submaps then kept
+their cells in the node frame). The active submap is stored like a finished one (its
 arrays copied), so the store that comes back has no active submap: the next scan after a
 restart starts a new one.
 
@@ -16,7 +18,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -48,7 +50,12 @@ COLUMNS = (
     "origin_x_m",
     "origin_y_m",
     "scans",
+    "frame_x_m",
+    "frame_y_m",
+    "frame_theta_rad",
 )
+#: The columns of tables written before ``frame_in_node`` was stored.
+_OLD_COLUMNS = len(COLUMNS) - 3
 
 
 @dataclass(frozen=True, slots=True)
@@ -63,11 +70,13 @@ class SubmapRecord:
     origin_x_m: float
     origin_y_m: float
     scans: int
+    frame_in_node: Pose2D = field(default_factory=lambda: Pose2D(0.0, 0.0, 0.0))
 
     def equals(self, other: SubmapRecord) -> bool:
         return (
             self.key == other.key
             and self.pose == other.pose
+            and self.frame_in_node == other.frame_in_node
             and self.composed_pose == other.composed_pose
             and (self.origin_x_m, self.origin_y_m, self.scans)
             == (other.origin_x_m, other.origin_y_m, other.scans)
@@ -104,7 +113,11 @@ def snapshot(store: SubmapStore) -> SubmapsState:
     records = []
     for sub in store.submaps.values():
         logodds, known, ox, oy = sub.arrays()
-        records.append(SubmapRecord(sub.key, sub.pose, sub.composed_pose, logodds, known, ox, oy, sub.scans))
+        records.append(
+            SubmapRecord(
+                sub.key, sub.pose, sub.composed_pose, logodds, known, ox, oy, sub.scans, sub.frame_in_node
+            )
+        )
     return SubmapsState(store.grid_config.resolution_m, float(store._reach_m), tuple(records))
 
 
@@ -126,6 +139,9 @@ def to_arrays(state: SubmapsState) -> dict[str, np.ndarray]:
             r.origin_x_m,
             r.origin_y_m,
             r.scans,
+            r.frame_in_node.x_m,
+            r.frame_in_node.y_m,
+            r.frame_in_node.theta_rad,
         )
         out[f"{PREFIX}{i}_l"] = r.logodds
         out[f"{PREFIX}{i}_k"] = r.known
@@ -156,7 +172,8 @@ def from_arrays(arrays: dict[str, np.ndarray]) -> SubmapsState:
     if not (math.isfinite(resolution) and resolution > 0.0) or not (math.isfinite(reach) and reach >= 0.0):
         raise MapFileError(f"submaps: resolution {resolution} or reach {reach} out of range")
     table = arrays[PREFIX + "table"]
-    if not 0 <= count <= MAX_SUBMAPS or table.dtype.kind != "f" or table.shape != (count, len(COLUMNS)):
+    widths = ((count, len(COLUMNS)), (count, _OLD_COLUMNS))
+    if not 0 <= count <= MAX_SUBMAPS or table.dtype.kind != "f" or table.shape not in widths:
         raise MapFileError(f"submaps: table of shape {table.shape} for {count} submaps")
     if not np.all(np.isfinite(table)) or np.any(np.abs(table) > MAX_ABS_M):
         raise MapFileError("submaps: table holds values out of range")
@@ -192,6 +209,7 @@ def from_arrays(arrays: dict[str, np.ndarray]) -> SubmapsState:
                 row[8],
                 row[9],
                 _exact_int(row[10], "scans"),
+                Pose2D(row[11], row[12], row[13]) if len(row) > _OLD_COLUMNS else Pose2D(0.0, 0.0, 0.0),
             )
         )
     return SubmapsState(resolution, reach, tuple(records))
@@ -220,6 +238,7 @@ def restore(state: SubmapsState, grid_config: GridConfig, config: SubmapConfig |
             r.origin_y_m,
             composed_pose=r.composed_pose,
             scans=r.scans,
+            frame_in_node=r.frame_in_node,
         )
     store._reach_m = state.reach_m
     return store

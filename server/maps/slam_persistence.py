@@ -38,6 +38,8 @@ from mapping.scanmatch import graph_store
 from mapping.scanmatch.graph_slam import GraphSlam
 from mapping.scanmatch.source import ScanMatchSource
 from mapping.slam_file import SlamState, load_slam, map_crc32, save_slam
+from mapping.submaps import Submap, moved_by
+from mapping.types import Pose2D
 from server.control.pose_worker import PoseWorker
 from server.maps.persistence import remove_orphans
 
@@ -129,11 +131,17 @@ def restore_slam(path: Path, mapper: Mapper | None) -> SlamState | None:
         assert isinstance(source, ScanMatchSource)
         source.restore_graph(slam)
         poses = slam.graph.poses_array()
-        if any(
-            k[0] == state.generation and (s.pose.x_m, s.pose.y_m, s.pose.theta_rad) != tuple(poses[k[1]])
-            for k, s in store.submaps.items()
-        ):
-            store.update_poses(state.generation, poses)  # the graph is the newer of the two
+
+        def stale(key: tuple[int, int], sub: Submap) -> bool:
+            # Where the graph puts the submap's frame (its node times frame_in_node), against
+            # where it was saved; beyond rounding, the graph is the newer of the two.
+            if key[0] != state.generation or not 0 <= key[1] < len(poses):
+                return False
+            node = Pose2D(*(float(v) for v in poses[key[1]]))
+            return moved_by(sub.pose, node.compose(sub.frame_in_node), sub.radius_m()) > 1e-9
+
+        if any(stale(k, s) for k, s in store.submaps.items()):
+            store.update_poses(state.generation, poses)
     mapper.restore_submaps(store, state.generation, slam)
     log.info(
         "continuing %d submaps%s",

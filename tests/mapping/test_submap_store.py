@@ -14,7 +14,7 @@ from mapping.grid import GridConfig
 from mapping.submap_store import SubmapRecord, SubmapsState
 from mapping.submaps import BASE_KEY
 from mapping.types import Pose2D
-from tests.mapping.test_compose import CFG, drifted_run
+from tests.mapping.test_compose import BIG, CFG, drifted_run
 
 
 def test_a_real_store_round_trips_and_composes_as_the_original() -> None:
@@ -115,3 +115,24 @@ def test_duplicate_keys_and_oversized_stores_are_refused(monkeypatch: pytest.Mon
     rec2 = SubmapRecord((0, 2), rec.pose, rec.pose, big, np.zeros(big.shape, np.bool_), 0.0, 0.0, 1)
     with pytest.raises(MapFileError, match="cells"):
         submap_store.from_arrays(submap_store.to_arrays(SubmapsState(0.05, 1.0, (rec2,))))
+
+
+def test_lattice_frames_round_trip_and_a_table_without_them_reads_as_node_frames() -> None:
+    # Submaps integrated with the live grid (one walk) keep their cells in a frame that is
+    # not the node's: a restored store must place them as the original does after a closure.
+    _, store, truth = drifted_run(True, BIG)
+    assert any(s.frame_in_node != Pose2D(0.0, 0.0, 0.0) for s in store.submaps.values())
+    state = submap_store.snapshot(store)
+    back = submap_store.from_arrays(submap_store.to_arrays(state))
+    assert back.equals(state)
+    restored = submap_store.restore(back, BIG, store.config)
+    poses = np.array([[p.x_m, p.y_m, p.theta_rad] for p in truth])
+    for s in (store, restored):
+        s.update_poses(0, poses)
+    assert [s.pose for s in restored.submaps.values()] == [s.pose for s in store.submaps.values()]
+    # A table of the earlier format (no frame columns): every frame is the node's.
+    arrays = submap_store.to_arrays(state)
+    arrays["submap_table"] = arrays["submap_table"][:, :-3]
+    old = submap_store.from_arrays(arrays)
+    assert all(r.frame_in_node == Pose2D(0.0, 0.0, 0.0) for r in old.records)
+    assert [r.pose for r in old.records] == [r.pose for r in state.records]
