@@ -16,7 +16,7 @@ import enum
 import itertools
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
@@ -79,12 +79,30 @@ class Stroke:
     points_m: tuple[tuple[float, float], ...]
     radius_m: float
     value: CellValue
+    # Derived once, as arrays: a stroke is painted again for every window it touches
+    # (tiles, undo/redo repaints), and rebuilding them from the tuples in Python held the
+    # GIL for a 1024-point stroke on every paint (py-spy --gil, the control bench).
+    #: the points, n x 2
+    points_array: npt.NDArray[np.float64] = field(init=False, repr=False, compare=False, hash=False)
+    #: the segments, m x 4 (ax, ay, bx, by); one zero-length segment for a single point
+    segments: npt.NDArray[np.float64] = field(init=False, repr=False, compare=False, hash=False)
+
+    def __post_init__(self) -> None:
+        pts = np.array(self.points_m, dtype=np.float64).reshape(-1, 2)
+        seg = np.concatenate([pts[:-1], pts[1:]], axis=1) if len(pts) > 1 else np.tile(pts, 2)
+        pts.flags.writeable = False
+        seg.flags.writeable = False
+        object.__setattr__(self, "points_array", pts)
+        object.__setattr__(self, "segments", seg)
 
     def bounds(self) -> Bounds:
-        xs = [p[0] for p in self.points_m]
-        ys = [p[1] for p in self.points_m]
-        r = self.radius_m
-        return (min(xs) - r, min(ys) - r, max(xs) + r, max(ys) + r)
+        pts, r = self.points_array, self.radius_m
+        return (
+            float(pts[:, 0].min()) - r,
+            float(pts[:, 1].min()) - r,
+            float(pts[:, 0].max()) + r,
+            float(pts[:, 1].max()) + r,
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -259,14 +277,15 @@ def _paint_stroke(out: Int8Grid, s: Stroke, ox: float, oy: float, res: float, co
     # must not wait on a long stroke.
     h, w = out.shape
     value = np.int8(s.value)
-    seg = np.array([(ax, ay, bx, by) for (ax, ay), (bx, by) in _segments(s)], dtype=np.float64).reshape(-1, 4)
     paint_segments(
-        out, seg, float(s.radius_m), float(ox), float(oy), float(res), int(col0), int(row0), int(value)
+        out, s.segments, float(s.radius_m), float(ox), float(oy), float(res), int(col0), int(row0), int(value)
     )
-    for x, y in s.points_m:  # the cell under each point, whatever the radius
-        col, row = math.floor((x - ox) / res) - col0, math.floor((y - oy) / res) - row0
-        if 0 <= col < w and 0 <= row < h:
-            out[row, col] = value
+    # The cell under each point, whatever the radius (floor as math.floor: the same cells).
+    pts = s.points_array
+    cols = np.floor((pts[:, 0] - ox) / res).astype(np.int64) - col0
+    rows = np.floor((pts[:, 1] - oy) / res).astype(np.int64) - row0
+    inside = (cols >= 0) & (cols < w) & (rows >= 0) & (rows < h)
+    out[rows[inside], cols[inside]] = value
 
 
 def _paint_rect(out: Int8Grid, s: Rect, ox: float, oy: float, res: float, col0: int, row0: int) -> None:
