@@ -9,7 +9,7 @@ from websockets.exceptions import InvalidStatus
 
 from server.app_state import get_state
 from tests.server.attack.conftest import alive
-from tests.server.harness import OPERATOR, VIEWER, Running
+from tests.server.harness import OPERATOR, OPERATOR2, VIEWER, Running
 
 
 async def test_one_viewer_cannot_take_every_socket(server: Running) -> None:
@@ -27,6 +27,30 @@ async def test_one_viewer_cannot_take_every_socket(server: Running) -> None:
         admin = await server.ws(await server.login(OPERATOR))
         assert (await admin.wait_type("Hello"))["role"] == "operator"
         await admin.close()
+    finally:
+        await asyncio.gather(*(c.close() for c in opened))
+    await alive(server)
+
+
+async def test_one_address_cannot_take_every_socket_under_several_names(server: Running) -> None:
+    hub = server.runtime.hub
+    names = [VIEWER, OPERATOR2]  # each under its own per-user cap: only the address cap binds
+    assert hub.max_per_address <= 2 * hub.max_per_user < hub.max_clients
+    cookies = [await server.login(u) for u in names]
+    opened, refused = [], []
+    for i in range(hub.max_per_address + 4):
+        try:
+            opened.append(await server.ws(cookies[i % 2], local_addr=("127.0.0.5", 0)))
+        except InvalidStatus as exc:
+            refused.append(exc.response.status_code)
+    try:
+        assert len(opened) == hub.max_per_address and refused == [403] * 4
+        # The same names from another address still get in, and so does the admin.
+        other = await server.ws(cookies[0], local_addr=("127.0.0.6", 0))
+        admin = await server.ws(await server.login(OPERATOR), local_addr=("127.0.0.6", 0))
+        assert (await other.wait_type("Hello"))["role"] == "viewer"
+        assert (await admin.wait_type("Hello"))["role"] == "operator"
+        await asyncio.gather(other.close(), admin.close())
     finally:
         await asyncio.gather(*(c.close() for c in opened))
     await alive(server)

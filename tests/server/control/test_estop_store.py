@@ -2,13 +2,23 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
+import httpx
 import pytest
+from websockets.asyncio.client import connect
+from websockets.typing import Origin
 
 from server.control.estop_store import UNCLEAN_REASON, EStopStore
-from tests.server.harness import OPERATOR, running_server
+from server.http.auth import COOKIE_NAME
+from tests.server.harness import OPERATOR, WsClient, make_users, running_server
+from tests.util import MS, REPO_ROOT, free_port
 
 
 def test_no_file_starts_unlatched(tmp_path: Path) -> None:
@@ -68,3 +78,75 @@ async def test_server_stores_the_latch_before_acknowledging_and_restarts_latched
     async with running_server(state, users=False) as srv:
         st = srv.runtime.safety_state
         assert st.estop and st.estop_reason is not None and "test latch" in st.estop_reason
+
+
+def _serve(state: Path, port: int, log: Path) -> subprocess.Popen[bytes]:
+    cmd = [sys.executable, "-m", "server", "serve", "--sim", "--port", str(port), "--state-dir", str(state)]
+    with log.open("ab") as err:
+        return subprocess.Popen(cmd, cwd=REPO_ROOT, stdout=subprocess.DEVNULL, stderr=err)
+
+
+async def _operator(base: str, port: int, proc: subprocess.Popen[bytes]) -> WsClient:
+    """Log in as the operator on a ``serve --sim`` that is coming up; its socket."""
+    deadline = time.monotonic() + 60000 * MS  # a start takes seconds; more on a busy machine
+    async with httpx.AsyncClient(base_url=base, headers={"Origin": base}, timeout=5000 * MS) as c:
+        while True:
+            assert proc.poll() is None, "server exited"
+            assert time.monotonic() < deadline, "server did not come up"
+            try:
+                r = await c.post("/api/login", json={"username": OPERATOR[0], "password": OPERATOR[1]})
+                break
+            except httpx.TransportError:
+                await asyncio.sleep(50 * MS)  # polling a process that is starting, not a timed wait
+        assert r.status_code == 200, r.text
+    conn = await connect(
+        f"ws://127.0.0.1:{port}/ws",
+        origin=Origin(base),
+        additional_headers={"Cookie": f"{COOKIE_NAME}={r.cookies[COOKIE_NAME]}"},
+        open_timeout=5000 * MS,
+    )
+    return WsClient(conn)
+
+
+async def test_kill_9_with_the_estop_latched_restarts_latched_and_refuses_to_drive(tmp_path: Path) -> None:
+    state, log = tmp_path / "state", tmp_path / "serve.log"
+    state.mkdir()
+    make_users(state)
+    port = free_port()
+    base = f"http://127.0.0.1:{port}"
+    proc = _serve(state, port, log)
+    try:
+        ws = await _operator(base, port, proc)
+        await ws.wait_type("Hello")
+        await ws.send({"type": "EStop", "reason": "person on the stairs"})
+        await ws.wait_for(lambda c: [m for m in c.of("SafetyState") if m["estop"]], 5000, "estop")
+        proc.send_signal(signal.SIGKILL)  # no shutdown handler runs
+        await asyncio.to_thread(proc.wait, 10)
+        await ws.close()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+    doc = json.loads((state / "estop.json").read_text())
+    assert doc == {"latched": True, "reason": "person on the stairs", "running": True}
+    proc = _serve(state, port, log)
+    try:
+        ws = await _operator(base, port, proc)
+        st = await ws.wait_type("SafetyState")
+        assert st["estop"] and "e-stop latched" in st["reasons"]
+        await ws.send({"type": "TakeLease"})
+        await ws.wait_type("LeaseState")
+        drive = {"type": "Drive", "seq": 1, "deadman": False, "linear_mps": 0.0, "angular_radps": 0.0}
+        await ws.send(drive)
+        await ws.send({**drive, "seq": 2, "deadman": True, "linear_mps": 0.3})
+        err = await ws.wait_for(lambda c: [e for e in c.of("Error") if e["msg_type"] == "Drive"], 5000)
+        assert "e-stop" in err[0]["reason"]
+        await ws.close()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            await asyncio.to_thread(proc.wait, 20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(10)
+    assert "e-stop was latched when the server stopped (person on the stairs)" in log.read_text()
