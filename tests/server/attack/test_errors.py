@@ -88,6 +88,11 @@ async def test_tiny_resolution_in_a_map_upload_is_refused(server: Running) -> No
     assert status == 422 and "resolution" in text
 
 
+async def test_a_far_origin_in_a_map_upload_is_refused(server: Running) -> None:
+    status, text = await _upload(server, _zip(_YAML.replace(b"[0.0, 0.0, 0.0]", b"[1.0e+9, 0.0, 0.0]"), _PGM))
+    assert status == 422 and "origin" in text and len(text) < 1000
+
+
 async def test_a_map_beyond_the_size_limit_is_refused_before_decoding(server: Running) -> None:
     huge = b"P5\n8000 8000\n255\n" + bytes(1000)  # the header claims 64 M cells
     status, text = await _upload(server, _zip(_YAML, huge))
