@@ -33,6 +33,7 @@ import httpx
 import numpy as np
 
 from server.bench.server import PASSWORD, USER
+from server.stream import protocol_binary as pb
 from sim.plc_hardware import PlcProcess
 
 VIEWER, VIEWER_PASSWORD = "bench-viewer", "bench-viewer-pw"
@@ -89,8 +90,9 @@ async def _ws(target: Target, cookie: str) -> Any:
 
 
 async def estop_cycles(target: Target, plc: PlcProcess, seconds: float) -> ProbeResult:
-    """Press E-STOP, wait for its ``SafetyState`` and the register, reset, wait for the drive
-    to be enabled again, ~0.1 s pause; for ``seconds``."""
+    """Once both sockets have their map snapshot: press E-STOP, wait for its ``SafetyState``
+    and the register, reset, wait for the drive to be enabled again, ~0.1 s pause; for
+    ``seconds``."""
     out = ProbeResult([], [], [], [])
     state_estop = asyncio.Event()
     state_clear = asyncio.Event()
@@ -98,10 +100,18 @@ async def estop_cycles(target: Target, plc: PlcProcess, seconds: float) -> Probe
     cookie = await asyncio.to_thread(login, target.base)
     operator, viewer = await _ws(target, cookie), await _ws(target, cookie)
 
+    snapshots = {"operator": asyncio.Event(), "viewer": asyncio.Event()}
+
+    def snapshot(who: str, frame: bytes) -> None:
+        if not snapshots[who].is_set() and isinstance(pb.decode(frame), pb.MapSnapshot):
+            snapshots[who].set()
+
     async def read_operator() -> None:
         with contextlib.suppress(Exception):
             async for frame in operator:
-                if isinstance(frame, str) and '"SafetyState"' in frame:
+                if isinstance(frame, bytes):
+                    snapshot("operator", frame)
+                elif '"SafetyState"' in frame:
                     if json.loads(frame)["estop"]:
                         if not state_estop.is_set():
                             state_at[0] = time.monotonic_ns()
@@ -112,13 +122,19 @@ async def estop_cycles(target: Target, plc: PlcProcess, seconds: float) -> Probe
     async def read_viewer() -> None:
         with contextlib.suppress(Exception):
             async for frame in viewer:
-                if isinstance(frame, str) and frame.startswith('{"type":"Pose"'):
+                if isinstance(frame, bytes):
+                    snapshot("viewer", frame)
+                elif frame.startswith('{"type":"Pose"'):
                     out.pose_ns.append(time.monotonic_ns())
 
     readers = [asyncio.create_task(read_operator()), asyncio.create_task(read_viewer())]
     try:
         if not await asyncio.to_thread(plc.enabled.wait, 30):
             raise RuntimeError("the PLC never saw the drive enabled")
+        # Both consoles show the map before the first press (a console that has just
+        # connected first receives the whole map; its frames queue behind it).
+        await asyncio.wait_for(asyncio.gather(*(e.wait() for e in snapshots.values())), 120)
+        out.pose_ns.clear()
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             state_estop.clear()
