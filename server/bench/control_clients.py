@@ -24,6 +24,7 @@ import contextlib
 import dataclasses
 import io
 import json
+import sys
 import time
 from collections.abc import Callable, Coroutine
 from multiprocessing.connection import Connection
@@ -254,9 +255,7 @@ async def viewer_flood(target: Target, stop: asyncio.Event, ready: Ready) -> Non
     await stop.wait()
     for t in tasks:
         t.cancel()
-    for conn in conns:
-        with contextlib.suppress(Exception):
-            await conn.close()
+    await asyncio.gather(*(conn.close() for conn in conns), return_exceptions=True)
 
 
 async def _read_all(conn: Any) -> None:
@@ -310,8 +309,15 @@ async def _run_load(load: Load, target: Target, stop_flag: _Flag, ready_flag: _F
     # ``stop_flag`` is the parent's multiprocessing event, which asyncio cannot await.
     while not stop_flag.is_set() and not task.done():  # noqa: ASYNC110
         await asyncio.sleep(STOP_POLL_S)
+    failed_early = task.done()
     stop.set()
-    await asyncio.wait_for(task, 30)  # a load that failed fails its process (exit code 1)
+    done, _ = await asyncio.wait({task}, timeout=30)
+    if not done:  # a slow teardown (closing sockets on a busy machine) is not a failed load
+        print("bench: a control load did not stop within 30 s; cancelled", file=sys.stderr)
+        task.cancel()
+        return
+    if failed_early or task.exception() is not None:
+        task.result()  # a load that failed fails its process (exit code 1)
 
 
 def load_main(name: str, target: Target, stop: _Flag, ready: _Flag) -> None:
