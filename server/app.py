@@ -137,7 +137,14 @@ def create_app(
         revisions = _revision_store(state_dir / REVISIONS_FILE)
         stream = MapStream(lambda: mapper.grid, revisions)
         hub = Hub(stream)
-        runtime = RobotRuntime(mapper, hub, settings.safety, settings.devices.infrared, clock)
+        runtime = RobotRuntime(
+            mapper,
+            hub,
+            settings.safety,
+            settings.devices.infrared,
+            clock,
+            control_rt_priority=settings.server.control_rt_priority,
+        )
         if grid is not None:  # where the robot is on the continued map is not known yet
             runtime.localization.require(load_pose(state_dir / POSE_FILE), "continuing the saved map")
         if revisions is not None:

@@ -10,7 +10,7 @@ TOML layout (every key optional; see ``docs/http-api.md`` for an example)::
 
     [server]       host, port, state_dir, sim (bool), pose_source, record (MCAP path), viz3d,
                    foxglove_port, gps_tile_url, gps_tile_attribution, gps_tiles_file,
-                   mdns
+                   mdns, control_rt_priority
     [devices.laser]   url, mode ("GD"|"MD"), first_step, last_step, cluster
     [devices.compass] url, format ("nmea"|"hmr3000"|"xsens-mtdata"|"xsens-mtdata2")
     [devices.plc]     url, poll_hz, [devices.plc.registers] (the register map table)
@@ -190,6 +190,9 @@ class ServerSettings:
     gps_tiles_file: str | None = None
     #: Announce the console over mDNS/DNS-SD (``server.http.mdns``); off by default (multicast).
     mdns: bool = False
+    #: SCHED_FIFO priority (1..99) for the control thread, so other processes on a busy robot
+    #: PC cannot delay its ticks and e-stops; 0 = off (needs CAP_SYS_NICE; docs/deployment.md).
+    control_rt_priority: int = 0
 
 
 @dataclass(frozen=True)
@@ -264,6 +267,10 @@ def settings_from_dict(table: dict[str, Any]) -> Settings:
         raise SettingsError(shorten(str(exc))) from exc
     if not 1 <= s.server.port <= 65535:
         raise SettingsError(f"server.port: expected 1..65535, got {quote(s.server.port)}")
+    if not 0 <= s.server.control_rt_priority <= 99:
+        raise SettingsError(
+            f"server.control_rt_priority: expected 0..99, got {quote(s.server.control_rt_priority)}"
+        )
     if s.persistence.autosave_period_s <= 0:
         raise SettingsError("persistence.autosave_period_s: expected a positive number")
     if s.auth.login_attempts_per_minute < 1:

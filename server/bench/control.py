@@ -30,6 +30,10 @@ The server runs in the bench's process (its main loop on a thread of its own, an
 control thread); the probe (operator and viewer, with the PLC emulator as its child) and
 each load run in processes of their own (``server.bench.control_clients``), as a browser
 and an attacker would, so the figures measure the server's process only.
+The server's control thread runs under ``SCHED_FIFO`` (``RT_PRIORITY``, the ``[server]
+control_rt_priority`` setting; ``control_realtime`` says whether the system granted it), as
+on a robot PC shared with other work (docs/deployment.md); the rest of the server, the
+probe and the loads keep the normal policy.
 """
 
 from __future__ import annotations
@@ -59,6 +63,10 @@ from server.bench.control_clients import (
 )
 from server.bench.inputs import with_inputs
 from server.bench.server import _pct, _serve, _Server
+
+#: The control thread's SCHED_FIFO priority in the bench's server (``[server]
+#: control_rt_priority``, docs/deployment.md); ``control_realtime`` says if it was granted.
+RT_PRIORITY = 10
 
 
 def _rss_mib() -> float:
@@ -97,6 +105,7 @@ class _Run:
     pose_gap: list[float]
     tick_lateness: list[float]
     rss_mib: float
+    realtime: bool = False
 
 
 def _match(probe: ProbeResult, received_ns: list[int]) -> _Run:
@@ -115,7 +124,7 @@ def _match(probe: ProbeResult, received_ns: list[int]) -> _Run:
     return _Run(to_reg, received_reg, to_state, gaps, [], float("nan"))
 
 
-def _one_load(tmp: Path, name: str, seconds: float) -> _Run:
+def _one_load(tmp: Path, name: str, seconds: float, rt_priority: int = RT_PRIORITY) -> _Run:
     """A fresh server (this process) under ``name`` (its own process), probed from a third."""
     from server.app import USERS_FILE
     from server.http.auth import UserStore
@@ -129,9 +138,10 @@ def _one_load(tmp: Path, name: str, seconds: float) -> _Run:
             raise RuntimeError("the probe's PLC did not start")
         plc_url = here.recv()
         state = tmp / name
-        with _serve(state, "pty", start_devices=_devices(plc_url)) as srv:
+        with _serve(state, "pty", start_devices=_devices(plc_url), control_rt_priority=rt_priority) as srv:
             UserStore(state / USERS_FILE).set_user(VIEWER, VIEWER_PASSWORD, "viewer")
             run = _probe_under(srv, here, name, seconds)
+            run.realtime = get_state(srv.app).need_runtime().control.realtime
         here.send(None)
         probe.join(30)
     finally:
@@ -236,11 +246,13 @@ def run(quick: bool) -> dict[str, Any]:
     names = ("to_register", "received_to_register", "to_state", "pose_gap", "tick_lateness")
     figures: dict[str, dict[str, Any]] = {n: {} for n in names}
     load_avg: dict[str, float] = {}
+    realtime: dict[str, bool] = {}
     out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix="amr-bench-control-") as tmp:
         for name in LOADS:
             run_ = _one_load(Path(tmp), name, seconds)
             load_avg[name] = round(os.getloadavg()[0], 2)
+            realtime[name] = run_.realtime
             for key in names:
                 values: list[float] = getattr(run_, key)
                 figures[key][name] = {
@@ -255,6 +267,8 @@ def run(quick: bool) -> dict[str, Any]:
     out["control_pose_gap_ms"] = figures["pose_gap"]
     out["control_tick_lateness_ms"] = figures["tick_lateness"]
     out["control_load_average"] = load_avg
+    out["control_rt_priority"] = RT_PRIORITY
+    out["control_realtime"] = realtime
     out["control_switch_interval_s"] = sys.getswitchinterval()
     out["control_gil_tick_lateness_ms"] = _gil_lateness(1.0 if quick else 3.0)
     return with_inputs(
@@ -269,6 +283,9 @@ def run(quick: bool) -> dict[str, Any]:
             "control_tick_lateness_ms": "the control thread's ticks during the same runs",
             "control_load_average": "os.getloadavg()[0] right after each load's run (the machine "
             "may be shared with other work)",
+            "control_rt_priority": "the server's [server] control_rt_priority (SCHED_FIFO for the "
+            "control thread only)",
+            "control_realtime": "per load: whether the control thread got SCHED_FIFO",
             "control_switch_interval_s": "sys.getswitchinterval() in the bench process (the server's)",
             "control_gil_tick_lateness_ms": "a 50 Hz ticker thread while the bench's main thread runs "
             "nothing, pure Python, or json.dumps of a 40-revision-like document, per switch interval",

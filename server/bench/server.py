@@ -61,7 +61,12 @@ async def _call(fn: Any) -> Any:
 
 @contextlib.contextmanager
 def _serve(
-    state: Path, feed: str, poll_hz: float = 20.0, start_devices: Any = None, autonomy: Any = None
+    state: Path,
+    feed: str,
+    poll_hz: float = 20.0,
+    start_devices: Any = None,
+    autonomy: Any = None,
+    control_rt_priority: int = 0,
 ) -> Iterator[_Server]:
     import uvicorn
 
@@ -75,7 +80,13 @@ def _serve(
         s.bind(("127.0.0.1", 0))
         port = int(s.getsockname()[1])
     settings = Settings(
-        server=ServerSettings(port=port, state_dir=str(state), sim=True, viz3d=False),
+        server=ServerSettings(
+            port=port,
+            state_dir=str(state),
+            sim=True,
+            viz3d=False,
+            control_rt_priority=control_rt_priority,
+        ),
         sim=SimSettings(feed=feed),  # type: ignore[arg-type]
         devices=DeviceSettings(plc=PlcSettings(poll_hz=poll_hz)),
     )

@@ -28,6 +28,13 @@ pools. A thread that wants the GIL gets it within the switch interval (``sys.get
 5 ms by default) while others run Python code, so a 20 ms tick can be late by a few
 intervals under load, never by the length of a slow job. ``tick_lateness_ns`` keeps the
 recent lateness of every tick (the ``control`` bench reports it).
+
+Other processes: on a busy machine the kernel may keep a woken thread waiting for a CPU for
+tens of milliseconds. ``rt_priority`` (``[server] control_rt_priority``, off by default)
+puts the control thread under ``SCHED_FIFO`` at that priority, so it runs as soon as it is
+woken whatever else the machine runs (it needs ``CAP_SYS_NICE``; refused, the thread stays
+at normal priority with a warning). Threads it starts get the normal policy back
+(``SCHED_RESET_ON_FORK``). It still waits for the GIL like any thread.
 """
 
 from __future__ import annotations
@@ -36,6 +43,7 @@ import asyncio
 import concurrent.futures
 import contextlib
 import logging
+import os
 import threading
 from collections import deque
 from collections.abc import Callable, Coroutine
@@ -63,9 +71,13 @@ class ControlLoop:
         period_s: the tick period (``1 / control_hz``).
     """
 
-    def __init__(self, core: ControlCore, period_s: float = 0.02) -> None:
+    def __init__(self, core: ControlCore, period_s: float = 0.02, rt_priority: int = 0) -> None:
         self.core = core
         self.period_s = period_s
+        #: SCHED_FIFO priority for the control thread (1..99), 0 = the normal policy
+        self.rt_priority = rt_priority
+        #: whether the running control thread got ``SCHED_FIFO``
+        self.realtime = False
         self._loop: asyncio.AbstractEventLoop | None = None
         self._main: asyncio.AbstractEventLoop | None = None
         self._main_ident: int | None = None
@@ -118,6 +130,7 @@ class ControlLoop:
         self.core.to_main = _inline
 
     def _thread_main(self, ready: threading.Event) -> None:
+        self.realtime = self.rt_priority > 0 and _go_realtime(self.rt_priority)
         loop = asyncio.new_event_loop()
         asyncio.set_event_loop(loop)
         try:
@@ -246,3 +259,15 @@ class ControlLoop:
 
 def _inline(fn: Callable[..., None], *args: object) -> None:
     fn(*args)
+
+
+def _go_realtime(priority: int) -> bool:
+    """``SCHED_FIFO`` at ``priority`` for the calling thread; threads it starts get the normal
+    policy back. False (and a warning) when the system refuses."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:  # no CAP_SYS_NICE, or not Linux
+        log.warning("the control thread stays at normal priority (SCHED_FIFO %d refused: %s)", priority, exc)
+        return False
+    log.info("the control thread runs under SCHED_FIFO at priority %d", priority)
+    return True

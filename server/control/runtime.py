@@ -116,6 +116,8 @@ class RobotRuntime:
         infrared: IR bearings and A/D config.
         clock: monotonic ns clock (the supervisor must use the same one).
         control_hz: safety tick rate.
+        control_rt_priority: ``SCHED_FIFO`` priority of the control thread, 0 = normal
+            (``server.control.control_loop``).
     """
 
     def __init__(
@@ -128,6 +130,7 @@ class RobotRuntime:
         control_hz: float = 50.0,
         pose_hz: float = 20.0,
         telemetry_hz: float = 10.0,
+        control_rt_priority: int = 0,
     ) -> None:
         self.mapper = mapper
         # Scan matching runs off the event loop; the cheap pose sources run inline.
@@ -147,7 +150,7 @@ class RobotRuntime:
         )
         # The supervisor starts with the laser and the PLC faulted: never connected is faulted.
         self.control_core = ControlCore(safety_config, clock, self.on_safety_event, hub.publish)
-        self.control = ControlLoop(self.control_core, 1.0 / control_hz)
+        self.control = ControlLoop(self.control_core, 1.0 / control_hz, control_rt_priority)
         #: The supervisor: touch it on the control thread only (``control.submit``).
         self.safety: SafetySupervisor = self.control_core.safety
         self.lease = ControlLease(clock, self)

@@ -59,6 +59,8 @@ def test_settings_from_toml(tmp_path: Path) -> None:
         ({"devices": {"video": {"wiring": "mesh"}}}, "devices.video.wiring: expected one of"),
         ({"devices": {"video": {"urls": ["/dev/v0"], "wiring": "per_camera"}}}, "per_camera wiring takes 3"),
         ({"devices": {"video": {"jpeg_quality": 0}}}, "jpeg_quality 1..95"),
+        ({"server": {"control_rt_priority": 100}}, "server.control_rt_priority: expected 0..99, got 100"),
+        ({"server": {"control_rt_priority": -1}}, "server.control_rt_priority: expected 0..99"),
         # Strict types, as before: no string for a number, no 1 for true, no NaN.
         ({"server": {"sim": 1}}, "server.sim: expected true or false, got 1"),
         ({"safety": {"tread_m": "0.4"}}, "safety.tread_m: expected a number"),

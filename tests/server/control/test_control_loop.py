@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import os
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -251,3 +252,41 @@ async def test_estop_publishes_state_and_event_on_the_main_loop_after_the_hooks(
         await rt.control.stop()
     assert order == ["hook estop on control=True", "state on main=True"]
     assert rt.safety_state.estop
+
+
+def _policy(native_id: int) -> int:
+    return os.sched_getscheduler(native_id) & ~os.SCHED_RESET_ON_FORK
+
+
+async def test_the_control_thread_runs_realtime_when_asked_and_granted(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    mapper = Mapper(RobotConfig())
+    hub = Hub(MapStream(lambda: mapper.grid))
+    normal = RobotRuntime(mapper, hub, SafetyConfig(), InfraredSettings()).control
+    asked = RobotRuntime(mapper, hub, SafetyConfig(), InfraredSettings(), control_rt_priority=7).control
+    for control in (normal, asked):
+        started: list[int] = []
+        with caplog.at_level("INFO", logger="amr.control"):
+            await control.start()
+        try:
+            tid = await control.call(lambda c: threading.get_native_id())
+            policy, priority = _policy(tid), os.sched_getparam(tid).sched_priority
+            # A thread the control thread starts gets the normal policy back.
+            await control.call(lambda c: _start_and_join(started))  # noqa: B023 - awaited here
+        finally:
+            await control.stop()
+        if control is normal:
+            assert not control.realtime and policy == os.SCHED_OTHER
+        elif control.realtime:  # granted (CAP_SYS_NICE)
+            assert policy == os.SCHED_FIFO and priority == 7
+            assert "SCHED_FIFO at priority 7" in caplog.text
+        else:  # refused: normal policy, and the log says so
+            assert policy == os.SCHED_OTHER and "stays at normal priority" in caplog.text
+        assert started == [os.SCHED_OTHER]
+
+
+def _start_and_join(out: list[int]) -> None:
+    t = threading.Thread(target=lambda: out.append(_policy(threading.get_native_id())))
+    t.start()
+    t.join()
