@@ -216,11 +216,12 @@ async def get_revision(revision_id: int, store: StoreDep, user: UserDep) -> Revi
     summary="Commit a revision (operators)",
 )
 async def commit_revision(body: RevisionIn, store: StoreDep, user: OperatorDep) -> RevisionChange:
-    try:
+    def commit() -> Revision:
+        # Checking thousands of points is pure Python: on the worker too, not the loop.
         shapes = [shape_from_json(s.model_dump()) for s in body.shapes]
-    except RevisionError as exc:
-        raise _refusal(exc) from exc
-    return await _history_step(store, lambda: store.commit(user.username, shapes, body.note))
+        return store.commit(user.username, shapes, body.note)
+
+    return await _history_step(store, commit)
 
 
 @router.post("/undo", response_model=RevisionChange, dependencies=_changing, summary="Undo (operators)")
