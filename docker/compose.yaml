@@ -21,6 +21,10 @@ services:
       # - /dev/camera3:/dev/camera3
       # Without any camera, remove these lines: a listed device that is missing on the host
       # stops the container from starting (the server itself only shows a video fault).
+    cap_add:
+      - SYS_NICE                     # the control thread under SCHED_FIFO ([server] control_rt_priority)
+    ulimits:
+      rtprio: 10
     group_add:
       - dialout
       - video                        # /dev/video* belong to group video

@@ -191,8 +191,9 @@ class ServerSettings:
     #: Announce the console over mDNS/DNS-SD (``server.http.mdns``); off by default (multicast).
     mdns: bool = False
     #: SCHED_FIFO priority (1..99) for the control thread, so other processes on a busy robot
-    #: PC cannot delay its ticks and e-stops; 0 = off (needs CAP_SYS_NICE; docs/deployment.md).
-    control_rt_priority: int = 0
+    #: PC cannot delay its ticks and e-stops; 0 = off. Needs CAP_SYS_NICE; without it the
+    #: thread stays at normal priority with a warning (docs/deployment.md).
+    control_rt_priority: int = 10
 
 
 @dataclass(frozen=True)

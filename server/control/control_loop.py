@@ -30,7 +30,7 @@ intervals under load, never by the length of a slow job. ``tick_lateness_ns`` ke
 recent lateness of every tick (the ``control`` bench reports it).
 
 Other processes: on a busy machine the kernel may keep a woken thread waiting for a CPU for
-tens of milliseconds. ``rt_priority`` (``[server] control_rt_priority``, off by default)
+tens of milliseconds. ``rt_priority`` (``[server] control_rt_priority``, 10 by default)
 puts the control thread under ``SCHED_FIFO`` at that priority, so it runs as soon as it is
 woken whatever else the machine runs (it needs ``CAP_SYS_NICE``; refused, the thread stays
 at normal priority with a warning). Threads it starts get the normal policy back
