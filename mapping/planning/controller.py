@@ -62,6 +62,10 @@ class ControllerConfig:
     min_free_m: float = 0.15
     #: Speed of the last-resort reverse when nothing else is collision-free.
     backoff_mps: float = 0.08
+    #: The laser's field of view round the heading: the map's obstacle cells are checked
+    #: only outside it, less ``map_overlap_rad`` (where the scan cannot see).
+    laser_fov_rad: float = math.radians(240.0)
+    map_overlap_rad: float = math.radians(20.0)
 
     def __post_init__(self) -> None:
         for key in (
@@ -141,6 +145,7 @@ class PathTracker:
         self._goal_heading: float | None = None
         self._index = 0
         self._final_turn = False
+        self._turn_dir = 0.0  # in the final turn: the direction committed to (0 = none)
         self._v = 0.0
         self._w = 0.0
 
@@ -163,6 +168,7 @@ class PathTracker:
         self._goal_heading = goal_heading_rad
         self._index = 0
         self._final_turn = False
+        self._turn_dir = 0.0
 
     def clear(self) -> None:
         self._path = np.zeros((0, 2))
@@ -178,9 +184,18 @@ class PathTracker:
 
     # --- one control period -------------------------------------------------------------
 
-    def step(self, pose: Pose2D, scan_world: npt.ArrayLike | None, dt_s: float) -> ControlOutput:
+    def step(
+        self,
+        pose: Pose2D,
+        scan_world: npt.ArrayLike | None,
+        dt_s: float,
+        map_world: npt.ArrayLike | None = None,
+    ) -> ControlOutput:
         """The request for this period; ``scan_world`` are the latest scan hits [n, 2] in the
-        same frame as the pose and the path (None: no collision check)."""
+        same frame as the pose and the path (None: no collision check); ``map_world`` the
+        map's obstacle cells round the robot (``mapping.planning.local_obstacles``), checked
+        against the bare rectangle: they cover what the laser cannot see (behind the body
+        when it turns on the spot), and the margin stays the scan's."""
         cfg = self.config
         if len(self._path) == 0:
             self._v = self._w = 0.0
@@ -192,12 +207,17 @@ class PathTracker:
             self._final_turn = True
         elif dist > 3.0 * cfg.goal_tolerance_m:
             self._final_turn = False
+            self._turn_dir = 0.0
         if self._final_turn:
             if self._goal_heading is None:
                 return self._stop("arrived", dist)
             err = wrap_angle(self._goal_heading - pose.theta_rad)
             if abs(err) <= cfg.heading_tolerance_rad:
                 return self._stop("arrived", dist)
+            if self._turn_dir * err < 0.0:
+                # Committed to the long way round (the short one was blocked): keep to it,
+                # or the turn dithers between the two directions.
+                err = self._turn_dir * (2.0 * math.pi - abs(err))
             target_v, target_w = 0.0, self._turn_rate(err)
             status: Status = "rotating"
         else:
@@ -225,16 +245,41 @@ class PathTracker:
         # Ramping v and omega separately may exceed a track's limit for a moment: scale down.
         v, w = self._track_limits(v, w)
         pts = self._scan_in_robot(pose, scan_world)
+        mpts = self._scan_in_robot(pose, map_world)
+        if mpts.size:
+            # Only where the laser does not see (behind the body): in front the scan is the
+            # truth, and the map is only as good as the pose (off by decimetres at times).
+            # A mapped cell inside the body where it stands now is such an error too (the
+            # body is there; a real contact shows in the scan): it must not freeze the robot.
+            unseen = (
+                np.abs(np.arctan2(mpts[:, 1], mpts[:, 0])) > 0.5 * cfg.laser_fov_rad - cfg.map_overlap_rad
+            )
+            inside = (np.abs(mpts[:, 0]) <= 0.5 * cfg.length_m) & (np.abs(mpts[:, 1]) <= 0.5 * cfg.width_m)
+            mpts = mpts[unseen & ~inside]
         candidates = [(v, w), (0.5 * v, w)]
+        if v > 0.0 and w != 0.0:
+            # Straight on, when the curve toward the path would sweep a front corner into
+            # something beside it (a door frame passed close): pursuit recovers the path.
+            candidates.append((0.5 * v, 0.0))
         if abs(target_w) > 0.05:
             turn = w if abs(w) > 1e-6 else target_w
             candidates.append((0.0, turn))  # turning toward the path is still progress
-            if self._final_turn:
+            if self._final_turn and self._turn_dir == 0.0:
                 candidates.append((0.0, -turn))  # the goal heading the other way round
         if self._inside_margin(pts):
             candidates.append((-cfg.backoff_mps, 0.0))  # something is already too close
+        if self._final_turn:
+            # No room to turn on (once a direction is chosen, flipping it only spins the body
+            # round and round): creep along the body's axis away from the nearest obstacle for
+            # room, then turn again. The hysteresis keeps it within 3 tolerances of the goal.
+            near = np.concatenate((pts, mpts)) if mpts.size else pts
+            ahead = bool(near.size) and float(near[np.argmin(np.hypot(near[:, 0], near[:, 1])), 0]) > 0.0
+            away = -cfg.backoff_mps if ahead else cfg.backoff_mps
+            candidates += [(away, 0.0)]
         for cand_v, cand_w in candidates:
-            if not self._collides(pts, cand_v, cand_w):
+            if not self._collides(pts, cand_v, cand_w) and not self._collides(mpts, cand_v, cand_w, 0.0):
+                if self._final_turn:
+                    self._turn_dir = math.copysign(1.0, cand_w) if cand_v == 0.0 and cand_w != 0.0 else 0.0
                 if cand_v != v:
                     status = "tracking" if cand_v != 0.0 else "rotating"
                 self._v, self._w = cand_v, cand_w
@@ -307,12 +352,13 @@ class PathTracker:
             pts, 0.0, 0.0, 0.0, 0.5 * cfg.length_m + cfg.margin_m, 0.5 * cfg.width_m + cfg.margin_m
         )
 
-    def _collides(self, pts: PointArray, v: float, w: float) -> bool:
+    def _collides(self, pts: PointArray, v: float, w: float, margin_m: float | None = None) -> bool:
         if pts.size == 0:
             return False
         cfg = self.config
-        half_l = 0.5 * cfg.length_m + cfg.margin_m
-        half_w = 0.5 * cfg.width_m + cfg.margin_m
+        margin = cfg.margin_m if margin_m is None else margin_m
+        half_l = 0.5 * cfg.length_m + margin
+        half_w = 0.5 * cfg.width_m + margin
         stop_s = abs(v) / cfg.max_linear_accel_mps2 if cfg.max_linear_accel_mps2 > 0 else 0.0
         # A slow creep must still see ``min_free_m`` ahead, or it would crawl up to the
         # obstacle ever more slowly instead of reporting it.

@@ -26,6 +26,7 @@ from mapping.kinematics import KinematicsConfig
 from mapping.planning.controller import PathTracker
 from mapping.planning.costmap import Costmap
 from mapping.planning.frontiers import choose_frontier, find_frontiers
+from mapping.planning.local_obstacles import map_obstacles
 from mapping.planning.nav_types import NS, Goal, Mode, NavCommand, NavigatorConfig, NavStatus, State
 from mapping.planning.planner import Plan, first_blocked, nearest_passable, plan, polyline_length_m
 from mapping.types import Pose2D
@@ -207,8 +208,9 @@ class Navigator:
             return self._blocked_tick(now, pose, costmap)
         if self._plan is None:
             return self._blocked_tick(now, pose, costmap)
-        out = self._tracker.step(pose, scan_world, dt_s)
-        if out.status == "arrived" and self._approaching:
+        out = self._tracker.step(pose, scan_world, dt_s, map_obstacles(costmap, pose.x_m, pose.y_m))
+        if self._approaching and (out.status == "arrived" or out.status == "blocked"):
+            # The approach to a blocked goal ends where the body stops fitting, too.
             self._approaching = False
             self._approach_done = True
             self._invalidate_plan()

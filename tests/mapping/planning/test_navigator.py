@@ -139,7 +139,10 @@ def test_a_goal_next_to_a_wall_is_approached_then_reported() -> None:
     r.run(cm)
     st = r.nav.status
     assert (st.state, st.reason) == ("failed", "no path: goal too close to an obstacle")
-    assert math.hypot(r.pose.x_m - 6.0, r.pose.y_m - 0.2) < 0.4  # as close as the map allows
+    # As close as the body fits: the controller checks the 1 m x 0.5 m rectangle against the
+    # map's walls too, so the front stops short of the wall (the centre cannot get 0.15 m
+    # from it at any heading but along it).
+    assert math.hypot(r.pose.x_m - 6.0, r.pose.y_m - 0.2) < 0.65
 
 
 def test_an_obstacle_in_the_scan_blocks_with_a_reason() -> None:
