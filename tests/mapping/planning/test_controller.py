@@ -124,3 +124,29 @@ def test_bad_config_is_refused() -> None:
         ControllerConfig(lookahead_m=0.0)
     with pytest.raises(ValueError, match="at least one point"):
         PathTracker().set_path(np.zeros((0, 2)), None)
+
+
+def _turn_next_to() -> PathTracker:
+    """A tracker at the origin, heading +x, asked to turn on the spot to +90 degrees."""
+    t = PathTracker(ControllerConfig())
+    t.set_path([(0.0, 0.0)], math.pi / 2)
+    return t
+
+
+def test_map_cells_behind_the_body_block_a_turn_the_scan_cannot_see() -> None:
+    # A wall 0.52 m behind the centre: the rear corners (0.56 m out) sweep into it on a turn.
+    wall = np.column_stack((np.full(21, -0.52), np.linspace(-0.5, 0.5, 21)))
+    pose = Pose2D(0.0, 0.0, 0.0)
+    blind = _turn_next_to().step(pose, np.zeros((0, 2)), 0.1)  # the scan sees nothing there
+    assert blind.status == "rotating" and blind.angular_radps != 0.0
+    seen = _turn_next_to().step(pose, np.zeros((0, 2)), 0.1, map_world=wall)
+    assert seen.angular_radps == 0.0  # no turn; it creeps forward, away from the wall
+    assert seen.linear_mps > 0.0
+
+
+def test_map_cells_in_front_and_inside_the_body_are_left_to_the_scan() -> None:
+    pose = Pose2D(0.0, 0.0, 0.0)
+    front = np.column_stack((np.full(21, 0.58), np.linspace(-0.5, 0.5, 21)))  # seen by the laser
+    inside = np.array([[-0.3, 0.0], [-0.45, 0.2]])  # a mapping error under the body
+    out = _turn_next_to().step(pose, np.zeros((0, 2)), 0.1, map_world=np.concatenate((front, inside)))
+    assert out.status == "rotating" and out.angular_radps > 0.0
