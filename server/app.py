@@ -223,9 +223,13 @@ def create_app(
                 await start_devices(settings, runtime, stack)
             await runtime.start()
             from server.control.autonomy import AutonomyService
+            from server.control.link_trail_store import TRAIL_FILE
 
             keepout = revisions.keepout_cells if revisions is not None else None
-            autonomy = runtime.autonomy = AutonomyService(runtime, settings.autonomy, keepout)
+            # The link trail is in the map frame: continued with the saved map, else fresh.
+            autonomy = runtime.autonomy = AutonomyService(
+                runtime, settings.autonomy, keepout, state_dir / TRAIL_FILE, restore_trail=grid is not None
+            )
             await autonomy.start()
             if settings.server.record:
                 reason = runtime.start_recording(Path(settings.server.record))

@@ -40,7 +40,7 @@ import numpy.typing as npt
 from mapping.planning.navigator import Goal, NavCommand, Navigator, NavStatus
 from server.control.autonomy_config import AutonomyConfig
 from server.control.autonomy_drive import DriveBridge
-from server.control.autonomy_link_loss import LinkLossBehaviour
+from server.control.autonomy_link_loss import RETREAT_HOLDER, LinkLossBehaviour
 from server.control.autonomy_status import (
     ON_STATES,
     Owner,
@@ -53,6 +53,7 @@ from server.control.autonomy_status import (
 from server.control.autonomy_worker import GridFeed, KeepoutSource, NavInputs, NavWorker
 from server.control.explore_progress import ExploreProgress
 from server.control.link import LinkMonitor
+from server.control.link_trail_store import SAVE_PERIOD_S, TrailSaver, load_trail
 from server.control.safety import SafetyEvent
 from server.stream import protocol as p
 
@@ -81,7 +82,12 @@ class AutonomyService:
         runtime: RobotRuntime,
         config: AutonomyConfig | None = None,
         keepout: KeepoutSource | None = None,
+        trail_path: Path | None = None,
+        restore_trail: bool = False,
     ) -> None:
+        """``keepout``: the keep-out cells source; ``trail_path``: where the link trail is
+        kept (``server.control.link_trail_store``; None: in memory only); ``restore_trail``:
+        continue the stored one (the server continues the saved map, the frame the trail is in)."""
         self.config = config if config is not None else AutonomyConfig()
         self._rt = runtime
         self._clock = runtime.clock
@@ -97,6 +103,11 @@ class AutonomyService:
             self.config.trail_max_points,
             wireless,
         )
+        self._trail: TrailSaver | None = None
+        if trail_path is not None:
+            if restore_trail:
+                self.link.trail.extend(load_trail(trail_path, self.config.trail_max_points))
+            self._trail = TrailSaver(trail_path, self.link.trail)
         self._link_loss = LinkLossBehaviour(runtime, self.link, self.config.link_behaviour, TICK_HZ)
         self._bridge = DriveBridge(runtime)
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -136,6 +147,13 @@ class AutonomyService:
         with contextlib.suppress(ValueError):
             self._rt.scan_listeners.remove(self._on_scan)
         await asyncio.to_thread(self._worker.close)
+        if self._trail is not None:
+            await self._trail.close()
+
+    # ------------------------------------------------------------------ the trail on disk
+    def forget_trail(self) -> None:
+        """Another map was loaded: the trail was in the old frame."""
+        self.link.trail.clear()
 
     # ------------------------------------------------------------------ status
     @property
@@ -191,6 +209,8 @@ class AutonomyService:
         """Every validated client message, before it is executed. Returns True when the
         message is consumed here (an idle release of the holder while autonomy drives)."""
         rt = self._rt
+        if rt.lease.holder == RETREAT_HOLDER and ch.role == "operator":
+            self._link_loss.operator_heard(self, ch.user)
         if not rt.lease.holds(ch.id):
             return False
         self.link.heard()
@@ -285,6 +305,7 @@ class AutonomyService:
         self._bridge.end_motion()
         if self._status is not None:  # show the end now, before the thread confirms it
             self._status = cancelled(self._status, reason, self._clock())
+        self._link_loss.release()
         self._publish()
 
     def pause(self, reason: str) -> None:
@@ -299,6 +320,18 @@ class AutonomyService:
         """Drive ``goals`` (the trail back) as a waypoint mission of ``owner``."""
         self._waypoints = tuple(p.Waypoint(g.x_m, g.y_m) for g in goals)
         self._begin(owner, run_list(goals))
+
+    def change_owner(self, owner: Owner) -> None:
+        """The mission carries on for another lease holder (the server's, for a retreat):
+        a hard stop and a fresh drive sequence, as on every change of holder."""
+        self._owner = owner
+        self._bridge.end_motion()
+        self._publish()
+
+    def socket_gone(self, ch: ClientChannel) -> bool:
+        """The socket of ``ch`` closed; True when the server keeps the lease for a retreat
+        (``server.control.autonomy_link_loss``), so the runtime must not stop for operator loss."""
+        return self._link_loss.socket_gone(self, ch.id, ch.user)
 
     def emit(self, kind: str, message: str, user: str | None) -> None:
         """Log a safety event (``SafetyEvent``) through the runtime."""
@@ -387,6 +420,8 @@ class AutonomyService:
             )
         if self._ticks % status_every == 0:
             self._publish()
+        if self._trail is not None and self._ticks % round(TICK_HZ * SAVE_PERIOD_S) == 0:
+            self._trail.save_soon()
 
     def _from_thread(self, gen: int, cmd: NavCommand, status: NavStatus, ms: float) -> None:
         loop = self._loop
@@ -416,6 +451,7 @@ class AutonomyService:
                     f"retreat ended ({status.state}): stopped, waiting for the operator",
                     owner.user if owner else None,
                 )
+                self._link_loss.release()
             self._publish()
             return
         self._bridge.drive(owner, cmd, self._drive_result)

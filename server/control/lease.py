@@ -64,6 +64,18 @@ class ControlLease:
             self._holder_user = None
             self._emit(f"{user} released control", user)
 
+    def hand_over(self, client_id: str, to_id: str, to_user: str, message: str) -> bool:
+        """The holder ``client_id`` is gone and the server keeps the lease for ``to_id``
+        (the autonomy's retreat: ``server.control.autonomy_link_loss``). Returns False (and
+        changes nothing) if ``client_id`` does not hold it. The caller restarts the drive
+        sequence, as on any change of holder."""
+        if not self.holds(client_id):
+            return False
+        self._holder = to_id
+        self._holder_user = to_user
+        self._emit(message, to_user)
+        return True
+
     def drop_client(self, client_id: str) -> bool:
         """A client disconnected. Returns True if it held the lease (now free)."""
         if not self.holds(client_id):

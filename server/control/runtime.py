@@ -505,6 +505,7 @@ class RobotRuntime:
         self.hub.map_changed((), grew=True)
         if self.autonomy is not None:
             self.autonomy.preempt("a map was loaded")  # its path and goals were in the old map
+            self.autonomy.forget_trail()  # so was the link trail
         self.localization.require(None, "a map was loaded")
 
     # ------------------------------------------------------------------ clients
@@ -512,6 +513,9 @@ class RobotRuntime:
         """A websocket closed: if it held the lease, the tracks stop now."""
         if self.video is not None:
             self.video.stop_client(ch.id)
+        if self.autonomy is not None and self.autonomy.socket_gone(ch):
+            self.publish_lease()  # the server keeps the lease for the retreat
+            return
         if self.lease.drop_client(ch.id):
             user = ch.user
             self.control.submit(lambda c: c.operator_lost(user))
