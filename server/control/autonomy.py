@@ -45,8 +45,10 @@ from server.control.autonomy_status import (
     ON_STATES,
     Owner,
     cancelled,
+    is_arm_input,
     link_message,
     run_list,
+    start_refusal,
     state_message,
     to_goal,
 )
@@ -226,13 +228,7 @@ class AutonomyService:
                 self.preempt("teleop input")
                 return False
             return True  # the console's idle release: it would zero every autonomous request
-        if isinstance(msg, p.Arms) and (
-            msg.front_jog
-            or msg.rear_jog
-            or msg.preset is not None
-            or msg.front_target_rad is not None
-            or msg.rear_target_rad is not None
-        ):
+        if is_arm_input(msg):
             self.preempt("teleop input (arms)")
         return False
 
@@ -245,17 +241,11 @@ class AutonomyService:
                 return "no mission to cancel"
             self.cancel(f"cancelled by {ch.user}")
             return None
-        if not holder:
-            return "take the control lease first"
-        if not self.config.enabled:
-            return "autonomy is disabled on this server (autonomy.enabled)"
-        starting = isinstance(msg, p.Goal | p.Explore) or (isinstance(msg, p.Waypoints) and msg.run)
-        if starting and not self.ready:
-            return "autonomy is starting up (compiling the planner); try again in a few seconds"
-        if starting and rt.safety_state.estop:
-            return "e-stop latched: reset it before starting autonomy"
-        if starting and not rt.localization.localized:
-            return "not localized: set the pose (or wait for the search) before starting autonomy"
+        refusal = start_refusal(
+            msg, holder, self.config.enabled, self.ready, rt.safety_state.estop, rt.localization.localized
+        )
+        if refusal is not None:
+            return refusal
         if isinstance(msg, p.Goal):
             goal = to_goal(msg)
             self._begin(ch, lambda nav: nav.go_to(goal))

@@ -1,5 +1,7 @@
 """The autonomy service's messages: ``AutonomyState`` and ``LinkQuality`` built from the
-navigator's status, and the conversions between protocol waypoints and navigator goals.
+navigator's status, the conversions between protocol waypoints and navigator goals, and
+the rules of who may start a mission when (``start_refusal``) and what counts as teleop
+input that pre-empts one.
 
 Pure functions of their arguments (no I/O, no clock); ``server.control.autonomy`` calls
 them on the event loop.
@@ -117,3 +119,34 @@ def link_message(link: LinkMonitor) -> p.LinkQuality:
         link.wifi_dbm,
         link.good(),
     )
+
+
+def is_arm_input(msg: p.ClientMessage) -> bool:
+    """An ``Arms`` message that moves an arm (a press, a preset, a target): teleop input."""
+    return isinstance(msg, p.Arms) and bool(
+        msg.front_jog
+        or msg.rear_jog
+        or msg.preset is not None
+        or msg.front_target_rad is not None
+        or msg.rear_target_rad is not None
+    )
+
+
+def start_refusal(
+    msg: p.ClientMessage, holder: bool, enabled: bool, ready: bool, estop: bool, localized: bool
+) -> str | None:
+    """Why an autonomy message (other than cancel) is refused now, or None: only the lease
+    holder, with autonomy enabled; a mission starts only with the planner compiled, the
+    e-stop reset and the robot localized."""
+    if not holder:
+        return "take the control lease first"
+    if not enabled:
+        return "autonomy is disabled on this server (autonomy.enabled)"
+    starting = isinstance(msg, p.Goal | p.Explore) or (isinstance(msg, p.Waypoints) and msg.run)
+    if starting and not ready:
+        return "autonomy is starting up (compiling the planner); try again in a few seconds"
+    if starting and estop:
+        return "e-stop latched: reset it before starting autonomy"
+    if starting and not localized:
+        return "not localized: set the pose (or wait for the search) before starting autonomy"
+    return None

@@ -6,7 +6,15 @@ from typing import Any
 
 from mapping.planning.nav_types import State
 from mapping.planning.navigator import Goal, NavStatus
-from server.control.autonomy_status import MAX_PATH_POINTS, Owner, cancelled, state_message, thin
+from server.control.autonomy_status import (
+    MAX_PATH_POINTS,
+    Owner,
+    cancelled,
+    is_arm_input,
+    start_refusal,
+    state_message,
+    thin,
+)
 from server.stream import protocol as p
 
 
@@ -77,3 +85,25 @@ def test_cancelled_keeps_the_mission_and_drops_the_path() -> None:
         99,
         "goal",
     )
+
+
+def test_arm_input_is_a_move_of_an_arm() -> None:
+    assert not is_arm_input(p.Arms())
+    assert is_arm_input(p.Arms(front_jog=1)) and is_arm_input(p.Arms(preset="flat"))
+    assert is_arm_input(p.Arms(rear_target_rad=0.2))
+    assert not is_arm_input(p.Drive(1, True, 0.1, 0.0))
+
+
+def test_start_refusals_in_order() -> None:
+    goal = p.Goal(1.0, 2.0)
+    ok = dict(holder=True, enabled=True, ready=True, estop=False, localized=True)
+    assert start_refusal(goal, **ok) is None
+    assert start_refusal(goal, **{**ok, "holder": False}) == "take the control lease first"
+    assert "disabled" in str(start_refusal(goal, **{**ok, "enabled": False}))
+    assert "starting up" in str(start_refusal(p.Explore(), **{**ok, "ready": False}))
+    assert "e-stop latched" in str(start_refusal(goal, **{**ok, "estop": True}))
+    assert "not localized" in str(
+        start_refusal(p.Waypoints((p.Waypoint(0.0, 0.0),), True), **{**ok, "localized": False})
+    )
+    # editing the list is not starting a mission
+    assert start_refusal(p.Waypoints((), False), **{**ok, "localized": False, "ready": False}) is None
