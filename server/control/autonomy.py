@@ -392,7 +392,8 @@ class AutonomyService:
         rt = self._rt
         self._link_loss.tick(self, self._clock())
         pose = rt.mapper.pose
-        self.link.record(pose.x_m, pose.y_m)
+        if rt.localization.localized:  # a pose that is not known yet is no place on the trail
+            self.link.record(pose.x_m, pose.y_m)
         if self._ticks % ping_every == 0 and rt.lease.holder is not None:
             ch = rt.hub.clients.get(rt.lease.holder)
             if ch is not None:

@@ -97,7 +97,9 @@ async def test_a_restart_on_the_saved_map_keeps_the_trail_and_a_fresh_map_drops_
     async with running_server(state, Settings()) as server:
         auto = server.runtime.autonomy
         assert auto is not None
-        assert list(auto.link.trail) == saved  # the saved map continues: so does its trail
+        # The saved map continues, so does its trail (nothing recorded while not localized).
+        assert not server.runtime.localization.localized
+        assert list(auto.link.trail) == saved
     (state / MAP_FILE).unlink()
     async with running_server(state, Settings()) as server:
         auto = server.runtime.autonomy
