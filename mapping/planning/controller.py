@@ -60,8 +60,10 @@ class ControllerConfig:
     horizon_step_s: float = 0.1
     #: Free distance a translating candidate needs ahead of the footprint (plus margin).
     min_free_m: float = 0.15
-    #: Speed of the last-resort reverse when nothing else is collision-free.
+    #: Speed of the last-resort reverse when nothing else is collision-free, and how far it
+    #: backs off once started (so the body gets room to turn rather than dithering).
     backoff_mps: float = 0.08
+    backoff_m: float = 0.15
     #: The laser's field of view round the heading: the map's obstacle cells are checked
     #: only outside it, less ``map_overlap_rad`` (where the scan cannot see).
     laser_fov_rad: float = math.radians(240.0)
@@ -146,6 +148,7 @@ class PathTracker:
         self._index = 0
         self._final_turn = False
         self._turn_dir = 0.0  # in the final turn: the direction committed to (0 = none)
+        self._backing_m = 0.0  # a last-resort back-off still to drive
         self._v = 0.0
         self._w = 0.0
 
@@ -174,6 +177,7 @@ class PathTracker:
         self._path = np.zeros((0, 2))
         self._cum = np.zeros(0)
         self._v = self._w = 0.0
+        self._backing_m = 0.0
 
     def remaining_m(self, pose: Pose2D) -> float:
         if len(self._path) == 0:
@@ -266,7 +270,9 @@ class PathTracker:
             candidates.append((0.0, turn))  # turning toward the path is still progress
             if self._final_turn and self._turn_dir == 0.0:
                 candidates.append((0.0, -turn))  # the goal heading the other way round
-        if self._inside_margin(pts):
+        if self._backing_m > 0.0:
+            candidates = [(-cfg.backoff_mps, 0.0)]  # finishing a back-off for room
+        elif self._inside_margin(pts):
             candidates.append((-cfg.backoff_mps, 0.0))  # something is already too close
         if self._final_turn:
             # No room to turn on (once a direction is chosen, flipping it only spins the body
@@ -276,8 +282,17 @@ class PathTracker:
             ahead = bool(near.size) and float(near[np.argmin(np.hypot(near[:, 0], near[:, 1])), 0]) > 0.0
             away = -cfg.backoff_mps if ahead else cfg.backoff_mps
             candidates += [(away, 0.0)]
-        for cand_v, cand_w in candidates:
+        if dist <= 3.0 * cfg.goal_tolerance_m:
+            # At the goal, last resort: back off ``backoff_m`` (an obstacle just outside the
+            # margin at a front corner blocks the last bit and the turn alike). Elsewhere a
+            # blocked path is reported as blocked (the navigator replans round it).
+            candidates.append((-cfg.backoff_mps, 0.0))
+        for k, (cand_v, cand_w) in enumerate(candidates):
             if not self._collides(pts, cand_v, cand_w) and not self._collides(mpts, cand_v, cand_w, 0.0):
+                if self._backing_m > 0.0:
+                    self._backing_m = max(0.0, self._backing_m - cfg.backoff_mps * dt_s)
+                elif k == len(candidates) - 1 and cand_v < 0.0 and len(candidates) > 1:
+                    self._backing_m = cfg.backoff_m
                 if self._final_turn:
                     self._turn_dir = math.copysign(1.0, cand_w) if cand_v == 0.0 and cand_w != 0.0 else 0.0
                 if cand_v != v:
@@ -288,6 +303,7 @@ class PathTracker:
                     out_v, out_w = compensate_slip(cand_v, cand_w, self.kinematics)
                 return ControlOutput(out_v, out_w, status, None, dist)
         self._v = self._w = 0.0
+        self._backing_m = 0.0
         return ControlOutput(0.0, 0.0, "blocked", "blocked by obstacle", dist)
 
     # --- helpers --------------------------------------------------------------------------
