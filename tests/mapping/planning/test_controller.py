@@ -150,3 +150,23 @@ def test_map_cells_in_front_and_inside_the_body_are_left_to_the_scan() -> None:
     inside = np.array([[-0.3, 0.0], [-0.45, 0.2]])  # a mapping error under the body
     out = _turn_next_to().step(pose, np.zeros((0, 2)), 0.1, map_world=np.concatenate((front, inside)))
     assert out.status == "rotating" and out.angular_radps > 0.0
+
+
+def test_at_the_goal_with_no_room_it_backs_off_a_bounded_distance() -> None:
+    # Goal 0.1 m ahead; a post 0.06 m in front of the body and two beside its front corners
+    # block the last bit and any turn: it backs off (backoff_m), then tries again.
+    cfg = ControllerConfig()
+    t = PathTracker(cfg)
+    t.set_path([(0.0, 0.0), (0.1, 0.0)], math.pi / 2)
+    posts = np.array([[0.60, 0.0], [0.40, 0.45], [0.40, -0.45]])
+    x = 0.0
+    backing = []
+    for _ in range(60):
+        out = t.step(Pose2D(x, 0.0, 0.0), posts, 0.1)
+        backing.append(out.linear_mps < 0.0)
+        if not backing[-1]:
+            break
+        assert out.angular_radps == 0.0
+        x += out.linear_mps * 0.1
+    assert backing[0] and not backing[-1]
+    assert -cfg.backoff_m - 0.02 <= x <= -cfg.backoff_m + 0.01  # plus the step that started it
