@@ -265,7 +265,7 @@ def create_app(
     app.add_middleware(BodyLimitMiddleware, session_ok=_has_session)
     app.add_middleware(TrustedHostMiddleware, allowed_hosts=list(settings.hosts(names)))
 
-    from server.http import api, gps, link_trail, pages, revisions, view3d
+    from server.http import api, gps, link_trail, mapping_stats, pages, revisions, view3d
     from server.http import map as map_routes
     from server.stream import ws
 
@@ -273,6 +273,7 @@ def create_app(
     app.include_router(gps.router)
     app.include_router(link_trail.router)
     app.include_router(map_routes.router)
+    app.include_router(mapping_stats.router)
     app.include_router(revisions.router)
     app.include_router(view3d.router)
     app.include_router(ws.router)

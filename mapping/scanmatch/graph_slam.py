@@ -40,6 +40,18 @@ class SlamStep:
     loop_closed: bool
 
 
+@dataclass(frozen=True, slots=True)
+class SlamStats:
+    """Sizes of the SLAM state (for long-run memory checks; read from any thread)."""
+
+    keyframes: int
+    graph_edges: int
+    loop_edges: int
+    trajectory_scans: int
+    keyframes_merged: int
+    loops_closed: int
+
+
 def voxel_filter(points: FloatArray, voxel_m: float) -> FloatArray:
     """Keep the first point in each ``voxel_m`` square (scan order), so dense close-range
     beams do not outvote sparse far ones and matching cost stays bounded."""
@@ -117,6 +129,18 @@ class GraphSlam:
     def optimized_trajectory(self) -> list[tuple[int, Pose2D]]:
         """Every scan's (stamp_ns, T_world_robot) on the current, optimised graph."""
         return [(stamp, self.graph.pose(k).compose(rel)) for stamp, k, rel in self._scans]
+
+    def stats(self) -> SlamStats:
+        """How big the keyframe store, the graph and the per-scan trajectory are."""
+        edges = self.graph.edges
+        return SlamStats(
+            keyframes=len(self._kf_points),
+            graph_edges=len(edges),
+            loop_edges=sum(1 for e in edges if e.robust),
+            trajectory_scans=len(self._scans),
+            keyframes_merged=self.keyframes_merged,
+            loops_closed=self.loops_closed,
+        )
 
     # -- tracking -----------------------------------------------------------------------
 

@@ -7,13 +7,14 @@ plus the inner source's motion since that scan, so the live pose never jumps bac
 
 from __future__ import annotations
 
+import dataclasses
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from mapping.frames import beams_to_laser_points, laser_to_robot
 from mapping.scanmatch.config import ScanMatchConfig
-from mapping.scanmatch.graph_slam import GraphSlam
+from mapping.scanmatch.graph_slam import GraphSlam, SlamStats
 from mapping.scanmatch.graph_store import resume
 from mapping.types import Beams, CompassSample, EncoderSample, FloatArray, OdometryPoseSample, Pose2D
 
@@ -106,6 +107,11 @@ class ScanMatchSource:
         """The map the restored graph belongs to was replaced: the next :meth:`set_pose`
         starts a new graph."""
         self._resume = None
+
+    def stats(self) -> SlamStats:
+        """Sizes of the current graph (``trajectory_scans`` includes earlier sessions)."""
+        st = self.slam.stats()
+        return dataclasses.replace(st, trajectory_scans=st.trajectory_scans + len(self._finished))
 
     def optimized_trajectory(self) -> list[tuple[int, Pose2D]]:
         """Every scan's (stamp_ns, T_world_robot) after pose-graph optimisation.
