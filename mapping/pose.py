@@ -232,8 +232,13 @@ class OdometryPoseSource:
         return self._encoders.distance_m
 
 
-def make_pose_source(config: RobotConfig, pose_source: str | None = None) -> PoseSource:
+def make_pose_source(
+    config: RobotConfig, pose_source: str | None = None, *, keep_trajectory: bool = True
+) -> PoseSource:
     """Build the pose source named by ``pose_source`` (default: ``config.pose_source``).
+
+    ``keep_trajectory=False`` (the live server): a ``scanmatch`` source keeps no per-scan
+    trajectory, only its keyframes (``mapping.scanmatch.ScanMatchSource``).
 
     Raises:
         ConfigError: unknown name, or ``"scanmatch"`` when ``mapping.scanmatch`` does not
@@ -253,6 +258,7 @@ def make_pose_source(config: RobotConfig, pose_source: str | None = None) -> Pos
                 "pose_source: 'scanmatch' needs mapping.scanmatch.make_scanmatch_source, "
                 f"which is not available ({exc})"
             ) from exc
-        source: PoseSource = factory(config, OdometryPoseSource(config, use_compass=True))
+        inner = OdometryPoseSource(config, use_compass=True)
+        source: PoseSource = factory(config, inner, keep_trajectory=keep_trajectory)
         return source
     raise ConfigError(f"pose_source: expected one of 'odometry', 'fused', 'scanmatch', got {quote(name)}")

@@ -29,6 +29,7 @@ from starlette.requests import HTTPConnection
 
 from mapping.config import RobotConfig, robot_config_from_dict
 from mapping.mapper import Mapper
+from mapping.pose import make_pose_source
 from server.app_state import get_state
 from server.control.estop_store import ESTOP_FILE, EStopStore
 from server.control.runtime import RobotRuntime
@@ -131,7 +132,8 @@ def create_app(
         grid = await asyncio.to_thread(load_map, state_dir / MAP_FILE, config.grid)
         if grid is not None:
             log.info("continuing the saved map (%dx%d cells)", grid.width, grid.height)
-        mapper = Mapper(config, grid)
+        # Live: no per-scan trajectory in the pose graph (bounded memory in long runs).
+        mapper = Mapper(config, grid, pose_source=make_pose_source(config, keep_trajectory=False))
         # The submaps and pose graph saved with that map, so closures can still move them.
         await asyncio.to_thread(restore_slam, state_dir / SLAM_FILE, mapper if grid is not None else None)
         revisions = _revision_store(state_dir / REVISIONS_FILE)

@@ -29,8 +29,11 @@ __all__ = [
 ]
 
 
-def make_scanmatch_source(config: RobotConfig, inner: PoseSource) -> ScanMatchSource:
-    """Build the ``scanmatch`` pose source from ``config.scanmatch`` around ``inner``.
+def make_scanmatch_source(
+    config: RobotConfig, inner: PoseSource, keep_trajectory: bool = True
+) -> ScanMatchSource:
+    """Build the ``scanmatch`` pose source from ``config.scanmatch`` around ``inner``
+    (``keep_trajectory``: see :class:`ScanMatchSource`).
 
     Raises:
         ConfigError: a ``scanmatch`` setting is unknown or out of range.
@@ -41,4 +44,4 @@ def make_scanmatch_source(config: RobotConfig, inner: PoseSource) -> ScanMatchSo
         sm = scanmatch_config_from_dict(config.scanmatch)
     except ScanMatchConfigError as exc:
         raise ConfigError(str(exc)) from exc
-    return ScanMatchSource(sm, inner)
+    return ScanMatchSource(sm, inner, keep_trajectory)

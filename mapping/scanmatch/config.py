@@ -53,6 +53,12 @@ class ScanMatchConfig:
             ``keyframe_merge_fraction`` of the keyframe spacing, in position and heading)
             is tracked relative to that old keyframe instead: the keyframe store and the
             graph are bounded by the area covered, not by the time spent in it.
+        keyframe_cover_radius_m / keyframe_cover_fraction / keyframe_cover_min_age: ... and,
+            whatever its heading, a scan within ``keyframe_cover_radius_m`` of such a
+            keyframe (one at least ``keyframe_cover_min_age`` keyframes old, or the one
+            tracked against) whose hits lie on walls the local map already holds (at least
+            ``keyframe_cover_fraction`` of them) adds no keyframe either: turning in place
+            where the map is known covers nothing new (0 fraction: off).
         edge_min_sigma_m / edge_min_sigma_rad: floor of a keyframe-to-keyframe edge.
     Loop closure:
         loop_closure: search for closures at all.
@@ -108,6 +114,9 @@ class ScanMatchConfig:
     local_keyframes: int = 30
     keyframe_merge: bool = True
     keyframe_merge_fraction: float = 0.5
+    keyframe_cover_radius_m: float = 0.3
+    keyframe_cover_fraction: float = 0.9
+    keyframe_cover_min_age: int = 3
     edge_min_sigma_m: float = 0.01
     edge_min_sigma_rad: float = math.radians(0.25)
     loop_closure: bool = True
@@ -168,8 +177,10 @@ class ScanMatchConfig:
             raise ScanMatchConfigError("scanmatch: loop_basin_m and loop_basin_rad must be positive")
         if self.loop_min_score > 1.0 or self.loop_min_uniqueness > 1.0:
             raise ScanMatchConfigError("scanmatch: loop_min_score and loop_min_uniqueness must be at most 1")
-        if self.keyframe_merge_fraction > 1.0:
-            raise ScanMatchConfigError("scanmatch.keyframe_merge_fraction: must be at most 1")
+        if self.keyframe_merge_fraction > 1.0 or self.keyframe_cover_fraction > 1.0:
+            raise ScanMatchConfigError(
+                "scanmatch.keyframe_merge_fraction and keyframe_cover_fraction: must be at most 1"
+            )
 
 
 def scanmatch_config_from_dict(d: dict[str, Any] | None) -> ScanMatchConfig:

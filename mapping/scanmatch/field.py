@@ -160,3 +160,12 @@ class LikelihoodField:
         inside = (c >= 0) & (c < self.width) & (r >= 0) & (r < self.height)
         total = float(self.values[r[inside], c[inside]].sum())
         return total / xs.size
+
+    def covered_fraction(self, xs: FloatArray, ys: FloatArray, min_value: float) -> float:
+        """Share of world points whose cell holds at least ``min_value`` (outside: not)."""
+        if xs.size == 0:
+            return 0.0
+        c = np.floor((xs - self.origin_x_m) / self.resolution_m).astype(np.int64)
+        r = np.floor((ys - self.origin_y_m) / self.resolution_m).astype(np.int64)
+        inside = (c >= 0) & (c < self.width) & (r >= 0) & (r < self.height)
+        return float(np.count_nonzero(self.values[r[inside], c[inside]] >= min_value)) / xs.size

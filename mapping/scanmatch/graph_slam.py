@@ -25,6 +25,7 @@ from mapping.scanmatch.loop_closure import search_loop
 from mapping.scanmatch.matcher import MatchResult, ScanMatcher
 from mapping.scanmatch.motion import motion_covariance, rotate_covariance
 from mapping.scanmatch.posegraph import Edge, PoseGraph
+from mapping.scanmatch.scan_trajectory import ScanTrajectory
 from mapping.types import BoolArray, FloatArray, Pose2D, wrap_angle
 
 
@@ -50,6 +51,18 @@ class SlamStats:
     trajectory_scans: int
     keyframes_merged: int
     loops_closed: int
+
+
+#: Field value above which a hit counts as on a mapped wall: within about 1.5 sigma of one.
+COVERED_VALUE = 0.3
+
+
+def _to_world(pose: Pose2D, points: FloatArray) -> tuple[FloatArray, FloatArray]:
+    c, s = math.cos(pose.theta_rad), math.sin(pose.theta_rad)
+    return (
+        pose.x_m + c * points[:, 0] - s * points[:, 1],
+        pose.y_m + s * points[:, 0] + c * points[:, 1],
+    )
 
 
 def voxel_filter(points: FloatArray, voxel_m: float) -> FloatArray:
@@ -81,9 +94,16 @@ def subsample(points: FloatArray, max_points: int) -> FloatArray:
 
 
 class GraphSlam:
-    """Scan-to-local-map tracking plus a loop-closing pose graph (see module docstring)."""
+    """Scan-to-local-map tracking plus a loop-closing pose graph (see module docstring).
 
-    def __init__(self, config: ScanMatchConfig) -> None:
+    Args:
+        config: matcher and graph settings.
+        keep_trajectory: keep every scan's pose relative to its keyframe (replay writes
+            them all); False keeps the keyframes only, so memory is bounded by the
+            keyframe store (the live server).
+    """
+
+    def __init__(self, config: ScanMatchConfig, keep_trajectory: bool = True) -> None:
         self.config = config
         self.graph = PoseGraph(cauchy_scale=config.loop_cauchy_scale)
         self._local = ScanMatcher(config)
@@ -93,7 +113,8 @@ class GraphSlam:
         self._kf_path_m: list[float] = []
         self._path_at_close_m = 0.0
         # Per scan: (stamp_ns, keyframe index, pose relative to that keyframe).
-        self._scans: list[tuple[int, int, Pose2D]] = []
+        self._scans = ScanTrajectory(keep_trajectory)
+        self._kf_stamp_ns: list[int] = []
         self._pose = Pose2D(0.0, 0.0, 0.0)
         self._cov: FloatArray = np.zeros((3, 3))
         self._last_odom: Pose2D | None = None
@@ -127,8 +148,15 @@ class GraphSlam:
         return self._last_odom
 
     def optimized_trajectory(self) -> list[tuple[int, Pose2D]]:
-        """Every scan's (stamp_ns, T_world_robot) on the current, optimised graph."""
-        return [(stamp, self.graph.pose(k).compose(rel)) for stamp, k, rel in self._scans]
+        """Every scan's (stamp_ns, T_world_robot) on the current, optimised graph; without
+        ``keep_trajectory``, every keyframe's."""
+        if not self._scans.keep:
+            return [(t, self.graph.pose(k)) for k, t in enumerate(self._kf_stamp_ns)]
+        return self._scans.world_poses(self.graph.poses_array())
+
+    def keyframe_stamp_ns(self, k: int) -> int:
+        """The stamp of the scan that became keyframe ``k``."""
+        return self._kf_stamp_ns[k]
 
     def stats(self) -> SlamStats:
         """How big the keyframe store, the graph and the per-scan trajectory are."""
@@ -183,21 +211,22 @@ class GraphSlam:
             or abs(rel.theta_rad) >= cfg.keyframe_angle_rad
         ) and points.shape[0] >= cfg.min_points
         closed = False
-        old = self._redundant_keyframe(result.pose) if is_kf else None
+        old = self._redundant_keyframe(result.pose, points) if is_kf else None
         if old is not None:
-            # A known place: track relative to the old keyframe instead of adding one, so
+            # A known place: track relative to an old keyframe instead of adding one, so
             # the keyframe store stays flat while the robot stays in mapped space.
-            self._anchor = old
-            self._revisiting = True
+            if old != self._anchor:
+                self._anchor = old
+                self._revisiting = True
+                self._since_kf_cov = np.zeros((3, 3))
+                self._rebuild_local()
             self.keyframes_merged += 1
-            self._scans.append((stamp_ns, old, result.pose.relative_to(self.graph.pose(old))))
-            self._since_kf_cov = np.zeros((3, 3))
-            self._rebuild_local()
+            self._scans.append(stamp_ns, old, result.pose.relative_to(self.graph.pose(old)))
             is_kf = False
         elif is_kf:
             closed = self._add_keyframe(stamp_ns, result.pose, points)
         else:
-            self._scans.append((stamp_ns, last_kf, rel))
+            self._scans.append(stamp_ns, last_kf, rel)
         return SlamStep(stamp_ns, self._pose, self._cov, result.matched, is_kf, closed)
 
     def _match_from(self, points: FloatArray, delta: Pose2D) -> MatchResult:
@@ -256,7 +285,8 @@ class GraphSlam:
         else:
             step = pose.relative_to(self.graph.pose(prev_id))
             self._kf_path_m.append(self._kf_path_m[-1] + math.hypot(step.x_m, step.y_m))
-        self._scans.append((stamp_ns, k, Pose2D(0.0, 0.0, 0.0)))
+        self._scans.append(stamp_ns, k, Pose2D(0.0, 0.0, 0.0))
+        self._kf_stamp_ns.append(stamp_ns)
         if k > 0:
             prev = self.graph.pose(prev_id)
             cov = self._since_kf_cov + np.diag(
@@ -280,13 +310,21 @@ class GraphSlam:
             self._local_ids.append(k)
         return closed
 
-    def _redundant_keyframe(self, pose: Pose2D) -> int | None:
-        """A keyframe that already covers ``pose`` (closer than ``keyframe_merge_fraction``
-        of the keyframe spacing in position and heading): one of the local map's keyframes
-        (tracked against, so consistent with the estimate: driving back and forth), or an
-        old one when the estimate is tied to the old map (a loop closure was accepted in the
-        last few keyframes, or the tracking already runs on old keyframes). None otherwise
-        (and with ``keyframe_merge`` off)."""
+    def _redundant_keyframe(self, pose: Pose2D, points: FloatArray) -> int | None:
+        """A keyframe that already covers ``pose``, or None (always with ``keyframe_merge``
+        off). Candidates: the local map's keyframes (tracked against, so consistent with
+        the estimate: driving back and forth), or every old one when the estimate is tied
+        to the old map (a loop closure was accepted in the last few keyframes, or the
+        tracking already runs on old keyframes).
+
+        Covering is either the same view (closer than ``keyframe_merge_fraction`` of the
+        keyframe spacing in position and heading), or the same place with nothing new in
+        sight: within ``keyframe_cover_radius_m`` of a candidate at least
+        ``keyframe_cover_min_age`` keyframes old (or of the keyframe tracked against),
+        whatever the heading, with ``keyframe_cover_fraction`` of the scan's hits on walls
+        the local map already holds. The second is what keeps turns in place in a known
+        room from adding a keyframe per heading. The keyframe tracked against is preferred
+        (no local-map rebuild), then the closest heading."""
         cfg = self.config
         n = len(self.graph)
         if not cfg.keyframe_merge or n == 0:
@@ -296,18 +334,41 @@ class GraphSlam:
         if self._revisiting or recent:
             ids.update(range(max(0, n - cfg.local_keyframes)))
         ids.discard(self._anchor)
-        if not ids:
+        all_poses = self.graph.poses_array()
+        if ids:
+            cand = np.fromiter(sorted(ids), dtype=np.int64)
+            poses = all_poses[cand]
+            dist = np.hypot(poses[:, 0] - pose.x_m, poses[:, 1] - pose.y_m)
+            turn = np.abs((poses[:, 2] - pose.theta_rad + math.pi) % (2.0 * math.pi) - math.pi)
+            near = (dist < cfg.keyframe_merge_fraction * cfg.keyframe_distance_m) & (
+                turn < cfg.keyframe_merge_fraction * cfg.keyframe_angle_rad
+            )
+            if near.any():
+                return int(cand[np.flatnonzero(near)[np.argmin(dist[near])]])
+        return self._covering_keyframe(pose, points, ids, all_poses)
+
+    def _covering_keyframe(
+        self, pose: Pose2D, points: FloatArray, ids: set[int], all_poses: FloatArray
+    ) -> int | None:
+        """The same place with nothing new in sight (see :meth:`_redundant_keyframe`)."""
+        cfg = self.config
+        field = self._local.field
+        if cfg.keyframe_cover_fraction <= 0.0 or field is None or points.shape[0] == 0:
             return None
-        cand = np.fromiter(sorted(ids), dtype=np.int64)
-        poses = self.graph.poses_array()[cand]
+        newest_old = len(self.graph) - 1 - cfg.keyframe_cover_min_age
+        cand = np.fromiter(sorted({i for i in ids if i <= newest_old} | {self._anchor}), dtype=np.int64)
+        poses = all_poses[cand]
         dist = np.hypot(poses[:, 0] - pose.x_m, poses[:, 1] - pose.y_m)
-        turn = np.abs((poses[:, 2] - pose.theta_rad + math.pi) % (2.0 * math.pi) - math.pi)
-        near = (dist < cfg.keyframe_merge_fraction * cfg.keyframe_distance_m) & (
-            turn < cfg.keyframe_merge_fraction * cfg.keyframe_angle_rad
-        )
+        near = dist < cfg.keyframe_cover_radius_m
         if not near.any():
             return None
-        return int(cand[np.flatnonzero(near)[np.argmin(dist[near])]])
+        if field.covered_fraction(*_to_world(pose, points), COVERED_VALUE) < cfg.keyframe_cover_fraction:
+            return None
+        if near[np.searchsorted(cand, self._anchor)]:
+            return self._anchor
+        turn = np.abs((poses[:, 2] - pose.theta_rad + math.pi) % (2.0 * math.pi) - math.pi)
+        turn[~near] = np.inf
+        return int(cand[int(np.argmin(turn))])
 
     def _rebuild_local(self) -> None:
         """Local map = the last ``local_keyframes`` keyframes at their graph poses; when

@@ -40,12 +40,16 @@ class ScanMatchSource:
         config: matcher settings.
         inner: the prior, e.g. the fused odometry + compass source. It receives every
             proprioceptive sample and every scan first.
+        keep_trajectory: keep every scan for :meth:`optimized_trajectory` (replay);
+            False keeps keyframes only and forgets earlier sessions (the live server, so
+            memory stays bounded in long runs).
     """
 
-    def __init__(self, config: ScanMatchConfig, inner: PoseSource) -> None:
+    def __init__(self, config: ScanMatchConfig, inner: PoseSource, keep_trajectory: bool = True) -> None:
         self.config = config
         self.inner = inner
-        self.slam = GraphSlam(config)
+        self.keep_trajectory = keep_trajectory
+        self.slam = GraphSlam(config, keep_trajectory)
         # A graph restored from a save (``restore_graph``): the next ``set_pose`` resumes it.
         self._resume: GraphSlam | None = None
         # Trajectories of earlier sessions (before a ``set_pose`` re-anchor).
@@ -92,8 +96,9 @@ class ScanMatchSource:
         if resumed is not None and resumed is self.slam:
             resume(resumed, pose)
         else:
-            self._finished.extend(self.slam.optimized_trajectory())
-            self.slam = GraphSlam(self.config)
+            if self.keep_trajectory:
+                self._finished.extend(self.slam.optimized_trajectory())
+            self.slam = GraphSlam(self.config, self.keep_trajectory)
         self.inner.set_pose(pose)
 
     def restore_graph(self, slam: GraphSlam) -> None:
@@ -114,7 +119,8 @@ class ScanMatchSource:
         return dataclasses.replace(st, trajectory_scans=st.trajectory_scans + len(self._finished))
 
     def optimized_trajectory(self) -> list[tuple[int, Pose2D]]:
-        """Every scan's (stamp_ns, T_world_robot) after pose-graph optimisation.
+        """Every scan's (stamp_ns, T_world_robot) after pose-graph optimisation (without
+        ``keep_trajectory``: the current graph's keyframes).
 
         Replay should write this instead of the live per-scan poses: loop closures move
         past poses, and the live poses cannot be changed after they were emitted.

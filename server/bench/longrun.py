@@ -8,7 +8,8 @@ client takes the control lease and behaves like the holder's console (a ``Drive`
 at 10 Hz, a ``Pong`` for every ``Ping``). It sends autonomy ``Goal``s to random free cells
 of the live map (``/api/map.pgm``, at least ``--clearance-m`` from anything not free and
 at least 1.5 m from the robot). For the first ``--explore-minutes`` (10) it runs the
-frontier exploration (``Explore``); if that ends earlier, goals are drawn from the map
+frontier exploration (``Explore``, started again when a fault or a block ended it, up to 20
+times); if it ends earlier (no frontier left), goals are drawn from the map
 re-read before each goal. After that the pool of goal cells is frozen, so the robot stays
 in a known area for the rest of the run (what the keyframe store must stay flat for). A
 goal that ends (reached, failed, cancelled), is blocked for ``--blocked-s`` or is not
@@ -261,7 +262,7 @@ class _Run:
         next_sample = time.monotonic()
         deadline = 0.0
         active = exploring = False
-        explored = False
+        explore_left = 20  # a fault or a block ends an exploration: start it again
         blocked_since: float | None = None
         while time.monotonic() < end:
             holder.check()
@@ -279,13 +280,15 @@ class _Run:
             if active and (ended or stuck or now > deadline):
                 if state == "succeeded" and not exploring:
                     self.goals_reached += 1
+                if state == "succeeded" and exploring:
+                    explore_left = 0  # no reachable frontier left
                 if not ended:
                     await holder.conn.send(json.dumps({"type": "AutonomyControl", "action": "cancel"}))
                     await asyncio.sleep(1.0)
                 active = exploring = False
             if not active and st.get("ready"):
-                if not explored:
-                    explored = True
+                if now < explore_until and explore_left > 0:
+                    explore_left -= 1
                     await self._start_explore(holder)
                     active = exploring = True
                     deadline = explore_until

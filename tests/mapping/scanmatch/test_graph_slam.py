@@ -145,10 +145,7 @@ def test_a_wrong_closure_in_a_row_of_identical_rooms_is_rejected() -> None:
         slam.step(i * 100_000_000, odo, scan_points(world, t, max_range_m=4.0, noise_m=0.01, rng=rng))
     assert slam.loops_tried > 0  # closures were offered
     # Every accepted closure must agree with the truth to within a small fraction of a room.
-    keyframe_scan: dict[int, int] = {}
-    for stamp, k, rel in slam._scans:
-        if rel == Pose2D(0.0, 0.0, 0.0):
-            keyframe_scan.setdefault(k, stamp // 100_000_000)
+    keyframe_scan = {k: slam.keyframe_stamp_ns(k) // 100_000_000 for k in range(len(slam.graph))}
     for edge in slam.graph.edges:
         if edge.robust:
             z = truth[keyframe_scan[edge.j]].relative_to(truth[keyframe_scan[edge.i]])
@@ -178,8 +175,9 @@ def test_keyframe_store_stays_flat_while_the_robot_drives_back_and_forth(loop_cl
         slam.step(i * 100_000_000, truth, scan_points(world, truth, noise_m=0.01, rng=rng))
         if (i + 1) % per_pass == 0:
             counts.append(len(slam.graph))
-    # One pass makes about 2 x 20 driving + 2 x 18 turning keyframes (measured 60-80).
-    assert counts[0] > 40
+    # One pass makes about 2 x 20 driving keyframes; the turns in place at the ends add a
+    # few until the map holds what the scanner sees there (measured 23 with loop closure).
+    assert counts[0] > 15
     assert counts[-1] - counts[1] <= 0.1 * counts[0]
     # The control: without merging every pass adds about a pass's worth.
     control = GraphSlam(ScanMatchConfig(loop_closure=loop_closure, keyframe_merge=False))
