@@ -345,18 +345,20 @@ class GraphSlam:
             )
             if near.any():
                 return int(cand[np.flatnonzero(near)[np.argmin(dist[near])]])
-        return self._covering_keyframe(pose, points, ids, all_poses)
+        if not (self._revisiting or recent):
+            return None
+        return self._covering_keyframe(pose, points, all_poses)
 
-    def _covering_keyframe(
-        self, pose: Pose2D, points: FloatArray, ids: set[int], all_poses: FloatArray
-    ) -> int | None:
-        """The same place with nothing new in sight (see :meth:`_redundant_keyframe`)."""
+    def _covering_keyframe(self, pose: Pose2D, points: FloatArray, all_poses: FloatArray) -> int | None:
+        """The same place with nothing new in sight (see :meth:`_redundant_keyframe`): only
+        the local map's keyframes, which the scan was just matched against."""
         cfg = self.config
         field = self._local.field
         if cfg.keyframe_cover_fraction <= 0.0 or field is None or points.shape[0] == 0:
             return None
         newest_old = len(self.graph) - 1 - cfg.keyframe_cover_min_age
-        cand = np.fromiter(sorted({i for i in ids if i <= newest_old} | {self._anchor}), dtype=np.int64)
+        ids = {i for i in self._local_ids if i <= newest_old} | {self._anchor}
+        cand = np.fromiter(sorted(ids), dtype=np.int64)
         poses = all_poses[cand]
         dist = np.hypot(poses[:, 0] - pose.x_m, poses[:, 1] - pose.y_m)
         near = dist < cfg.keyframe_cover_radius_m

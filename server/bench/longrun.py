@@ -190,6 +190,7 @@ class _Run:
         self.pool: FloatArray | None = None
         self.goals_sent = 0
         self.goals_reached = 0
+        self._mapped = False
 
     async def refresh_pool(self) -> None:
         info = (await self.http.get(f"{self.base}/api/map")).json()
@@ -208,6 +209,14 @@ class _Run:
             if here is None or math.dist((x, y), here) >= 1.5:
                 return float(x), float(y)
         return None
+
+    async def mapped(self, scans: int) -> bool:
+        """At least ``scans`` scans integrated (before that a mission sees an empty map)."""
+        if self._mapped:
+            return True
+        stats = (await self.http.get(f"{self.base}/api/mapping/stats")).json()
+        self._mapped = int(stats["scans_integrated"]) >= scans
+        return self._mapped
 
     async def sample(self, t0: float, holder: _Holder, writer: Any, fh: Any) -> None:
         rss, hwm = proc_memory_kib(self.pid)
@@ -281,12 +290,16 @@ class _Run:
                 if state == "succeeded" and not exploring:
                     self.goals_reached += 1
                 if state == "succeeded" and exploring:
-                    explore_left = 0  # no reachable frontier left
+                    # No reachable frontier left; right after the start that means the map
+                    # was still empty: explore again.
+                    await self.refresh_pool()
+                    if self.pool is not None:
+                        explore_left = 0
                 if not ended:
                     await holder.conn.send(json.dumps({"type": "AutonomyControl", "action": "cancel"}))
                     await asyncio.sleep(1.0)
                 active = exploring = False
-            if not active and st.get("ready"):
+            if not active and st.get("ready") and await self.mapped(50):
                 if now < explore_until and explore_left > 0:
                     explore_left -= 1
                     await self._start_explore(holder)

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from mapping.scanmatch.config import ScanMatchConfig
 from mapping.scanmatch.graph_slam import GraphSlam, subsample, voxel_filter
 from mapping.types import FloatArray, Pose2D
-from tests.mapping.scanmatch.world import room_world, scan_points
+from tests.mapping.scanmatch.world import room_world, scan_points, turning_walk
 
 
 @settings(max_examples=10, deadline=None)
@@ -184,3 +184,64 @@ def test_keyframe_store_stays_flat_while_the_robot_drives_back_and_forth(loop_cl
     for i, truth in enumerate(path[: 3 * per_pass]):
         control.step(i * 100_000_000, truth, scan_points(world, truth))
     assert len(control.graph) > 2.5 * counts[0]
+
+
+def _drive_turning_walk(config: ScanMatchConfig, n: int) -> tuple[GraphSlam, list[int], float]:
+    """The turning random walk with drifting odometry; keyframes after every 1000 scans and
+    the largest position error of the last 1000 scans."""
+    world = room_world()
+    rng = np.random.default_rng(1)
+    path = turning_walk(n)
+    slam = GraphSlam(config)
+    odo, prev = path[0], path[0]
+    counts: list[int] = []
+    errors: list[float] = []
+    for i, truth in enumerate(path):
+        rel = truth.relative_to(prev)
+        prev = truth
+        odo = odo.compose(Pose2D(1.03 * rel.x_m, 1.03 * rel.y_m, 1.05 * rel.theta_rad))
+        step = slam.step(i * 100_000_000, odo, scan_points(world, truth, noise_m=0.01, rng=rng))
+        errors.append(math.hypot(step.pose.x_m - truth.x_m, step.pose.y_m - truth.y_m))
+        if (i + 1) % 1000 == 0:
+            counts.append(len(slam.graph))
+    return slam, counts, max(errors[-1000:])
+
+
+@pytest.mark.timeout(900)  # about 10 s of CPU; the default 180 s is short on a loaded machine
+def test_turns_in_place_in_a_known_room_do_not_grow_the_keyframe_store() -> None:
+    # A random walk through one room, turning in place (often a full turn) before every leg,
+    # for 3000 scans: after the first 1000 the room is known at every heading. Measured:
+    # 175, 216, 229 keyframes after 1000, 2000, 3000 scans; merging by position and heading
+    # alone (before keyframe_cover_*) gave 308, 440, 553: about 0.37 of the first thousand's
+    # keyframes again in the third thousand.
+    slam, counts, worst_m = _drive_turning_walk(ScanMatchConfig(), 3000)
+    assert counts[2] - counts[1] <= 0.15 * counts[0]
+    assert len(slam.graph.edges) <= 1.2 * len(slam.graph)
+    assert worst_m < 0.08
+
+
+@pytest.mark.timeout(900)
+def test_without_the_cover_rule_turns_in_place_keep_adding_keyframes() -> None:
+    # The control for the bound above (the rule as it was before keyframe_cover_*).
+    _, counts, _ = _drive_turning_walk(ScanMatchConfig(keyframe_cover_fraction=0.0), 3000)
+    assert counts[2] - counts[1] > 0.25 * counts[0]
+
+
+def test_without_a_per_scan_trajectory_only_the_keyframes_are_kept() -> None:
+    world = room_world()
+    lap = _lap()[:120]
+    full = GraphSlam(ScanMatchConfig())
+    lean = GraphSlam(ScanMatchConfig(), keep_trajectory=False)
+    for i, truth in enumerate(lap):
+        a = full.step(i * 100_000_000, truth, scan_points(world, truth))
+        b = lean.step(i * 100_000_000, truth, scan_points(world, truth))
+        assert a.pose == b.pose  # the same estimate, only less kept
+    assert len(full.optimized_trajectory()) == len(lap)
+    assert full.stats().trajectory_scans == len(lap) and lean.stats().trajectory_scans == 0
+    kept = lean.optimized_trajectory()
+    assert len(kept) == len(lean.graph) == lean.stats().keyframes
+    by_stamp = dict(full.optimized_trajectory())
+    for k, (stamp, pose) in enumerate(kept):
+        assert stamp == lean.keyframe_stamp_ns(k)
+        assert pose == lean.graph.pose(k)
+        assert math.hypot(pose.x_m - by_stamp[stamp].x_m, pose.y_m - by_stamp[stamp].y_m) < 1e-9

@@ -69,3 +69,36 @@ def scan_points(
     if noise_m > 0.0 and rng is not None:
         r = r + rng.normal(0.0, noise_m, r.shape)
     return np.stack([r[hit] * np.cos(angles[hit]), r[hit] * np.sin(angles[hit])], axis=1)
+
+
+#: Free points of ``room_world`` and the straight legs between them (clear of every wall).
+_WALK_POINTS = [
+    (1.2, 1.2), (8.8, 1.2), (8.8, 5.2), (6.8, 5.2), (4.0, 7.2), (1.0, 7.0),
+    (1.0, 4.0), (2.5, 3.0), (5.0, 3.0), (4.5, 5.2), (7.0, 1.2), (3.0, 1.2),
+]  # fmt: skip
+_WALK_LEGS = {
+    0: [1, 6, 11], 1: [0, 2, 10], 2: [1, 3], 3: [2, 4, 9], 4: [3, 5], 5: [4, 6],
+    6: [0, 5, 7], 7: [6, 8], 8: [7, 9], 9: [8, 3], 10: [1, 11], 11: [0, 10],
+}  # fmt: skip
+
+
+def turning_walk(n: int, seed: int = 3) -> list[Pose2D]:
+    """``n`` poses of a random walk in ``room_world``: straight legs at 0.1 m a scan between
+    random neighbouring points, and a turn in place (8 deg a scan, a third of the time with
+    an extra full turn) to each new leg's heading, so every place is seen at many headings."""
+    rng = np.random.default_rng(seed)
+    i, heading = 0, 0.0
+    out: list[Pose2D] = []
+    while len(out) < n:
+        j = int(rng.choice(_WALK_LEGS[i]))
+        (x0, y0), (x1, y1) = _WALK_POINTS[i], _WALK_POINTS[j]
+        target = math.atan2(y1 - y0, x1 - x0)
+        turn = (target - heading + math.pi) % (2 * math.pi) - math.pi
+        if rng.random() < 0.3:
+            turn += math.copysign(2 * math.pi, turn)
+        steps = max(1, int(abs(turn) / math.radians(8.0)))
+        out += [Pose2D(x0, y0, heading + turn * k / steps) for k in range(1, steps + 1)]
+        m = max(1, round(math.hypot(x1 - x0, y1 - y0) / 0.1))
+        out += [Pose2D(x0 + k / m * (x1 - x0), y0 + k / m * (y1 - y0), target) for k in range(1, m + 1)]
+        i, heading = j, target
+    return [Pose2D(p.x_m, p.y_m, (p.theta_rad + math.pi) % (2 * math.pi) - math.pi) for p in out[:n]]
