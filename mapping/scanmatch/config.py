@@ -53,12 +53,16 @@ class ScanMatchConfig:
             ``keyframe_merge_fraction`` of the keyframe spacing, in position and heading)
             is tracked relative to that old keyframe instead: the keyframe store and the
             graph are bounded by the area covered, not by the time spent in it.
-        keyframe_cover_radius_m / keyframe_cover_fraction / keyframe_cover_min_age: ... and,
-            whatever its heading, a scan within ``keyframe_cover_radius_m`` of such a
-            keyframe (one at least ``keyframe_cover_min_age`` keyframes old, or the one
-            tracked against) whose hits lie on walls the local map already holds (at least
-            ``keyframe_cover_fraction`` of them) adds no keyframe either: turning in place
-            where the map is known covers nothing new (0 fraction: off).
+        keyframe_cover_radius_m / keyframe_cover_fraction: while tracking on old keyframes
+            (revisiting, or a closure in the last few keyframes), a scan within
+            ``keyframe_cover_radius_m`` of the keyframe it is tracked against, whatever its
+            heading, whose hits lie on walls the local map already holds (at least
+            ``keyframe_cover_fraction`` of them) adds no keyframe: turning in place where
+            the map is known covers nothing new (0 fraction: off).
+        keyframe_cover_min_age / keyframe_cover_switch_rad: the same test may instead move
+            the tracking to another local-map keyframe at least ``min_age`` keyframes old
+            within ``switch_rad`` of the scan's heading (default 0: never; 45 deg cost
+            Intel's long relations, see the note in ``GraphSlam._covering_keyframe``).
         edge_min_sigma_m / edge_min_sigma_rad: floor of a keyframe-to-keyframe edge.
     Loop closure:
         loop_closure: search for closures at all.
@@ -117,6 +121,7 @@ class ScanMatchConfig:
     keyframe_cover_radius_m: float = 0.3
     keyframe_cover_fraction: float = 0.9
     keyframe_cover_min_age: int = 3
+    keyframe_cover_switch_rad: float = 0.0
     edge_min_sigma_m: float = 0.01
     edge_min_sigma_rad: float = math.radians(0.25)
     loop_closure: bool = True

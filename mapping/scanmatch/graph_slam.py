@@ -15,82 +15,28 @@ optimised graph.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
 from mapping.scanmatch.config import ScanMatchConfig
 from mapping.scanmatch.field import LikelihoodField
+from mapping.scanmatch.keyframe_merge import covering_keyframe, same_view
 from mapping.scanmatch.loop_closure import search_loop
 from mapping.scanmatch.matcher import MatchResult, ScanMatcher
 from mapping.scanmatch.motion import motion_covariance, rotate_covariance
 from mapping.scanmatch.posegraph import Edge, PoseGraph
 from mapping.scanmatch.scan_trajectory import ScanTrajectory
+from mapping.scanmatch.slam_parts import (
+    SlamStats,
+    SlamStep,
+    motion_disagrees,
+    subsample,
+    to_world,
+    voxel_filter,
+)
+
+__all__ = ["GraphSlam", "SlamStats", "SlamStep", "subsample", "voxel_filter"]
 from mapping.types import BoolArray, FloatArray, Pose2D, wrap_angle
-
-
-@dataclass(frozen=True, slots=True)
-class SlamStep:
-    """One processed scan: T_world_robot, its 3x3 covariance, and what happened."""
-
-    stamp_ns: int
-    pose: Pose2D
-    covariance: FloatArray
-    matched: bool
-    keyframe: bool
-    loop_closed: bool
-
-
-@dataclass(frozen=True, slots=True)
-class SlamStats:
-    """Sizes of the SLAM state (for long-run memory checks; read from any thread)."""
-
-    keyframes: int
-    graph_edges: int
-    loop_edges: int
-    trajectory_scans: int
-    keyframes_merged: int
-    loops_closed: int
-
-
-#: Field value above which a hit counts as on a mapped wall: within about 1.5 sigma of one.
-COVERED_VALUE = 0.3
-
-
-def _to_world(pose: Pose2D, points: FloatArray) -> tuple[FloatArray, FloatArray]:
-    c, s = math.cos(pose.theta_rad), math.sin(pose.theta_rad)
-    return (
-        pose.x_m + c * points[:, 0] - s * points[:, 1],
-        pose.y_m + s * points[:, 0] + c * points[:, 1],
-    )
-
-
-def voxel_filter(points: FloatArray, voxel_m: float) -> FloatArray:
-    """Keep the first point in each ``voxel_m`` square (scan order), so dense close-range
-    beams do not outvote sparse far ones and matching cost stays bounded."""
-    if voxel_m <= 0.0 or points.shape[0] == 0:
-        return points
-    keys = np.floor(points / voxel_m).astype(np.int64)
-    _, first = np.unique(keys[:, 0] * 1_000_003 + keys[:, 1], return_index=True)
-    out: FloatArray = points[np.sort(first)]
-    return out
-
-
-def _disagree(a: Pose2D, b: Pose2D, cfg: ScanMatchConfig) -> bool:
-    """True when two motion increments differ by more than half the local search window."""
-    return (
-        abs(wrap_angle(a.theta_rad - b.theta_rad)) > 0.5 * cfg.search_theta_rad
-        or math.hypot(a.x_m - b.x_m, a.y_m - b.y_m) > 0.5 * cfg.search_xy_m
-    )
-
-
-def subsample(points: FloatArray, max_points: int) -> FloatArray:
-    """Every k-th point so that at most ``max_points`` remain."""
-    if points.shape[0] <= max_points:
-        return points
-    step = -(-points.shape[0] // max_points)
-    out: FloatArray = points[::step]
-    return out
 
 
 class GraphSlam:
@@ -186,7 +132,7 @@ class GraphSlam:
         result = self._match_from(points, delta)
         frozen = math.hypot(delta.x_m, delta.y_m) < 1e-6 and abs(delta.theta_rad) < 1e-6
         velocity = self._velocity_delta(stamp_ns)
-        if (frozen or self._odom_frozen) and velocity is not None and _disagree(delta, velocity, cfg):
+        if (frozen or self._odom_frozen) and velocity is not None and motion_disagrees(delta, velocity, cfg):
             # The odometry's increment disagrees with the motion the scans just showed:
             # a stale odometry stream catching up in one jump (it froze while the robot
             # turned, and the scans already tracked that turn), or a wheel slip. Match
@@ -311,66 +257,28 @@ class GraphSlam:
         return closed
 
     def _redundant_keyframe(self, pose: Pose2D, points: FloatArray) -> int | None:
-        """A keyframe that already covers ``pose``, or None (always with ``keyframe_merge``
-        off). Candidates: the local map's keyframes (tracked against, so consistent with
-        the estimate: driving back and forth), or every old one when the estimate is tied
-        to the old map (a loop closure was accepted in the last few keyframes, or the
-        tracking already runs on old keyframes).
-
-        Covering is either the same view (closer than ``keyframe_merge_fraction`` of the
-        keyframe spacing in position and heading), or the same place with nothing new in
-        sight: within ``keyframe_cover_radius_m`` of a candidate at least
-        ``keyframe_cover_min_age`` keyframes old (or of the keyframe tracked against),
-        whatever the heading, with ``keyframe_cover_fraction`` of the scan's hits on walls
-        the local map already holds. The second is what keeps turns in place in a known
-        room from adding a keyframe per heading. The keyframe tracked against is preferred
-        (no local-map rebuild), then the closest heading."""
+        """A keyframe that already covers ``pose`` (``mapping.scanmatch.keyframe_merge``),
+        or None (always with ``keyframe_merge`` off). Candidates for the same view: the
+        local map's keyframes (tracked against, so consistent with the estimate), or every
+        old one when the estimate is tied to the old map (a loop closure was accepted in
+        the last few keyframes, or the tracking already runs on old keyframes); only then
+        may a scan with nothing new in sight stay on its keyframe."""
         cfg = self.config
         n = len(self.graph)
         if not cfg.keyframe_merge or n == 0:
             return None
-        recent = n - 1 - self._last_close_kf <= cfg.loop_after_close_keyframes
+        tied = self._revisiting or n - 1 - self._last_close_kf <= cfg.loop_after_close_keyframes
         ids = set(self._local_ids)
-        if self._revisiting or recent:
+        if tied:
             ids.update(range(max(0, n - cfg.local_keyframes)))
         ids.discard(self._anchor)
         all_poses = self.graph.poses_array()
-        if ids:
-            cand = np.fromiter(sorted(ids), dtype=np.int64)
-            poses = all_poses[cand]
-            dist = np.hypot(poses[:, 0] - pose.x_m, poses[:, 1] - pose.y_m)
-            turn = np.abs((poses[:, 2] - pose.theta_rad + math.pi) % (2.0 * math.pi) - math.pi)
-            near = (dist < cfg.keyframe_merge_fraction * cfg.keyframe_distance_m) & (
-                turn < cfg.keyframe_merge_fraction * cfg.keyframe_angle_rad
-            )
-            if near.any():
-                return int(cand[np.flatnonzero(near)[np.argmin(dist[near])]])
-        if not (self._revisiting or recent):
-            return None
-        return self._covering_keyframe(pose, points, all_poses)
-
-    def _covering_keyframe(self, pose: Pose2D, points: FloatArray, all_poses: FloatArray) -> int | None:
-        """The same place with nothing new in sight (see :meth:`_redundant_keyframe`): only
-        the local map's keyframes, which the scan was just matched against."""
-        cfg = self.config
+        same = same_view(cfg, pose, ids, all_poses)
+        if same is not None or not tied:
+            return same
+        world = to_world(pose, points)
         field = self._local.field
-        if cfg.keyframe_cover_fraction <= 0.0 or field is None or points.shape[0] == 0:
-            return None
-        newest_old = len(self.graph) - 1 - cfg.keyframe_cover_min_age
-        ids = {i for i in self._local_ids if i <= newest_old} | {self._anchor}
-        cand = np.fromiter(sorted(ids), dtype=np.int64)
-        poses = all_poses[cand]
-        dist = np.hypot(poses[:, 0] - pose.x_m, poses[:, 1] - pose.y_m)
-        near = dist < cfg.keyframe_cover_radius_m
-        if not near.any():
-            return None
-        if field.covered_fraction(*_to_world(pose, points), COVERED_VALUE) < cfg.keyframe_cover_fraction:
-            return None
-        if near[np.searchsorted(cand, self._anchor)]:
-            return self._anchor
-        turn = np.abs((poses[:, 2] - pose.theta_rad + math.pi) % (2.0 * math.pi) - math.pi)
-        turn[~near] = np.inf
-        return int(cand[int(np.argmin(turn))])
+        return covering_keyframe(cfg, pose, world, field, self._anchor, self._local_ids, all_poses)
 
     def _rebuild_local(self) -> None:
         """Local map = the last ``local_keyframes`` keyframes at their graph poses; when

@@ -47,7 +47,10 @@ class PoseGraph:
     """
 
     def __init__(self, cauchy_scale: float = 3.0) -> None:
-        self._poses: list[list[float]] = []
+        # Node poses in the first ``_n`` rows (capacity doubles): ``poses_array`` is called
+        # for every scan, and building it from a Python list cost a tenth of a replay.
+        self._xyt: FloatArray = np.zeros((0, 3))
+        self._n = 0
         self.edges: list[Edge] = []
         self.cauchy_scale = float(cauchy_scale)
         self._cached: tuple[IntArray, IntArray, FloatArray, FloatArray, BoolArray] = (
@@ -59,27 +62,39 @@ class PoseGraph:
         )
 
     def __len__(self) -> int:
-        return len(self._poses)
+        return self._n
 
     def add_node(self, pose: Pose2D) -> int:
         """Add a node at ``pose``; returns its index."""
-        self._poses.append([pose.x_m, pose.y_m, pose.theta_rad])
-        return len(self._poses) - 1
+        if self._n == self._xyt.shape[0]:
+            grown = np.zeros((max(64, 2 * self._n), 3))
+            grown[: self._n] = self._xyt[: self._n]
+            self._xyt = grown
+        self._xyt[self._n] = (pose.x_m, pose.y_m, pose.theta_rad)
+        self._n += 1
+        return self._n - 1
 
     def pose(self, i: int) -> Pose2D:
-        x, y, t = self._poses[i]
+        if not -self._n <= i < self._n:
+            raise IndexError(f"node {i} of {self._n}")
+        x, y, t = self._xyt[i % self._n].tolist()
         return Pose2D(x, y, t)
 
     def poses_array(self) -> FloatArray:
-        """All node poses, shape (N, 3): x_m, y_m, theta_rad."""
-        return np.asarray(self._poses, dtype=np.float64).reshape(-1, 3)
+        """All node poses, shape (N, 3): x_m, y_m, theta_rad (a copy)."""
+        out: FloatArray = self._xyt[: self._n].copy()
+        return out
 
     def set_poses(self, poses: FloatArray) -> None:
-        self._poses = [[float(a), float(b), float(c)] for a, b, c in poses]
+        """Replace every node pose; ``poses`` is (N, 3) for the N nodes."""
+        arr = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+        if arr.shape[0] != self._n:
+            raise ValueError(f"{arr.shape[0]} poses for {self._n} nodes")
+        self._xyt[: self._n] = arr
 
     def add_edge(self, edge: Edge) -> None:
         """Add a constraint; both nodes must exist and ``info`` must be 3x3 symmetric PSD."""
-        n = len(self._poses)
+        n = self._n
         if not (0 <= edge.i < n and 0 <= edge.j < n) or edge.i == edge.j:
             raise ValueError(f"edge ({edge.i}, {edge.j}) does not join two distinct nodes of {n}")
         info = np.asarray(edge.info, dtype=np.float64)
@@ -182,7 +197,7 @@ class PoseGraph:
 
         Node 0 stays fixed. Stops when the largest update is below ``tolerance``.
         """
-        if len(self._poses) < 2 or not self.edges:
+        if self._n < 2 or not self.edges:
             return 0.0
         x = self.poses_array()
         n = x.shape[0]
