@@ -35,16 +35,50 @@ class GridLike(Protocol):
     def occupancy(self) -> npt.NDArray[np.int8]: ...
 
 
-class SeenWalls:
-    """World points the laser truly hit (call ``add`` at each scan)."""
+#: ``SeenWalls`` keeps one point per square of this size (far below any map cell).
+SEEN_QUANTUM_M = 0.001
+#: ... and folds its recent scans into that set once they hold this many points.
+SEEN_FOLD_POINTS = 200_000
 
-    def __init__(self, max_range_m: float = DEFAULT_SEEN_RANGE_M) -> None:
+
+class SeenWalls:
+    """World points the laser truly hit (call ``add`` at each scan).
+
+    Bounded by the wall length seen, not by the number of scans (``serve --sim`` adds one
+    every 0.1 s for as long as it runs): recent scans are folded into one point per
+    ``quantum_m`` square (the square's first point kept) once they hold ``fold_points``.
+    The scores rasterise to map cells of centimetres, so the dropped duplicates change
+    nothing there.
+    """
+
+    def __init__(
+        self,
+        max_range_m: float = DEFAULT_SEEN_RANGE_M,
+        quantum_m: float = SEEN_QUANTUM_M,
+        fold_points: int = SEEN_FOLD_POINTS,
+    ) -> None:
         self.max_range_m = max_range_m
+        self.quantum_m = quantum_m
+        self.fold_points = fold_points
         self._chunks: list[FloatArray] = []
+        self._pending = 0
 
     def add(self, sim: Simulation, pose: Pose2D | None = None) -> None:
         """Record the noise-free hits of a scan from ``pose`` (default: the true pose)."""
-        self._chunks.append(sim.laser.true_hit_points(pose or sim.true_pose(), self.max_range_m))
+        chunk = sim.laser.true_hit_points(pose or sim.true_pose(), self.max_range_m)
+        self._chunks.append(chunk)
+        self._pending += chunk.shape[0]
+        if self._pending >= self.fold_points:
+            self._fold()
+
+    def _fold(self) -> None:
+        pts = np.concatenate(self._chunks)
+        keys = np.floor(pts / self.quantum_m).astype(np.int64)
+        _, first = np.unique(keys, axis=0, return_index=True)
+        kept: FloatArray = pts[np.sort(first)]
+        self._chunks = [kept]
+        # Fold again once as many new points have come in as the set holds (amortised).
+        self._pending = -kept.shape[0]
 
     def points(self) -> FloatArray:
         return np.concatenate(self._chunks) if self._chunks else np.zeros((0, 2))
