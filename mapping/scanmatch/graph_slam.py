@@ -54,7 +54,9 @@ class GraphSlam:
         self.graph = PoseGraph(cauchy_scale=config.loop_cauchy_scale)
         self._local = ScanMatcher(config)
         self._kf_points: list[FloatArray] = []
-        self._kf_radius: list[float] = []
+        # Each keyframe's longest hit (m), in the first len(graph) entries (capacity doubles:
+        # the footprint test reads it for every scan).
+        self._kf_radius: FloatArray = np.zeros(0)
         # Path length (m) driven up to each keyframe, and at the last accepted closure.
         self._kf_path_m: list[float] = []
         self._path_at_close_m = 0.0
@@ -210,7 +212,7 @@ class GraphSlam:
             return np.ones(points.shape[0], dtype=bool)
         ids = np.asarray(self._local_ids, dtype=np.int64)
         kfs = self.graph.poses_array()[ids]
-        radius = np.asarray(self._kf_radius, dtype=np.float64)[ids] - cfg.footprint_margin_m
+        radius = self._kf_radius[ids] - cfg.footprint_margin_m
         c, s = math.cos(prior.theta_rad), math.sin(prior.theta_rad)
         wx = prior.x_m + c * points[:, 0] - s * points[:, 1]
         wy = prior.y_m + s * points[:, 0] + c * points[:, 1]
@@ -224,7 +226,9 @@ class GraphSlam:
         cfg = self.config
         k = self.graph.add_node(pose)
         self._kf_points.append(np.ascontiguousarray(points, dtype=np.float64))
-        self._kf_radius.append(float(np.hypot(points[:, 0], points[:, 1]).max()) if points.size else 0.0)
+        if k == self._kf_radius.shape[0]:
+            self._kf_radius = np.resize(self._kf_radius, max(64, 2 * k))
+        self._kf_radius[k] = float(np.hypot(points[:, 0], points[:, 1]).max()) if points.size else 0.0
         prev_id = self._anchor
         if k == 0:
             self._kf_path_m.append(0.0)
