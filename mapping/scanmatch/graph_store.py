@@ -92,7 +92,7 @@ def snapshot(slam: GraphSlam) -> GraphState:
     sizes = np.fromiter((p.shape[0] for p in pts), np.int64, len(pts))
     offsets = np.zeros(len(pts) + 1, np.int64)
     np.cumsum(sizes, out=offsets[1:])
-    scans = slam._scans
+    scan_stamps, scan_kf, scan_rel = slam._scans.rows()
     return GraphState(
         poses=g.poses_array().copy(),
         edge_ij=np.array([(e.i, e.j) for e in edges], dtype=np.int64).reshape(m, 2),
@@ -102,13 +102,11 @@ def snapshot(slam: GraphSlam) -> GraphState:
         cauchy_scale=float(g.cauchy_scale),
         points=np.concatenate(pts).reshape(-1, 2).astype(np.float64) if pts else np.zeros((0, 2)),
         offsets=offsets,
-        radius_m=np.asarray(slam._kf_radius, dtype=np.float64).reshape(-1),
+        radius_m=np.array(slam._kf_radius[: len(g)], dtype=np.float64),
         path_m=np.asarray(slam._kf_path_m, dtype=np.float64).reshape(-1),
-        scan_stamp_ns=np.fromiter((s[0] for s in scans), np.int64, len(scans)),
-        scan_keyframe=np.fromiter((s[1] for s in scans), np.int64, len(scans)),
-        scan_rel=np.array([(r.x_m, r.y_m, r.theta_rad) for _, _, r in scans], dtype=np.float64).reshape(
-            len(scans), 3
-        ),
+        scan_stamp_ns=scan_stamps.copy(),
+        scan_keyframe=scan_kf.astype(np.int64),
+        scan_rel=scan_rel.copy(),
         path_at_close_m=float(slam._path_at_close_m),
         loops_closed=int(slam.loops_closed),
         loops_tried=int(slam.loops_tried),
@@ -248,10 +246,12 @@ def from_arrays(arrays: dict[str, np.ndarray]) -> GraphState:
     return state
 
 
-def restore(state: GraphState, config: ScanMatchConfig) -> GraphSlam:
+def restore(state: GraphState, config: ScanMatchConfig, keep_trajectory: bool = True) -> GraphSlam:
     """A GraphSlam holding ``state``, waiting for :func:`resume` (its tracking starts from
-    nothing: no last odometry, so its next scan takes the pose it is given)."""
-    slam = GraphSlam(config)
+    nothing: no last odometry, so its next scan takes the pose it is given).
+    ``keep_trajectory`` as for ``GraphSlam``; the keyframes' own stamps are not saved, so
+    they are the first saved scan on each keyframe (0 when no scans were saved)."""
+    slam = GraphSlam(config, keep_trajectory)
     g = PoseGraph(cauchy_scale=state.cauchy_scale)
     for x, y, t in state.poses:
         g.add_node(Pose2D(float(x), float(y), float(t)))
@@ -264,12 +264,14 @@ def restore(state: GraphState, config: ScanMatchConfig) -> GraphSlam:
     slam.graph = g
     off = state.offsets
     slam._kf_points = [np.ascontiguousarray(state.points[off[k] : off[k + 1]]) for k in range(len(state))]
-    slam._kf_radius = [float(r) for r in state.radius_m]
+    slam._kf_radius = np.array(state.radius_m, dtype=np.float64)
     slam._kf_path_m = [float(p) for p in state.path_m]
-    slam._scans = [
-        (int(st), int(k), Pose2D(float(r[0]), float(r[1]), float(r[2])))
-        for st, k, r in zip(state.scan_stamp_ns, state.scan_keyframe, state.scan_rel, strict=True)
-    ]
+    slam._scans.extend(state.scan_stamp_ns, state.scan_keyframe, state.scan_rel)
+    kf_stamps = np.zeros(len(state), np.int64)
+    seen_kf, first = np.unique(np.asarray(state.scan_keyframe, np.int64), return_index=True)
+    inside = (seen_kf >= 0) & (seen_kf < len(state))
+    kf_stamps[seen_kf[inside]] = np.asarray(state.scan_stamp_ns, np.int64)[first[inside]]
+    slam._kf_stamp_ns = [int(t) for t in kf_stamps]
     slam._path_at_close_m = state.path_at_close_m
     slam.loops_closed = state.loops_closed
     slam.loops_tried = state.loops_tried

@@ -49,6 +49,18 @@ class ScanTrajectory:
             self._rel[n] = (rel.x_m, rel.y_m, rel.theta_rad)
         self.count += 1
 
+    def extend(self, stamps: npt.ArrayLike, keyframes: npt.ArrayLike, rel: npt.ArrayLike) -> None:
+        """Append many rows at once (a restored graph's scans); counted even when not kept."""
+        st = np.asarray(stamps, dtype=np.int64).reshape(-1)
+        kf = np.asarray(keyframes, dtype=np.int32).reshape(-1)
+        r = np.asarray(rel, dtype=np.float64).reshape(-1, 3)
+        if self.keep:
+            n = self.count
+            self._stamps = np.concatenate([self._stamps[:n], st])
+            self._keyframes = np.concatenate([self._keyframes[:n], kf])
+            self._rel = np.concatenate([self._rel[:n], r])
+        self.count += st.shape[0]
+
     def rows(self) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int32], FloatArray]:
         """Views of the stored stamps, keyframe indices and relative poses (N, 3)."""
         n = len(self)

@@ -121,7 +121,7 @@ def restore_slam(path: Path, mapper: Mapper | None) -> SlamState | None:
         source = mapper.pose_source
         slam: GraphSlam | None = None
         if state.graph is not None and isinstance(source, ScanMatchSource):
-            slam = graph_store.restore(state.graph, source.config)
+            slam = graph_store.restore(state.graph, source.config, source.keep_trajectory)
     except (MapFileError, ValueError) as exc:  # another resolution; a graph the pose graph refuses
         set_aside(path, f"{type(exc).__name__}: {exc}")
         return None

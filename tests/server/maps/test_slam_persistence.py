@@ -290,8 +290,10 @@ async def test_kill_9_then_restart_continues_the_same_submaps_graph_and_map(tmp_
         assert not rt.localization.localized
         await ws.send({"type": "SetPose", "x_m": 0.0, "y_m": 0.0, "heading_rad": 0.0})
 
+        # The first scan after SetPose is a keyframe joined to the nearest old node; turning
+        # on in the known spot adds no more (nothing new in sight: keyframe_cover_*).
         def grown(s: SlamState) -> bool:
-            return s.graph is not None and len(s.graph) > n_nodes + 2
+            return s.graph is not None and len(s.graph) > n_nodes
 
         after = await _turn_until(ws, state, grown)
         assert after.graph is not None and after.generation == saved.generation
