@@ -15,73 +15,54 @@ optimised graph.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
 from mapping.scanmatch.config import ScanMatchConfig
 from mapping.scanmatch.field import LikelihoodField
+from mapping.scanmatch.keyframe_merge import covering_keyframe, same_view
 from mapping.scanmatch.loop_closure import search_loop
 from mapping.scanmatch.matcher import MatchResult, ScanMatcher
 from mapping.scanmatch.motion import motion_covariance, rotate_covariance
 from mapping.scanmatch.posegraph import Edge, PoseGraph
+from mapping.scanmatch.scan_trajectory import ScanTrajectory
+from mapping.scanmatch.slam_parts import (
+    SlamStats,
+    SlamStep,
+    motion_disagrees,
+    subsample,
+    to_world,
+    voxel_filter,
+)
+
+__all__ = ["GraphSlam", "SlamStats", "SlamStep", "subsample", "voxel_filter"]
 from mapping.types import BoolArray, FloatArray, Pose2D, wrap_angle
 
 
-@dataclass(frozen=True, slots=True)
-class SlamStep:
-    """One processed scan: T_world_robot, its 3x3 covariance, and what happened."""
-
-    stamp_ns: int
-    pose: Pose2D
-    covariance: FloatArray
-    matched: bool
-    keyframe: bool
-    loop_closed: bool
-
-
-def voxel_filter(points: FloatArray, voxel_m: float) -> FloatArray:
-    """Keep the first point in each ``voxel_m`` square (scan order), so dense close-range
-    beams do not outvote sparse far ones and matching cost stays bounded."""
-    if voxel_m <= 0.0 or points.shape[0] == 0:
-        return points
-    keys = np.floor(points / voxel_m).astype(np.int64)
-    _, first = np.unique(keys[:, 0] * 1_000_003 + keys[:, 1], return_index=True)
-    out: FloatArray = points[np.sort(first)]
-    return out
-
-
-def _disagree(a: Pose2D, b: Pose2D, cfg: ScanMatchConfig) -> bool:
-    """True when two motion increments differ by more than half the local search window."""
-    return (
-        abs(wrap_angle(a.theta_rad - b.theta_rad)) > 0.5 * cfg.search_theta_rad
-        or math.hypot(a.x_m - b.x_m, a.y_m - b.y_m) > 0.5 * cfg.search_xy_m
-    )
-
-
-def subsample(points: FloatArray, max_points: int) -> FloatArray:
-    """Every k-th point so that at most ``max_points`` remain."""
-    if points.shape[0] <= max_points:
-        return points
-    step = -(-points.shape[0] // max_points)
-    out: FloatArray = points[::step]
-    return out
-
-
 class GraphSlam:
-    """Scan-to-local-map tracking plus a loop-closing pose graph (see module docstring)."""
+    """Scan-to-local-map tracking plus a loop-closing pose graph (see module docstring).
 
-    def __init__(self, config: ScanMatchConfig) -> None:
+    Args:
+        config: matcher and graph settings.
+        keep_trajectory: keep every scan's pose relative to its keyframe (replay writes
+            them all); False keeps the keyframes only, so memory is bounded by the
+            keyframe store (the live server).
+    """
+
+    def __init__(self, config: ScanMatchConfig, keep_trajectory: bool = True) -> None:
         self.config = config
         self.graph = PoseGraph(cauchy_scale=config.loop_cauchy_scale)
         self._local = ScanMatcher(config)
         self._kf_points: list[FloatArray] = []
-        self._kf_radius: list[float] = []
+        # Each keyframe's longest hit (m), in the first len(graph) entries (capacity doubles:
+        # the footprint test reads it for every scan).
+        self._kf_radius: FloatArray = np.zeros(0)
         # Path length (m) driven up to each keyframe, and at the last accepted closure.
         self._kf_path_m: list[float] = []
         self._path_at_close_m = 0.0
         # Per scan: (stamp_ns, keyframe index, pose relative to that keyframe).
-        self._scans: list[tuple[int, int, Pose2D]] = []
+        self._scans = ScanTrajectory(keep_trajectory)
+        self._kf_stamp_ns: list[int] = []
         self._pose = Pose2D(0.0, 0.0, 0.0)
         self._cov: FloatArray = np.zeros((3, 3))
         self._last_odom: Pose2D | None = None
@@ -115,8 +96,27 @@ class GraphSlam:
         return self._last_odom
 
     def optimized_trajectory(self) -> list[tuple[int, Pose2D]]:
-        """Every scan's (stamp_ns, T_world_robot) on the current, optimised graph."""
-        return [(stamp, self.graph.pose(k).compose(rel)) for stamp, k, rel in self._scans]
+        """Every scan's (stamp_ns, T_world_robot) on the current, optimised graph; without
+        ``keep_trajectory``, every keyframe's."""
+        if not self._scans.keep:
+            return [(t, self.graph.pose(k)) for k, t in enumerate(self._kf_stamp_ns)]
+        return self._scans.world_poses(self.graph.poses_array())
+
+    def keyframe_stamp_ns(self, k: int) -> int:
+        """The stamp of the scan that became keyframe ``k``."""
+        return self._kf_stamp_ns[k]
+
+    def stats(self) -> SlamStats:
+        """How big the keyframe store, the graph and the per-scan trajectory are."""
+        edges = self.graph.edges
+        return SlamStats(
+            keyframes=len(self._kf_points),
+            graph_edges=len(edges),
+            loop_edges=sum(1 for e in edges if e.robust),
+            trajectory_scans=len(self._scans),
+            keyframes_merged=self.keyframes_merged,
+            loops_closed=self.loops_closed,
+        )
 
     # -- tracking -----------------------------------------------------------------------
 
@@ -134,7 +134,7 @@ class GraphSlam:
         result = self._match_from(points, delta)
         frozen = math.hypot(delta.x_m, delta.y_m) < 1e-6 and abs(delta.theta_rad) < 1e-6
         velocity = self._velocity_delta(stamp_ns)
-        if (frozen or self._odom_frozen) and velocity is not None and _disagree(delta, velocity, cfg):
+        if (frozen or self._odom_frozen) and velocity is not None and motion_disagrees(delta, velocity, cfg):
             # The odometry's increment disagrees with the motion the scans just showed:
             # a stale odometry stream catching up in one jump (it froze while the robot
             # turned, and the scans already tracked that turn), or a wheel slip. Match
@@ -159,21 +159,22 @@ class GraphSlam:
             or abs(rel.theta_rad) >= cfg.keyframe_angle_rad
         ) and points.shape[0] >= cfg.min_points
         closed = False
-        old = self._redundant_keyframe(result.pose) if is_kf else None
+        old = self._redundant_keyframe(result.pose, points) if is_kf else None
         if old is not None:
-            # A known place: track relative to the old keyframe instead of adding one, so
+            # A known place: track relative to an old keyframe instead of adding one, so
             # the keyframe store stays flat while the robot stays in mapped space.
-            self._anchor = old
-            self._revisiting = True
+            if old != self._anchor:
+                self._anchor = old
+                self._revisiting = True
+                self._since_kf_cov = np.zeros((3, 3))
+                self._rebuild_local()
             self.keyframes_merged += 1
-            self._scans.append((stamp_ns, old, result.pose.relative_to(self.graph.pose(old))))
-            self._since_kf_cov = np.zeros((3, 3))
-            self._rebuild_local()
+            self._scans.append(stamp_ns, old, result.pose.relative_to(self.graph.pose(old)))
             is_kf = False
         elif is_kf:
             closed = self._add_keyframe(stamp_ns, result.pose, points)
         else:
-            self._scans.append((stamp_ns, last_kf, rel))
+            self._scans.append(stamp_ns, last_kf, rel)
         return SlamStep(stamp_ns, self._pose, self._cov, result.matched, is_kf, closed)
 
     def _match_from(self, points: FloatArray, delta: Pose2D) -> MatchResult:
@@ -211,7 +212,7 @@ class GraphSlam:
             return np.ones(points.shape[0], dtype=bool)
         ids = np.asarray(self._local_ids, dtype=np.int64)
         kfs = self.graph.poses_array()[ids]
-        radius = np.asarray(self._kf_radius, dtype=np.float64)[ids] - cfg.footprint_margin_m
+        radius = self._kf_radius[ids] - cfg.footprint_margin_m
         c, s = math.cos(prior.theta_rad), math.sin(prior.theta_rad)
         wx = prior.x_m + c * points[:, 0] - s * points[:, 1]
         wy = prior.y_m + s * points[:, 0] + c * points[:, 1]
@@ -225,14 +226,17 @@ class GraphSlam:
         cfg = self.config
         k = self.graph.add_node(pose)
         self._kf_points.append(np.ascontiguousarray(points, dtype=np.float64))
-        self._kf_radius.append(float(np.hypot(points[:, 0], points[:, 1]).max()) if points.size else 0.0)
+        if k == self._kf_radius.shape[0]:
+            self._kf_radius = np.resize(self._kf_radius, max(64, 2 * k))
+        self._kf_radius[k] = float(np.hypot(points[:, 0], points[:, 1]).max()) if points.size else 0.0
         prev_id = self._anchor
         if k == 0:
             self._kf_path_m.append(0.0)
         else:
             step = pose.relative_to(self.graph.pose(prev_id))
             self._kf_path_m.append(self._kf_path_m[-1] + math.hypot(step.x_m, step.y_m))
-        self._scans.append((stamp_ns, k, Pose2D(0.0, 0.0, 0.0)))
+        self._scans.append(stamp_ns, k, Pose2D(0.0, 0.0, 0.0))
+        self._kf_stamp_ns.append(stamp_ns)
         if k > 0:
             prev = self.graph.pose(prev_id)
             cov = self._since_kf_cov + np.diag(
@@ -256,34 +260,29 @@ class GraphSlam:
             self._local_ids.append(k)
         return closed
 
-    def _redundant_keyframe(self, pose: Pose2D) -> int | None:
-        """A keyframe that already covers ``pose`` (closer than ``keyframe_merge_fraction``
-        of the keyframe spacing in position and heading): one of the local map's keyframes
-        (tracked against, so consistent with the estimate: driving back and forth), or an
-        old one when the estimate is tied to the old map (a loop closure was accepted in the
-        last few keyframes, or the tracking already runs on old keyframes). None otherwise
-        (and with ``keyframe_merge`` off)."""
+    def _redundant_keyframe(self, pose: Pose2D, points: FloatArray) -> int | None:
+        """A keyframe that already covers ``pose`` (``mapping.scanmatch.keyframe_merge``),
+        or None (always with ``keyframe_merge`` off). Candidates for the same view: the
+        local map's keyframes (tracked against, so consistent with the estimate), or every
+        old one when the estimate is tied to the old map (a loop closure was accepted in
+        the last few keyframes, or the tracking already runs on old keyframes); only then
+        may a scan with nothing new in sight stay on its keyframe."""
         cfg = self.config
         n = len(self.graph)
         if not cfg.keyframe_merge or n == 0:
             return None
-        recent = n - 1 - self._last_close_kf <= cfg.loop_after_close_keyframes
+        tied = self._revisiting or n - 1 - self._last_close_kf <= cfg.loop_after_close_keyframes
         ids = set(self._local_ids)
-        if self._revisiting or recent:
+        if tied:
             ids.update(range(max(0, n - cfg.local_keyframes)))
         ids.discard(self._anchor)
-        if not ids:
-            return None
-        cand = np.fromiter(sorted(ids), dtype=np.int64)
-        poses = self.graph.poses_array()[cand]
-        dist = np.hypot(poses[:, 0] - pose.x_m, poses[:, 1] - pose.y_m)
-        turn = np.abs((poses[:, 2] - pose.theta_rad + math.pi) % (2.0 * math.pi) - math.pi)
-        near = (dist < cfg.keyframe_merge_fraction * cfg.keyframe_distance_m) & (
-            turn < cfg.keyframe_merge_fraction * cfg.keyframe_angle_rad
-        )
-        if not near.any():
-            return None
-        return int(cand[np.flatnonzero(near)[np.argmin(dist[near])]])
+        all_poses = self.graph.poses_array()
+        same = same_view(cfg, pose, ids, all_poses)
+        if same is not None or not tied:
+            return same
+        world = to_world(pose, points)
+        field = self._local.field
+        return covering_keyframe(cfg, pose, world, field, self._anchor, self._local_ids, all_poses)
 
     def _rebuild_local(self) -> None:
         """Local map = the last ``local_keyframes`` keyframes at their graph poses; when
