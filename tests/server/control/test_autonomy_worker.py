@@ -44,13 +44,22 @@ def started() -> tuple[NavWorker, queue.Queue[Result], Clock]:
     return worker, results, clock
 
 
+def planned(results: queue.Queue[Result], timeout_s: float) -> Result:
+    """The first result of a step that had a map: a verb submitted just before the feed may be
+    applied in a step of its own (the thread wakes on either), which reports no plan yet."""
+    while True:
+        result = results.get(timeout=timeout_s)
+        if result[2].path or result[2].state not in ("active", "idle"):
+            return result
+
+
 def test_verbs_then_update_report_the_generation_and_a_driving_command() -> None:
     worker, results, clock = started()
     try:
         worker.submit(3, lambda nav: nav.go_to(Goal(7.0, 3.0, 0.0)))
         worker.feed(NavInputs(Pose2D(2.0, 3.0, 0.0), room(), None))
         # the first plan may compile the numba planner (cold cache): allow for it
-        gen, cmd, status, ms = results.get(timeout=60_000 * MS)
+        gen, cmd, status, ms = planned(results, 60_000 * MS)
         assert gen == 3 and status.state == "active" and status.mode == "goal"
         assert cmd.driving and ms >= 0  # the first period has no time to accelerate in
         assert len(status.path) >= 2
@@ -122,7 +131,7 @@ def test_the_plan_routes_around_a_keepout_from_the_revision_store(tmp_path: Path
         assert worker.ready.wait(60_000 * MS)
         worker.submit(1, lambda nav: nav.go_to(Goal(8.0, 2.0, None)))
         worker.feed(NavInputs(Pose2D(2.0, 2.0, 0.0), room(), None))
-        _, _, status, _ = results.get(timeout=60_000 * MS)
+        _, _, status, _ = planned(results, 60_000 * MS)
         assert status.state == "active", status.reason
         assert asked == [(0.0, 0.0, 0.1, 100, 60)]
         path = np.array(status.path)
