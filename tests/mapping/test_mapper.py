@@ -153,8 +153,8 @@ def test_mapper_continues_on_a_given_grid() -> None:
 def test_scanmatch_source_is_built_from_the_scanmatch_package(monkeypatch: pytest.MonkeyPatch) -> None:
     built: list[Any] = []
 
-    def factory(config: RobotConfig, inner: Any) -> Any:
-        built.append((config, inner))
+    def factory(config: RobotConfig, inner: Any, keep_trajectory: bool = True) -> Any:
+        built.append((config, inner, keep_trajectory))
         return inner
 
     fake = types.ModuleType("mapping.scanmatch")
@@ -163,7 +163,9 @@ def test_scanmatch_source_is_built_from_the_scanmatch_package(monkeypatch: pytes
     cfg = RobotConfig(pose_source="scanmatch")
     source = make_pose_source(cfg)
     assert built and built[0][0] is cfg and isinstance(built[0][1], OdometryPoseSource)
-    assert source is built[0][1]
+    assert source is built[0][1] and built[0][2] is True
+    make_pose_source(cfg, keep_trajectory=False)  # the live server keeps no per-scan trajectory
+    assert built[1][2] is False
     monkeypatch.setitem(sys.modules, "mapping.scanmatch", types.ModuleType("mapping.scanmatch"))
     with pytest.raises(
         ConfigError, match=r"pose_source: 'scanmatch' needs mapping\.scanmatch\.make_scanmatch_source"
