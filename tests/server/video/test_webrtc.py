@@ -246,6 +246,12 @@ async def test_remb_from_the_receiver_scales_the_picture_down_and_back_up() -> N
         forced["bps"] = 5_000_000
         await frames_until((640, 480))  # climbs back, one rung per hold
         assert track.policy.changes >= 4
+        # The bitrate rises after its own 2 s hold, which may end after the last rung's:
+        # wait for it over a bounded number of frames (about 10 s of video).
+        for _ in range(150):
+            if hold.changes >= 2:
+                break
+            await asyncio.wait_for(got.get(), WAIT_S)
         assert hold.level_bps == 1_500_000 and hold.changes == 2  # and the bitrate in one step
     finally:
         stop.set()
