@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import threading
 from collections.abc import Iterator
+from concurrent.futures import Future
 from typing import Any
 
 import pytest
@@ -43,3 +45,22 @@ def serve_in_thread(app: Any, port: int, name: str) -> Iterator[asyncio.Abstract
     finally:
         srv.should_exit = True
         thread.join(30_000 * MS)
+
+
+@dataclasses.dataclass
+class ThreadServer:
+    """A served app as the browser tests see it: its URL and port, the app, and its loop."""
+
+    base: str
+    port: int
+    app: Any
+    loop: asyncio.AbstractEventLoop
+
+    def call(self, fn: Any) -> Any:
+        """Run ``fn()`` on the server's loop (where the runtime lives) and return its result."""
+
+        async def run() -> Any:
+            return fn()
+
+        fut: Future[Any] = asyncio.run_coroutine_threadsafe(run(), self.loop)
+        return fut.result(timeout=10)

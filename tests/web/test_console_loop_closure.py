@@ -17,7 +17,6 @@ import json
 import threading
 import time
 from collections.abc import Iterator
-from concurrent.futures import Future
 from contextlib import AsyncExitStack
 from pathlib import Path
 from typing import Any
@@ -40,7 +39,7 @@ from sim.sensors import LaserParams
 from sim.simulation import SimConfig
 from tests.server.harness import OPERATOR, VIEWER, WsClient, make_users
 from tests.util import MS, free_port
-from tests.web.app_thread import serve_in_thread
+from tests.web.app_thread import ThreadServer, serve_in_thread
 from tests.web.test_console_e2e import SHOTS
 
 pytestmark = pytest.mark.browser
@@ -70,23 +69,8 @@ async def noisy_sim(settings: Settings, runtime: RobotRuntime, stack: AsyncExitS
     await _start_direct(runtime, NOISY, stack)
 
 
-@dataclasses.dataclass
-class Server:
-    base: str
-    port: int
-    app: Any
-    loop: asyncio.AbstractEventLoop
-
-    def call(self, fn: Any) -> Any:
-        async def run() -> Any:
-            return fn()
-
-        fut: Future[Any] = asyncio.run_coroutine_threadsafe(run(), self.loop)
-        return fut.result(timeout=10)
-
-
 @pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ThreadServer]:
     state: Path = tmp_path_factory.mktemp("loop-closure-state")
     make_users(state)
     port = free_port()
@@ -98,10 +82,10 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
     )
     app = create_app(settings, start_devices=noisy_sim)
     with serve_in_thread(app, port, "loop-closure-server") as loop:
-        yield Server(f"http://127.0.0.1:{port}", port, app, loop)
+        yield ThreadServer(f"http://127.0.0.1:{port}", port, app, loop)
 
 
-async def follow_route(server: Server, runtime: RobotRuntime, stop: threading.Event) -> bool:
+async def follow_route(server: ThreadServer, runtime: RobotRuntime, stop: threading.Event) -> bool:
     """The operator: drive ROUTE at 20 Hz from the true pose; True when it was completed."""
     async with httpx.AsyncClient(base_url=server.base, headers={"Origin": server.base}) as c:
         r = await c.post("/api/login", json={"username": OPERATOR[0], "password": OPERATOR[1]})
@@ -152,7 +136,7 @@ def console_cells(page: Any) -> tuple[int, np.ndarray]:
     return int(version), np.asarray(cells, dtype=np.int16).reshape(h, w)
 
 
-def test_a_real_loop_closure_recomposes_the_console_map(browser: Any, server: Server) -> None:
+def test_a_real_loop_closure_recomposes_the_console_map(browser: Any, server: ThreadServer) -> None:
     runtime = get_state(server.app).need_runtime()
     mapper = runtime.mapper
     assert mapper.config.pose_source == "scanmatch"

@@ -4,11 +4,9 @@ without a reload."""
 
 from __future__ import annotations
 
-import asyncio
 import dataclasses
 import threading
 from collections.abc import Iterator
-from concurrent.futures import Future
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +19,7 @@ from server.bench.server import _shift_submaps
 from server.settings import ServerSettings, Settings
 from tests.server.harness import VIEWER, make_users
 from tests.util import MS, free_port
-from tests.web.app_thread import serve_in_thread
+from tests.web.app_thread import ThreadServer, serve_in_thread
 from tests.web.test_console_e2e import SHOTS
 
 pytestmark = pytest.mark.browser
@@ -29,22 +27,8 @@ pytestmark = pytest.mark.browser
 WAIT_MS = 20_000 * MS * 1000  # Playwright takes milliseconds; the machine is shared
 
 
-@dataclasses.dataclass
-class Server:
-    base: str
-    app: Any
-    loop: asyncio.AbstractEventLoop
-
-    def call(self, fn: Any) -> Any:
-        async def run() -> Any:
-            return fn()
-
-        fut: Future[Any] = asyncio.run_coroutine_threadsafe(run(), self.loop)
-        return fut.result(timeout=10)
-
-
 @pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ThreadServer]:
     state: Path = tmp_path_factory.mktemp("recompose-state")
     make_users(state)
     port = free_port()
@@ -53,7 +37,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
     )
     app = create_app(settings)
     with serve_in_thread(app, port, "recompose-server") as loop:
-        yield Server(f"http://127.0.0.1:{port}", app, loop)
+        yield ThreadServer(f"http://127.0.0.1:{port}", port, app, loop)
 
 
 def console_cells(page: Any) -> tuple[int, np.ndarray]:
@@ -64,7 +48,9 @@ def console_cells(page: Any) -> tuple[int, np.ndarray]:
     return int(version), np.asarray(cells, dtype=np.int16).reshape(h, w)
 
 
-def test_a_recomposition_moves_the_console_map_and_raises_its_version(browser: Any, server: Server) -> None:
+def test_a_recomposition_moves_the_console_map_and_raises_its_version(
+    browser: Any, server: ThreadServer
+) -> None:
     errors: list[str] = []
     runtime = get_state(server.app).need_runtime()
     assert runtime.mapper.config.pose_source == "scanmatch"

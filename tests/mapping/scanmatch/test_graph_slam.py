@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 import math
 
 import numpy as np
@@ -13,7 +12,7 @@ from hypothesis import strategies as st
 from mapping.scanmatch.config import ScanMatchConfig
 from mapping.scanmatch.graph_slam import GraphSlam, subsample, voxel_filter
 from mapping.types import FloatArray, Pose2D
-from tests.mapping.scanmatch.world import room_world, scan_points, turning_walk
+from tests.mapping.scanmatch.world import room_lap, room_world, scan_points, turning_walk
 
 
 @settings(max_examples=10, deadline=None)
@@ -42,19 +41,8 @@ def test_voxel_filter_keeps_one_point_per_cell_in_scan_order() -> None:
     assert subsample(np.zeros((3, 2)), 4).shape == (3, 2)
 
 
-def _lap() -> list[Pose2D]:
-    """One loop around the inner wall of ``room_world``, 0.1 m per scan."""
-    waypoints = [(1.5, 1.0), (8.5, 1.0), (8.5, 5.0), (4.0, 7.0), (1.0, 4.0), (1.5, 1.0)]
-    poses: list[Pose2D] = []
-    for (x0, y0), (x1, y1) in itertools.pairwise(waypoints):
-        heading = math.atan2(y1 - y0, x1 - x0)
-        n = max(1, round(math.hypot(x1 - x0, y1 - y0) / 0.1))
-        poses += [Pose2D(x0 + k / n * (x1 - x0), y0 + k / n * (y1 - y0), heading) for k in range(n)]
-    return poses
-
-
 def test_keyframe_store_stays_flat_while_the_robot_circles_a_known_room() -> None:
-    lap = _lap()
+    lap = room_lap()
     world = room_world()
     rng = np.random.default_rng(1)
     slam = GraphSlam(ScanMatchConfig())
@@ -91,10 +79,10 @@ def test_keyframe_store_stays_flat_while_the_robot_circles_a_known_room() -> Non
     )
 
 
-def test_without_merging_the_store_grows_with_every_lap() -> None:
+def test_without_merging_the_store_grows_with_everyroom_lap() -> None:
     # The control: the same drive with keyframe_merge off adds about a lap's worth each lap,
     # so the bound above would fail without the merging.
-    lap = _lap()[::2]
+    lap = room_lap()[::2]
     world = room_world()
     slam = GraphSlam(ScanMatchConfig(keyframe_merge=False))
     counts = []
@@ -229,7 +217,7 @@ def test_without_the_cover_rule_turns_in_place_keep_adding_keyframes() -> None:
 
 def test_without_a_per_scan_trajectory_only_the_keyframes_are_kept() -> None:
     world = room_world()
-    lap = _lap()[:120]
+    lap = room_lap()[:120]
     full = GraphSlam(ScanMatchConfig())
     lean = GraphSlam(ScanMatchConfig(), keep_trajectory=False)
     for i, truth in enumerate(lap):

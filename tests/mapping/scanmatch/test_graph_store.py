@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
-import math
-
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -16,18 +13,7 @@ from mapping.scanmatch.config import ScanMatchConfig
 from mapping.scanmatch.graph_slam import GraphSlam
 from mapping.scanmatch.graph_store import GraphState
 from mapping.types import Pose2D
-from tests.mapping.scanmatch.world import room_world, scan_points
-
-
-def _lap() -> list[Pose2D]:
-    """One loop around the inner wall of ``room_world``, 0.1 m per scan."""
-    waypoints = [(1.5, 1.0), (8.5, 1.0), (8.5, 5.0), (4.0, 7.0), (1.0, 4.0), (1.5, 1.0)]
-    poses: list[Pose2D] = []
-    for (x0, y0), (x1, y1) in itertools.pairwise(waypoints):
-        heading = math.atan2(y1 - y0, x1 - x0)
-        n = max(1, round(math.hypot(x1 - x0, y1 - y0) / 0.1))
-        poses += [Pose2D(x0 + k / n * (x1 - x0), y0 + k / n * (y1 - y0), heading) for k in range(n)]
-    return poses
+from tests.mapping.scanmatch.world import room_lap, room_world, scan_points
 
 
 def _drive(slam: GraphSlam, path: list[Pose2D], odo: Pose2D, stamp0: int, seed: int) -> Pose2D:
@@ -46,7 +32,7 @@ def _drive(slam: GraphSlam, path: list[Pose2D], odo: Pose2D, stamp0: int, seed: 
 @pytest.fixture(scope="module")
 def lap_slam() -> GraphSlam:
     slam = GraphSlam(ScanMatchConfig())
-    lap = _lap()
+    lap = room_lap()
     _drive(slam, lap + lap[:30], lap[0], 0, 1)
     assert slam.loops_closed >= 1
     return slam
@@ -68,7 +54,7 @@ def test_a_real_graph_round_trips_exactly(lap_slam: GraphSlam) -> None:
 
 
 def test_a_restored_graph_resumes_and_a_later_closure_moves_the_nodes_before_the_restart() -> None:
-    lap = _lap()
+    lap = room_lap()
     first = GraphSlam(ScanMatchConfig())
     # Most of a lap, then a "restart": save, restore, re-localize at the true pose.
     _drive(first, lap[:110], lap[0], 0, 2)

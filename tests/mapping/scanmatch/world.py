@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -102,3 +103,14 @@ def turning_walk(n: int, seed: int = 3) -> list[Pose2D]:
         out += [Pose2D(x0 + k / m * (x1 - x0), y0 + k / m * (y1 - y0), target) for k in range(1, m + 1)]
         i, heading = j, target
     return [Pose2D(p.x_m, p.y_m, (p.theta_rad + math.pi) % (2 * math.pi) - math.pi) for p in out[:n]]
+
+
+def room_lap() -> list[Pose2D]:
+    """One loop around the inner wall of ``room_world``, 0.1 m per scan."""
+    waypoints = [(1.5, 1.0), (8.5, 1.0), (8.5, 5.0), (4.0, 7.0), (1.0, 4.0), (1.5, 1.0)]
+    poses: list[Pose2D] = []
+    for (x0, y0), (x1, y1) in itertools.pairwise(waypoints):
+        heading = math.atan2(y1 - y0, x1 - x0)
+        n = max(1, round(math.hypot(x1 - x0, y1 - y0) / 0.1))
+        poses += [Pose2D(x0 + k / n * (x1 - x0), y0 + k / n * (y1 - y0), heading) for k in range(n)]
+    return poses
