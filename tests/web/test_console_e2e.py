@@ -27,6 +27,7 @@ from websockets.typing import Origin
 
 from server.http.auth import COOKIE_NAME
 from tests.util import MS, REPO_ROOT, free_port
+from tests.web.app_thread import ThreadServer
 
 pytestmark = pytest.mark.browser
 
@@ -137,8 +138,10 @@ def reset_estop(console: Console) -> None:
 
 
 def open_console(
-    browser: Any, console: Console, who: tuple[str, str], errors: list[str], init: str = ""
+    browser: Any, console: Console | ThreadServer, who: tuple[str, str], errors: list[str], init: str = ""
 ) -> Any:
+    """A desktop-sized page of ``console`` logged in as ``who``, once it is online; page errors
+    go to ``errors``. Close it with ``page.context.close()``."""
     ctx = browser.new_context(viewport={"width": 1400, "height": 900})
     if init:
         ctx.add_init_script(init)

@@ -40,7 +40,7 @@ from sim.simulation import SimConfig
 from tests.server.harness import OPERATOR, VIEWER, WsClient, make_users
 from tests.util import MS, free_port
 from tests.web.app_thread import ThreadServer, serve_in_thread
-from tests.web.test_console_e2e import SHOTS
+from tests.web.test_console_e2e import SHOTS, open_console
 
 pytestmark = pytest.mark.browser
 
@@ -164,17 +164,10 @@ def test_a_real_loop_closure_recomposes_the_console_map(browser: Any, server: Th
 
     server.call(hook)
     errors: list[str] = []
-    ctx = browser.new_context(viewport={"width": 1400, "height": 900})
-    page = ctx.new_page()
-    page.on("pageerror", lambda e: errors.append(str(e)))
+    page = open_console(browser, server, VIEWER, errors)
     stop = threading.Event()
     drive = asyncio.run_coroutine_threadsafe(follow_route(server, runtime, stop), server.loop)
     try:
-        page.goto(f"{server.base}/login")
-        page.fill("#username", VIEWER[0])
-        page.fill("#password", VIEWER[1])
-        page.click("#login-button")
-        page.wait_for_url(f"{server.base}/", timeout=WAIT_MS)
         page.wait_for_function(
             "window.amr && window.amr.view.grid && window.amr.view.grid.cells.some((v) => v > 65)",
             timeout=WAIT_MS,
@@ -228,4 +221,4 @@ def test_a_real_loop_closure_recomposes_the_console_map(browser: Any, server: Th
     finally:
         stop.set()
         drive.result(timeout=30)
-        ctx.close()
+        page.context.close()

@@ -20,7 +20,7 @@ from server.settings import ServerSettings, Settings
 from tests.server.harness import VIEWER, make_users
 from tests.util import MS, free_port
 from tests.web.app_thread import ThreadServer, serve_in_thread
-from tests.web.test_console_e2e import SHOTS
+from tests.web.test_console_e2e import SHOTS, open_console
 
 pytestmark = pytest.mark.browser
 
@@ -54,15 +54,8 @@ def test_a_recomposition_moves_the_console_map_and_raises_its_version(
     errors: list[str] = []
     runtime = get_state(server.app).need_runtime()
     assert runtime.mapper.config.pose_source == "scanmatch"
-    ctx = browser.new_context(viewport={"width": 1400, "height": 900})
-    page = ctx.new_page()
-    page.on("pageerror", lambda e: errors.append(str(e)))
+    page = open_console(browser, server, VIEWER, errors)
     try:
-        page.goto(f"{server.base}/login")
-        page.fill("#username", VIEWER[0])
-        page.fill("#password", VIEWER[1])
-        page.click("#login-button")
-        page.wait_for_url(f"{server.base}/", timeout=WAIT_MS)
         # Mapping under way: submaps exist and the console shows walls.
         page.wait_for_function(
             "window.amr && window.amr.view.grid && window.amr.view.grid.cells.some((v) => v > 65)",
@@ -99,4 +92,4 @@ def test_a_recomposition_moves_the_console_map_and_raises_its_version(
         assert moved > stay and moved > 0.3
         assert errors == []
     finally:
-        ctx.close()
+        page.context.close()

@@ -86,16 +86,22 @@ async def test_autosave_and_restore_give_back_the_same_submaps_and_graph(tmp_pat
     assert (0, n) in fresh.submaps.submaps  # a new submap on the new node, same generation
 
 
-def test_a_file_of_another_map_or_a_damaged_one_is_set_aside_and_the_map_is_the_base(tmp_path: Path) -> None:
-    mapper = mapped()
-    path = tmp_path / SLAM_FILE
-    state = SlamState(
+def slam_state(mapper: Mapper) -> SlamState:
+    """What the autosave writes for ``mapper`` now: its map's version and CRC, its submaps
+    and its scan matcher's graph."""
+    return SlamState(
         mapper.grid.version,
         map_crc32(mapper.grid),
         0,
         submap_store.snapshot(mapper.submaps),
         graph_store.snapshot(mapper.pose_source.slam),  # type: ignore[attr-defined]
     )
+
+
+def test_a_file_of_another_map_or_a_damaged_one_is_set_aside_and_the_map_is_the_base(tmp_path: Path) -> None:
+    mapper = mapped()
+    path = tmp_path / SLAM_FILE
+    state = slam_state(mapper)
     for damage in ("other map", "truncated", "no map"):
         if damage == "other map":
             save_slam(path, SlamState(state.map_version, state.map_crc32 ^ 1, 0, state.submaps, state.graph))
@@ -115,14 +121,7 @@ def test_a_file_of_another_map_or_a_damaged_one_is_set_aside_and_the_map_is_the_
 def test_with_a_graph_but_no_scanmatch_the_submaps_come_back_and_stay(tmp_path: Path) -> None:
     mapper = mapped()
     path = tmp_path / SLAM_FILE
-    slam = mapper.pose_source.slam  # type: ignore[attr-defined]
-    state = SlamState(
-        mapper.grid.version,
-        map_crc32(mapper.grid),
-        0,
-        submap_store.snapshot(mapper.submaps),
-        graph_store.snapshot(slam),
-    )
+    state = slam_state(mapper)
     save_slam(path, state)
     fresh = Mapper(RobotConfig(pose_source="fused"), mapper.grid.copy())
     assert restore_slam(path, fresh) is not None
@@ -341,14 +340,7 @@ def _same_but_poses(a: SubmapsState, b: SubmapsState) -> bool:
 def test_a_kill_between_the_new_slam_file_and_its_map_restores_the_previous_pair(tmp_path: Path) -> None:
     mapper = mapped()
     path = tmp_path / SLAM_FILE
-    slam = mapper.pose_source.slam  # type: ignore[attr-defined]
-    pair = SlamState(
-        mapper.grid.version,
-        map_crc32(mapper.grid),
-        0,
-        submap_store.snapshot(mapper.submaps),
-        graph_store.snapshot(slam),
-    )
+    pair = slam_state(mapper)
     save_slam(path, pair)
     for newer in ("ahead", "corrupt"):
         # The next save renamed the pair's file to slam.prev.npz and wrote a new slam file;
